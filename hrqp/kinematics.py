@@ -1,0 +1,359 @@
+"""O(N) forward kinematics of serial chains, vectorised over the joints.
+
+Pinocchio parses the robot and is the reference in the tests, but a Pinocchio ``Data`` for one
+hyper-redundant chain allocates nv^3 buffers (about 64 GB at N = 1000), so the hot path runs these
+kernels instead. They need only what a serial chain of revolute and prismatic joints is made of:
+
+* joint ``i`` has a fixed placement ``(R_P_i, t_P_i)`` in the frame of joint ``i-1`` and a motion
+  about (revolute) or along (prismatic) a unit axis ``a_i`` of its own frame, so that
+  ``oM_i = oM_{i-1} (R_P_i, t_P_i) M_i(theta_i)`` (Pinocchio's convention);
+* the tip is a fixed frame ``(R_T, t_T)`` on the last joint.
+
+Two kernels share one contract:
+
+:class:`PlanarKernel`
+    All revolute axes are parallel to one plane normal ``n`` and the chain lies in the plane. The
+    rotation of frame ``i`` is then ``Rot(n, c_i) W_i^0`` with ``c_i = sum_{k<=i} s_k theta_k``
+    (``s_k = +-1`` the axis sense), so the chain points are one cumulative sum of complex numbers:
+    exact, and O(N) with no loop.
+:class:`SpatialKernel`
+    Any chain in 3-D. The prefix product of the joint rotations runs as a parallel (Hillis-Steele)
+    scan of batched 3x3 products: ceil(log2 N) vectorised steps.
+
+Both return a :class:`ChainState` holding the chain points (joint origins then the tip), from which
+the tip Jacobian, the point-force to joint-torque map (eq. 16) and the tip Hessian contracted with
+an end-effector force (the Gamma of eq. 7) follow in closed form.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+ComplexArray = NDArray[np.complex128]
+BoolArray = NDArray[np.bool_]
+
+__all__ = [
+    "ChainDescription",
+    "ChainState",
+    "KinematicsKernel",
+    "PlanarKernel",
+    "SpatialKernel",
+]
+
+
+@dataclass(frozen=True)
+class ChainDescription:
+    """The constant geometry of a serial chain of ``n`` joints.
+
+    Attributes
+    ----------
+    revolute
+        ``(n,)`` True for a revolute (or continuous) joint, False for a prismatic one.
+    axis
+        ``(n, 3)`` unit joint axis in the joint's own frame.
+    placement_rotation, placement_translation
+        ``(n, 3, 3)`` and ``(n, 3)``: placement of joint ``i`` in the frame of joint ``i-1``
+        (of the world for ``i = 0``), metres.
+    tip_rotation, tip_translation
+        ``(3, 3)`` and ``(3,)``: placement of the tip frame in the frame of the last joint.
+    """
+
+    revolute: BoolArray
+    axis: FloatArray
+    placement_rotation: FloatArray
+    placement_translation: FloatArray
+    tip_rotation: FloatArray
+    tip_translation: FloatArray
+
+    @property
+    def n_joints(self) -> int:
+        """Number of joints."""
+        return int(self.revolute.shape[0])
+
+    def zero_configuration_frames(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """World rotations, origins and axes of all joint frames at ``theta = 0``.
+
+        Returns
+        -------
+        rotations, origins, axes
+            ``(n + 1, 3, 3)`` rotations (the last one is the tip's), ``(n + 2, 3)`` positions of
+            the world origin, the joint origins and the tip, and ``(n, 3)`` world joint axes.
+        """
+        n = self.n_joints
+        rotations = np.empty((n + 1, 3, 3))
+        origins = np.zeros((n + 2, 3))
+        rot = np.eye(3)
+        for i in range(n):  # construction time only, never per tick
+            origins[i + 1] = origins[i] + rot @ self.placement_translation[i]
+            rot = rot @ self.placement_rotation[i]
+            rotations[i] = rot
+        origins[n + 1] = origins[n] + rot @ self.tip_translation
+        rotations[n] = rot @ self.tip_rotation
+        axes = np.einsum("nij,nj->ni", rotations[:n], self.axis)
+        return rotations, origins, axes
+
+
+class ChainState:
+    """Kinematic state of the chain at one configuration, shared by everything in one tick.
+
+    Attributes
+    ----------
+    theta
+        ``(nv,)`` joint coordinates (angles in rad, prismatic displacements in m).
+    points
+        ``(n + 1, task_dim)`` chain points in task coordinates: the joint origins, then the tip.
+        Link ``k`` is the segment ``points[k] -> points[k + 1]``.
+    """
+
+    __slots__ = ("_jacobian", "_kernel", "axes", "origins", "points", "theta", "tip")
+
+    def __init__(
+        self,
+        kernel: KinematicsKernel,
+        theta: FloatArray,
+        points: FloatArray,
+        axes: FloatArray | ComplexArray,
+        origins: FloatArray | ComplexArray,
+        tip: FloatArray | ComplexArray,
+    ) -> None:
+        self._kernel = kernel
+        self.theta = theta
+        self.points = points
+        self.axes = axes  # kernel-specific joint motion (complex in the plane, (n, 3) in space)
+        self.origins = origins  # kernel-specific joint origins
+        self.tip = tip  # kernel-specific tip position
+        self._jacobian: FloatArray | None = None
+
+    @property
+    def tip_position(self) -> FloatArray:
+        """``(task_dim,)`` tip position in task coordinates, metres."""
+        return self.points[-1]
+
+    def tip_jacobian(self) -> FloatArray:
+        """``(task_dim, nv)`` Jacobian of the tip position (cached for the tick)."""
+        if self._jacobian is None:
+            self._jacobian = self._kernel.tip_jacobian(self)
+        return self._jacobian
+
+    def joint_torques(self, forces: FloatArray) -> FloatArray:
+        """Generalised forces ``Q = sum_k J_k^T F_k`` of forces at the chain points (eq. 16).
+
+        Parameters
+        ----------
+        forces
+            ``(n + 1, task_dim)`` force at each chain point (N); row ``k`` acts on ``points[k]``.
+
+        Returns
+        -------
+        ndarray
+            ``(nv,)`` joint torques (N m) or forces (N), in O(N) by suffix sums.
+        """
+        return self._kernel.joint_torques(self, forces)
+
+    def tip_hessian_contraction(self, force: FloatArray) -> FloatArray:
+        """``Gamma_jk = sum_i lambda_i d^2 f_i / dq_j dq_k`` for an end-effector force (eq. 7).
+
+        Parameters
+        ----------
+        force
+            ``(task_dim,)`` end-effector force ``lambda``.
+
+        Returns
+        -------
+        ndarray
+            ``(nv, nv)`` symmetric matrix (dense by nature: O(N^2)).
+        """
+        return self._kernel.tip_hessian_contraction(self, force)
+
+
+class KinematicsKernel(Protocol):
+    """Contract of a chain kinematics kernel."""
+
+    task_dim: int
+
+    def forward(self, theta: FloatArray) -> ChainState:
+        """Chain state at joint coordinates ``theta``."""
+        ...
+
+    def tip_jacobian(self, state: ChainState) -> FloatArray:
+        """``(task_dim, nv)`` tip Jacobian."""
+        ...
+
+    def joint_torques(self, state: ChainState, forces: FloatArray) -> FloatArray:
+        """``(nv,)`` generalised forces of point forces ``(n + 1, task_dim)``."""
+        ...
+
+    def tip_hessian_contraction(self, state: ChainState, force: FloatArray) -> FloatArray:
+        """``(nv, nv)`` tip Hessian contracted with an end-effector force."""
+        ...
+
+
+def _suffix_sum(values: NDArray[np.generic]) -> NDArray[np.generic]:
+    """``out[j] = sum_{k >= j} values[k]`` along axis 0."""
+    return np.cumsum(values[::-1], axis=0)[::-1]
+
+
+class PlanarKernel:
+    """Exact kinematics of a planar chain in complex plane coordinates.
+
+    Parameters
+    ----------
+    chain
+        The chain; all revolute axes must be parallel to ``normal`` and all frames in one plane
+        perpendicular to it (checked by :func:`hrqp.arm.Arm`).
+    basis
+        ``(3, 2)`` orthonormal in-plane basis ``(e1, e2)`` with ``e1 x e2 = normal``.
+    """
+
+    task_dim = 2
+
+    def __init__(self, chain: ChainDescription, basis: FloatArray) -> None:
+        rotations, origins, axes = chain.zero_configuration_frames()
+        normal = np.cross(basis[:, 0], basis[:, 1])
+        to_plane = basis[:, 0] + 1j * basis[:, 1]  # v -> (e1.v) + i (e2.v)
+        n = chain.n_joints
+        prev_rot = np.concatenate([np.eye(3)[None], rotations[:n]])  # W^0_{i-1}, i = 0..n
+        # Increment from one chain point to the next at theta = 0, rotated by e^{i c_{k-1}}.
+        steps = np.concatenate([chain.placement_translation, chain.tip_translation[None]])
+        self._steps: ComplexArray = np.einsum("nij,nj->ni", prev_rot, steps) @ to_plane
+        self._revolute: BoolArray = chain.revolute.copy()
+        self._all_revolute = bool(chain.revolute.all())
+        self._sense: FloatArray = np.where(chain.revolute, np.sign(axes @ normal), 0.0)
+        # Prismatic axes at theta = 0 in the plane (zero for revolute joints).
+        slide = np.einsum("nij,nj->ni", rotations[:n], chain.axis) @ to_plane
+        self._slide: ComplexArray = np.where(chain.revolute, 0.0, slide)
+        self._spin: ComplexArray = 1j * self._sense  # omega x v = i s v in the plane
+        self._unit_sense = bool(np.all(self._sense == 1.0))
+        self._offset = float(origins[1] @ normal)  # plane offset along the normal, metres
+        self._n = n
+
+    @property
+    def plane_offset(self) -> float:
+        """Distance of the chain's plane from the world origin along the normal, metres."""
+        return self._offset
+
+    def forward(self, theta: FloatArray) -> ChainState:
+        """Chain state at ``theta``: one cumulative sum of rotated increments."""
+        n = self._n
+        phase = np.empty(n + 1)  # phase[i] = c_{i-1}, the rotation of the frame before joint i
+        phase[0] = 0.0
+        np.cumsum(theta if self._unit_sense else self._sense * theta, out=phase[1:])
+        rot = np.exp(1j * phase)
+        increments = rot * self._steps
+        if self._all_revolute:
+            axes = self._spin
+        else:
+            slide = rot[:n] * self._slide
+            increments[:n] += slide * theta
+            axes = np.where(self._revolute, self._spin, slide)
+        z = np.cumsum(increments)
+        points = z.view(np.float64).reshape(n + 1, 2)
+        return ChainState(self, theta, points, axes, z[:n], z[n])
+
+    def _columns(self, state: ChainState, point: complex) -> ComplexArray:
+        if self._all_revolute:
+            return state.axes * (point - state.origins)
+        return np.where(self._revolute, state.axes * (point - state.origins), state.axes)
+
+    def tip_jacobian(self, state: ChainState) -> FloatArray:
+        """``(2, nv)`` tip Jacobian: column ``j`` is ``i s_j (p - o_j)`` or the slide axis."""
+        cols = self._columns(state, complex(state.tip))
+        return cols.view(np.float64).reshape(self._n, 2).T
+
+    def joint_torques(self, state: ChainState, forces: FloatArray) -> FloatArray:
+        """``Q_j = Re(conj(w_j) (sum_{k>=j} conj(p_k) F_k - conj(o_j) sum_{k>=j} F_k))``."""
+        f = np.ascontiguousarray(forces, dtype=np.float64).view(np.complex128).ravel()
+        z = state.points.view(np.complex128).ravel()
+        total_force = _suffix_sum(f)[: self._n]
+        total_moment = _suffix_sum(np.conj(z) * f)[: self._n]
+        lever = total_moment - np.conj(state.origins) * total_force
+        if not self._all_revolute:
+            lever = np.where(self._revolute, lever, total_force)
+        return (np.conj(state.axes) * lever).real
+
+    def tip_hessian_contraction(self, state: ChainState, force: FloatArray) -> FloatArray:
+        """``Gamma_jk = lambda . (omega_u x J_D)``, ``u = min(j, k)``, ``D = max(j, k)``."""
+        lam = complex(force[0], force[1])
+        cols = self._columns(state, complex(state.tip))
+        # omega_u x v in the plane is i s_u v; prismatic u contributes nothing.
+        rot_axes = np.where(self._revolute, state.axes, 0.0)
+        m = (np.conj(lam) * rot_axes[:, None] * cols[None, :]).real
+        upper = np.triu(m)
+        return upper + np.triu(m, 1).T
+
+
+class SpatialKernel:
+    """Kinematics of a chain in 3-D by a parallel prefix scan of the joint rotations."""
+
+    task_dim = 3
+
+    def __init__(self, chain: ChainDescription) -> None:
+        a = chain.axis
+        skew = np.zeros((chain.n_joints, 3, 3))
+        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -a[:, 2], a[:, 1], -a[:, 0]
+        skew -= skew.transpose(0, 2, 1)
+        rp = chain.placement_rotation
+        # Rodrigues: R_P Rot(a, th) = R_P + sin(th) R_P [a]x + (1 - cos(th)) R_P [a]x^2.
+        self._rot_const = rp.copy()
+        self._rot_sin = np.where(chain.revolute[:, None, None], rp @ skew, 0.0)
+        self._rot_vers = np.where(chain.revolute[:, None, None], rp @ skew @ skew, 0.0)
+        self._steps = np.concatenate([chain.placement_translation, chain.tip_translation[None]])
+        self._slide = np.where(chain.revolute[:, None], 0.0, np.einsum("nij,nj->ni", rp, a))
+        self._axis = a
+        self._revolute = chain.revolute.copy()
+        self._all_revolute = bool(chain.revolute.all())
+        self._n = chain.n_joints
+
+    def forward(self, theta: FloatArray) -> ChainState:
+        """Chain state at ``theta``."""
+        n = self._n
+        s = np.sin(theta)[:, None, None]
+        v = (1.0 - np.cos(theta))[:, None, None]
+        rot = self._rot_const + s * self._rot_sin + v * self._rot_vers
+        shift = 1
+        while shift < n:  # ceil(log2 n) batched products: W_i = R_0 R_1 ... R_i
+            rot[shift:] = rot[:-shift] @ rot[shift:]
+            shift *= 2
+        steps = self._steps
+        if not self._all_revolute:
+            steps = steps.copy()
+            steps[:n] += self._slide * theta[:, None]
+        increments = np.empty((n + 1, 3))
+        increments[0] = steps[0]
+        np.einsum("nij,nj->ni", rot, steps[1:], out=increments[1:])
+        points = np.cumsum(increments, axis=0)
+        axes = np.einsum("nij,nj->ni", rot, self._axis)
+        return ChainState(self, theta, points, axes, points[:n], points[n])
+
+    def _columns(self, state: ChainState) -> FloatArray:
+        cols = np.cross(state.axes, state.tip - state.origins)
+        if not self._all_revolute:
+            cols = np.where(self._revolute[:, None], cols, state.axes)
+        return cols
+
+    def tip_jacobian(self, state: ChainState) -> FloatArray:
+        """``(3, nv)`` tip Jacobian: ``omega_j x (p - o_j)`` or ``omega_j`` (prismatic)."""
+        return self._columns(state).T
+
+    def joint_torques(self, state: ChainState, forces: FloatArray) -> FloatArray:
+        """``Q_j = omega_j . (sum_{k>=j} p_k x F_k - o_j x sum_{k>=j} F_k)`` (or the force)."""
+        n = self._n
+        total_force = _suffix_sum(forces)[:n]
+        total_moment = _suffix_sum(np.cross(state.points, forces))[:n]
+        lever = total_moment - np.cross(state.origins, total_force)
+        if not self._all_revolute:
+            lever = np.where(self._revolute[:, None], lever, total_force)
+        return np.einsum("ni,ni->n", state.axes, lever)
+
+    def tip_hessian_contraction(self, state: ChainState, force: FloatArray) -> FloatArray:
+        """``Gamma_jk = (lambda x omega_u) . J_D``, ``u = min(j, k)``, ``D = max(j, k)``."""
+        left = np.cross(force, state.axes)
+        if not self._all_revolute:
+            left = np.where(self._revolute[:, None], left, 0.0)
+        m = left @ self._columns(state).T
+        return np.triu(m) + np.triu(m, 1).T

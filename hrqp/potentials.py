@@ -1,0 +1,201 @@
+"""Potential fields over the joint space: the contract, the joint stiffness, and their sum.
+
+Every potential ``V(q)`` in hrqp answers ``value(q)`` and ``gradient(q)`` (the gradient lives in
+the tangent space, ``(nv,)``). Both accept the tick's :class:`~hrqp.kinematics.ChainState` so that
+one forward-kinematics pass serves every potential and the control law.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Iterable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from hrqp._validation import as_vector
+from hrqp.arm import Arm
+from hrqp.errors import ParameterError, ShapeError
+from hrqp.kinematics import ChainState
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["Field", "Potential", "StiffnessPotential"]
+
+
+class Potential(ABC):
+    """A scalar potential ``V(q)`` whose negative gradient drives the null-space motion (eq. 11).
+
+    Subclasses implement :meth:`value` and :meth:`gradient`; those with a closed-form Hessian
+    also implement :meth:`hessian` (needed by :class:`~hrqp.laws.ImpedanceExtrapolation`).
+    """
+
+    nv: int
+
+    @abstractmethod
+    def value(self, q: ArrayLike, state: ChainState | None = None) -> float:
+        """Potential energy at ``q`` (J).
+
+        Parameters
+        ----------
+        q
+            ``(nq,)`` configuration.
+        state
+            The chain state at ``q`` if the caller has it (saves a kinematics pass).
+        """
+
+    @abstractmethod
+    def gradient(self, q: ArrayLike, state: ChainState | None = None) -> FloatArray:
+        """``(nv,)`` gradient ``grad V(q)`` in the tangent space (N m per rad, N per m)."""
+
+    def hessian(self, q: ArrayLike, state: ChainState | None = None) -> FloatArray:
+        """``(nv, nv)`` Hessian of ``V`` at ``q``, where it has a closed form."""
+        raise NotImplementedError(f"{type(self).__name__} has no closed-form Hessian")
+
+    def __add__(self, other: Potential) -> Field:
+        if not isinstance(other, Potential):
+            return NotImplemented
+        return Field([self, other])
+
+
+class StiffnessPotential(Potential):
+    """Joint stiffness ``V(q) = 1/2 (q - q0)^T K (q - q0)`` of the elastic chain (eq. 3).
+
+    Parameters
+    ----------
+    K
+        Stiffness (N m/rad): a positive scalar (``K = k I``), an ``(nv,)`` vector of positive
+        diagonal entries, or an ``(nv, nv)`` symmetric positive definite matrix. A diagonal matrix
+        is stored as its diagonal, so evaluation stays O(N).
+    q0
+        Relaxation configuration ``q_0`` (eq. 2): ``(nq,)`` for ``arm``, else ``(nv,)``.
+    arm
+        Arm whose joint coordinates ``q`` lives in (needed for continuous joints, where the
+        difference ``q - q0`` is the wrapped angle). Without an arm, ``q`` is a plain vector.
+
+    Raises
+    ------
+    ParameterError
+        ``K`` is not symmetric positive definite.
+    ShapeError
+        ``K`` or ``q0`` has the wrong shape.
+    """
+
+    def __init__(self, K: ArrayLike, q0: ArrayLike, arm: Arm | None = None) -> None:
+        self._arm = arm
+        if arm is not None:
+            self.nv = arm.nv
+            self._theta0 = arm.joint_coordinates(as_vector(q0, arm.nq, "q0"))
+            self._wrap = arm.continuous
+        else:
+            q0 = np.asarray(q0, dtype=float)
+            if q0.ndim != 1:
+                raise ShapeError(f"q0 must be a vector, got shape {q0.shape}")
+            self.nv = q0.shape[0]
+            self._theta0 = as_vector(q0, self.nv, "q0").copy()
+            self._wrap = np.zeros(self.nv, dtype=bool)
+        self._any_wrap = bool(self._wrap.any())
+        self._diag, self._matrix = self._parse_stiffness(K, self.nv)
+
+    @staticmethod
+    def _parse_stiffness(K: ArrayLike, n: int) -> tuple[FloatArray | None, FloatArray | None]:
+        k = np.asarray(K, dtype=float)
+        if not np.isfinite(k).all():
+            raise ParameterError("K holds NaN or inf")
+        if k.ndim == 0:
+            k = np.full(n, float(k))
+        if k.ndim == 2 and k.shape == (n, n) and np.array_equal(k, np.diag(np.diag(k))):
+            k = np.diag(k).copy()
+        if k.ndim == 1:
+            if k.shape != (n,):
+                raise ShapeError(f"diagonal K must have shape ({n},), got {k.shape}")
+            if not (k > 0).all():
+                raise ParameterError("K must be positive definite: diagonal entries must be > 0")
+            return k.copy(), None
+        if k.shape != (n, n):
+            raise ShapeError(f"K must be a scalar, ({n},) or ({n}, {n}), got {k.shape}")
+        if not np.allclose(k, k.T, rtol=1e-12, atol=1e-12 * np.abs(k).max()):
+            raise ParameterError("K must be symmetric")
+        try:
+            np.linalg.cholesky(k)
+        except np.linalg.LinAlgError as exc:
+            raise ParameterError("K must be positive definite") from exc
+        return None, 0.5 * (k + k.T)
+
+    @property
+    def stiffness(self) -> FloatArray:
+        """``(nv, nv)`` stiffness matrix ``K``."""
+        return np.diag(self._diag) if self._diag is not None else self._matrix.copy()
+
+    @property
+    def relaxation(self) -> FloatArray:
+        """``(nv,)`` relaxation joint coordinates ``q_0``."""
+        return self._theta0.copy()
+
+    def deflection(self, q: ArrayLike, state: ChainState | None = None) -> FloatArray:
+        """``(nv,)`` joint deflection ``q - q0`` (angles wrapped for continuous joints)."""
+        if state is not None:
+            theta = state.theta
+        elif self._arm is not None:
+            theta = self._arm.joint_coordinates(q)
+        else:
+            theta = as_vector(q, self.nv, "q")
+        d = theta - self._theta0
+        if self._any_wrap:
+            d[self._wrap] = np.angle(np.exp(1j * d[self._wrap]))
+        return d
+
+    def value(self, q: ArrayLike, state: ChainState | None = None) -> float:
+        """``V = 1/2 (q - q0)^T K (q - q0)`` (eq. 3), joules."""
+        d = self.deflection(q, state)
+        kd = self._diag * d if self._diag is not None else self._matrix @ d
+        return 0.5 * float(d @ kd)
+
+    def gradient(self, q: ArrayLike, state: ChainState | None = None) -> FloatArray:
+        """``grad V = K (q - q0)``: the joint torques ``Q_i`` of eq. 2."""
+        d = self.deflection(q, state)
+        return self._diag * d if self._diag is not None else self._matrix @ d
+
+    def hessian(self, q: ArrayLike, state: ChainState | None = None) -> FloatArray:
+        """The constant Hessian ``K``."""
+        return self.stiffness
+
+
+class Field(Potential):
+    """Sum of potentials, itself a potential: ``V = sum_i V_i``.
+
+    Parameters
+    ----------
+    terms
+        Potentials over the same joint space (same ``nv``).
+    """
+
+    def __init__(self, terms: Iterable[Potential]) -> None:
+        flat: list[Potential] = []
+        for term in terms:
+            if not isinstance(term, Potential):
+                raise ParameterError(f"Field terms must be potentials, got {type(term).__name__}")
+            flat.extend(term.terms if isinstance(term, Field) else [term])
+        if not flat:
+            raise ParameterError("a Field needs at least one potential")
+        sizes = {t.nv for t in flat}
+        if len(sizes) != 1:
+            raise ShapeError(f"potentials over different joint spaces: nv = {sorted(sizes)}")
+        self.nv = sizes.pop()
+        self.terms: tuple[Potential, ...] = tuple(flat)
+
+    def value(self, q: ArrayLike, state: ChainState | None = None) -> float:
+        """Sum of the terms' values (J)."""
+        return float(sum(t.value(q, state) for t in self.terms))
+
+    def gradient(self, q: ArrayLike, state: ChainState | None = None) -> FloatArray:
+        """Sum of the terms' gradients."""
+        terms = self.terms
+        total = terms[0].gradient(q, state)
+        for t in terms[1:]:
+            total = total + t.gradient(q, state)
+        return total
+
+    def hessian(self, q: ArrayLike, state: ChainState | None = None) -> FloatArray:
+        """Sum of the terms' Hessians (each must have one)."""
+        return sum((t.hessian(q, state) for t in self.terms), np.zeros((self.nv, self.nv)))
