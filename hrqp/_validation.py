@@ -24,7 +24,9 @@ def as_vector(value: ArrayLike, size: int, name: str) -> NDArray[np.float64]:
 def as_array(value: ArrayLike, shape: tuple[int, ...], name: str) -> NDArray[np.float64]:
     """Return ``value`` as a finite float array of ``shape`` (``-1`` matches any size)."""
     arr = np.asarray(value, dtype=np.float64)
-    if arr.ndim != len(shape) or any(s not in (-1, a) for s, a in zip(shape, arr.shape, strict=True)):
+    if arr.ndim != len(shape) or any(
+        s not in (-1, a) for s, a in zip(shape, arr.shape, strict=True)
+    ):
         raise ShapeError(f"{name} must have shape {shape}, got {arr.shape}")
     if not np.isfinite(arr).all():
         raise NonFiniteError(f"{name} holds NaN or inf")

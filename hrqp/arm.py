@@ -250,7 +250,9 @@ class Arm:
         velocity: float = 2.0,
     ) -> Arm:
         """Spatial snake with alternating yaw/pitch joints; see :func:`snake_urdf`."""
-        text = urdf_gen.snake_urdf(n_links, link_length, lower=lower, upper=upper, velocity=velocity)
+        text = urdf_gen.snake_urdf(
+            n_links, link_length, lower=lower, upper=upper, velocity=velocity
+        )
         return cls.from_urdf(text)
 
     # ------------------------------------------------------------------ description

@@ -46,7 +46,7 @@ def run_demo(out: str | Path, loops: int = 10, n_links: int = 20) -> dict[str, f
             arm, StiffnessPotential(1.0, q0), null_gain=5.0, task_gain=20.0
         ),
     }
-    steps = int(round(loops * 2.0 / dt))
+    steps = round(loops * 2.0 / dt)
     fig, axes = plt.subplots(1, 2, figsize=(11, 5), sharey=True)
     metrics: dict[str, float] = {}
     for ax, (name, law) in zip(axes, laws.items(), strict=True):

@@ -102,7 +102,7 @@ def equilibrium(
     # task_gain * dt = 1: the task part of each iteration is a full Gauss-Newton correction.
     law = GradientProjection(arm, potential, null_gain=1.0, task_gain=1.0 / step)
     iterations = 0
-    for iterations in range(1, max_iter + 1):  # noqa: B007 - count is reported
+    for iterations in range(1, max_iter + 1):
         qdot = law.step(q, target, step)
         q = arm.integrate(q, step * qdot)
         if iterations % 25 == 0:

@@ -155,6 +155,25 @@ class ChainState:
         """
         return self._kernel.joint_torques(self, forces)
 
+    def point_gradients(self, index: NDArray[np.intp], vectors: FloatArray) -> FloatArray:
+        """Rows ``J_k^T v`` for chain points ``k = index[p]`` and task vectors ``v = vectors[p]``.
+
+        This is the joint-space gradient of ``v . p_k`` (a distance's gradient, for instance).
+
+        Parameters
+        ----------
+        index
+            ``(P,)`` chain-point indices in ``[0, n]``.
+        vectors
+            ``(P, task_dim)`` task-space vectors.
+
+        Returns
+        -------
+        ndarray
+            ``(P, nv)``; O(P N), the size of the answer.
+        """
+        return self._kernel.point_gradients(self, index, vectors)
+
     def tip_hessian_contraction(self, force: FloatArray) -> FloatArray:
         """``Gamma_jk = sum_i lambda_i d^2 f_i / dq_j dq_k`` for an end-effector force (eq. 7).
 
@@ -190,6 +209,12 @@ class KinematicsKernel(Protocol):
 
     def tip_hessian_contraction(self, state: ChainState, force: FloatArray) -> FloatArray:
         """``(nv, nv)`` tip Hessian contracted with an end-effector force."""
+        ...
+
+    def point_gradients(
+        self, state: ChainState, index: NDArray[np.intp], vectors: FloatArray
+    ) -> FloatArray:
+        """``(P, nv)`` rows ``J_{index[p]}^T vectors[p]``."""
         ...
 
 
@@ -276,6 +301,22 @@ class PlanarKernel:
             lever = np.where(self._revolute, lever, total_force)
         return (np.conj(state.axes) * lever).real
 
+    def point_gradients(
+        self, state: ChainState, index: NDArray[np.intp], vectors: FloatArray
+    ) -> FloatArray:
+        """``Re(conj(col_j(p_k)) v)`` for ``j <= k``; joints after point ``k`` do not move it."""
+        z = state.points.view(np.complex128).ravel()[index]
+        v = np.ascontiguousarray(vectors, dtype=np.float64).view(np.complex128).ravel()
+        if self._all_revolute:
+            cols = state.axes[None, :] * (z[:, None] - state.origins[None, :])
+        else:
+            cols = np.where(
+                self._revolute, state.axes * (z[:, None] - state.origins), state.axes[None, :]
+            )
+        rows = (np.conj(cols) * v[:, None]).real
+        rows[np.arange(self._n)[None, :] > index[:, None]] = 0.0
+        return rows
+
     def tip_hessian_contraction(self, state: ChainState, force: FloatArray) -> FloatArray:
         """``Gamma_jk = lambda . (omega_u x J_D)``, ``u = min(j, k)``, ``D = max(j, k)``."""
         lam = complex(force[0], force[1])
@@ -349,6 +390,17 @@ class SpatialKernel:
         if not self._all_revolute:
             lever = np.where(self._revolute[:, None], lever, total_force)
         return np.einsum("ni,ni->n", state.axes, lever)
+
+    def point_gradients(
+        self, state: ChainState, index: NDArray[np.intp], vectors: FloatArray
+    ) -> FloatArray:
+        """``omega_j . ((p_k - o_j) x v)`` (or ``omega_j . v``) for ``j <= k``."""
+        lever = state.points[index][:, None, :] - state.origins[None, :, :]
+        rows = np.einsum("nd,pnd->pn", state.axes, np.cross(lever, vectors[:, None, :]))
+        if not self._all_revolute:
+            rows = np.where(self._revolute[None, :], rows, vectors @ state.axes.T)
+        rows[np.arange(self._n)[None, :] > index[:, None]] = 0.0
+        return rows
 
     def tip_hessian_contraction(self, state: ChainState, force: FloatArray) -> FloatArray:
         """``Gamma_jk = (lambda x omega_u) . J_D``, ``u = min(j, k)``, ``D = max(j, k)``."""

@@ -11,10 +11,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")  # headless: figures are files
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.axes import Axes  # noqa: E402
-from numpy.typing import NDArray  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.axes import Axes
+from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 
@@ -48,4 +48,4 @@ def save_figure(fig: plt.Figure, path: str | Path) -> Path:
 
 def instants(n_samples: int, count: int) -> Sequence[int]:
     """``count`` evenly spaced sample indices in ``range(n_samples)``, ends included."""
-    return sorted({int(round(v)) for v in np.linspace(0, n_samples - 1, count)})
+    return sorted({round(v) for v in np.linspace(0, n_samples - 1, count)})

@@ -35,8 +35,21 @@ class Controller(Protocol):
 
 @dataclass(frozen=True)
 class Rollout:
-    """A recorded run: ``t`` (T,), ``q`` (T, nq), ``qdot`` (T-1, nv), ``tip`` and ``target``
-    (T, task_dim), ``tick_seconds`` (T-1,) wall time of each controller step."""
+    """A recorded run.
+
+    Attributes
+    ----------
+    t
+        ``(T,)`` times (s).
+    q
+        ``(T, nq)`` configurations.
+    qdot
+        ``(T - 1, nv)`` commands (rad/s).
+    tip, target
+        ``(T, task_dim)`` tip positions and targets (m).
+    tick_seconds
+        ``(T - 1,)`` wall time of each controller step (s).
+    """
 
     t: FloatArray
     q: FloatArray

@@ -66,10 +66,12 @@ BRANCHING_URDF = """<?xml version="1.0"?>
     <origin xyz="0.5 0 0"/><axis xyz="0 0 1"/><limit lower="-2" upper="2" velocity="1" effort="1"/>
   </joint>
   <joint name="left" type="prismatic"><parent link="palm"/><child link="finger_left"/>
-    <origin xyz="0.1 0.02 0"/><axis xyz="0 1 0"/><limit lower="0" upper="0.04" velocity="1" effort="1"/>
+    <origin xyz="0.1 0.02 0"/><axis xyz="0 1 0"/>
+    <limit lower="0" upper="0.04" velocity="1" effort="1"/>
   </joint>
   <joint name="right" type="prismatic"><parent link="palm"/><child link="finger_right"/>
-    <origin xyz="0.1 -0.02 0"/><axis xyz="0 -1 0"/><limit lower="0" upper="0.04" velocity="1" effort="1"/>
+    <origin xyz="0.1 -0.02 0"/><axis xyz="0 -1 0"/>
+    <limit lower="0" upper="0.04" velocity="1" effort="1"/>
   </joint>
 </robot>
 """

@@ -122,7 +122,9 @@ def test_mixed_joint_bookkeeping() -> None:
     theta = np.array([2.5, 0.1, -0.3, 0.7])
     q = arm.configuration(theta)
     np.testing.assert_allclose(arm.joint_coordinates(q), theta)
-    np.testing.assert_allclose(arm.difference(q, arm.integrate(q, [3.0, 0.1, 0, 0])), [3.0, 0.1, 0, 0])
+    np.testing.assert_allclose(
+        arm.difference(q, arm.integrate(q, [3.0, 0.1, 0, 0])), [3.0, 0.1, 0, 0]
+    )
 
 
 def test_branching_tree_keeps_only_the_path_to_tip() -> None:
@@ -142,7 +144,8 @@ def test_thousand_joint_chain_is_exact_and_small(kind: str) -> None:
     # Oracle: Pinocchio on the first 40 joints (a sub-chain it can afford) gives the same points.
     sub = Arm.planar(40, 0.01) if kind == "planar" else Arm.snake(40, 0.01)
     np.testing.assert_allclose(
-        arm.points(q)[:40], PinocchioReference(sub).world_points(q[:40])[:40, : arm.task_dim],
+        arm.points(q)[:40],
+        PinocchioReference(sub).world_points(q[:40])[:40, : arm.task_dim],
         atol=1e-12,
     )
     jac = arm.tip_jacobian(q)
@@ -151,3 +154,14 @@ def test_thousand_joint_chain_is_exact_and_small(kind: str) -> None:
     np.testing.assert_allclose(jac, fd, atol=1e-8)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     assert peak_mb < 1024
+
+
+@pytest.mark.parametrize("name", ARMS)
+def test_point_gradients_are_rows_of_point_jacobians(name: str, rng: np.random.Generator) -> None:
+    arm = ARMS[name]
+    q = arm.random_configuration(rng)
+    jacs = _fd_jacobian(arm, q, arm.points)  # (n_points, task_dim, nv)
+    index = rng.integers(0, arm.n_points, size=7)
+    vectors = rng.normal(size=(7, arm.task_dim))
+    rows = arm.kinematics(q).point_gradients(index, vectors)
+    np.testing.assert_allclose(rows, np.einsum("pdj,pd->pj", jacs[index], vectors), atol=1e-7)

@@ -68,11 +68,13 @@ def test_equilibrium_matches_scipy_on_eq4(n, kind, rng):
         lambda q: 0.5 * (q - q0) @ kmat @ (q - q0),
         q_init,
         jac=lambda q: kmat @ (q - q0),
-        constraints=[{
-            "type": "eq",
-            "fun": lambda q: arm.tip_position(q) - target,
-            "jac": arm.tip_jacobian,
-        }],
+        constraints=[
+            {
+                "type": "eq",
+                "fun": lambda q: arm.tip_position(q) - target,
+                "jac": arm.tip_jacobian,
+            }
+        ],
         method="SLSQP",
         options={"ftol": 1e-15, "maxiter": 500},
     )
@@ -160,7 +162,7 @@ def test_repeatability_elastic_chain_vs_pseudo_inverse(capsys):
     start = arm.tip_position(q0)
     reference = _loop(arm, start, 0.6)
     dt, loops = 0.002, 10
-    steps = int(round(loops / dt))
+    steps = round(loops / dt)
     drift = {}
     for name, law in {
         "pseudo_inverse": PseudoInverse(arm, task_gain=20.0),
