@@ -9,10 +9,13 @@ from importlib.metadata import PackageNotFoundError, version
 
 from hrqp import errors
 from hrqp.arm import Arm
+from hrqp.electric import ClearanceReport, ElectricPotential
 from hrqp.equilibrium import EquilibriumResult, equilibrium
 from hrqp.kinematics import ChainState
 from hrqp.laws import GradientProjection, ImpedanceExtrapolation, PseudoInverse, ResolutionLaw
+from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge, box, polygon, wall
 from hrqp.potentials import Field, Potential, StiffnessPotential
+from hrqp.qp import QPController, QPStatus, QPStatusCode
 from hrqp.simulation import Rollout, rollout
 
 try:
@@ -23,17 +26,28 @@ except PackageNotFoundError:  # running from a source tree without installation
 __all__ = [
     "Arm",
     "ChainState",
+    "ClearanceReport",
+    "ElectricPotential",
     "EquilibriumResult",
     "Field",
     "GradientProjection",
     "ImpedanceExtrapolation",
+    "LineCharge",
+    "ObstacleSet",
+    "PointCharge",
     "Potential",
     "PseudoInverse",
+    "QPController",
+    "QPStatus",
+    "QPStatusCode",
     "ResolutionLaw",
     "Rollout",
     "StiffnessPotential",
     "__version__",
+    "box",
     "equilibrium",
     "errors",
+    "polygon",
     "rollout",
+    "wall",
 ]

@@ -43,6 +43,36 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    from hrqp.runner import run_scenario, write_outputs
+    from hrqp.scenarios import load_scenario
+
+    scenario = load_scenario(args.scenario).with_controller(args.controller, args.solver)
+    if args.duration_factor != 1.0:
+        scenario = scenario.shortened(args.duration_factor)
+    result = run_scenario(scenario, progress=not args.quiet)
+    for path in write_outputs(result, args.out, gif=not args.no_gif):
+        print(f"wrote {path}")
+    for key, value in result.metrics.items():
+        print(f"  {key:20s} {value}")
+    return 0
+
+
+def _cmd_paper(args: argparse.Namespace) -> int:
+    from hrqp.paper import reproduce
+
+    reproduce(args.out, experiments=args.experiments, quick=args.quick, gif=not args.no_gif)
+    return 0
+
+
+def _cmd_compare_laws(args: argparse.Namespace) -> int:
+    from hrqp.compare import compare_laws
+
+    solvers = [name.strip() for name in args.solvers.split(",") if name.strip()]
+    print(compare_laws(args.scenario, solvers, steps=args.steps).table())
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``hrqp`` command."""
     parser = argparse.ArgumentParser(prog="hrqp", description=__doc__)
@@ -63,6 +93,40 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="out/demo", help="output folder")
     demo.add_argument("--loops", type=int, default=10)
     demo.set_defaults(func=_cmd_demo)
+
+    run = sub.add_parser("run", help="run one scenario file")
+    run.add_argument("scenario", help="scenario TOML file")
+    run.add_argument("--out", required=True, help="output folder")
+    run.add_argument(
+        "--controller",
+        default=None,
+        help="override: gradient_projection, pseudo_inverse, impedance or qp",
+    )
+    run.add_argument("--solver", default=None, help="override the QP solver (osqp, clarabel, ...)")
+    run.add_argument(
+        "--duration-factor",
+        type=float,
+        default=1.0,
+        help="run this fraction of the scenario (times scaled alike)",
+    )
+    run.add_argument("--no-gif", action="store_true", help="skip the animation")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=_cmd_run)
+
+    paper = sub.add_parser("paper", help="reproduce the paper's three examples (main job)")
+    paper.add_argument("--out", default="out/paper", help="output folder")
+    paper.add_argument("--experiments", default="experiments", help="folder of scenario files")
+    paper.add_argument("--quick", action="store_true", help="shortened runs (smoke test)")
+    paper.add_argument("--no-gif", action="store_true", help="skip the animations")
+    paper.set_defaults(func=_cmd_paper)
+
+    compare = sub.add_parser(
+        "compare-laws", help="gradient projection against the QP controller on one scenario"
+    )
+    compare.add_argument("scenario", help="built-in scenario: limits10, wall10, obstacles20")
+    compare.add_argument("--solvers", default="osqp,clarabel", help="comma-separated QP backends")
+    compare.add_argument("--steps", type=int, default=None, help="override the number of ticks")
+    compare.set_defaults(func=_cmd_compare_laws)
     return parser
 
 

@@ -9,7 +9,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from hrqp._validation import as_vector, positive
 from hrqp.arm import Arm
-from hrqp.laws import GradientProjection, kkt_step
+from hrqp.laws import kkt_step
 from hrqp.potentials import Potential
 
 FloatArray = NDArray[np.float64]
@@ -64,6 +64,7 @@ def equilibrium(
     max_iter: int = 20000,
     step: float | None = None,
     polish: bool = True,
+    max_joint_step: float = 0.05,
 ) -> EquilibriumResult:
     """Minimum of ``V(q)`` subject to ``f(q) = target`` reached from ``q_init`` (eq. 4).
 
@@ -90,6 +91,8 @@ def equilibrium(
         Hessian exists, else ``1e-2``.
     polish
         Finish with Newton steps when the potential has a Hessian.
+    max_joint_step
+        Largest joint change of one iteration (rad); longer steps are scaled down.
     """
     target = as_vector(target, arm.task_dim, "target")
     q = as_vector(q_init, arm.nq, "q_init").copy()
@@ -99,21 +102,50 @@ def equilibrium(
         except NotImplementedError:
             step = 1e-2
     step = positive(step, "step")
-    # task_gain * dt = 1: the task part of each iteration is a full Gauss-Newton correction.
-    law = GradientProjection(arm, potential, null_gain=1.0, task_gain=1.0 / step)
-    iterations = 0
-    for iterations in range(1, max_iter + 1):
-        qdot = law.step(q, target, step)
-        q = arm.integrate(q, step * qdot)
-        if iterations % 25 == 0:
-            err, proj, _ = _residuals(arm, potential, q, target)
-            if err < tol and proj < tol:
-                break
-    has_hessian = True
+    # Each iteration: a Gauss-Newton step onto the task (eq. 8) plus a step -alpha P grad V along
+    # the self-motion manifold (eq. 9). alpha adapts: halved when V does not fall (the electric
+    # field's curvature varies by orders of magnitude), grown again after a success.
     try:
         potential.hessian(q)
+        has_hessian = True
     except NotImplementedError:
         has_hessian = False
+    # With a Hessian, Newton steps finish from 1e-6 faster than the first-order flow.
+    flow_tol = max(tol, 1e-6) if (polish and has_hessian) else tol
+    alpha = step
+    iterations = 0
+    for iterations in range(1, max_iter + 1):  # noqa: B007 - count is reported
+        state = arm.kinematics(q)
+        jac = state.tip_jacobian()
+        grad = potential.gradient(None, state)
+        gram = jac @ jac.T
+        error = target - state.tip_position
+        task = jac.T @ np.linalg.solve(gram, error)
+        projected = grad - jac.T @ np.linalg.solve(gram, jac @ grad)
+        err_norm, proj_norm = float(np.linalg.norm(error)), float(np.linalg.norm(projected))
+        if err_norm < flow_tol and proj_norm < flow_tol:
+            break
+        largest = float(np.abs(task).max())
+        if largest > max_joint_step:  # far from the target the Gauss-Newton step is not safe
+            task *= max_joint_step / largest
+        # The task step alone may raise V (it moves the tip); the null step must lower it.
+        value = potential.value(arm.integrate(q, task))
+        while True:
+            null = -alpha * projected
+            largest = float(np.abs(null).max())
+            if largest > max_joint_step:
+                null *= max_joint_step / largest
+            trial = arm.integrate(q, task + null)
+            trial_value = potential.value(trial)
+            if trial_value <= value:
+                break
+            alpha *= 0.5
+            if alpha < 1e-12 * step:  # V cannot fall any more at this precision
+                trial = arm.integrate(q, task)  # no decrease found: keep the task step only
+                break
+        if trial_value <= value:
+            alpha = min(alpha * 1.5, 1e3 * step)
+        q = trial
     if polish and has_hessian:
         for _ in range(20):
             state = arm.kinematics(q)

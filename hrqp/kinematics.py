@@ -155,6 +155,16 @@ class ChainState:
         """
         return self._kernel.joint_torques(self, forces)
 
+    def point_velocities(self, qdot: FloatArray) -> FloatArray:
+        """``(n + 1, task_dim)`` velocities ``J_k qdot`` of all chain points, in O(N).
+
+        Parameters
+        ----------
+        qdot
+            ``(nv,)`` joint velocity (rad/s, m/s).
+        """
+        return self._kernel.point_velocities(self, qdot)
+
     def point_gradients(self, index: NDArray[np.intp], vectors: FloatArray) -> FloatArray:
         """Rows ``J_k^T v`` for chain points ``k = index[p]`` and task vectors ``v = vectors[p]``.
 
@@ -215,6 +225,10 @@ class KinematicsKernel(Protocol):
         self, state: ChainState, index: NDArray[np.intp], vectors: FloatArray
     ) -> FloatArray:
         """``(P, nv)`` rows ``J_{index[p]}^T vectors[p]``."""
+        ...
+
+    def point_velocities(self, state: ChainState, qdot: FloatArray) -> FloatArray:
+        """``(n + 1, task_dim)`` chain-point velocities."""
         ...
 
 
@@ -279,6 +293,24 @@ class PlanarKernel:
         z = np.cumsum(increments)
         points = z.view(np.float64).reshape(n + 1, 2)
         return ChainState(self, theta, points, axes, z[:n], z[n])
+
+    def point_velocities(self, state: ChainState, qdot: FloatArray) -> FloatArray:
+        """``v_k = p_k sum_{j<=k} w_j qdot_j - sum_{j<=k} w_j qdot_j o_j`` (+ slides)."""
+        n = self._n
+        spin = np.zeros(n + 1, dtype=np.complex128)  # joint j moves points k >= j
+        moment = np.zeros(n + 1, dtype=np.complex128)
+        rate = state.axes * qdot
+        if self._all_revolute:
+            spin[:n] = rate
+            moment[:n] = rate * state.origins
+            z = state.points.view(np.complex128).ravel()
+            v = z * np.cumsum(spin) - np.cumsum(moment)
+        else:
+            spin[:n] = np.where(self._revolute, rate, 0.0)
+            moment[:n] = np.where(self._revolute, rate * state.origins, -rate)
+            z = state.points.view(np.complex128).ravel()
+            v = z * np.cumsum(spin) - np.cumsum(moment)
+        return v.view(np.float64).reshape(n + 1, 2)
 
     def _columns(self, state: ChainState, point: complex) -> ComplexArray:
         if self._all_revolute:
@@ -370,6 +402,21 @@ class SpatialKernel:
         points = np.cumsum(increments, axis=0)
         axes = np.einsum("nij,nj->ni", rot, self._axis)
         return ChainState(self, theta, points, axes, points[:n], points[n])
+
+    def point_velocities(self, state: ChainState, qdot: FloatArray) -> FloatArray:
+        """``v_k = (sum_{j<=k} omega_j qdot_j) x p_k - sum_{j<=k} omega_j qdot_j x o_j``."""
+        n = self._n
+        rate = state.axes * qdot[:, None]
+        spin = np.zeros((n + 1, 3))
+        moment = np.zeros((n + 1, 3))
+        if self._all_revolute:
+            spin[:n] = rate
+            moment[:n] = np.cross(rate, state.origins)
+        else:
+            rev = self._revolute[:, None]
+            spin[:n] = np.where(rev, rate, 0.0)
+            moment[:n] = np.where(rev, np.cross(rate, state.origins), -rate)
+        return np.cross(np.cumsum(spin, axis=0), state.points) - np.cumsum(moment, axis=0)
 
     def _columns(self, state: ChainState) -> FloatArray:
         cols = np.cross(state.axes, state.tip - state.origins)

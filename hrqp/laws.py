@@ -84,7 +84,22 @@ class ResolutionLaw(ABC):
         Smallest singular value of ``J`` (m/rad) below which the inverse is damped.
     damping
         Damping ``mu_max`` at a singularity (m/rad).
+    max_point_step
+        Step control: the most any chain point may move in one tick (m); ``None`` for no cap.
+    clearance_fraction
+        Step control near obstacles: no chain point moves more than this fraction of the current
+        distance from the links to the obstacles' charges in one tick, so a discrete tick cannot
+        carry a link through an obstacle that the continuous field would repel (line charges are
+        no barrier). Applies when the law's potential has a singular set (an electric field);
+        ``None`` disables it.
+
+    Notes
+    -----
+    The step control scales the whole command ``qdot`` by one factor, so its direction (and the
+    task/null-space split) is kept; the tick is just shorter in effect.
     """
+
+    potential: Potential | None = None
 
     def __init__(
         self,
@@ -93,11 +108,21 @@ class ResolutionLaw(ABC):
         task_gain: float = 10.0,
         singular_eps: float = 1e-3,
         damping: float = 1e-2,
+        max_point_step: float | None = None,
+        clearance_fraction: float | None = 0.5,
     ) -> None:
         self.arm = arm
         self.task_gain = positive(task_gain, "task_gain", allow_zero=True)
         self.singular_eps = positive(singular_eps, "singular_eps")
         self.damping = positive(damping, "damping", allow_zero=True)
+        self.max_point_step = (
+            math.inf if max_point_step is None else positive(max_point_step, "max_point_step")
+        )
+        self.clearance_fraction = (
+            None
+            if clearance_fraction is None
+            else positive(clearance_fraction, "clearance_fraction")
+        )
         self._m = arm.task_dim
 
     def task_velocity(
@@ -128,7 +153,21 @@ class ResolutionLaw(ABC):
         if not (isinstance(dt, int | float) and 0.0 < dt < math.inf):
             dt = positive(dt, "dt")
         state = self.arm.kinematics(q)
-        return self.command(state, self.task_velocity(state, target, target_velocity), dt)
+        qdot = self.command(state, self.task_velocity(state, target, target_velocity), dt)
+        return self.limit_step(state, qdot, dt)
+
+    def limit_step(self, state: ChainState, qdot: FloatArray, dt: float) -> FloatArray:
+        """Scale ``qdot`` so that no chain point moves farther than allowed in one tick."""
+        allowed = self.max_point_step
+        if self.clearance_fraction is not None and self.potential is not None:
+            distance = self.potential.singular_distance(None, state)
+            if distance < math.inf:
+                allowed = min(allowed, self.clearance_fraction * distance)
+        if allowed == math.inf:
+            return qdot
+        v = state.point_velocities(qdot)
+        travel = math.sqrt(float(np.max(np.einsum("kd,kd->k", v, v)))) * dt
+        return qdot * (allowed / travel) if travel > allowed else qdot
 
     @abstractmethod
     def command(self, state: ChainState, xdot: FloatArray, dt: float) -> FloatArray:

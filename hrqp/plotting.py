@@ -49,3 +49,130 @@ def save_figure(fig: plt.Figure, path: str | Path) -> Path:
 def instants(n_samples: int, count: int) -> Sequence[int]:
     """``count`` evenly spaced sample indices in ``range(n_samples)``, ends included."""
     return sorted({round(v) for v in np.linspace(0, n_samples - 1, count)})
+
+
+def _draw_obstacles(
+    ax: Axes,
+    points: FloatArray,
+    segments: FloatArray,
+    point_radii: FloatArray,
+    seg_radii: FloatArray,
+    *,
+    alpha: float = 1.0,
+) -> list:
+    """Point obstacles as discs of their true radius (a small dot if zero), lines as bars."""
+    from matplotlib.patches import Circle
+
+    artists = []
+    for p, r in zip(points, point_radii, strict=True):
+        disc = Circle(p[:2], max(r, 0.04), color="tab:orange", alpha=alpha, zorder=3)
+        ax.add_patch(disc)
+        artists.append(disc)
+    for (a, b), r in zip(segments, seg_radii, strict=True):
+        (line,) = ax.plot(
+            [a[0], b[0]],
+            [a[1], b[1]],
+            "-",
+            color="0.25",
+            alpha=alpha,
+            lw=max(2.0, 2 * r * 72 / 2),
+            solid_capstyle="round",
+            zorder=3,
+        )
+        artists.append(line)
+    return artists
+
+
+def _radii(result: object) -> tuple[FloatArray, FloatArray]:
+    specs = result.scenario.obstacles
+    pr = [s.params.get("radius", 0.0) for s in specs if s.type == "point"]
+    n_seg = result.obstacle_segments.shape[1]
+    sr = [s.params.get("radius", 0.0) for s in specs if s.type != "point"]
+    seg_r = np.full(n_seg, max(sr) if sr else 0.0)
+    return np.asarray(pr, dtype=float), seg_r
+
+
+def plot_run(result: object, path: str | Path, *, snapshots: int = 8) -> Path:
+    """The paper's figure style: the arm at several instants over the obstacles, tip path dotted."""
+    fig, ax = plt.subplots(figsize=(7, 6))
+    point_r, seg_r = _radii(result)
+    idx = instants(len(result.t), snapshots)
+    if np.isfinite(result.clearance).any():  # always show the closest approach
+        idx = sorted({*idx, int(np.argmin(result.clearance))})
+    cmap = plt.get_cmap("viridis")
+    moving = result.obstacle_points.shape[1] and np.ptp(result.obstacle_points, axis=0).max() > 0
+    for j, i in enumerate(idx):
+        color = cmap(j / max(len(idx) - 1, 1))
+        draw_arm(ax, result.points[i], color=color, alpha=0.9, label=f"t = {result.t[i]:.1f} s")
+        if moving:
+            for p in result.obstacle_points[i]:
+                ax.plot(p[0], p[1], "o", color=color, ms=5, alpha=0.6)
+    _draw_obstacles(
+        ax,
+        result.obstacle_points[-1 if not moving else 0],
+        result.obstacle_segments[0],
+        point_r,
+        seg_r,
+        alpha=0.9,
+    )
+    ax.plot(result.target[:, 0], result.target[:, 1], ":", color="0.5", lw=1, label="target path")
+    m = result.metrics
+    ax.set_title(
+        f"{result.scenario.name}: {m['controller']}{' / ' + m['solver'] if m['solver'] else ''}\n"
+        f"min clearance {m['min_clearance']:.3f} m, max tracking error "
+        f"{m['max_tracking_error']:.2e} m",
+        fontsize=9,
+    )
+    lo, hi = _view(result)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    return save_figure(fig, path)
+
+
+def _view(result: object, margin: float = 0.7) -> tuple[FloatArray, FloatArray]:
+    """Axis limits around the arm's sweep and the targets (far-away obstacles are clipped)."""
+    pts = np.concatenate(
+        [result.points.reshape(-1, result.points.shape[-1])[:, :2], result.target[:, :2]]
+    )
+    return pts.min(axis=0) - margin, pts.max(axis=0) + margin
+
+
+def animate_run(result: object, path: str | Path, *, frames: int = 60, fps: int = 12) -> Path:
+    """A GIF of the run (Pillow writer)."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(5, 4.5))
+    point_r, seg_r = _radii(result)
+    lo, hi = _view(result)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    ax.plot(result.target[:, 0], result.target[:, 1], ":", color="0.6", lw=1)
+    (arm_line,) = ax.plot([], [], "o-", color="tab:blue", ms=2.5, lw=1.5)
+    title = ax.set_title("")
+    dynamic: list = []
+    idx = instants(len(result.t), frames)
+
+    def draw(i: int) -> list:
+        for artist in dynamic:
+            artist.remove()
+        dynamic.clear()
+        dynamic.extend(
+            _draw_obstacles(
+                ax, result.obstacle_points[i], result.obstacle_segments[i], point_r, seg_r
+            )
+        )
+        arm_line.set_data(result.points[i][:, 0], result.points[i][:, 1])
+        title.set_text(f"{result.scenario.name}  t = {result.t[i]:.2f} s")
+        return [arm_line, title, *dynamic]
+
+    anim = FuncAnimation(fig, draw, frames=idx, blit=False)
+    anim.save(path, writer=PillowWriter(fps=fps))
+    plt.close(fig)
+    return path

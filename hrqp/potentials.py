@@ -52,6 +52,13 @@ class Potential(ABC):
         """``(nv, nv)`` Hessian of ``V`` at ``q``, where it has a closed form."""
         raise NotImplementedError(f"{type(self).__name__} has no closed-form Hessian")
 
+    def singular_distance(self, q: ArrayLike, state: ChainState | None = None) -> float:
+        """Distance (m) from the links to where this potential is singular; ``inf`` if nowhere.
+
+        The laws' step control keeps each tick's motion below a fraction of it.
+        """
+        return float("inf")
+
     def __add__(self, other: Potential) -> Field:
         if not isinstance(other, Potential):
             return NotImplemented
@@ -195,6 +202,10 @@ class Field(Potential):
         for t in terms[1:]:
             total = total + t.gradient(q, state)
         return total
+
+    def singular_distance(self, q: ArrayLike, state: ChainState | None = None) -> float:
+        """Smallest singular distance over the terms (m)."""
+        return min(t.singular_distance(q, state) for t in self.terms)
 
     def hessian(self, q: ArrayLike, state: ChainState | None = None) -> FloatArray:
         """Sum of the terms' Hessians (each must have one)."""

@@ -165,3 +165,12 @@ def test_point_gradients_are_rows_of_point_jacobians(name: str, rng: np.random.G
     vectors = rng.normal(size=(7, arm.task_dim))
     rows = arm.kinematics(q).point_gradients(index, vectors)
     np.testing.assert_allclose(rows, np.einsum("pdj,pd->pj", jacs[index], vectors), atol=1e-7)
+
+
+@pytest.mark.parametrize("name", ARMS)
+def test_point_velocities_are_jacobian_times_qdot(name: str, rng: np.random.Generator) -> None:
+    arm = ARMS[name]
+    q = arm.random_configuration(rng)
+    qdot = rng.normal(size=arm.nv)
+    jacs = _fd_jacobian(arm, q, arm.points)
+    np.testing.assert_allclose(arm.kinematics(q).point_velocities(qdot), jacs @ qdot, atol=1e-7)

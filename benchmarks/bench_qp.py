@@ -1,0 +1,125 @@
+"""Benchmark: QPController tick (kinematics + stiffness + limits + 8 obstacles + QP) against N.
+
+Run: ``python benchmarks/bench_qp.py [--quick]`` (prints Markdown tables for docs/qp.md).
+
+Scene: planar arm of N links (total length 10 m), joint limits +-1 rad, 2 rad/s, 8 point
+obstacles of radius 0.05 m near the arm (hard clearance rows, d_s = 0.05 m, d_i = 0.3 m), tip
+tracking a circle. The timed tick is ``QPController.step``; the potential is the joint stiffness
+only, so the numbers are the QP controller's own cost.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+from _timing import loglog_slope, machine
+
+from hrqp import Arm, GradientProjection, StiffnessPotential
+from hrqp.obstacles import ObstacleSet, PointCharge
+from hrqp.qp import ClearanceLimit, PositionLimit, QPController, VelocityLimit
+
+SIZES = [20, 100, 300, 1000]
+
+
+def scene(n: int, solver: str, settings: dict | None = None):
+    arm = Arm.planar(n, 10.0 / n, lower=-1.0, upper=1.0, velocity=2.0)
+    pot = StiffnessPotential(1.0, np.zeros(n), arm)
+    grid = [[x, y] for x in (2.0, 4.0, 6.0, 8.0) for y in (0.6, -0.6)]
+    obstacles = ObstacleSet([PointCharge(p, 1.0, radius=0.05) for p in grid])
+    limits = [
+        VelocityLimit(arm),
+        PositionLimit(arm),
+        ClearanceLimit(arm, obstacles, safety_distance=0.05, influence_distance=0.3),
+    ]
+    ctrl = QPController(arm, pot, solver, limits, solver_settings=settings)
+    return arm, pot, ctrl
+
+
+def tick_us(n: int, solver: str, steps: int, settings: dict | None = None) -> tuple[float, float]:
+    """Median tick (µs) over a closed-loop run, and the fraction of ticks with active rows."""
+    arm, _, ctrl = scene(n, solver, settings)
+    q = np.full(n, 0.02)
+    x0 = arm.tip_position(q)
+    samples, active = np.empty(steps), 0
+    for i in range(steps):
+        t = i * 0.01
+        target = x0 + 0.8 * np.array([np.cos(t) - 1.0, np.sin(t)])
+        start = time.perf_counter()
+        qdot = ctrl.step(q, target, 0.01)
+        samples[i] = time.perf_counter() - start
+        active += ctrl.status.active_rows > 0
+        q = q + 0.01 * qdot
+    return float(np.median(samples[steps // 10 :]) * 1e6), active / steps
+
+
+def peak_mb(n: int, solver: str) -> float:
+    """Peak RSS of a fresh process running 50 ticks."""
+    code = (
+        "import sys, resource, numpy as np; sys.path.insert(0, 'benchmarks');"
+        "from bench_qp import scene;"
+        f"arm, pot, c = scene({n}, {solver!r}); q = np.full({n}, 0.02); x = arm.tip_position(q)\n"
+        "for _ in range(50): q = q + 0.01 * c.step(q, x + 0.1, 0.01)\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return float(out.stdout.strip())
+
+
+def settings_cost(n: int = 20, trials: int = 200) -> None:
+    """Accuracy against eq. 11 (no active inequality) and tick time for OSQP settings."""
+    rng = np.random.default_rng(0)
+    arm = Arm.planar(n, 10.0 / n, lower=-50, upper=50, velocity=1e5)
+    pot = StiffnessPotential(np.linspace(0.5, 2, n), rng.uniform(-0.3, 0.3, n), arm)
+    gp = GradientProjection(arm, pot)
+    qs = rng.uniform(-0.6, 0.6, (trials, n))
+    targets = np.array([arm.tip_position(q) for q in qs]) + rng.normal(0, 0.2, (trials, 2))
+    variants = {
+        "shipped: eps 1e-4 + polishing (+ re-solve at 1e-8 if polish fails)": None,
+        "OSQP defaults: eps 1e-3, no polishing": {
+            "eps_abs": 1e-3,
+            "eps_rel": 1e-3,
+            "polishing": False,
+        },
+        "eps 1e-3 + polishing": {"eps_abs": 1e-3, "eps_rel": 1e-3},
+        "eps 1e-6, no polishing": {"eps_abs": 1e-6, "eps_rel": 1e-6, "polishing": False},
+        "eps 1e-8, no polishing": {"eps_abs": 1e-8, "eps_rel": 1e-8, "polishing": False},
+        "clarabel (defaults, tol 1e-8)": "clarabel",
+    }
+    print(f"\n| settings (N = {n}) | max rel. error vs eq. 11 | median solve (µs) | iterations |")
+    print("|---|---:|---:|---:|")
+    for label, st in variants.items():
+        solver = "clarabel" if st == "clarabel" else "osqp"
+        ctrl = QPController(arm, pot, solver, solver_settings=None if st == "clarabel" else st)
+        errs, secs, its = [], [], []
+        for q, target in zip(qs, targets, strict=True):
+            ref = gp.step(q, target, 0.01)
+            got = ctrl.step(q, target, 0.01)
+            errs.append(np.linalg.norm(got - ref) / np.linalg.norm(ref))
+            secs.append(ctrl.status.solve_seconds)
+            its.append(ctrl.status.iterations)
+        print(f"| {label} | {max(errs):.1e} | {np.median(secs) * 1e6:.0f} | {np.median(its):.0f} |")
+
+
+def main() -> None:
+    quick = "--quick" in sys.argv
+    print(f"machine: {machine()}\n")
+    print("| solver | N | tick median (µs) | ticks with clearance rows | peak RSS (MB) |")
+    print("|---|---:|---:|---:|---:|")
+    for solver in ("osqp", "clarabel"):
+        times = []
+        for n in SIZES:
+            t, frac = tick_us(n, solver, 200 if quick else (1000 if n <= 100 else 300))
+            times.append(t)
+            mem = peak_mb(n, solver) if n == SIZES[-1] else float("nan")
+            print(f"| {solver} | {n} | {t:.0f} | {frac:.0%} | {mem:.0f} |")
+        i100 = SIZES.index(100)
+        slope = loglog_slope([SIZES[i100], SIZES[-1]], [times[i100], times[-1]])
+        print(f"| {solver} | slope 100->1000 | {slope:.2f} | | |")
+    settings_cost(trials=50 if quick else 200)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,814 @@
+"""Closed-form Coulomb kernels between uniform line charges and point charges.
+
+Links of the manipulator and obstacles are modelled as in section 3 of the paper: a link is a
+straight segment carrying a total charge ``Q`` spread uniformly (density ``λ = Q / L``), an
+obstacle is a point charge ``q`` (eqs. 12-15) or another uniform line charge. With Coulomb's law
+(eq. 12, constant ``k > 0``) the interaction energies are
+
+* point ``P`` (charge ``q``) and segment ``A→B`` (charge ``Q``, length ``L``)::
+
+      E = k q (Q/L) ∫_0^L ds / |P - x(s)| = k q (Q/L) ln((r_a + r_b + L) / (r_a + r_b - L))
+
+* segment ``A→B`` (``Q1``, ``L1``) and segment ``C→D`` (``Q2``, ``L2``)::
+
+      E = k (Q1/L1) (Q2/L2) ∫_0^L1 ∫_0^L2 ds dt / |P(s) - Q(t)|
+
+Every kernel is exact (closed form, no quadrature), vectorised over all link/obstacle pairs by
+broadcasting, and returns the gradient with respect to the link end points with the *total* charge
+of each segment held fixed (so stretching a link lowers its density). Units: lengths in whatever
+unit the coordinates use, charges in charge units, energies in units of ``k * charge² / length``,
+gradients in energy per length. The stable forms, the degenerate cases and the correction of the
+paper's eq. 14 are described in ``docs/coulomb.md``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from hrqp.errors import ContactError, NonFiniteError, ParameterError, ShapeError
+
+__all__ = [
+    "CONTACT_TOL",
+    "Distances",
+    "EnergyGradient",
+    "point_segment_distances",
+    "point_segment_energy",
+    "point_segment_pair_energies",
+    "segment_segment_distances",
+    "segment_segment_energy",
+    "segment_segment_pair_energies",
+]
+
+FloatArray = NDArray[np.float64]
+Vec = Sequence[NDArray]  # a vector as a tuple of broadcastable component arrays
+
+#: Relative contact tolerance. A point charge is "on" a link when the semi-minor axis of the
+#: prolate spheroid with foci at the link end points through the point (an equipotential of the
+#: line charge) is at most ``CONTACT_TOL * L``; this bounds the energy by ≈ ``-2 ln CONTACT_TOL``
+#: times ``k q Q / L`` and keeps every returned number finite.
+CONTACT_TOL = 1e-12
+
+# Below this sine of the angle between two segments the general segment-segment closed form
+# loses ~eps/sin (values) to ~eps/sin² (some gradient components); such pairs are re-evaluated in
+# extended precision (np.longdouble, 64-bit mantissa on x86-64 Linux).
+_SIN_EXTENDED = 1e-3
+# Below these sines the segments are treated as exactly parallel (seg. 2 rotated about its
+# midpoint onto the direction of seg. 1), whose closed form errs by O(sin θ). The crossovers
+# balance that against the measured extended-precision errors (~0.05 eps/sin for values,
+# ~4e-3 eps/sin² for gradients); they adapt if np.longdouble is only double precision.
+_EPS_EXT = float(np.finfo(np.longdouble).eps)
+_SIN_PARALLEL_VALUE = float(np.sqrt(0.05 * _EPS_EXT / 3.0))
+_SIN_PARALLEL_GRAD = float(np.cbrt(4e-3 * _EPS_EXT / 2.0))
+# Smallest sine² used in divisions of the general form (the affected pairs are recomputed).
+_S2_FLOOR = 1e-60
+_TINY = 1e-300
+
+
+@dataclass(frozen=True)
+class EnergyGradient:
+    """Total interaction energy and its gradient with respect to the link end points.
+
+    Attributes
+    ----------
+    value : float
+        Energy summed over all link/obstacle pairs (units of ``k * charge² / length``).
+    grad_start : NDArray[np.float64] or None
+        ``(S, d)`` derivative of ``value`` with respect to each link's start point
+        (energy / length); ``None`` when the gradient was not requested.
+    grad_end : NDArray[np.float64] or None
+        ``(S, d)`` derivative with respect to each link's end point; ``None`` likewise.
+    """
+
+    value: float
+    grad_start: FloatArray | None
+    grad_end: FloatArray | None
+
+
+@dataclass(frozen=True)
+class Distances:
+    """Minimum Euclidean distances between link segments and obstacles.
+
+    Attributes
+    ----------
+    distance : NDArray[np.float64]
+        ``(S, M)`` minimum distance (length units).
+    closest_on_segment : NDArray[np.float64]
+        ``(S, M, d)`` closest point on each link segment.
+    closest_on_obstacle : NDArray[np.float64]
+        ``(S, M, d)`` closest point on each obstacle (the point itself for point obstacles).
+    grad_start : NDArray[np.float64]
+        ``(S, M, d)`` (sub)gradient of ``distance`` with respect to the link start point,
+        ``(1 - u) n`` with ``u`` the link parameter of the closest point and ``n`` the unit
+        separation (zero where the distance is zero).
+    grad_end : NDArray[np.float64]
+        ``(S, M, d)`` (sub)gradient with respect to the link end point, ``u n``.
+    """
+
+    distance: FloatArray
+    closest_on_segment: FloatArray
+    closest_on_obstacle: FloatArray
+    grad_start: FloatArray
+    grad_end: FloatArray
+
+
+# --------------------------------------------------------------------------------------------
+# input checking
+# --------------------------------------------------------------------------------------------
+
+
+def _coords(x: ArrayLike, name: str, dim: int | None) -> FloatArray:
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] not in (2, 3):
+        raise ShapeError(f"{name} must have shape (n, 2) or (n, 3), got {a.shape}")
+    if dim is not None and a.shape[1] != dim:
+        raise ShapeError(f"{name} has dimension {a.shape[1]}, expected {dim}")
+    return a
+
+
+def _charges(x: ArrayLike, n: int, name: str) -> FloatArray:
+    a = np.asarray(x, dtype=np.float64)
+    if a.shape != (n,):
+        raise ShapeError(f"{name} must have shape ({n},), got {a.shape}")
+    return a
+
+
+def _check_finite(**arrays: FloatArray | float) -> None:
+    # one reduction for the common all-finite case; the per-array pass names the culprit
+    if np.isfinite(sum(float(np.sum(a)) for a in arrays.values())):
+        return
+    for name, a in arrays.items():
+        if not np.isfinite(a).all():
+            raise NonFiniteError(f"{name} contains NaN or inf")
+
+
+def _segments(starts: ArrayLike, ends: ArrayLike, name: str, dim: int | None = None):
+    a = _coords(starts, f"{name} starts", dim)
+    b = _coords(ends, f"{name} ends", a.shape[1])
+    if b.shape != a.shape:
+        raise ShapeError(f"{name} starts {a.shape} and ends {b.shape} differ in shape")
+    return a, b
+
+
+def _lengths(a: FloatArray, b: FloatArray, name: str) -> tuple[FloatArray, FloatArray]:
+    """Return (d, n) unit directions and (n,) lengths; zero-length segments are rejected."""
+    ab = (b - a).T
+    length = np.sqrt((ab * ab).sum(0))
+    if (length == 0.0).any():
+        raise ParameterError(
+            f"{name} contain zero-length segments; pass them as point charges instead"
+        )
+    return ab / length, length
+
+
+# --------------------------------------------------------------------------------------------
+# point charge / line charge
+# --------------------------------------------------------------------------------------------
+
+
+def _dot(u: Vec, v: Vec) -> NDArray:
+    """Dot product of two vectors given as tuples of (broadcastable) component arrays."""
+    out = u[0] * v[0]
+    for x, y in zip(u[1:], v[1:], strict=True):
+        out = out + x * y
+    return out
+
+
+def _cross(u: Vec, v: Vec) -> Vec:
+    """Cross product of two 3-vectors given as component tuples."""
+    return (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
+
+
+def _delta(ra: NDArray, rb: NDArray, ua: Vec, ub: Vec) -> NDArray:
+    """``delta = (S² - L²)/2 = ra rb (1 + cos γ)`` of a point X and a segment, cancellation-free.
+
+    ``ra, rb`` are the distances of X to the end points, ``ua, ub`` the unit vectors from X to
+    them and γ the angle between those. ``ra rb + a·b`` cancels beside the segment (γ → π), the
+    equal ``ra rb |ua + ub|² / 2`` does not. ``sqrt(delta/2)`` is the semi-minor axis of the
+    prolate spheroid with foci at the end points through X (an equipotential surface).
+    """
+    hs = [x + y for x, y in zip(ua, ub, strict=True)]
+    return (0.5 * ra) * rb * _dot(hs, hs)
+
+
+def _potential(ra: NDArray, rb: NDArray, delta: NDArray, length: NDArray) -> NDArray:
+    """Dimensionless potential ``∫_0^L ds / |X - x(s)| = ln((S+L)/(S-L))`` of a segment.
+
+    Evaluated as ``log1p(L (S+L) / delta)`` (``S - L = 2 delta / (S + L)``), which keeps full
+    relative accuracy in the far field, where ``(S+L)/(S-L) → 1``, and near the segment, where
+    ``S - L`` would cancel.
+    """
+    return np.log1p(length * (ra + rb + length) / delta)
+
+
+def _raise_point_contact(delta: NDArray, length: NDArray) -> None:
+    bad = delta <= 2.0 * CONTACT_TOL**2 * (length * length)
+    if bad.any():
+        j, i = np.argwhere(bad)[0]
+        raise ContactError(f"point charge {j} lies on link segment {i}: infinite energy")
+
+
+def _prepare_point_segment(starts, ends, seg_charges, points, point_charges, k):
+    a0, b0 = _segments(starts, ends, "link")
+    p = _coords(points, "points", a0.shape[1])
+    qs = _charges(seg_charges, a0.shape[0], "seg_charges")
+    qp = _charges(point_charges, p.shape[0], "point_charges")
+    _check_finite(starts=a0, ends=b0, seg_charges=qs, points=p, point_charges=qp, k=k)
+    e, length = _lengths(a0, b0, "links")
+    at, bt, pt = (np.ascontiguousarray(x.T) for x in (a0, b0, p))
+    # pair arrays are (M, S): the long link axis innermost keeps broadcasting contiguous
+    a = [at[i] - pt[i][:, None] for i in range(len(at))]  # start - point
+    b = [bt[i] - pt[i][:, None] for i in range(len(at))]
+    ra = np.sqrt(_dot(a, a))
+    rb = np.sqrt(_dot(b, b))
+    ira = 1.0 / (ra + _TINY)  # a point on an end point gives ua = 0 and delta = 0 (contact)
+    irb = 1.0 / (rb + _TINY)
+    delta = _delta(ra, rb, [x * ira for x in a], [x * irb for x in b])
+    _raise_point_contact(delta, length)
+    phi = _potential(ra, rb, delta, length)
+    return a0, b0, p, qs, qp, e, length, phi, delta, ra, rb, ira, irb
+
+
+def point_segment_pair_energies(
+    starts: ArrayLike,
+    ends: ArrayLike,
+    seg_charges: ArrayLike,
+    points: ArrayLike,
+    point_charges: ArrayLike,
+    k: float = 1.0,
+) -> FloatArray:
+    """Energy of every (link segment, point charge) pair.
+
+    Parameters
+    ----------
+    starts, ends : array_like, shape (S, d)
+        Link end points, ``d`` in {2, 3} (length units).
+    seg_charges : array_like, shape (S,)
+        Total charge ``Q`` of each link (spread uniformly, ``λ = Q / L``).
+    points : array_like, shape (M, d)
+        Point-charge positions.
+    point_charges : array_like, shape (M,)
+        Point charges ``q``.
+    k : float
+        Coulomb constant of eq. 12.
+
+    Returns
+    -------
+    NDArray[np.float64]
+        ``(S, M)`` energies ``k q (Q/L) ln((r_a + r_b + L)/(r_a + r_b - L))``.
+
+    Raises
+    ------
+    ContactError
+        If a point lies on a link (within ``CONTACT_TOL``, see module constant).
+    ShapeError, NonFiniteError, ParameterError
+        For malformed, non-finite or zero-length input.
+    """
+    out = _prepare_point_segment(starts, ends, seg_charges, points, point_charges, k)
+    qs, qp, length, phi = out[3], out[4], out[6], out[7]
+    return np.ascontiguousarray((phi * qp[:, None] * (k * qs / length)).T)
+
+
+def point_segment_energy(
+    starts: ArrayLike,
+    ends: ArrayLike,
+    seg_charges: ArrayLike,
+    points: ArrayLike,
+    point_charges: ArrayLike,
+    k: float = 1.0,
+    *,
+    gradient: bool = True,
+) -> EnergyGradient:
+    """Total energy of link line charges in the field of point charges, with its gradient.
+
+    The energy of one pair is ``E = k q (Q/L) ln((r_a + r_b + L)/(r_a + r_b - L))``; the force
+    and couple on the link that follow from its gradient are eqs. 13-15 of the paper (with the
+    missing ``1/c`` of eq. 14 restored, see ``docs/coulomb.md``). In the link frame with origin
+    O at the foot of the perpendicular from P, x along the link and P = (0, c)::
+
+        F_x = k Q q / L (1/sqrt(a²+c²) - 1/sqrt(b²+c²))                        (13)
+        F_y = k Q q / (L c) (a/sqrt(a²+c²) - b/sqrt(b²+c²))                    (14, corrected)
+        M_O = k Q q / L (c/sqrt(a²+c²) - c/sqrt(b²+c²))    (clockwise-positive) (15)
+
+    where a < b are the x coordinates of the link's start and end.
+
+    Parameters
+    ----------
+    starts, ends : array_like, shape (S, d)
+        Link end points, ``d`` in {2, 3}.
+    seg_charges : array_like, shape (S,)
+        Total link charges ``Q``.
+    points : array_like, shape (M, d)
+        Point-charge positions.
+    point_charges : array_like, shape (M,)
+        Point charges ``q``.
+    k : float
+        Coulomb constant (eq. 12).
+    gradient : bool
+        Compute ``grad_start``/``grad_end`` (otherwise they are ``None``).
+
+    Returns
+    -------
+    EnergyGradient
+        Total energy and ``(S, d)`` gradients with respect to the link starts and ends
+        (total charges held fixed).
+
+    Raises
+    ------
+    ContactError
+        If a point charge lies on a link.
+    ShapeError, NonFiniteError, ParameterError
+        For malformed, non-finite or zero-length input.
+    """
+    a0, b0, p, qs, qp, e, length, phi, delta, ra, rb, ira, irb = _prepare_point_segment(
+        starts, ends, seg_charges, points, point_charges, k
+    )
+    kql = k * qs / length
+    qphi = qp @ phi  # Σ_m q φ, (S,)
+    value = float(qphi @ kql)
+    if not gradient:
+        return EnergyGradient(value, None, None)
+    # E = kQq φ/L with φ_S = -L/Δ, φ_L = S/Δ (S = ra + rb):
+    #   dE/dA = -(kQq/Δ) a/ra - (kQq/L)(S/Δ - φ/L) e,  dE/dB = -(kQq/Δ) b/rb + (same) e
+    inv_d = 1.0 / delta
+    wa = inv_d * ira
+    wb = inv_d * irb
+    qpt = (qp[:, None] * p).T  # (d, M)
+    kq = k * qs
+    stretch = (kql * ((qp @ (inv_d * (ra + rb))) - qphi / length))[:, None] * e.T
+    ga = -kq[:, None] * ((qp @ wa)[:, None] * a0 - (qpt @ wa).T) - stretch
+    gb = -kq[:, None] * ((qp @ wb)[:, None] * b0 - (qpt @ wb).T) + stretch
+    return EnergyGradient(value, ga, gb)
+
+
+# --------------------------------------------------------------------------------------------
+# line charge / line charge
+# --------------------------------------------------------------------------------------------
+
+
+def _ss_general(A, B, C, D, e1, e2, l1, l2, want_grad):
+    """General closed form of the segment-segment integral (any dtype, broadcasting).
+
+    ``A, B, e1`` (link side) and ``C, D, e2`` (obstacle side) are tuples of component arrays,
+    ``l1, l2`` the lengths; all broadcast against each other. Returns ``(h, deltas, s2, coef)``
+    with ``h = (1/(L1 L2)) ∫∫ ds dt / r`` (the mean inverse distance), the end-point deltas of
+    :func:`_delta` (contact detection), ``sin²θ`` and, when ``want_grad``, the coefficients of
+    dh/dA and dh/dB on the basis (e1, m', n') with ``n' = e1 × e2`` and ``m' = n' × e1``
+    (|m'| = |n'| = sin θ; in 2D n' is the scalar z and m' = z perp(e1)), plus n'.
+
+    With coordinates σ (line 1) and τ (line 2) from the feet of the common perpendicular, the
+    corner function G = σ ln(τ - σc + r) + τ ln(σ - τc + r) - d² ∫∫ r⁻³ gives, summed over
+    the four corners and written through the end-point potentials φ (see _potential)::
+
+        W = L1 φ2(B) + L2 φ1(D) + σ_A (φ2(B) - φ2(A)) + τ_C (φ1(D) - φ1(C)) - d Ω / sin θ
+
+    with Ω the signed solid angle of the parallelogram {P(s) - Q(t)} seen from the origin
+    (van Oosterom-Strackee, two triangles merged into one atan2 since |Ω| ≤ 2π).
+    τ_C = -(w0·m')/sin²θ and σ_A = w0·e1 + c τ_C use cross products, so nearly parallel
+    segments lose one power of 1/sin θ only (see _SIN_EXTENDED).
+    """
+    R00 = [x - y for x, y in zip(A, C, strict=True)]
+    R01 = [x - y for x, y in zip(A, D, strict=True)]
+    R10 = [x - y for x, y in zip(B, C, strict=True)]
+    R11 = [x - y for x, y in zip(B, D, strict=True)]
+    r00, r01, r10, r11 = (np.sqrt(_dot(v, v)) for v in (R00, R01, R10, R11))
+    i00, i01, i10, i11 = (1.0 / (r + _TINY) for r in (r00, r01, r10, r11))
+    U00 = [x * i00 for x in R00]
+    U01 = [x * i01 for x in R01]
+    U10 = [x * i10 for x in R10]
+    U11 = [x * i11 for x in R11]
+    del_a = _delta(r00, r01, U00, U01)
+    del_b = _delta(r10, r11, U10, U11)
+    del_c = _delta(r00, r10, U00, U10)
+    del_d = _delta(r01, r11, U01, U11)
+    f2 = 1e-200 * l2 * l2  # touching end points: finite (≈ 460) instead of inf
+    f1 = 1e-200 * l1 * l1
+    ph_a = _potential(r00, r01, np.maximum(del_a, f2), l2)
+    ph_b = _potential(r10, r11, np.maximum(del_b, f2), l2)
+    ph_c = _potential(r00, r10, np.maximum(del_c, f1), l1)
+    ph_d = _potential(r01, r11, np.maximum(del_d, f1), l1)
+    c = _dot(e1, e2)
+    dd = _dot(R00, e1)
+    if len(A) == 3:
+        nv = _cross(e1, e2)
+        s2 = _dot(nv, nv)
+        ym = _dot(R00, _cross(nv, e1))
+        tn = _dot(R00, nv)  # w0·n' = d sin θ
+    else:
+        nv = e1[0] * e2[1] - e1[1] * e2[0]
+        s2 = nv * nv
+        ym = nv * (e1[0] * R00[1] - e1[1] * R00[0])
+    is2 = 1.0 / np.maximum(s2, _S2_FLOOR)
+    tau_c = -ym * is2
+    sig_a = dd + c * tau_c
+    dphi2 = ph_b - ph_a
+    dphi1 = ph_d - ph_c
+    w = l1 * ph_b + l2 * ph_d + sig_a * dphi2 + tau_c * dphi1
+    if len(A) == 3:
+        sx = [x + y + z for x, y, z in zip(U00, U10, U11, strict=True)]
+        sy = [x + y + z for x, y, z in zip(U00, U11, U01, strict=True)]
+        x1 = 0.5 * (_dot(sx, sx) - 1.0)
+        x2 = 0.5 * (_dot(sy, sy) - 1.0)
+        t = tn * (l1 * l2) * i00 * i11
+        y1 = t * i10
+        y2 = t * i01
+        om = 2.0 * np.arctan2(y1 * x2 + y2 * x1, x1 * x2 - y1 * y2)
+        w = w - tn * om * is2
+    inv12 = 1.0 / (l1 * l2)
+    h = w * inv12
+    deltas = (del_a, del_b, del_c, del_d)
+    if not want_grad:
+        return h, deltas, s2, None
+    # V0 = ∫∫ w/r³ = X1 e1 + Vm m' + Vn n',  V1 = ∫∫ s w/r³ (s = arc length from A);
+    # dh/dA = -V0/(L1 L2) + V1/(L1² L2),  dh/dB = -V1/(L1² L2)
+    xx = -dphi2
+    vm = (dphi1 - c * xx) * is2
+    yy = w - l1 * ph_b
+    y2c = (r11 - r01 - r10 + r00) + l2 * c * ph_d - dd * dphi1
+    v1m = (y2c - c * yy) * is2
+    inv1 = 1.0 / l1
+    ca = [(yy * inv1 - xx) * inv12, (v1m * inv1 - vm) * inv12]
+    cb = [-yy * inv1 * inv12, -v1m * inv1 * inv12]
+    if len(A) == 3:
+        vn = om * is2
+        v1n = (tn * (xx - c * dphi1) * is2 - sig_a * om) * is2
+        ca.append((v1n * inv1 - vn) * inv12)
+        cb.append(-v1n * inv1 * inv12)
+    return h, deltas, s2, (ca, cb, nv)
+
+
+def _basis_vectors(e1: Vec, nv) -> tuple[Vec, Vec | None]:
+    """Per-pair m' (and n' in 3D) for explicit gradient reconstruction."""
+    if len(e1) == 3:
+        return _cross(nv, e1), nv
+    return (-e1[1] * nv, e1[0] * nv), None
+
+
+def _ss_parallel(a, b, c, d, e1, l1, l2, want_grad):
+    """Exactly parallel closed form on flat (d, n) arrays (seg. 2 snapped onto e1's direction).
+
+    With u = a + s - t the longitudinal offset and h the transverse distance of the two lines,
+    W = Σ± [u asinh(u/h) - sqrt(u² + h²)] over the four corners (signs +, -, -, +). The
+    integrals ∫∫ r⁻³ and ∫∫ s r⁻³ are split into a polynomial part over h², which cancels
+    exactly unless the projections of the segments overlap, and the cancellation-free remainders
+    1/(R + |u|) and u/(2(R + |u|)) + asinh(u/h)/2.
+    """
+    mid = 0.5 * (c + d)
+    cp = mid - 0.5 * l2 * e1
+    w0 = a - cp
+    al = (w0 * e1).sum(0)
+    o = w0 - al * e1
+    h2 = (o * o).sum(0)
+    hh = np.sqrt(h2)
+    u = np.stack((al + l1, al, al + l1 - l2, al - l2))
+    sg = np.array([1.0, -1.0, -1.0, 1.0], dtype=u.dtype)[:, None]
+    au = np.abs(u)
+    rr = np.sqrt(u * u + h2)
+    ov = (sg * au).sum(0)  # twice the overlap length of the projections
+    scale = np.maximum(l1, l2)
+    overlap = ov > 2.0 * CONTACT_TOL * scale
+    if np.any(overlap & (hh <= CONTACT_TOL * scale)):
+        raise ContactError("collinear overlapping link and obstacle segments: infinite energy")
+    ov = np.where(overlap, ov, 0.0)  # exact zero: rounding must not meet a 1/h² factor
+    hl = np.where(hh > 1e-150 * scale, hh, 1.0)
+    w = (sg * (au * np.log(au + rr + _TINY) - rr)).sum(0) - np.log(hl) * ov
+    inv12 = 1.0 / (l1 * l2)
+    if not want_grad:
+        return w * inv12, None
+
+    # end-point potentials of seg. 2 at A (corners 2, 4) and B (corners 1, 3); the unit
+    # vectors from A to C' and D' are (-sign(u), transverse) components
+    def pot(ra, rb, ua, ub):
+        ih_a, ih_b = 1.0 / (ra + _TINY), 1.0 / (rb + _TINY)
+        dl = _delta(ra, rb, (-ua * ih_a, hh * ih_a), (-ub * ih_b, hh * ih_b))
+        return _potential(ra, rb, np.maximum(dl, 1e-200 * l2 * l2), l2)
+
+    phi_a = pot(rr[1], rr[3], u[1], u[3])
+    phi_b = pot(rr[0], rr[2], u[0], u[2])
+    x1 = phi_a - phi_b
+    y1 = w - l1 * phi_b
+    inv_h2 = np.where(hh > 1e-150 * scale, 1.0 / (hl * hl), 0.0)
+    k2 = 1.0 / (rr + au + _TINY)
+    k3 = 0.5 * u * k2 + 0.5 * np.where(
+        hh > 1e-150 * scale, np.arcsinh(u / hl), np.sign(u) * np.log(2.0 * au + _TINY)
+    )
+    pq = u * au
+    poly = np.where(overlap, l1 * (au[0] - au[2]) - 0.5 * (pq[0] - pq[1] - pq[2] + pq[3]), 0.0)
+    j0 = (sg * k2).sum(0) + ov * inv_h2
+    js = l1 * (k2[0] - k2[2]) - k3[0] + k3[1] + k3[2] - k3[3] + poly * inv_h2
+    v0 = x1 * e1 + j0 * o
+    v1 = y1 * e1 + js * o
+    ga = (v1 / l1 - v0) * inv12
+    gb = -v1 / l1 * inv12
+    return w * inv12, (ga, gb)
+
+
+def _prepare_segment_segment(starts, ends, seg_charges, src_starts, src_ends, src_charges, k):
+    a0, b0 = _segments(starts, ends, "link")
+    c0, d0 = _segments(src_starts, src_ends, "obstacle", a0.shape[1])
+    q1 = _charges(seg_charges, a0.shape[0], "seg_charges")
+    q2 = _charges(src_charges, c0.shape[0], "src_charges")
+    _check_finite(
+        starts=a0, ends=b0, seg_charges=q1, src_starts=c0, src_ends=d0, src_charges=q2, k=k
+    )
+    e1, l1 = _lengths(a0, b0, "links")
+    e2, l2 = _lengths(c0, d0, "obstacle segments")
+    return a0, b0, c0, d0, q1, q2, e1, l1, e2, l2
+
+
+def _raise_segment_contact(deltas, l1, l2) -> None:
+    t1 = 2.0 * CONTACT_TOL**2 * (l1 * l1)
+    t2 = 2.0 * CONTACT_TOL**2 * (l2 * l2)
+    del_a, del_b, del_c, del_d = deltas
+    if (np.minimum(del_a, del_b) <= t2).any() or (np.minimum(del_c, del_d) <= t1).any():
+        raise ContactError(
+            "a segment end point touches the other segment: the energy is finite but the "
+            "force diverges logarithmically"
+        )
+
+
+def _ss_near_parallel(a0, b0, c0, d0, i, j, want_grad):
+    """Re-evaluate nearly parallel pairs (link i[n], obstacle j[n]) in extended precision."""
+    ext = np.longdouble
+    a, b, c, d = (x[idx].T.astype(ext) for x, idx in ((a0, i), (b0, i), (c0, j), (d0, j)))
+    ab = b - a
+    l1 = np.sqrt((ab * ab).sum(0))
+    e1 = ab / l1
+    cd = d - c
+    l2 = np.sqrt((cd * cd).sum(0))
+    e2 = cd / l2
+    h, deltas, s2, coef = _ss_general(
+        tuple(a), tuple(b), tuple(c), tuple(d), tuple(e1), tuple(e2), l1, l2, want_grad
+    )
+    if want_grad:
+        _raise_segment_contact(deltas, l1, l2)
+    s = np.sqrt(s2)
+    par = s < max(_SIN_PARALLEL_VALUE, _SIN_PARALLEL_GRAD if want_grad else 0.0)
+    ga = gb = None
+    if want_grad:
+        ca, cb, nv = coef
+        mv, nn = _basis_vectors(tuple(e1), nv)
+        ga = np.stack([ca[0] * x + ca[1] * y for x, y in zip(e1, mv, strict=True)])
+        gb = np.stack([cb[0] * x + cb[1] * y for x, y in zip(e1, mv, strict=True)])
+        if nn is not None:
+            ga = ga + ca[2] * np.stack(nn)
+            gb = gb + cb[2] * np.stack(nn)
+    if np.any(par):
+        k = np.nonzero(par)[0]
+        hp, gp = _ss_parallel(a[:, k], b[:, k], c[:, k], d[:, k], e1[:, k], l1[k], l2[k], want_grad)
+        h[k] = np.where(s[k] < _SIN_PARALLEL_VALUE, hp, h[k])
+        if want_grad:
+            use_g = s[k] < _SIN_PARALLEL_GRAD
+            ga[:, k] = np.where(use_g, gp[0], ga[:, k])
+            gb[:, k] = np.where(use_g, gp[1], gb[:, k])
+    if want_grad:
+        return h.astype(np.float64), ga.astype(np.float64), gb.astype(np.float64)
+    return h.astype(np.float64), None, None
+
+
+def _ss_pairs(a0, b0, c0, d0, e1, l1, e2, l2, want_grad):
+    """Mean inverse distances h as an (M, S) array and, optionally, gradient coefficients."""
+    at, bt, e1t = (np.ascontiguousarray(x.T) for x in (a0, b0, e1.T))
+    ct, dt, e2t = (np.ascontiguousarray(x.T)[:, :, None] for x in (c0, d0, e2.T))
+    l2c = l2[:, None]
+    h, deltas, s2, coef = _ss_general(
+        tuple(at), tuple(bt), tuple(ct), tuple(dt), tuple(e1t), tuple(e2t), l1, l2c, want_grad
+    )
+    if want_grad:
+        _raise_segment_contact(deltas, l1, l2c)
+    near = s2 < _SIN_EXTENDED**2
+    fix = None
+    if near.any():
+        jm, js = np.nonzero(near)
+        hf, gaf, gbf = _ss_near_parallel(a0, b0, c0, d0, js, jm, want_grad)
+        h[jm, js] = hf
+        if want_grad:
+            for arr in (*coef[0], *coef[1]):
+                arr[jm, js] = 0.0
+            fix = (jm, js, gaf, gbf)
+    return h, coef, fix
+
+
+def _reduce(coef, q2, e1, e2, nv):
+    """Σ_m q2_m (c1 e1 + c2 m' + c3 n') over obstacles for each link, via BLAS.
+
+    ``coef`` holds (M, S) arrays, ``e1`` is (S, d), ``e2`` (M, d); with n' = e1 × e2_m and
+    m' = n' × e1 the sums over m reduce to ``c.T @ (q2 e2)`` (no (M, S, d) array).
+    """
+    out = (q2 @ coef[0])[:, None] * e1
+    if e1.shape[1] == 3:
+        qe2 = q2[:, None] * e2
+        out += np.cross(np.cross(e1, coef[1].T @ qe2), e1)
+        out += np.cross(e1, coef[2].T @ qe2)
+    else:
+        zs = q2 @ (coef[1] * nv)
+        out[:, 0] -= zs * e1[:, 1]
+        out[:, 1] += zs * e1[:, 0]
+    return out
+
+
+def segment_segment_pair_energies(
+    starts: ArrayLike,
+    ends: ArrayLike,
+    seg_charges: ArrayLike,
+    src_starts: ArrayLike,
+    src_ends: ArrayLike,
+    src_charges: ArrayLike,
+    k: float = 1.0,
+) -> FloatArray:
+    """Energy of every (link segment, obstacle segment) pair of uniform line charges.
+
+    Parameters
+    ----------
+    starts, ends : array_like, shape (S, d)
+        Link end points, ``d`` in {2, 3} (length units).
+    seg_charges : array_like, shape (S,)
+        Total link charges ``Q1``.
+    src_starts, src_ends : array_like, shape (M, d)
+        Obstacle segment end points.
+    src_charges : array_like, shape (M,)
+        Total obstacle charges ``Q2``.
+    k : float
+        Coulomb constant (eq. 12).
+
+    Returns
+    -------
+    NDArray[np.float64]
+        ``(S, M)`` energies ``k (Q1/L1)(Q2/L2) ∫∫ ds dt / r``. Touching or crossing segments
+        have finite energy; only collinear overlapping segments raise :class:`ContactError`.
+
+    Raises
+    ------
+    ContactError
+        For collinear overlapping segments.
+    ShapeError, NonFiniteError, ParameterError
+        For malformed, non-finite or zero-length input.
+    """
+    a0, b0, c0, d0, q1, q2, e1, l1, e2, l2 = _prepare_segment_segment(
+        starts, ends, seg_charges, src_starts, src_ends, src_charges, k
+    )
+    h, _, _ = _ss_pairs(a0, b0, c0, d0, e1, l1, e2, l2, False)
+    return np.ascontiguousarray((h * q2[:, None] * (k * q1)).T)
+
+
+def segment_segment_energy(
+    starts: ArrayLike,
+    ends: ArrayLike,
+    seg_charges: ArrayLike,
+    src_starts: ArrayLike,
+    src_ends: ArrayLike,
+    src_charges: ArrayLike,
+    k: float = 1.0,
+    *,
+    gradient: bool = True,
+) -> EnergyGradient:
+    """Total energy between link line charges and obstacle line charges, with its gradient.
+
+    ``E = Σ k (Q1/L1)(Q2/L2) ∫_0^L1 ∫_0^L2 ds dt / |P(s) - Q(t)|`` in closed form (the Neumann /
+    Grover double integral of two straight filaments without the cos factor), exact for skew,
+    coplanar, crossing, parallel and collinear pairs. The gradient is analytic:
+    ``dE/dA = -K ∫∫ (1-u) w / r³``, ``dE/dB = -K ∫∫ u w / r³`` (``K = k Q1 Q2``,
+    ``w = P(u) - Q(v)``, unit parameters), reduced to end-point potentials and solid angles.
+
+    Parameters
+    ----------
+    starts, ends : array_like, shape (S, d)
+        Link end points, ``d`` in {2, 3}.
+    seg_charges : array_like, shape (S,)
+        Total link charges ``Q1``.
+    src_starts, src_ends : array_like, shape (M, d)
+        Obstacle segment end points.
+    src_charges : array_like, shape (M,)
+        Total obstacle charges ``Q2``.
+    k : float
+        Coulomb constant (eq. 12).
+    gradient : bool
+        Compute the gradients (otherwise ``None``).
+
+    Returns
+    -------
+    EnergyGradient
+        Total energy and ``(S, d)`` gradients with respect to the link starts and ends.
+
+    Raises
+    ------
+    ContactError
+        For collinear overlapping segments (infinite energy) and, when ``gradient`` is set, for
+        an end point lying on the other segment (finite energy, infinite force).
+    ShapeError, NonFiniteError, ParameterError
+        For malformed, non-finite or zero-length input.
+    """
+    a0, b0, c0, d0, q1, q2, e1, l1, e2, l2 = _prepare_segment_segment(
+        starts, ends, seg_charges, src_starts, src_ends, src_charges, k
+    )
+    h, coef, fix = _ss_pairs(a0, b0, c0, d0, e1, l1, e2, l2, gradient)
+    kq1 = k * q1
+    value = float((q2 @ h) @ kq1)
+    if not gradient:
+        return EnergyGradient(value, None, None)
+    ca, cb, nv = coef
+    ga = _reduce(ca, q2, e1.T, e2.T, nv) * kq1[:, None]
+    gb = _reduce(cb, q2, e1.T, e2.T, nv) * kq1[:, None]
+    if fix is not None:
+        jm, js, gaf, gbf = fix
+        w = q2[jm] * kq1[js]
+        np.add.at(ga, js, (gaf * w).T)
+        np.add.at(gb, js, (gbf * w).T)
+    return EnergyGradient(value, ga, gb)
+
+
+# --------------------------------------------------------------------------------------------
+# distances
+# --------------------------------------------------------------------------------------------
+
+
+def _distance_result(p, q, u):
+    """Assemble :class:`Distances` from closest points p (on links), q and link parameters u."""
+    diff = p - q
+    dist = np.sqrt((diff * diff).sum(-1))
+    n = diff / np.where(dist > 0.0, dist, 1.0)[..., None]  # zero separation -> zero subgradient
+    u3 = u[..., None]
+    return Distances(dist, p, q, (1.0 - u3) * n, u3 * n)
+
+
+def point_segment_distances(starts: ArrayLike, ends: ArrayLike, points: ArrayLike) -> Distances:
+    """Minimum distance between each link segment and each point.
+
+    Parameters
+    ----------
+    starts, ends : array_like, shape (S, d)
+        Link end points (zero-length links are allowed: they are points).
+    points : array_like, shape (M, d)
+        Obstacle points.
+
+    Returns
+    -------
+    Distances
+        ``(S, M)`` distances, closest points and the gradient ``(1-u) n``, ``u n`` with respect
+        to the link start and end (``u`` the link parameter of the closest point).
+    """
+    a0, b0 = _segments(starts, ends, "link")
+    p = _coords(points, "points", a0.shape[1])
+    _check_finite(starts=a0, ends=b0, points=p)
+    ab = b0 - a0
+    aa = (ab * ab).sum(1)
+    rel = p[None, :, :] - a0[:, None, :]
+    u = (rel @ ab[:, :, None])[..., 0] / np.where(aa > 0.0, aa, 1.0)[:, None]
+    u = np.clip(u, 0.0, 1.0)
+    closest = a0[:, None, :] + u[..., None] * ab[:, None, :]
+    return _distance_result(closest, np.broadcast_to(p, closest.shape).copy(), u)
+
+
+def segment_segment_distances(
+    starts: ArrayLike, ends: ArrayLike, src_starts: ArrayLike, src_ends: ArrayLike
+) -> Distances:
+    """Minimum distance between each link segment and each obstacle segment.
+
+    Uses the clamped closest-point iteration of Ericson (Real-Time Collision Detection, 5.1.9):
+    the line-line parameter ``u`` is clamped to [0, 1], the obstacle parameter is re-optimised
+    for it and, if that one clamps, ``u`` is re-optimised once more. Parallel pairs (vanishing
+    determinant) start from ``u = 0``; degenerate (zero-length) segments are points.
+
+    Parameters
+    ----------
+    starts, ends : array_like, shape (S, d)
+        Link end points.
+    src_starts, src_ends : array_like, shape (M, d)
+        Obstacle segment end points.
+
+    Returns
+    -------
+    Distances
+        ``(S, M)`` distances, closest points and the (sub)gradients with respect to the link
+        end points.
+    """
+    a0, b0 = _segments(starts, ends, "link")
+    c0, d0 = _segments(src_starts, src_ends, "obstacle", a0.shape[1])
+    _check_finite(starts=a0, ends=b0, src_starts=c0, src_ends=d0)
+    d1 = b0 - a0
+    d2 = d0 - c0
+    r = a0[:, None, :] - c0[None, :, :]
+    a = (d1 * d1).sum(1)[:, None]
+    e = (d2 * d2).sum(1)[None, :]
+    f = (r * d2[None, :, :]).sum(-1)
+    c = (r * d1[:, None, :]).sum(-1)
+    b = d1 @ d2.T
+    denom = a * e - b * b
+    a_s = np.where(a > 0.0, a, 1.0)
+    e_s = np.where(e > 0.0, e, 1.0)
+    ok = denom > 1e-14 * a * e
+    u = np.where(ok, np.clip((b * f - c * e) / np.where(ok, denom, 1.0), 0.0, 1.0), 0.0)
+    u = np.where(a > 0.0, u, 0.0)
+    t = np.where(e > 0.0, (b * u + f) / e_s, 0.0)
+    u = np.where(
+        t < 0.0, np.clip(-c / a_s, 0.0, 1.0), np.where(t > 1.0, np.clip((b - c) / a_s, 0.0, 1.0), u)
+    )
+    u = np.where(e > 0.0, u, np.clip(-c / a_s, 0.0, 1.0))  # point obstacle
+    u = np.where(a > 0.0, u, 0.0)
+    t = np.clip(t, 0.0, 1.0)
+    p = a0[:, None, :] + u[..., None] * d1[:, None, :]
+    q = c0[None, :, :] + t[..., None] * d2[None, :, :]
+    return _distance_result(p, q, u)

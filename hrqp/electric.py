@@ -1,0 +1,212 @@
+"""The electric potential between charged links and charged obstacles (paper section 3).
+
+Links are uniform line charges between consecutive chain points; obstacles are point charges and
+line charges of the same polarity (:mod:`hrqp.obstacles`). The Coulomb energy of every
+link/obstacle pair comes in closed form from :mod:`hrqp.coulomb`; its gradient with respect to the
+chain points is mapped to the joints by the arm's O(N) force mapping (eq. 16, generalised), so one
+evaluation costs O(N M) for M obstacles with no Python loop over either.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from hrqp import coulomb
+from hrqp._validation import positive
+from hrqp.arm import Arm
+from hrqp.errors import ParameterError, ShapeError
+from hrqp.kinematics import ChainState
+from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge
+from hrqp.potentials import Potential
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["ClearanceReport", "ElectricPotential", "clearances"]
+
+
+@dataclass(frozen=True)
+class ClearanceReport:
+    """Link-to-obstacle clearances at one configuration (obstacles' true size subtracted).
+
+    Attributes
+    ----------
+    to_points
+        ``(n_links, M_points)`` distance from each link to each point obstacle's surface (m).
+    to_segments
+        ``(n_links, M_segments)`` distance from each link to each line obstacle's surface (m).
+    minimum
+        Smallest of all (``inf`` without obstacles).
+    """
+
+    to_points: FloatArray
+    to_segments: FloatArray
+
+    @property
+    def minimum(self) -> float:
+        """Smallest clearance (m)."""
+        values = [a.min() for a in (self.to_points, self.to_segments) if a.size]
+        return float(min(values)) if values else float("inf")
+
+
+def clearances(state: ChainState, obstacles: ObstacleSet) -> ClearanceReport:
+    """Distances from every link to every obstacle, minus the obstacles' radii.
+
+    Parameters
+    ----------
+    state
+        Chain state (its ``points`` define the links).
+    obstacles
+        The scene.
+    """
+    starts, ends = state.points[:-1], state.points[1:]
+    n = starts.shape[0]
+    to_points = np.empty((n, 0))
+    to_segments = np.empty((n, 0))
+    if obstacles.n_points:
+        d = coulomb.point_segment_distances(starts, ends, obstacles.points).distance
+        to_points = d - obstacles.point_radii
+    if obstacles.n_segments:
+        d = coulomb.segment_segment_distances(
+            starts, ends, obstacles.seg_starts, obstacles.seg_ends
+        ).distance
+        to_segments = d - obstacles.seg_radii
+    return ClearanceReport(to_points, to_segments)
+
+
+class ElectricPotential(Potential):
+    """Coulomb energy of the charged links in the field of charged obstacles (eqs. 12-16).
+
+    ``V_e = k sum_{links l} sum_{obstacles o} integral_l integral_o lambda_l lambda_o / r``, with
+    the line integral only over the link for a point obstacle.
+
+    Parameters
+    ----------
+    arm
+        The arm; obstacles must have its task dimension (2-D for a planar arm).
+    obstacles
+        An :class:`~hrqp.obstacles.ObstacleSet` or a list of obstacles. Moving an obstacle, or
+        calling ``obstacles.update(t)``, changes the field at the next evaluation.
+    link_charge
+        Total charge of each link (one value, or one per link); the density is
+        ``link_charge / link length`` (eqs. 13-15).
+    k
+        Coulomb constant (eq. 12), > 0.
+
+    Raises
+    ------
+    ContactError
+        (at evaluation) a link touches a point charge, where the energy is infinite.
+    """
+
+    def __init__(
+        self,
+        arm: Arm,
+        obstacles: ObstacleSet | list[PointCharge | LineCharge],
+        link_charge: float | ArrayLike = 1.0,
+        k: float = 1.0,
+    ) -> None:
+        self.arm = arm
+        self.nv = arm.nv
+        self.obstacles = ObstacleSet.of(obstacles)
+        if self.obstacles.dim not in (None, arm.task_dim):
+            raise ShapeError(
+                f"obstacles are {self.obstacles.dim}-D but the arm's task space is {arm.task_dim}-D"
+            )
+        charge = np.broadcast_to(np.asarray(link_charge, dtype=float), (arm.n_links,)).copy()
+        if not (np.isfinite(charge).all() and (charge >= 0).all()):
+            raise ParameterError("link charges must be finite and >= 0")
+        self.link_charge = charge
+        self.k = positive(k, "k")
+
+    def _state(self, q: ArrayLike, state: ChainState | None) -> ChainState:
+        return state if state is not None else self.arm.kinematics(q)
+
+    def point_forces(self, state: ChainState) -> tuple[float, FloatArray]:
+        """Energy (J) and its gradient with respect to the chain points ``(n + 1, task_dim)``."""
+        obs = self.obstacles
+        starts, ends = state.points[:-1], state.points[1:]
+        grad = np.zeros_like(state.points)
+        energy = 0.0
+        parts = []
+        if obs.n_points:
+            parts.append(
+                coulomb.point_segment_energy(
+                    starts, ends, self.link_charge, obs.points, obs.point_charges, self.k
+                )
+            )
+        if obs.n_segments:
+            parts.append(
+                coulomb.segment_segment_energy(
+                    starts,
+                    ends,
+                    self.link_charge,
+                    obs.seg_starts,
+                    obs.seg_ends,
+                    obs.seg_charges,
+                    self.k,
+                )
+            )
+        for part in parts:  # at most two kernels, never a loop over links or obstacles
+            energy += part.value
+            grad[:-1] += part.grad_start
+            grad[1:] += part.grad_end
+        return energy, grad
+
+    def value(self, q: ArrayLike, state: ChainState | None = None) -> float:
+        """Coulomb energy (J)."""
+        state = self._state(q, state)
+        obs = self.obstacles
+        starts, ends = state.points[:-1], state.points[1:]
+        energy = 0.0
+        if obs.n_points:
+            energy += coulomb.point_segment_energy(
+                starts,
+                ends,
+                self.link_charge,
+                obs.points,
+                obs.point_charges,
+                self.k,
+                gradient=False,
+            ).value
+        if obs.n_segments:
+            energy += coulomb.segment_segment_energy(
+                starts,
+                ends,
+                self.link_charge,
+                obs.seg_starts,
+                obs.seg_ends,
+                obs.seg_charges,
+                self.k,
+                gradient=False,
+            ).value
+        return float(energy)
+
+    def gradient(self, q: ArrayLike, state: ChainState | None = None) -> FloatArray:
+        """``(nv,)`` joint-space gradient: ``sum_k J_k^T dV/dp_k`` (eq. 16)."""
+        state = self._state(q, state)
+        _, grad = self.point_forces(state)
+        return state.joint_torques(grad)
+
+    def singular_distance(self, q: ArrayLike, state: ChainState | None = None) -> float:
+        """Smallest distance from a link to an obstacle's charge (radii not subtracted), m."""
+        state = self._state(q, state)
+        obs, starts, ends = self.obstacles, state.points[:-1], state.points[1:]
+        distance = float("inf")
+        if obs.n_points:
+            d = coulomb.point_segment_distances(starts, ends, obs.points).distance
+            distance = min(distance, float(d.min()))
+        if obs.n_segments:
+            d = coulomb.segment_segment_distances(starts, ends, obs.seg_starts, obs.seg_ends)
+            distance = min(distance, float(d.distance.min()))
+        return distance
+
+    def clearances(self, q: ArrayLike, state: ChainState | None = None) -> ClearanceReport:
+        """Link-to-obstacle clearances at ``q`` (obstacle radii subtracted)."""
+        return clearances(self._state(q, state), self.obstacles)
+
+    def clearance(self, q: ArrayLike, state: ChainState | None = None) -> float:
+        """Smallest link-to-obstacle clearance at ``q`` (m)."""
+        return self.clearances(q, state).minimum

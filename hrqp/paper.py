@@ -1,0 +1,99 @@
+"""The main job: reproduce the paper's three examples, write figures, animations and metrics."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from hrqp.errors import ScenarioError
+from hrqp.runner import run_scenario, write_outputs
+from hrqp.scenarios import load_scenario
+
+__all__ = ["EXAMPLES", "reproduce"]
+
+EXAMPLES = ("example1_wiggle", "example2_moving", "example3_corridor")
+
+# (law, solver) variants run for every example, beside the scenario's own controller.
+VARIANTS: dict[str, tuple[tuple[str, str | None], ...]] = {
+    "example1_wiggle": (("pseudo_inverse", None), ("qp", "osqp"), ("qp", "clarabel")),
+    "example2_moving": (("qp", "osqp"), ("qp", "clarabel")),
+    "example3_corridor": (("qp", "osqp"), ("qp", "clarabel")),
+}
+
+_COLUMNS = (
+    "min_clearance",
+    "max_tracking_error",
+    "rms_tracking_error",
+    "limit_violations",
+    "final_config_error",
+    "tick_us_median",
+    "tick_us_p99",
+)
+
+
+def _fmt(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.3g}"
+    return str(value)
+
+
+def reproduce(
+    out: str | Path,
+    *,
+    experiments: str | Path = "experiments",
+    quick: bool = False,
+    gif: bool = True,
+) -> list[dict[str, Any]]:
+    """Run every example and variant; write ``out/<example>/<variant>/`` and ``out/summary.md``.
+
+    Parameters
+    ----------
+    out
+        Output folder.
+    experiments
+        Folder holding ``example*.toml``.
+    quick
+        Run a quarter of each scenario (for smoke tests).
+    gif
+        Write the animations.
+
+    Returns
+    -------
+    list of dict
+        The metrics of every run.
+    """
+    out, experiments = Path(out), Path(experiments)
+    rows: list[dict[str, Any]] = []
+    for name in EXAMPLES:
+        path = experiments / f"{name}.toml"
+        if not path.is_file():
+            raise ScenarioError(f"missing scenario file {path}")
+        base = load_scenario(path)
+        if quick:
+            base = base.shortened(0.25)
+        variants = ((base.controller.law, base.controller.solver), *VARIANTS[name])
+        for law, solver in variants:
+            scenario = base.with_controller(law, solver)
+            label = law if law != "qp" else f"qp_{solver}"
+            result = run_scenario(scenario, progress=True)
+            write_outputs(result, out / name / label, gif=gif and law == base.controller.law)
+            rows.append({"example": name, "variant": label, **result.metrics})
+            print(
+                f"{name:18s} {label:20s} "
+                + "  ".join(f"{c}={_fmt(result.metrics.get(c))}" for c in _COLUMNS[:4])
+            )
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(rows, indent=2) + "\n")
+    lines = [
+        "| example | controller | " + " | ".join(_COLUMNS) + " |",
+        "|---|---|" + "---:|" * len(_COLUMNS),
+    ]
+    for row in rows:
+        cells = " | ".join(_fmt(row.get(c)) for c in _COLUMNS)
+        lines.append(f"| {row['example']} | {row['variant']} | {cells} |")
+    (out / "summary.md").write_text("\n".join(lines) + "\n")
+    print(f"summary in {out / 'summary.md'}")
+    return rows

@@ -1,0 +1,49 @@
+"""QP control of hyper-redundant arms: formulation, limits, backends and the controller."""
+
+from hrqp.qp.backends import (
+    CLARABEL_SETTINGS,
+    OSQP_SETTINGS,
+    BackendResult,
+    ClarabelBackend,
+    OSQPBackend,
+    QPBackend,
+    QpsolversBackend,
+    SolveStatus,
+    make_backend,
+)
+from hrqp.qp.controller import QPController, QPStatus, QPStatusCode
+from hrqp.qp.formulation import QPProblem, SparseFormulation, dense_problem
+from hrqp.qp.limits import (
+    AccelerationLimit,
+    BoxLimit,
+    ClearanceLimit,
+    PositionLimit,
+    RowLimit,
+    VelocityLimit,
+    combine_bounds,
+)
+
+__all__ = [
+    "CLARABEL_SETTINGS",
+    "OSQP_SETTINGS",
+    "AccelerationLimit",
+    "BackendResult",
+    "BoxLimit",
+    "ClarabelBackend",
+    "ClearanceLimit",
+    "OSQPBackend",
+    "PositionLimit",
+    "QPBackend",
+    "QPController",
+    "QPProblem",
+    "QPStatus",
+    "QPStatusCode",
+    "QpsolversBackend",
+    "RowLimit",
+    "SolveStatus",
+    "SparseFormulation",
+    "VelocityLimit",
+    "combine_bounds",
+    "dense_problem",
+    "make_backend",
+]

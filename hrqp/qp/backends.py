@@ -1,0 +1,361 @@
+"""QP backends: persistent OSQP and Clarabel workspaces, and any qpsolvers solver per call.
+
+The persistent backends set their solver up once, on the first tick, from the fixed sparsity
+pattern of :class:`~hrqp.qp.formulation.SparseFormulation`; later ticks only write new values
+(OSQP's ``update(q, l, u, Ax)``, Clarabel's ``update(q, A, b)``), so the symbolic factorisation
+and the ~0.5 ms setup of ``qpsolvers.solve_qp`` stay out of the hot path.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from hrqp.errors import SolverError
+from hrqp.qp.formulation import INFINITY, SparseFormulation
+
+FloatArray = NDArray[np.float64]
+
+__all__ = [
+    "CLARABEL_SETTINGS",
+    "OSQP_REFINE_EPS",
+    "OSQP_SETTINGS",
+    "BackendResult",
+    "ClarabelBackend",
+    "OSQPBackend",
+    "QPBackend",
+    "QpsolversBackend",
+    "SolveStatus",
+    "make_backend",
+]
+
+OSQP_SETTINGS: dict[str, Any] = {
+    "eps_abs": 1e-4,
+    "eps_rel": 1e-4,
+    "polishing": True,
+    "polish_refine_iter": 5,
+    "warm_starting": True,
+    "max_iter": 4000,
+    "verbose": False,
+}
+"""What :class:`OSQPBackend` ships with. Polishing solves the KKT system of the active set that
+the ADMM identified, so a polished solution is exact to ~1e-12; 1e-4 is loose enough to be
+cheap and tight enough to identify the active set. When polishing fails, the backend re-solves,
+warm-started, at :data:`OSQP_REFINE_EPS` (see docs/qp.md for the measured costs)."""
+
+OSQP_REFINE_EPS = 1e-8
+"""ADMM tolerance of the fallback re-solve after a failed polish (bounds the error to ~1e-7)."""
+
+CLARABEL_SETTINGS: dict[str, Any] = {"verbose": False, "presolve_enable": False}
+"""What :class:`ClarabelBackend` ships with: Clarabel's defaults (gap and feasibility tolerances
+1e-8) with presolve off, since presolve would make data updates impossible."""
+
+
+class SolveStatus(enum.Enum):
+    """Outcome of one backend solve."""
+
+    SOLVED = "solved"
+    INACCURATE = "solved_inaccurate"
+    INFEASIBLE = "infeasible"
+    FAILED = "failed"
+
+
+@dataclass(frozen=True)
+class BackendResult:
+    """Primal solution ``x`` (``None`` unless solved), status, iterations, seconds, message."""
+
+    x: FloatArray | None
+    status: SolveStatus
+    iterations: int
+    seconds: float
+    message: str
+
+
+class QPBackend(ABC):
+    """Solves the current data of a :class:`SparseFormulation`."""
+
+    name: str
+
+    @abstractmethod
+    def solve(self, form: SparseFormulation) -> BackendResult:
+        """Solve the QP whose data ``form`` holds now."""
+
+    def reset(self) -> None:  # noqa: B027 - optional hook
+        """Forget warm-start data and workspaces (the next solve sets up again)."""
+
+
+class OSQPBackend(QPBackend):
+    """One persistent OSQP workspace, updated in place and warm-started each tick.
+
+    Parameters
+    ----------
+    settings
+        OSQP settings overriding :data:`OSQP_SETTINGS`.
+    refine_eps
+        Tolerance of the re-solve after a failed polish (only with ``polishing``).
+    """
+
+    name = "osqp"
+
+    def __init__(
+        self, settings: Mapping[str, Any] | None = None, refine_eps: float = OSQP_REFINE_EPS
+    ) -> None:
+        import osqp
+
+        self._osqp = osqp
+        self.settings = {**OSQP_SETTINGS, **(settings or {})}
+        self._solver: Any = None
+        self._wrapper: Any = None
+        self._eps = (self.settings["eps_abs"], self.settings["eps_rel"])
+        self._refine_eps = float(refine_eps)
+        self._refine = bool(self.settings.get("polishing")) and self._refine_eps < min(self._eps)
+        self.refines = 0  # how many solves needed the fallback re-solve
+        self.last_iterations_extra = 0
+        codes = osqp.SolverStatus
+        self._codes = {
+            int(codes.OSQP_SOLVED): SolveStatus.SOLVED,
+            int(codes.OSQP_SOLVED_INACCURATE): SolveStatus.INACCURATE,
+            int(codes.OSQP_PRIMAL_INFEASIBLE): SolveStatus.INFEASIBLE,
+            int(codes.OSQP_PRIMAL_INFEASIBLE_INACCURATE): SolveStatus.INFEASIBLE,
+        }
+        self._usable = {int(codes.OSQP_SOLVED), int(codes.OSQP_SOLVED_INACCURATE)}
+
+    def reset(self) -> None:
+        """Drop the workspace."""
+        self._solver = self._wrapper = None
+
+    def solve(self, form: SparseFormulation) -> BackendResult:
+        """Update the workspace with ``form``'s values and solve (setup on the first call)."""
+        start = time.perf_counter()
+        if self._solver is None:
+            solver = self._osqp.OSQP()
+            A = sp.csc_matrix((form.A_data, form.indices, form.indptr), shape=(form.nc, form.nz))
+            P = sp.diags(form.P_diag, format="csc")
+            solver.setup(P, form.q, A, form.l, form.u, **self.settings)
+            self._wrapper = solver  # keeps the workspace alive
+            self._solver = solver._solver  # the C workspace: the wrapper's per-call work is skipped
+        else:
+            # ``form`` keeps l, u within +-OSQP_INFTY, which the wrapper's update would enforce.
+            self._solver.update_data_vec(q=form.q, l=form.l, u=form.u)
+            self._solver.update_data_mat(P_x=None, P_i=None, A_x=form.A_data, A_i=None)
+        self._solver.solve()
+        info = self._solver.info
+        if self._refine and info.status_polish != 1 and int(info.status_val) in self._usable:
+            # Polishing failed (or was skipped): finish the ADMM at a tight tolerance instead.
+            iters = info.iter
+            self._wrapper.update_settings(eps_abs=self._refine_eps, eps_rel=self._refine_eps)
+            self._solver.solve()
+            self._wrapper.update_settings(eps_abs=self._eps[0], eps_rel=self._eps[1])
+            info = self._solver.info
+            self.refines += 1
+            self.last_iterations_extra = iters
+        seconds = time.perf_counter() - start
+        status = self._codes.get(int(info.status_val), SolveStatus.FAILED)
+        x = None
+        if status in (SolveStatus.SOLVED, SolveStatus.INACCURATE):
+            x = np.array(self._solver.solution.x)
+            if not np.isfinite(x).all():
+                x, status = None, SolveStatus.FAILED
+        # status_polish: 1 polished (exact on the active set), 0 not run, -1 failed.
+        message = "solved" if status is SolveStatus.SOLVED else str(info.status)
+        return BackendResult(
+            x, status, info.iter, seconds, f"{message} (polish {info.status_polish})"
+        )
+
+
+class ClarabelBackend(QPBackend):
+    """One persistent Clarabel workspace, its data updated in place each tick.
+
+    Clarabel solves ``min 1/2 x^T P x + q^T x  s.t.  A x + s = b, s in K``. The rows of
+    ``l <= A z <= u`` map to a zero cone (task equalities) and a nonnegative cone (the finite
+    box sides, ``s >= 0``, the clearance rows) through a fixed signed row selection, so each tick
+    is one gather of the OSQP-form values. An interior-point method cannot be warm-started;
+    what is reused is the workspace and its symbolic factorisation.
+
+    Parameters
+    ----------
+    settings
+        Clarabel settings overriding :data:`CLARABEL_SETTINGS`.
+    """
+
+    name = "clarabel"
+
+    def __init__(self, settings: Mapping[str, Any] | None = None) -> None:
+        import clarabel
+
+        self._clarabel = clarabel
+        self.settings = {**CLARABEL_SETTINGS, **(settings or {})}
+        self._solver: Any = None
+        self._mask_l: NDArray[np.bool_] | None = None
+        self._mask_u: NDArray[np.bool_] | None = None
+
+    def reset(self) -> None:
+        """Drop the workspace."""
+        self._solver = None
+
+    def _setup(self, form: SparseFormulation) -> None:
+        cl = self._clarabel
+        box_l, box_u = form.l[form.box_rows], form.u[form.box_rows]
+        self._mask_l = box_l > -INFINITY
+        self._mask_u = box_u < INFINITY
+        m, n = form.m, form.nv
+        box = np.arange(m, m + n)
+        # Signed selection of OSQP-form rows: +row for "row <= u", -row for "-row <= -l".
+        sel_rows = np.concatenate(
+            [
+                np.arange(m),
+                box[self._mask_u],
+                box[self._mask_l],
+                np.arange(form.slack_rows.start, form.slack_rows.stop),
+                np.arange(form.clearance_rows.start, form.clearance_rows.stop),
+            ]
+        )
+        signs = np.concatenate(
+            [
+                np.ones(m + int(self._mask_u.sum())),
+                -np.ones(int(self._mask_l.sum()) + 2 * m),
+                np.ones(form.k),
+            ]
+        )
+        select = sp.csr_matrix(
+            (signs, (np.arange(sel_rows.size), sel_rows)), shape=(sel_rows.size, form.nc)
+        )
+        ids = sp.csc_matrix(
+            (np.arange(1.0, form.A_data.size + 1), form.indices, form.indptr),
+            shape=(form.nc, form.nz),
+        )
+        template = sp.csc_matrix(select @ ids)
+        template.sort_indices()
+        self._perm = np.abs(template.data).astype(np.int64) - 1
+        self._sign = np.sign(template.data)
+        self._n_nonneg = sel_rows.size - m
+        self._shape = template.shape
+        self._pattern = (template.indices.copy(), template.indptr.copy())
+        A = sp.csc_matrix((self._a_data(form), *self._pattern), shape=self._shape)
+        P = sp.diags(form.P_diag, format="csc")
+        settings = cl.DefaultSettings()
+        for key, value in self.settings.items():
+            setattr(settings, key, value)
+        cones = [cl.ZeroConeT(m), cl.NonnegativeConeT(self._n_nonneg)]
+        self._solver = cl.DefaultSolver(P, form.q, A, self._b(form), cones, settings)
+
+    def _a_data(self, form: SparseFormulation) -> FloatArray:
+        return self._sign * form.A_data[self._perm]
+
+    def _b(self, form: SparseFormulation) -> FloatArray:
+        m = form.m
+        clear = form.u[form.clearance_rows]
+        # An inactive clearance row is all zeros; 0 <= 1 keeps it harmless and finite.
+        clear = np.where(clear >= INFINITY, 1.0, clear)
+        return np.concatenate(
+            [
+                form.l[:m],
+                form.u[form.box_rows][self._mask_u],
+                -form.l[form.box_rows][self._mask_l],
+                np.zeros(2 * m),
+                clear,
+            ]
+        )
+
+    def solve(self, form: SparseFormulation) -> BackendResult:
+        """Update the workspace with ``form``'s values and solve (setup on the first call)."""
+        start = time.perf_counter()
+        box_l, box_u = form.l[form.box_rows], form.u[form.box_rows]
+        if (
+            self._solver is None
+            or ((box_l > -INFINITY) & ~self._mask_l).any()
+            or ((box_u < INFINITY) & ~self._mask_u).any()
+        ):
+            self._setup(form)  # first tick, or a box side became finite: new cone sizes
+        else:
+            # A side that was finite and became infinite stays a (loose) finite row.
+            b = self._b(form)
+            np.clip(b, -INFINITY, 1e12, out=b)
+            self._solver.update(q=form.q, A=self._a_data(form), b=b)
+        res = self._solver.solve()
+        seconds = time.perf_counter() - start
+        text = str(res.status)
+        if text == "Solved":
+            status = SolveStatus.SOLVED
+        elif text.startswith("Almost"):
+            status = SolveStatus.INFEASIBLE if "Infeasible" in text else SolveStatus.INACCURATE
+        elif "Infeasible" in text:
+            status = SolveStatus.INFEASIBLE
+        else:
+            status = SolveStatus.FAILED
+        x = np.asarray(res.x) if status in (SolveStatus.SOLVED, SolveStatus.INACCURATE) else None
+        if x is not None and not np.isfinite(x).all():
+            x, status = None, SolveStatus.FAILED
+        return BackendResult(x, status, int(res.iterations), seconds, text)
+
+
+class QpsolversBackend(QPBackend):
+    """Any solver that qpsolvers knows, through ``qpsolvers.solve_problem`` (setup every tick).
+
+    Parameters
+    ----------
+    solver
+        qpsolvers backend name (``"daqp"``, ``"proxqp"``, ``"quadprog"``, ``"piqp"``, ...).
+    settings
+        Keyword arguments passed to the solver.
+
+    Raises
+    ------
+    SolverError
+        The solver is not installed.
+    """
+
+    def __init__(self, solver: str, settings: Mapping[str, Any] | None = None) -> None:
+        import qpsolvers
+
+        if solver not in qpsolvers.available_solvers:
+            raise SolverError(
+                f"QP solver {solver!r} is not installed; available: "
+                f"{sorted(qpsolvers.available_solvers)}"
+            )
+        self._qpsolvers = qpsolvers
+        self.name = solver
+        self.settings = dict(settings or {})
+        self._sparse = solver in qpsolvers.sparse_solvers
+
+    def solve(self, form: SparseFormulation) -> BackendResult:
+        """Build a :class:`qpsolvers.Problem` from ``form`` and solve it."""
+        start = time.perf_counter()
+        problem = form.problem().to_qpsolvers(sparse=self._sparse)
+        try:
+            sol = self._qpsolvers.solve_problem(problem, solver=self.name, **self.settings)
+        except Exception as exc:  # a backend's own error types are not known in advance
+            return BackendResult(None, SolveStatus.FAILED, 0, time.perf_counter() - start, str(exc))
+        seconds = time.perf_counter() - start
+        x = sol.x
+        if not sol.found or x is None or not np.isfinite(x).all():
+            return BackendResult(None, SolveStatus.FAILED, 0, seconds, "not found")
+        return BackendResult(np.asarray(x, dtype=float), SolveStatus.SOLVED, 0, seconds, "found")
+
+
+def make_backend(solver: str | QPBackend, settings: Mapping[str, Any] | None = None) -> QPBackend:
+    """The backend for ``solver``: persistent for ``"osqp"`` and ``"clarabel"``, else qpsolvers.
+
+    Raises
+    ------
+    SolverError
+        Unknown or uninstalled solver.
+    """
+    if isinstance(solver, QPBackend):
+        return solver
+    if not isinstance(solver, str):
+        raise SolverError(f"solver must be a name or a QPBackend, got {type(solver).__name__}")
+    name = solver.lower()
+    if name == "osqp":
+        return OSQPBackend(settings)
+    if name == "clarabel":
+        return ClarabelBackend(settings)
+    return QpsolversBackend(name, settings)

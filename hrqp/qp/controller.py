@@ -1,0 +1,269 @@
+"""The QP controller: the resolved-rate step of eq. 11 with joint limits and hard clearance.
+
+Each tick solves (see :mod:`hrqp.qp.formulation` and docs/qp.md)
+
+    min 1/2 ||qdot + null_gain grad V||^2 + rho ||s||_1 + W/2 ||s||^2
+    s.t. J qdot + s = xdot,  lower <= qdot <= upper,  G qdot <= h,
+
+so that the task has priority over the potential (exactly, while the task is feasible with a
+multiplier below ``rho``), and with no active inequality the command is eq. 11's.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from hrqp._validation import positive
+from hrqp.arm import Arm
+from hrqp.errors import ShapeError
+from hrqp.kinematics import ChainState
+from hrqp.laws import ResolutionLaw
+from hrqp.potentials import Potential
+from hrqp.qp.backends import QPBackend, SolveStatus, make_backend
+from hrqp.qp.formulation import SparseFormulation
+from hrqp.qp.limits import (
+    BoxLimit,
+    ClearanceLimit,
+    RowLimit,
+    combine_bounds,
+    default_limits,
+    split_limits,
+)
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["QPController", "QPStatus", "QPStatusCode"]
+
+
+class QPStatusCode(enum.Enum):
+    """What the last command is.
+
+    ``OPTIMAL``: the QP solution (clipped into the box). ``INACCURATE``: the backend reported an
+    inaccurate solution; it was used, clipped into the box. ``TASK_RELAXED``: solved, but the task
+    slack is nonzero (unreachable target, singular arm, or limits that forbid the task velocity).
+    ``SAFE_STOP``: the solve failed or the QP was infeasible; the command is the safe command
+    ``clip(0, lower, upper)`` (zero velocity, or the least motion that the box demands).
+    """
+
+    OPTIMAL = "optimal"
+    INACCURATE = "inaccurate"
+    TASK_RELAXED = "task_relaxed"
+    SAFE_STOP = "safe_stop"
+
+
+@dataclass(slots=True)
+class QPStatus:
+    """Status of the last :meth:`QPController.step`.
+
+    Attributes
+    ----------
+    code
+        :class:`QPStatusCode`.
+    solve
+        The backend's :class:`~hrqp.qp.backends.SolveStatus`.
+    solver
+        Backend name.
+    iterations
+        Solver iterations.
+    solve_seconds
+        Wall time of update + solve (s).
+    task_residual
+        ``||J qdot - xdot||`` of the returned command (m/s).
+    clip
+        Largest change made by clipping the solution into the box (rad/s).
+    active_rows
+        Clearance rows in use this tick.
+    min_clearance
+        Smallest link/obstacle surface distance this tick (m; ``inf`` without obstacles).
+    message
+        The backend's own status text.
+    """
+
+    code: QPStatusCode
+    solve: SolveStatus
+    solver: str
+    iterations: int
+    solve_seconds: float
+    task_residual: float
+    clip: float
+    active_rows: int
+    min_clearance: float
+    message: str
+
+    @property
+    def ok(self) -> bool:
+        """Whether the command came from a solution (not the safe stop)."""
+        return self.code is not QPStatusCode.SAFE_STOP
+
+
+class QPController(ResolutionLaw):
+    """Resolved-rate control as a QP with limits: the laws' ``step`` contract.
+
+    Parameters
+    ----------
+    arm
+        The arm.
+    potential
+        ``V`` whose negative gradient acts in the task's null space (stiffness, field, sum).
+    solver
+        ``"osqp"`` or ``"clarabel"`` (persistent, warm workspace), any other installed
+        qpsolvers backend name (``"daqp"``, ``"proxqp"``, ...), or a
+        :class:`~hrqp.qp.backends.QPBackend`.
+    limits
+        Box and row limits (:mod:`hrqp.qp.limits`); default: the URDF's position and velocity
+        limits. Add :class:`~hrqp.qp.limits.AccelerationLimit` and
+        :class:`~hrqp.qp.limits.ClearanceLimit` as needed.
+    null_gain
+        Gain on ``grad V`` (rad/s per N m), as in :class:`~hrqp.laws.GradientProjection`.
+    slack_l1
+        ``rho`` (rad^2/s^2 per m/s): exact-penalty weight; the slack is exactly zero while the
+        task multiplier stays below it.
+    slack_weight
+        ``W`` (rad^2/s^2 per (m/s)^2): quadratic slack weight, which makes the relaxed task a
+        least-squares fit when the task is infeasible.
+    solver_settings
+        Backend settings overriding the shipped ones (:data:`~hrqp.qp.backends.OSQP_SETTINGS`,
+        :data:`~hrqp.qp.backends.CLARABEL_SETTINGS`).
+    slack_tolerance
+        Slack norm (m/s) above which the status is ``TASK_RELAXED``.
+    **kwargs
+        ``task_gain`` (1/s) of :class:`~hrqp.laws.ResolutionLaw`.
+
+    Attributes
+    ----------
+    status
+        :class:`QPStatus` of the last step (``None`` before the first).
+    lower, upper
+        The joint-velocity box of the last step (rad/s).
+    """
+
+    def __init__(
+        self,
+        arm: Arm,
+        potential: Potential,
+        solver: str | QPBackend = "osqp",
+        limits: Sequence[BoxLimit | RowLimit] | None = None,
+        *,
+        null_gain: float = 1.0,
+        slack_l1: float = 100.0,
+        slack_weight: float = 10.0,
+        solver_settings: Mapping[str, Any] | None = None,
+        slack_tolerance: float = 1e-6,
+        **kwargs: float,
+    ) -> None:
+        super().__init__(arm, **kwargs)
+        if potential.nv != arm.nv:
+            raise ShapeError(f"potential has nv={potential.nv}, arm has nv={arm.nv}")
+        self.potential = potential
+        self.null_gain = positive(null_gain, "null_gain", allow_zero=True)
+        self.slack_l1 = positive(slack_l1, "slack_l1")
+        self.slack_weight = positive(slack_weight, "slack_weight")
+        self.slack_tolerance = positive(slack_tolerance, "slack_tolerance")
+        self.limits = list(default_limits(arm) if limits is None else limits)
+        self._boxes, self._rows = split_limits(self.limits)
+        self._k = sum(r.n_rows for r in self._rows)
+        self._clearance = [r for r in self._rows if isinstance(r, ClearanceLimit)]
+        self.backend = make_backend(solver, solver_settings)
+        self.formulation = SparseFormulation(arm.nv, arm.task_dim, self._k, self.slack_weight)
+        self._free = np.full(arm.nv, np.inf)
+        self._qdot_prev: FloatArray | None = None
+        self.status: QPStatus | None = None
+        self.lower = -self._free
+        self.upper = self._free.copy()
+
+    @property
+    def solver(self) -> str:
+        """Backend name."""
+        return self.backend.name
+
+    def reset(self) -> None:
+        """Forget the previous command (acceleration limits) and the solver's warm start."""
+        self._qdot_prev = None
+        self.backend.reset()
+        self.status = None
+
+    def bounds(self, state: ChainState, dt: float) -> tuple[FloatArray, FloatArray]:
+        """The combined joint-velocity box (rad/s) of all box limits at ``state``."""
+        if not self._boxes:
+            return -self._free, self._free
+        prev = self._qdot_prev
+        return combine_bounds([b.compute_bounds(state, dt, prev) for b in self._boxes])
+
+    def rows(self, state: ChainState, dt: float) -> tuple[FloatArray | None, FloatArray | None]:
+        """All row limits stacked: ``(K, nv)`` and ``(K,)``, or ``(None, None)``."""
+        if not self._rows:
+            return None, None
+        parts = [r.compute_qp_inequalities(state, dt) for r in self._rows]
+        if len(parts) == 1:
+            return parts[0]
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+    def command(self, state: ChainState, xdot: FloatArray, dt: float) -> FloatArray:
+        """Solve the tick's QP at ``state`` for the task velocity ``xdot`` (m/s)."""
+        jac = state.tip_jacobian()
+        grad = self.potential.gradient(None, state)
+        lower, upper = self.bounds(state, dt)
+        G, h = self.rows(state, dt)
+        form = self.formulation
+        form.fill(jac, xdot, self.null_gain * grad, self.slack_l1, lower, upper, G, h)
+        res = self.backend.solve(form)
+        self.lower, self.upper = lower, upper
+        n = self.arm.nv
+        if res.x is None:
+            # Safe command: no motion, except what the box itself demands (limit recovery).
+            qdot = np.clip(0.0, lower, upper)
+            code = QPStatusCode.SAFE_STOP
+            clip = 0.0
+        else:
+            raw = res.x[:n]
+            # Clipping is exact for box bounds: solver tolerance can never exceed a limit.
+            qdot = np.minimum(np.maximum(raw, lower), upper)
+            clip = float(np.abs(qdot - raw).max())
+            slack = res.x[n:]
+            if res.status is SolveStatus.INACCURATE:
+                code = QPStatusCode.INACCURATE
+            elif math.sqrt(float(slack @ slack)) > self.slack_tolerance:
+                code = QPStatusCode.TASK_RELAXED
+            else:
+                code = QPStatusCode.OPTIMAL
+        residual = jac @ qdot - xdot
+        clearance = self._clearance
+        self.status = QPStatus(
+            code=code,
+            solve=res.status,
+            solver=self.backend.name,
+            iterations=res.iterations,
+            solve_seconds=res.seconds,
+            task_residual=math.sqrt(float(residual @ residual)),
+            clip=clip,
+            active_rows=sum(r.last_active for r in clearance) if clearance else 0,
+            min_clearance=min(r.last_min_distance for r in clearance) if clearance else math.inf,
+            message=res.message,
+        )
+        self._qdot_prev = qdot
+        return qdot
+
+    def step(
+        self,
+        q: ArrayLike,
+        target: ArrayLike,
+        dt: float,
+        target_velocity: ArrayLike | None = None,
+    ) -> FloatArray:
+        """Joint velocity command ``qdot`` ``(nv,)`` for one tick of ``dt`` s; see :attr:`status`.
+
+        Raises
+        ------
+        ShapeError, NonFiniteError
+            ``q``, ``target`` or ``target_velocity`` has the wrong shape or holds NaN/inf.
+        ParameterError
+            ``dt`` is not a finite positive number.
+        """
+        return super().step(q, target, dt, target_velocity)

@@ -1,0 +1,263 @@
+"""The control tick as a quadratic program: the sparse formulation and a dense reference.
+
+Decision variables ``z = [qdot (nv), s+ (m), s- (m)]`` with the task slack ``s = s+ - s-``:
+
+    minimise    1/2 ||qdot + null_gain g||^2 + rho 1^T (s+ + s-) + W/2 (||s+||^2 + ||s-||^2)
+    subject to  J qdot + s+ - s- = xdot                 (m task rows, the auxiliary variables)
+                lower <= qdot <= upper                   (nv box rows: position/velocity/accel)
+                s+ >= 0,  s- >= 0                        (2m rows)
+                G qdot <= h                              (K clearance rows, fixed K)
+
+Every matrix is stored in the form ``l <= A z <= u`` (OSQP's), with the Hessian diagonal
+``P = diag(1, ..., 1, W, ..., W)``. ``A`` has ``(m + 1 + K) nv + 4m`` nonzeros, so the QP grows
+as O(N). Without the slack (``s = 0``) the minimiser with inactive bounds is eq. 11 exactly,
+``qdot = J+ xdot - null_gain (I - J+ J) g``; the exact L1 term keeps ``s = 0`` whenever the task is
+feasible with a multiplier below ``rho`` (see docs/qp.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+__all__ = ["QPProblem", "SparseFormulation", "dense_problem"]
+
+INFINITY = 1e30
+"""Bounds at or beyond this magnitude are infinite (OSQP's ``OSQP_INFTY``)."""
+
+
+@dataclass
+class QPProblem:
+    """A QP ``min 1/2 z^T P z + q^T z  s.t.  l <= A z <= u`` in one container.
+
+    Attributes
+    ----------
+    P
+        ``(nz, nz)`` Hessian (sparse CSC or dense).
+    q
+        ``(nz,)`` linear cost.
+    A
+        ``(nc, nz)`` constraint matrix (sparse CSC or dense).
+    l, u
+        ``(nc,)`` bounds; ``l == u`` marks an equality row, ``+-inf`` (or ``+-1e30``) a free side.
+    nv
+        Number of joint-velocity variables (the first ``nv`` entries of ``z``).
+    """
+
+    P: sp.csc_matrix | FloatArray
+    q: FloatArray
+    A: sp.csc_matrix | FloatArray
+    l: FloatArray  # noqa: E741 - OSQP's name
+    u: FloatArray
+    nv: int
+
+    def dense(self) -> QPProblem:
+        """The same problem with dense matrices and true infinities."""
+        to = lambda M: M.toarray() if sp.issparse(M) else np.asarray(M, dtype=float)  # noqa: E731
+        inf = np.inf
+        return QPProblem(
+            to(self.P),
+            self.q.copy(),
+            to(self.A),
+            np.where(self.l <= -INFINITY, -inf, self.l),
+            np.where(self.u >= INFINITY, inf, self.u),
+            self.nv,
+        )
+
+    def to_qpsolvers(self, *, sparse: bool = True) -> object:
+        """The problem as a :class:`qpsolvers.Problem`.
+
+        Equality rows go to ``A, b``, rows with one positive entry to ``lb, ub``, the other rows
+        to ``G z <= h`` (two rows for a two-sided one).
+        """
+        from qpsolvers import Problem
+
+        A = sp.csr_matrix(self.A)
+        l = np.where(self.l <= -INFINITY, -np.inf, self.l)  # noqa: E741
+        u = np.where(self.u >= INFINITY, np.inf, self.u)
+        nz = A.shape[1]
+        counts = np.diff(A.indptr)
+        eq = l == u
+        unit = (counts == 1) & ~eq
+        unit_col = np.zeros(A.shape[0], dtype=np.int64)
+        unit_val = np.zeros(A.shape[0])
+        unit_col[unit] = A.indices[A.indptr[:-1][unit]]
+        unit_val[unit] = A.data[A.indptr[:-1][unit]]
+        unit &= unit_val > 0
+        lb, ub = np.full(nz, -np.inf), np.full(nz, np.inf)
+        rows = np.flatnonzero(unit)
+        np.maximum.at(lb, unit_col[rows], l[rows] / unit_val[rows])
+        np.minimum.at(ub, unit_col[rows], u[rows] / unit_val[rows])
+        other = ~eq & ~unit
+        up = other & np.isfinite(u)
+        lo = other & np.isfinite(l)
+        G = sp.vstack([A[up], -A[lo]], format="csc")
+        h = np.concatenate([u[up], -l[lo]])
+        P = sp.csc_matrix(self.P)
+        Aeq = sp.csc_matrix(A[eq])
+        if not sparse:
+            P, G, Aeq = P.toarray(), G.toarray(), Aeq.toarray()
+        return Problem(
+            P,
+            self.q.copy(),
+            G if h.size else None,
+            h if h.size else None,
+            Aeq if eq.any() else None,
+            l[eq] if eq.any() else None,
+            lb,
+            ub,
+        )
+
+
+class SparseFormulation:
+    """Persistent storage of the sparse QP: the CSC pattern is built once, each tick writes values.
+
+    Parameters
+    ----------
+    nv
+        Number of joints.
+    task_dim
+        Task dimension ``m``.
+    n_rows
+        Fixed number ``K`` of general inequality rows (clearance); unused rows are zero with an
+        infinite upper bound, so the sparsity pattern never changes.
+    slack_weight
+        ``W`` of the quadratic slack term ((rad/s)^2 per (m/s)^2).
+
+    Notes
+    -----
+    Column ``j < nv`` of ``A`` holds rows ``0..m-1`` (``J[:, j]``), ``m + j`` (box, 1) and the
+    ``K`` clearance rows; its values are the row ``j`` of the ``(nv, m + 1 + K)`` array
+    :attr:`column_block`, a view into :attr:`A_data`, so writing ``J.T`` and ``G.T`` into that
+    block updates the matrix in place.
+    """
+
+    def __init__(self, nv: int, task_dim: int, n_rows: int, slack_weight: float) -> None:
+        n, m, k = int(nv), int(task_dim), int(n_rows)
+        self.nv, self.m, self.k = n, m, k
+        self.nz = n + 2 * m
+        self.nc = m + n + 2 * m + k
+        self.task_rows = slice(0, m)
+        self.box_rows = slice(m, m + n)
+        self.slack_rows = slice(m + n, m + n + 2 * m)
+        self.clearance_rows = slice(m + n + 2 * m, self.nc)
+        per_col = m + 1 + k
+        qdot_rows = np.empty((n, per_col), dtype=np.int64)
+        qdot_rows[:, :m] = np.arange(m)
+        qdot_rows[:, m] = m + np.arange(n)
+        qdot_rows[:, m + 1 :] = m + n + 2 * m + np.arange(k)
+        # Slack columns: s+_i in rows (i, m+n+i) with (+1, +1); s-_i in (i, m+n+m+i), (-1, +1).
+        sp_rows = np.column_stack([np.arange(m), m + n + np.arange(m)])
+        sn_rows = np.column_stack([np.arange(m), m + n + m + np.arange(m)])
+        self.indices = np.concatenate([qdot_rows.ravel(), sp_rows.ravel(), sn_rows.ravel()])
+        self.indptr = np.concatenate(
+            [np.arange(n + 1) * per_col, n * per_col + 2 * np.arange(1, 2 * m + 1)]
+        ).astype(np.int64)
+        self.A_data = np.zeros(self.indices.size)
+        self.column_block = self.A_data[: n * per_col].reshape(n, per_col)
+        self.column_block[:, m] = 1.0
+        tail = self.A_data[n * per_col :].reshape(2 * m, 2)
+        tail[:m] = [1.0, 1.0]
+        tail[m:] = [-1.0, 1.0]
+        self.jac_block = self.column_block[:, :m]  # J.T
+        self.row_block = self.column_block[:, m + 1 :]  # G.T
+        self.P_diag = np.concatenate([np.ones(n), np.full(2 * m, float(slack_weight))])
+        self.q = np.zeros(self.nz)
+        self.l = np.empty(self.nc)
+        self.u = np.empty(self.nc)
+        self.l[self.slack_rows], self.u[self.slack_rows] = 0.0, INFINITY
+        self.l[self.clearance_rows], self.u[self.clearance_rows] = -INFINITY, INFINITY
+
+    def fill(
+        self,
+        jacobian: FloatArray,
+        xdot: FloatArray,
+        gradient_term: FloatArray,
+        rho: float,
+        lower: FloatArray,
+        upper: FloatArray,
+        rows: FloatArray | None,
+        rows_upper: FloatArray | None,
+    ) -> None:
+        """Write one tick's data in place.
+
+        Parameters
+        ----------
+        jacobian
+            ``(m, nv)`` task Jacobian ``J`` (m/rad).
+        xdot
+            ``(m,)`` commanded task velocity (m/s).
+        gradient_term
+            ``(nv,)`` ``null_gain * grad V`` (rad/s): the linear cost of ``qdot``.
+        rho
+            L1 slack weight (rad^2/s^2 per m/s).
+        lower, upper
+            ``(nv,)`` joint-velocity box (rad/s).
+        rows, rows_upper
+            ``(K, nv)`` and ``(K,)`` general rows ``G qdot <= h`` (or ``None`` when ``K = 0``).
+        """
+        m = self.m
+        self.jac_block[...] = jacobian.T
+        self.q[: self.nv] = gradient_term
+        self.q[self.nv :] = rho
+        self.l[:m] = xdot
+        self.u[:m] = xdot
+        np.maximum(lower, -INFINITY, out=self.l[self.box_rows])
+        np.minimum(upper, INFINITY, out=self.u[self.box_rows])
+        if self.k:
+            self.row_block[...] = rows.T
+            np.minimum(rows_upper, INFINITY, out=self.u[self.clearance_rows])
+
+    def problem(self) -> QPProblem:
+        """A copy of the current data as a :class:`QPProblem` (sparse)."""
+        A = sp.csc_matrix((self.A_data.copy(), self.indices, self.indptr), shape=(self.nc, self.nz))
+        return QPProblem(
+            sp.diags(self.P_diag, format="csc"),
+            self.q.copy(),
+            A,
+            self.l.copy(),
+            self.u.copy(),
+            self.nv,
+        )
+
+
+def dense_problem(
+    jacobian: FloatArray,
+    xdot: FloatArray,
+    gradient_term: FloatArray,
+    rho: float,
+    slack_weight: float,
+    lower: FloatArray,
+    upper: FloatArray,
+    rows: FloatArray | None = None,
+    rows_upper: FloatArray | None = None,
+) -> QPProblem:
+    """The reference formulation, assembled block by block with dense arrays.
+
+    It states the same QP as :class:`SparseFormulation` written the obvious way, so the tests can
+    check the in-place sparse assembly against it. Arguments as in :meth:`SparseFormulation.fill`.
+    """
+    m, n = jacobian.shape
+    rows = np.zeros((0, n)) if rows is None else np.asarray(rows, dtype=float)
+    rows_upper = np.zeros(0) if rows_upper is None else np.asarray(rows_upper, dtype=float)
+    k = rows.shape[0]
+    eye_m, zero_nm, zero_km = np.eye(m), np.zeros((n, m)), np.zeros((k, m))
+    A = np.block(
+        [
+            [jacobian, eye_m, -eye_m],
+            [np.eye(n), zero_nm, zero_nm],
+            [np.zeros((2 * m, n)), np.eye(2 * m)],
+            [rows, zero_km, zero_km],
+        ]
+    )
+    l = np.concatenate([xdot, lower, np.zeros(2 * m), np.full(k, -np.inf)])  # noqa: E741
+    u = np.concatenate([xdot, upper, np.full(2 * m, np.inf), rows_upper])
+    P = np.diag(np.concatenate([np.ones(n), np.full(2 * m, float(slack_weight))]))
+    q = np.concatenate([gradient_term, np.full(2 * m, float(rho))])
+    return QPProblem(P, q, A, l, u, n)

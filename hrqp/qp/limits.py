@@ -1,0 +1,353 @@
+"""Constraints of the QP tick, each behind a small contract (as pink's ``compute_qp_inequalities``).
+
+Two kinds, both in *velocity* form (rad/s for ``qdot``, metres and m/s for distances):
+
+:class:`BoxLimit`
+    ``compute_bounds(state, dt, qdot_prev) -> (lower, upper)``: a per-joint velocity interval.
+    Position limits turn displacement per tick into velocity by dividing by ``dt``.
+:class:`RowLimit`
+    ``compute_qp_inequalities(state, dt) -> (G, h)`` with ``G qdot <= h``; always ``n_rows`` rows,
+    inactive ones zero with ``h = +inf``, so the QP's sparsity pattern never changes.
+
+:func:`combine_bounds` intersects the boxes in priority order (velocity, then position, then
+acceleration) and, where an intersection would be empty, keeps the point of the higher-priority
+interval nearest to the lower-priority one. The box is therefore never empty: a joint outside its
+position limit is driven back at up to its speed limit instead of making the QP infeasible.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from hrqp._validation import as_vector, positive
+from hrqp.arm import Arm
+from hrqp.errors import ParameterError, ShapeError
+from hrqp.kinematics import ChainState
+from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge
+
+FloatArray = NDArray[np.float64]
+
+__all__ = [
+    "AccelerationLimit",
+    "BoxLimit",
+    "ClearanceLimit",
+    "PositionLimit",
+    "RowLimit",
+    "VelocityLimit",
+    "combine_bounds",
+]
+
+
+class BoxLimit(ABC):
+    """A per-joint interval on ``qdot``; lower ``priority`` wins when intervals conflict."""
+
+    priority: int = 10
+
+    @abstractmethod
+    def compute_bounds(
+        self, state: ChainState, dt: float, qdot_prev: FloatArray | None
+    ) -> tuple[FloatArray, FloatArray]:
+        """``(nv,)`` lower and upper joint-velocity bounds (rad/s or m/s); ``+-inf`` if none.
+
+        Parameters
+        ----------
+        state
+            Chain state of this tick.
+        dt
+            Tick length (s): the command ``qdot`` is held for ``dt``.
+        qdot_prev
+            The previous tick's command, ``None`` on the first tick.
+        """
+
+
+class RowLimit(ABC):
+    """``n_rows`` general linear inequalities ``G qdot <= h`` of fixed count."""
+
+    n_rows: int
+
+    @abstractmethod
+    def compute_qp_inequalities(
+        self, state: ChainState, dt: float
+    ) -> tuple[FloatArray, FloatArray]:
+        """``(n_rows, nv)`` matrix ``G`` and ``(n_rows,)`` vector ``h`` of ``G qdot <= h``."""
+
+
+class VelocityLimit(BoxLimit):
+    """``|qdot_i| <= v_max_i`` (hard: the highest priority).
+
+    Parameters
+    ----------
+    arm
+        The arm; its URDF speed limits are the default.
+    limit
+        Speed limits (rad/s, m/s): scalar or ``(nv,)``; ``inf`` for none.
+    """
+
+    priority = 0
+
+    def __init__(self, arm: Arm, limit: float | ArrayLike | None = None) -> None:
+        v = (
+            arm.velocity_limit
+            if limit is None
+            else np.broadcast_to(np.asarray(limit, dtype=float), (arm.nv,)).copy()
+        )
+        if np.isnan(v).any() or (v <= 0).any():
+            raise ParameterError("velocity limits must be > 0 (inf for none)")
+        self.limit = v
+        self._lower = -v
+
+    def compute_bounds(
+        self, state: ChainState, dt: float, qdot_prev: FloatArray | None
+    ) -> tuple[FloatArray, FloatArray]:
+        """``(-v_max, v_max)``."""
+        return self._lower, self.limit
+
+
+class PositionLimit(BoxLimit):
+    """``q_lo <= theta + dt qdot <= q_hi`` after one tick: ``qdot`` in ``gain (q_lim - theta)/dt``.
+
+    Continuous joints (infinite limits) stay unbounded. Outside a limit the interval lies
+    entirely on the side that leads back, and :func:`combine_bounds` clamps it to the speed limit.
+
+    Parameters
+    ----------
+    arm
+        The arm (its URDF position limits).
+    gain
+        Fraction in ``(0, 1]`` of the distance to a limit that one tick may cover (1: the joint
+        may reach its limit in one tick; pink's ``configuration_limit_gain`` is 0.5).
+    lower, upper
+        Override the URDF limits (rad or m), ``(nv,)``.
+    """
+
+    priority = 1
+
+    def __init__(
+        self,
+        arm: Arm,
+        gain: float = 1.0,
+        lower: ArrayLike | None = None,
+        upper: ArrayLike | None = None,
+    ) -> None:
+        gain = positive(gain, "gain")
+        if gain > 1.0:
+            raise ParameterError(f"gain must be in (0, 1], got {gain}")
+        self.gain = gain
+        self.lower = arm.position_lower if lower is None else np.asarray(lower, dtype=float)
+        self.upper = arm.position_upper if upper is None else np.asarray(upper, dtype=float)
+        if self.lower.shape != (arm.nv,) or self.upper.shape != (arm.nv,):
+            raise ShapeError(f"position limits must have shape ({arm.nv},)")
+        if (self.lower > self.upper).any():
+            raise ParameterError("position lower limit above upper limit")
+
+    def compute_bounds(
+        self, state: ChainState, dt: float, qdot_prev: FloatArray | None
+    ) -> tuple[FloatArray, FloatArray]:
+        """``gain (q_lo - theta)/dt`` and ``gain (q_hi - theta)/dt`` (rad/s)."""
+        scale = self.gain / dt
+        theta = state.theta
+        return scale * (self.lower - theta), scale * (self.upper - theta)
+
+
+class AccelerationLimit(BoxLimit):
+    """``|qdot - qdot_prev| <= a_max dt`` (the lowest priority: yields to position limits).
+
+    Parameters
+    ----------
+    arm
+        The arm.
+    limit
+        Acceleration limits (rad/s^2, m/s^2): scalar or ``(nv,)``.
+    """
+
+    priority = 2
+
+    def __init__(self, arm: Arm, limit: float | ArrayLike) -> None:
+        a = np.broadcast_to(np.asarray(limit, dtype=float), (arm.nv,)).copy()
+        if np.isnan(a).any() or (a <= 0).any():
+            raise ParameterError("acceleration limits must be > 0")
+        self.limit = a
+        self._inf = np.full(arm.nv, np.inf)
+
+    def compute_bounds(
+        self, state: ChainState, dt: float, qdot_prev: FloatArray | None
+    ) -> tuple[FloatArray, FloatArray]:
+        """``qdot_prev -+ a_max dt``; unbounded on the first tick."""
+        if qdot_prev is None:
+            return -self._inf, self._inf
+        step = self.limit * dt
+        return qdot_prev - step, qdot_prev + step
+
+
+def combine_bounds(
+    boxes: Iterable[tuple[FloatArray, FloatArray]],
+) -> tuple[FloatArray, FloatArray]:
+    """Intersect intervals given in priority order; never empty.
+
+    Where the next interval misses the current one, the result is the current interval's end
+    nearest to it (a point), so a higher-priority limit is never given up for a lower one.
+    """
+    it = iter(boxes)
+    lower, upper = next(it)
+    for lo, hi in it:
+        new_lo = np.maximum(lower, lo)
+        new_hi = np.minimum(upper, hi)
+        empty = new_lo > new_hi
+        if empty.any():
+            # lo above the current interval: pin to its top; hi below it: pin to its bottom.
+            pin = np.where(lo > upper, upper, lower)
+            new_lo = np.where(empty, pin, new_lo)
+            new_hi = np.where(empty, pin, new_hi)
+        lower, upper = new_lo, new_hi
+    return lower, upper
+
+
+def _coulomb():
+    from hrqp import coulomb
+
+    return coulomb
+
+
+class ClearanceLimit(RowLimit):
+    """Velocity damper on each close link/obstacle pair: ``d_dot >= -xi (d - d_s)/(d_i - d_s)``.
+
+    ``d`` is the surface distance of link ``k`` (segment ``points[k] -> points[k + 1]``) from an
+    obstacle (point or segment, minus the obstacle's and the link's radius). Pairs with
+    ``d < d_i`` get one row ``-grad_q d . qdot <= xi (d - d_s)/(d_i - d_s)``; at most ``max_rows``
+    of them, the closest first, the rest of the rows zero with ``h = +inf``.
+
+    Parameters
+    ----------
+    arm
+        The arm.
+    obstacles
+        The obstacles (an :class:`ObstacleSet` is read live each tick).
+    safety_distance
+        ``d_s`` (m): the distance never to go below.
+    influence_distance
+        ``d_i > d_s`` (m): pairs farther than this are not constrained.
+    gain
+        ``xi`` (m/s): the largest approach speed allowed at ``d_i``. Under explicit Euler
+        integration with tick ``dt`` the gap ``d - d_s`` shrinks per tick by at most the factor
+        ``1 - xi dt / (d_i - d_s)``, which needs ``xi dt < d_i - d_s`` (checked per tick).
+    link_radius
+        Half thickness of the links (m).
+    max_rows
+        Fixed number of rows ``K`` (default ``2 * (number of obstacles) + 4``, at most the number
+        of pairs).
+    """
+
+    def __init__(
+        self,
+        arm: Arm,
+        obstacles: ObstacleSet | Iterable[PointCharge | LineCharge],
+        *,
+        safety_distance: float = 0.05,
+        influence_distance: float = 0.3,
+        gain: float = 1.0,
+        link_radius: float = 0.0,
+        max_rows: int | None = None,
+    ) -> None:
+        self.obstacles = ObstacleSet.of(obstacles)
+        if self.obstacles.dim not in (None, arm.task_dim):
+            raise ShapeError(
+                f"obstacles are {self.obstacles.dim}-D, the arm's task space is {arm.task_dim}-D"
+            )
+        self.safety_distance = positive(safety_distance, "safety_distance", allow_zero=True)
+        self.influence_distance = positive(influence_distance, "influence_distance")
+        if self.influence_distance <= self.safety_distance:
+            raise ParameterError("influence_distance must exceed safety_distance")
+        self.gain = positive(gain, "gain")
+        self.link_radius = positive(link_radius, "link_radius", allow_zero=True)
+        self.nv = arm.nv
+        n_obs = self.obstacles.n_points + self.obstacles.n_segments
+        pairs = arm.n_links * n_obs
+        default = 2 * n_obs + 4
+        self.n_rows = int(min(pairs, default if max_rows is None else max_rows))
+        if self.n_rows < 0:
+            raise ParameterError("max_rows must be >= 0")
+        self._G = np.zeros((self.n_rows, arm.nv))
+        self._h = np.full(self.n_rows, np.inf)
+        self.last_min_distance = np.inf
+        self.last_active = 0
+
+    def distances(self, state: ChainState) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Surface distances ``(N, M + L)`` and their gradients w.r.t. link start/end points."""
+        obs = self.obstacles
+        co = _coulomb()
+        starts, ends = state.points[:-1], state.points[1:]
+        parts_d, parts_s, parts_e = [], [], []
+        if obs.n_points:
+            r = co.point_segment_distances(starts, ends, obs.points)
+            parts_d.append(r.distance - obs.point_radii[None, :])
+            parts_s.append(r.grad_start)
+            parts_e.append(r.grad_end)
+        if obs.n_segments:
+            r = co.segment_segment_distances(starts, ends, obs.seg_starts, obs.seg_ends)
+            parts_d.append(r.distance - obs.seg_radii[None, :])
+            parts_s.append(r.grad_start)
+            parts_e.append(r.grad_end)
+        dist = np.concatenate(parts_d, axis=1) - self.link_radius
+        return dist, np.concatenate(parts_s, axis=1), np.concatenate(parts_e, axis=1)
+
+    def compute_qp_inequalities(
+        self, state: ChainState, dt: float
+    ) -> tuple[FloatArray, FloatArray]:
+        """Rows of the closest pairs within ``d_i``; ``(n_rows, nv)`` and ``(n_rows,)``."""
+        G, h = self._G, self._h
+        G[...] = 0.0
+        h[...] = np.inf
+        self.last_active = 0
+        if self.n_rows == 0:
+            self.last_min_distance = np.inf
+            return G, h
+        d_s, d_i = self.safety_distance, self.influence_distance
+        if self.gain * dt >= d_i - d_s:
+            raise ParameterError(
+                f"clearance gain * dt = {self.gain * dt:g} m must be below d_i - d_s = "
+                f"{d_i - d_s:g} m, or the damper overshoots d_s between ticks"
+            )
+        dist, g_start, g_end = self.distances(state)
+        flat = dist.ravel()
+        self.last_min_distance = float(flat.min())
+        close = np.flatnonzero(flat < d_i)
+        if close.size > self.n_rows:  # keep the closest K pairs
+            close = close[np.argpartition(flat[close], self.n_rows - 1)[: self.n_rows]]
+        k = close.size
+        if k == 0:
+            return G, h
+        n_obs = dist.shape[1]
+        link, obstacle = np.divmod(close, n_obs)
+        grad = state.point_gradients(link, g_start[link, obstacle]) + state.point_gradients(
+            link + 1, g_end[link, obstacle]
+        )
+        G[:k] = -grad
+        h[:k] = self.gain * (flat[close] - d_s) / (d_i - d_s)
+        self.last_active = k
+        return G, h
+
+
+def default_limits(arm: Arm) -> list[BoxLimit | RowLimit]:
+    """Joint position and velocity limits from the arm's URDF."""
+    return [VelocityLimit(arm), PositionLimit(arm)]
+
+
+def split_limits(
+    limits: Sequence[BoxLimit | RowLimit],
+) -> tuple[list[BoxLimit], list[RowLimit]]:
+    """Box limits sorted by priority, and row limits, from one list."""
+    boxes = sorted((lim for lim in limits if isinstance(lim, BoxLimit)), key=lambda b: b.priority)
+    rows = [lim for lim in limits if isinstance(lim, RowLimit)]
+    other = [lim for lim in limits if not isinstance(lim, BoxLimit | RowLimit)]
+    if other:
+        raise ParameterError(f"not a limit: {other[0]!r}")
+    return boxes, rows
+
+
+def check_velocity(qdot: ArrayLike, nv: int) -> FloatArray:
+    """A finite ``(nv,)`` velocity (for ``qdot_prev`` supplied by the caller)."""
+    return as_vector(qdot, nv, "qdot_prev")

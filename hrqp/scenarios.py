@@ -1,0 +1,592 @@
+"""Scenario files: a whole experiment (arm, potentials, obstacles, task, controller) in TOML.
+
+:func:`load_scenario` reads a file into typed, validated objects; unknown keys, wrong types,
+missing files and impossible values raise :class:`~hrqp.errors.ScenarioError` naming the key.
+:func:`build` turns a scenario into live objects (arm, potential, obstacles, controller,
+reference). Scenarios sit on top of the core: nothing in the control path imports this module.
+
+Layout of a file (every table but ``[arm]`` and ``[task]`` is optional)::
+
+    name = "example1_wiggle"
+    dt = 0.01                 # s
+    duration = 20.0           # s
+
+    [arm]                     # kind = "planar" | "snake" | "urdf"
+    kind = "planar"
+    links = 20
+    link_length = 0.5         # m
+    # urdf = "../robots/planar20.urdf"   (kind = "urdf"; relative to this file)  tip = "tip"
+    lower = -3.14             # rad
+    upper = 3.14
+    velocity = 2.0            # rad/s
+    initial = [0.1, ...]      # rad, or a single number for every joint
+    settle = true             # start at rest: the equilibrium (eq. 4) with the obstacles at t = 0
+                              # and the tip on the task's first waypoint
+
+    [stiffness]               # V = 1/2 (q - q0)^T K (q - q0), q0 = initial unless given
+    K = 1.0
+
+    [electric]
+    k = 1.0
+    link_charge = 1.0
+
+    [[obstacles]]             # type = "point" | "line" | "wall" | "box" | "polygon"
+    type = "point"
+    position = [3.0, 2.0]
+    charge = 1.0
+    radius = 0.05
+    path = [[12.0, 3.0], [5.0, 3.0], [12.0, 3.0]]   # optional: moving obstacle ...
+    times = [0.0, 5.0, 10.0]                        # ... through these points at these times
+
+    [task]                    # kind = "waypoints" | "hold"
+    kind = "waypoints"
+    waypoints = [[...], ...]  # m, the first is the start
+    times = [0.0, 4.0, ...]   # s
+    return_to_start = true
+
+    [controller]              # law = "gradient_projection" | "pseudo_inverse" | "impedance" | "qp"
+    law = "gradient_projection"
+    task_gain = 10.0
+    null_gain = 1.0
+    solver = "osqp"           # qp only
+    d_safe = 0.05             # qp only: hard clearance (m); omit for none
+    d_influence = 0.5
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hrqp.arm import Arm
+from hrqp.electric import ElectricPotential
+from hrqp.errors import HrqpError, ScenarioError
+from hrqp.laws import GradientProjection, ImpedanceExtrapolation, PseudoInverse
+from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge, box, polygon, wall
+from hrqp.potentials import Field, Potential, StiffnessPotential
+
+FloatArray = NDArray[np.float64]
+
+__all__ = [
+    "ArmSpec",
+    "ControllerSpec",
+    "ObstacleSpec",
+    "Scenario",
+    "TaskSpec",
+    "build",
+    "load_scenario",
+]
+
+LAWS = ("gradient_projection", "pseudo_inverse", "impedance", "qp")
+
+
+# ---------------------------------------------------------------------- reading helpers
+class _Table:
+    """A TOML table that checks keys and types and remembers where it is."""
+
+    def __init__(self, data: Mapping[str, Any], where: str) -> None:
+        if not isinstance(data, Mapping):
+            raise ScenarioError(f"{where} must be a table")
+        self.data, self.where, self.used = data, where, set()
+
+    def _get(self, key: str, default: Any) -> Any:
+        self.used.add(key)
+        if key not in self.data:
+            if default is _REQUIRED:
+                raise ScenarioError(f"{self.where}: missing key {key!r}")
+            return default
+        return self.data[key]
+
+    def number(
+        self, key: str, default: Any = None, *, low: float = -math.inf, strict_low: bool = False
+    ) -> float:
+        value = self._get(key, default)
+        if value is None:
+            return value
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ScenarioError(f"{self.where}.{key} must be a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value) or value < low or (strict_low and value == low):
+            bound = ">" if strict_low else ">="
+            raise ScenarioError(f"{self.where}.{key} must be finite and {bound} {low}, got {value}")
+        return value
+
+    def integer(self, key: str, default: Any = None, *, low: int = 1) -> int:
+        value = self._get(key, default)
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ScenarioError(f"{self.where}.{key} must be an integer >= {low}, got {value!r}")
+        return value
+
+    def text(self, key: str, default: Any = None, choices: tuple[str, ...] | None = None) -> str:
+        value = self._get(key, default)
+        if value is None:
+            return value
+        if not isinstance(value, str):
+            raise ScenarioError(f"{self.where}.{key} must be a string, got {value!r}")
+        if choices is not None and value not in choices:
+            raise ScenarioError(f"{self.where}.{key} must be one of {choices}, got {value!r}")
+        return value
+
+    def boolean(self, key: str, default: bool) -> bool:
+        value = self._get(key, default)
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{self.where}.{key} must be true or false, got {value!r}")
+        return value
+
+    def array(
+        self, key: str, default: Any = None, *, ndim: int = 1, width: int | None = None
+    ) -> FloatArray | None:
+        value = self._get(key, default)
+        if value is None:
+            return None
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ScenarioError(f"{self.where}.{key} must be numbers, got {value!r}") from exc
+        if arr.ndim != ndim or (width is not None and arr.shape[-1] != width) or arr.size == 0:
+            raise ScenarioError(f"{self.where}.{key} has shape {arr.shape}, expected {ndim}-D")
+        if not np.isfinite(arr).all():
+            raise ScenarioError(f"{self.where}.{key} holds NaN or inf")
+        return arr
+
+    def scalar_or_array(self, key: str, default: Any = None) -> float | FloatArray | None:
+        value = self._get(key, default)
+        if value is None:
+            return None
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return self.number(key, default)
+        return self.array(key, default)
+
+    def done(self) -> None:
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            raise ScenarioError(f"{self.where}: unknown key(s) {unknown}")
+
+
+_REQUIRED = object()
+
+
+# ---------------------------------------------------------------------- typed scenario
+@dataclass(frozen=True)
+class ArmSpec:
+    """The arm: generated (``planar``/``snake``) or from a URDF file."""
+
+    kind: str
+    links: int | None = None
+    link_length: float = 0.5
+    urdf: Path | None = None
+    tip: str | None = None
+    lower: float | None = None
+    upper: float | None = None
+    velocity: float | None = None
+    initial: float | FloatArray = 0.0
+    settle: bool = False
+
+
+@dataclass(frozen=True)
+class ObstacleSpec:
+    """One obstacle entry (a point, a line/wall, a box or a polygon), static or moving."""
+
+    type: str
+    params: dict[str, Any]
+    path: FloatArray | None = None
+    times: FloatArray | None = None
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """End-effector task: piecewise-smooth waypoints, or hold the initial tip position."""
+
+    kind: str
+    waypoints: FloatArray | None = None
+    times: FloatArray | None = None
+    return_to_start: bool = False
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """Which law or QP runs the arm, with its gains and (QP) solver and constraints."""
+
+    law: str = "gradient_projection"
+    task_gain: float = 10.0
+    null_gain: float = 1.0
+    solver: str = "osqp"
+    d_safe: float | None = None
+    d_influence: float = 0.5
+    xi: float = 1.0
+    clearance_fraction: float | None = 0.5
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario."""
+
+    name: str
+    dt: float
+    duration: float
+    arm: ArmSpec
+    task: TaskSpec
+    controller: ControllerSpec
+    stiffness: float | FloatArray | None = 1.0
+    relaxation: FloatArray | None = None
+    electric_k: float = 1.0
+    link_charge: float | FloatArray = 1.0
+    obstacles: tuple[ObstacleSpec, ...] = ()
+    description: str = ""
+    source: Path | None = field(default=None, compare=False)
+
+    @property
+    def steps(self) -> int:
+        """Number of control ticks."""
+        return max(1, round(self.duration / self.dt))
+
+    def with_controller(self, law: str | None = None, solver: str | None = None) -> Scenario:
+        """A copy with another law and/or solver."""
+        spec = self.controller
+        if law is not None:
+            if law not in LAWS:
+                raise ScenarioError(f"controller must be one of {LAWS}, got {law!r}")
+            spec = replace(spec, law=law)
+        if solver is not None:
+            spec = replace(spec, solver=solver)
+        return replace(self, controller=spec)
+
+    def shortened(self, factor: float) -> Scenario:
+        """A copy that runs ``factor`` of the duration with the task's times scaled alike."""
+        task = self.task
+        if task.times is not None:
+            task = replace(task, times=task.times * factor)
+        obstacles = tuple(
+            replace(o, times=o.times * factor) if o.times is not None else o for o in self.obstacles
+        )
+        return replace(self, duration=self.duration * factor, task=task, obstacles=obstacles)
+
+
+def _read_arm(table: _Table, base: Path) -> ArmSpec:
+    kind = table.text("kind", _REQUIRED, ("planar", "snake", "urdf"))
+    urdf = None
+    links = None
+    if kind == "urdf":
+        urdf = (base / table.text("urdf", _REQUIRED)).resolve()
+        if not urdf.is_file():
+            raise ScenarioError(f"[arm].urdf: file not found: {urdf}")
+    else:
+        links = table.integer("links", _REQUIRED)
+    spec = ArmSpec(
+        kind=kind,
+        links=links,
+        link_length=table.number("link_length", 0.5, low=0.0, strict_low=True),
+        urdf=urdf,
+        tip=table.text("tip"),
+        lower=table.number("lower"),
+        upper=table.number("upper"),
+        velocity=table.number("velocity", None, low=0.0, strict_low=True),
+        initial=table.scalar_or_array("initial", 0.0),
+        settle=table.boolean("settle", False),
+    )
+    if spec.lower is not None and spec.upper is not None and spec.lower >= spec.upper:
+        raise ScenarioError("[arm]: lower must be < upper")
+    table.done()
+    return spec
+
+
+_OBSTACLE_KEYS = {
+    "point": ("position", "charge", "radius"),
+    "line": ("start", "end", "charge", "radius"),
+    "wall": ("start", "end", "density", "radius"),
+    "box": ("center", "size", "density", "radius"),
+    "polygon": ("vertices", "density", "radius", "closed"),
+}
+
+
+def _read_obstacle(table: _Table) -> ObstacleSpec:
+    kind = table.text("type", _REQUIRED, tuple(_OBSTACLE_KEYS))
+    params: dict[str, Any] = {}
+    for key in _OBSTACLE_KEYS[kind]:
+        if key in ("charge", "density"):
+            params[key] = table.number(key, 1.0, low=0.0)
+        elif key == "radius":
+            params[key] = table.number(key, 0.0, low=0.0)
+        elif key == "closed":
+            params[key] = table.boolean(key, True)
+        elif key == "vertices":
+            params[key] = table.array(key, _REQUIRED, ndim=2)
+        else:
+            params[key] = table.array(key, _REQUIRED)
+    path = table.array("path", None, ndim=2)
+    times = table.array("times", None)
+    if (path is None) != (times is None):
+        raise ScenarioError(f"{table.where}: a moving obstacle needs both path and times")
+    if path is not None and (len(path) != len(times) or np.any(np.diff(times) <= 0)):
+        raise ScenarioError(f"{table.where}: path and times must match, times increasing")
+    if path is not None and kind != "point":
+        raise ScenarioError(f"{table.where}: only point obstacles take a path")
+    table.done()
+    return ObstacleSpec(kind, params, path, times)
+
+
+def _read_task(table: _Table) -> TaskSpec:
+    kind = table.text("kind", _REQUIRED, ("waypoints", "hold"))
+    waypoints = times = None
+    if kind == "waypoints":
+        waypoints = table.array("waypoints", _REQUIRED, ndim=2)
+        times = table.array("times", _REQUIRED)
+        if len(times) != len(waypoints) or np.any(np.diff(times) <= 0) or times[0] != 0:
+            raise ScenarioError("[task]: times must match waypoints, start at 0 and increase")
+    spec = TaskSpec(kind, waypoints, times, table.boolean("return_to_start", False))
+    table.done()
+    return spec
+
+
+def _read_controller(table: _Table) -> ControllerSpec:
+    spec = ControllerSpec(
+        law=table.text("law", "gradient_projection", LAWS),
+        task_gain=table.number("task_gain", 10.0, low=0.0),
+        null_gain=table.number("null_gain", 1.0, low=0.0),
+        solver=table.text("solver", "osqp"),
+        d_safe=table.number("d_safe", None, low=0.0),
+        d_influence=table.number("d_influence", 0.5, low=0.0, strict_low=True),
+        xi=table.number("xi", 1.0, low=0.0, strict_low=True),
+        clearance_fraction=table.number("clearance_fraction", 0.5, low=0.0, strict_low=True),
+    )
+    if spec.d_safe is not None and spec.d_safe >= spec.d_influence:
+        raise ScenarioError("[controller]: d_safe must be < d_influence")
+    table.done()
+    return spec
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file.
+
+    Raises
+    ------
+    ScenarioError
+        Missing file, TOML syntax error, unknown key, wrong type or impossible value.
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise ScenarioError(f"cannot read scenario {str(path)!r}: {exc}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: invalid TOML: {exc}") from exc
+    top = _Table(data, path.name)
+    base = path.resolve().parent
+    arm = _read_arm(_Table(top._get("arm", _REQUIRED), "[arm]"), base)
+    task = _read_task(_Table(top._get("task", _REQUIRED), "[task]"))
+    controller = _read_controller(_Table(top._get("controller", {}), "[controller]"))
+    stiffness_table = _Table(top._get("stiffness", {}), "[stiffness]")
+    stiffness = stiffness_table.scalar_or_array("K", 1.0)
+    relaxation = stiffness_table.array("q0")
+    stiffness_table.done()
+    electric = _Table(top._get("electric", {}), "[electric]")
+    electric_k = electric.number("k", 1.0, low=0.0, strict_low=True)
+    link_charge = electric.scalar_or_array("link_charge", 1.0)
+    electric.done()
+    raw_obstacles = top._get("obstacles", [])
+    if not isinstance(raw_obstacles, list):
+        raise ScenarioError("obstacles must be an array of tables ([[obstacles]])")
+    obstacles = tuple(
+        _read_obstacle(_Table(o, f"[[obstacles]] #{i + 1}")) for i, o in enumerate(raw_obstacles)
+    )
+    scenario = Scenario(
+        name=top.text("name", path.stem),
+        description=top.text("description", ""),
+        dt=top.number("dt", _REQUIRED, low=0.0, strict_low=True),
+        duration=top.number("duration", _REQUIRED, low=0.0, strict_low=True),
+        arm=arm,
+        task=task,
+        controller=controller,
+        stiffness=stiffness,
+        relaxation=relaxation,
+        electric_k=electric_k,
+        link_charge=link_charge,
+        obstacles=obstacles,
+        source=path,
+    )
+    top.done()
+    return scenario
+
+
+# ---------------------------------------------------------------------- building
+@dataclass
+class Built:
+    """Live objects of a scenario."""
+
+    arm: Arm
+    q_init: FloatArray
+    potential: Potential
+    obstacles: ObstacleSet
+    controller: Any
+    reference: Callable[[float], tuple[FloatArray, FloatArray | None]]
+
+
+def _make_arm(spec: ArmSpec) -> Arm:
+    limits = {
+        k: v
+        for k, v in (("lower", spec.lower), ("upper", spec.upper), ("velocity", spec.velocity))
+        if v is not None
+    }
+    if spec.kind == "planar":
+        return Arm.planar(spec.links, spec.link_length, **limits)
+    if spec.kind == "snake":
+        return Arm.snake(spec.links, spec.link_length, **limits)
+    if limits:
+        raise ScenarioError("[arm]: limits come from the URDF for kind = 'urdf'")
+    return Arm.from_urdf(spec.urdf, tip=spec.tip)
+
+
+def _interpolator(times: FloatArray, points: FloatArray) -> Callable[[float], tuple]:
+    """Piecewise minimum-jerk interpolation through ``points``: smooth, zero speed at each."""
+
+    def at(t: float) -> tuple[FloatArray, FloatArray]:
+        if t >= times[-1]:
+            return points[-1].copy(), np.zeros(points.shape[1])
+        i = int(np.searchsorted(times, t, side="right")) - 1
+        span = times[i + 1] - times[i]
+        s = (t - times[i]) / span
+        blend = 10 * s**3 - 15 * s**4 + 6 * s**5
+        rate = (30 * s**2 - 60 * s**3 + 30 * s**4) / span
+        delta = points[i + 1] - points[i]
+        return points[i] + blend * delta, rate * delta
+
+    return at
+
+
+def _make_obstacles(specs: tuple[ObstacleSpec, ...]) -> ObstacleSet:
+    items: list[PointCharge | LineCharge] = []
+    for spec in specs:
+        p = spec.params
+        if spec.type == "point":
+            trajectory = None
+            if spec.path is not None:
+                move = _interpolator(spec.times, spec.path)
+                trajectory = lambda t, move=move: move(t)[0]  # noqa: E731
+            items.append(PointCharge(p["position"], p["charge"], p["radius"], trajectory))
+        elif spec.type == "line":
+            items.append(LineCharge(p["start"], p["end"], p["charge"], p["radius"]))
+        elif spec.type == "wall":
+            items.append(wall(p["start"], p["end"], p["density"], p["radius"]))
+        elif spec.type == "box":
+            items.extend(box(p["center"], p["size"], p["density"], radius=p["radius"]))
+        else:
+            items.extend(
+                polygon(p["vertices"], p["density"], closed=p["closed"], radius=p["radius"])
+            )
+    return ObstacleSet(items)
+
+
+def build(scenario: Scenario) -> Built:
+    """Instantiate a scenario's arm, potentials, obstacles, controller and reference.
+
+    Raises
+    ------
+    ScenarioError
+        When the pieces do not fit together (sizes, dimensions, unknown solver, ...).
+    """
+    try:
+        return _build(scenario)
+    except ScenarioError:
+        raise
+    except HrqpError as exc:
+        raise ScenarioError(f"{scenario.name}: {exc}") from exc
+
+
+def _build(scenario: Scenario) -> Built:
+    arm = _make_arm(scenario.arm)
+    theta = np.broadcast_to(np.asarray(scenario.arm.initial, dtype=float), (arm.nv,))
+    if np.asarray(scenario.arm.initial).ndim and np.asarray(scenario.arm.initial).size != arm.nv:
+        raise ScenarioError(f"[arm].initial needs {arm.nv} values")
+    q_init = arm.configuration(theta)
+    relaxation = q_init if scenario.relaxation is None else arm.configuration(scenario.relaxation)
+    terms: list[Potential] = []
+    if scenario.stiffness is not None:
+        terms.append(StiffnessPotential(scenario.stiffness, relaxation, arm))
+    obstacles = _make_obstacles(scenario.obstacles)
+    if len(obstacles):
+        terms.append(ElectricPotential(arm, obstacles, scenario.link_charge, scenario.electric_k))
+    potential = Field(terms) if len(terms) > 1 else terms[0]
+    start = arm.tip_position(q_init)
+    task = scenario.task
+    if task.kind == "hold":
+        reference = lambda t: (start, None)  # noqa: E731
+    else:
+        waypoints = task.waypoints
+        if waypoints.shape[1] != arm.task_dim:
+            raise ScenarioError(f"[task].waypoints must be {arm.task_dim}-D for this arm")
+        reference = _interpolator(task.times, waypoints)
+    spec = scenario.controller
+    if scenario.arm.settle:
+        obstacles.update(0.0)
+        q_init = _settle(arm, potential, reference(0.0)[0], q_init, scenario.dt, spec)
+
+    controller = make_controller(arm, potential, obstacles, spec)
+    return Built(arm, q_init, potential, obstacles, controller, reference)
+
+
+def _settle(
+    arm: Arm,
+    potential: Potential,
+    target: FloatArray,
+    q: FloatArray,
+    dt: float,
+    spec: ControllerSpec,
+    *,
+    max_seconds: float = 200.0,
+    rate_tol: float = 1e-7,
+) -> FloatArray:
+    """Let the arm come to rest (eq. 11 held on ``target``): the equilibrium of eq. 4.
+
+    Integrating the law itself, with its step control, is what a real start would do and is
+    robust where the field's curvature makes a large-step search stall.
+    """
+    law = GradientProjection(
+        arm,
+        potential,
+        null_gain=spec.null_gain,
+        task_gain=spec.task_gain,
+        clearance_fraction=spec.clearance_fraction,
+    )
+    for _ in range(round(max_seconds / dt)):
+        qdot = law.step(q, target, dt)
+        q = arm.integrate(q, dt * qdot)
+        if float(np.abs(qdot).max()) < rate_tol:
+            return q
+    raise ScenarioError(
+        f"the arm did not come to rest within {max_seconds} s (|qdot| = "
+        f"{float(np.abs(qdot).max()):.2e} rad/s); check the initial configuration"
+    )
+
+
+def make_controller(
+    arm: Arm, potential: Potential, obstacles: ObstacleSet, spec: ControllerSpec
+) -> Any:
+    """The law or QP controller that ``spec`` names."""
+    common = {"task_gain": spec.task_gain, "clearance_fraction": spec.clearance_fraction}
+    if spec.law == "pseudo_inverse":
+        return PseudoInverse(arm, task_gain=spec.task_gain)
+    if spec.law == "gradient_projection":
+        return GradientProjection(arm, potential, null_gain=spec.null_gain, **common)
+    if spec.law == "impedance":
+        return ImpedanceExtrapolation(arm, potential, task_gain=spec.task_gain)
+    from hrqp.qp import ClearanceLimit, PositionLimit, QPController, VelocityLimit
+
+    limits: list[Any] = [VelocityLimit(arm), PositionLimit(arm)]
+    if spec.d_safe is not None and len(obstacles):
+        limits.append(
+            ClearanceLimit(
+                arm,
+                obstacles,
+                safety_distance=spec.d_safe,
+                influence_distance=spec.d_influence,
+                gain=spec.xi,
+            )
+        )
+    return QPController(arm, potential, spec.solver, limits, null_gain=spec.null_gain, **common)

@@ -1,0 +1,580 @@
+"""Tests of the closed-form Coulomb kernels in hrqp.coulomb against independent oracles."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import integrate, optimize
+
+from hrqp import coulomb as cm
+from hrqp.errors import ContactError, NonFiniteError, ParameterError, ShapeError
+
+RTOL_QUAD = 1e-9
+RTOL_FD = 1e-6
+
+
+# ------------------------------------------------------------------------------------------
+# independent oracles
+# ------------------------------------------------------------------------------------------
+
+
+def quad_point_segment(a, b, p):
+    """∫_0^L ds / |p - x(s)| by adaptive quadrature, split at the foot of p."""
+    a, b, p = map(np.asarray, (a, b, p))
+    ln = np.linalg.norm(b - a)
+    e = (b - a) / ln
+    foot = float(np.clip((p - a) @ e, 0.0, ln))
+    pts = [x for x in (foot,) if 0.0 < x < ln]
+
+    def f(s):
+        return 1.0 / np.linalg.norm(p - a - s * e)
+
+    val, _err = integrate.quad(f, 0.0, ln, points=pts or None, epsabs=0.0, epsrel=1e-13, limit=400)
+    return val
+
+
+def _line_integral(x, c, e2, l2):
+    """Textbook ∫_0^L2 dt / |x - c - t e2| (asinh form, written without cancellation)."""
+    u = (x - c) @ e2
+    rho = np.linalg.norm(x - c - u * e2)
+    ra = np.hypot(u, rho)
+    rb = np.hypot(l2 - u, rho)
+    if u < 0.0:
+        return np.log((l2 - u + rb) / (-u + ra))
+    if u > l2:
+        return np.log((u + ra) / (u - l2 + rb))
+    rho = max(rho, 1e-300)  # the touching point itself (a log singularity of measure zero)
+    return np.arcsinh((l2 - u) / rho) + np.arcsinh(u / rho)
+
+
+def quad_segment_segment(a, b, c, d):
+    """∫_0^L1 ∫_0^L2 ds dt / r: outer adaptive quadrature of the textbook inner integral.
+
+    The outer integrand has log singularities where segment 1 touches segment 2; the outer
+    interval is split at the closest approach and at the projections of the end points.
+    """
+    a, b, c, d = map(np.asarray, (a, b, c, d))
+    l1 = np.linalg.norm(b - a)
+    l2 = np.linalg.norm(d - c)
+    e1 = (b - a) / l1
+    e2 = (d - c) / l2
+    pts = {float((c - a) @ e1), float((d - a) @ e1)}
+    res = optimize.minimize_scalar(
+        lambda s: np.linalg.norm(a + s * e1 - c - np.clip((a + s * e1 - c) @ e2, 0, l2) * e2),
+        bounds=(0.0, l1),
+        method="bounded",
+        options={"xatol": 1e-13 * l1},
+    )
+    pts.add(float(res.x))
+    pts = sorted(x for x in pts if 1e-12 * l1 < x < l1 * (1 - 1e-12))
+    pts = [x for i, x in enumerate(pts) if i == 0 or x - pts[i - 1] > 1e-9 * l1]
+    val, _err = integrate.quad(
+        lambda s: _line_integral(a + s * e1, c, e2, l2),
+        0.0,
+        l1,
+        points=pts or None,
+        epsabs=0.0,
+        epsrel=1e-13,
+        limit=400,
+    )
+    return val
+
+
+def rotation(rng, dim):
+    q, _ = np.linalg.qr(rng.normal(size=(dim, dim)))
+    return q
+
+
+def fd_grad(f, x, eps=1e-5):
+    """Fourth-order central differences of a scalar function of an array."""
+    g = np.zeros_like(x)
+    for idx in np.ndindex(x.shape):
+
+        def ev(h, idx=idx):
+            y = x.copy()
+            y[idx] += h
+            return f(y)
+
+        g[idx] = (8 * (ev(eps) - ev(-eps)) - (ev(2 * eps) - ev(-2 * eps))) / (12 * eps)
+    return g
+
+
+def rel(a, b):
+    return np.max(np.abs(np.asarray(a) - np.asarray(b))) / np.max(np.abs(b))
+
+
+# ------------------------------------------------------------------------------------------
+# configurations
+# ------------------------------------------------------------------------------------------
+
+
+def point_configs(dim, rng):
+    """(name, a, b, p) with a link of length 1.3 in a random frame."""
+    base = [
+        ("far", [0.0, 0.0], [1.3, 0.0], [40.0, 25.0]),
+        ("very_far", [0.0, 0.0], [1.3, 0.0], [3e3, -2e3]),
+        ("near_mid", [0.0, 0.0], [1.3, 0.0], [0.6, 1e-6]),
+        ("near_end_beside", [0.0, 0.0], [1.3, 0.0], [1e-7, 3e-5]),
+        ("on_extension", [0.0, 0.0], [1.3, 0.0], [1.3 + 1e-6, 0.0]),
+        ("beside", [0.0, 0.0], [1.3, 0.0], [0.2, 0.4]),
+        ("beyond_end", [0.0, 0.0], [1.3, 0.0], [-0.7, 0.3]),
+    ]
+    out = []
+    for name, a, b, p in base:
+        pts = np.zeros((3, dim))
+        pts[:, :2] = [a, b, p]
+        if dim == 3 and name == "beside":
+            pts[2, 2] = 0.25
+        rot = rotation(rng, dim)
+        shift = rng.normal(size=dim)
+        a, b, p = pts @ rot.T + shift
+        out.append((name, a, b, p))
+    return out
+
+
+def segment_configs(dim, rng):
+    """(name, a, b, c, d) covering the regimes of the closed form."""
+    th = 1e-6
+    base = {
+        "generic": ([0, 0, 0], [1.0, 0.2, 0.1], [0.3, 0.9, -0.4], [1.5, 1.4, 0.6]),
+        "far": ([0, 0, 0], [1.0, 0, 0], [30.0, 20.0, 5.0], [30.5, 21.0, 5.5]),
+        "very_far": ([0, 0, 0], [1.0, 0, 0], [900.0, 400.0, 0.0], [901.0, 400.3, 0.7]),
+        "near": ([0, 0, 0], [1.0, 0, 0], [0.5, 1e-4, 0.0], [0.7, 1.0, 0.0]),
+        "perpendicular": ([0, 0, 0], [1.0, 0, 0], [0.4, 0.3, -0.5], [0.4, 1.3, 0.8]),
+        "coplanar": ([0, 0, 0], [1.0, 0, 0], [0.2, 0.5, 0.0], [1.4, 1.1, 0.0]),
+        "parallel": ([0, 0, 0], [1.0, 0, 0], [0.3, 0.2, 0.1], [1.6, 0.2, 0.1]),
+        "antiparallel_close": ([0, 0, 0], [1.0, 0, 0], [1.2, 0.01, 0.0], [0.1, 0.01, 0.0]),
+        "near_parallel": (
+            [0, 0, 0],
+            [1.0, 0, 0],
+            [0.3, 0.05, 0.02],
+            [0.3 + 0.8 * np.cos(th), 0.05 + 0.8 * np.sin(th), 0.02 + 0.3 * th],
+        ),
+        "near_parallel_1e-4": ([0, 0, 0], [1.0, 0, 0], [0.3, 0.05, 0.0], [1.1, 0.05008, 0.0]),
+        "collinear": ([0, 0, 0], [1.0, 0, 0], [1.5, 0.0, 0.0], [2.5, 0.0, 0.0]),
+        "collinear_touching": ([0, 0, 0], [1.0, 0, 0], [1.0, 0.0, 0.0], [1.7, 0.0, 0.0]),
+        "touching_T": ([0, 0, 0], [1.0, 0, 0], [0.4, 0.0, 0.0], [0.4, 0.8, 0.0]),
+        "touching_L": ([0, 0, 0], [1.0, 0, 0], [1.0, 0.0, 0.0], [1.5, 0.6, 0.0]),
+        "crossing": ([0, 0, 0], [1.0, 0, 0], [0.3, -0.4, 0.0], [0.6, 0.7, 0.0]),
+        "crossing_skew": ([0, 0, 0], [1.0, 0, 0], [0.3, -0.4, 1e-3], [0.6, 0.7, 1e-3]),
+    }
+    out = []
+    for name, pts in base.items():
+        pts = np.asarray(pts, dtype=float)
+        if dim == 2:
+            if name in ("crossing_skew",):
+                continue
+            pts = pts[:, :2]
+        rot = rotation(rng, dim)
+        out.append((name, *(pts @ rot.T + rng.normal(size=dim))))
+    return out
+
+
+def _pp(name, dim):
+    return [pytest.param(dim, i, id=f"{dim}d-{name}") for i, name in enumerate(name)]
+
+
+# ------------------------------------------------------------------------------------------
+# closed forms against quadrature
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_point_segment_matches_quadrature(dim):
+    rng = np.random.default_rng(10 + dim)
+    for name, a, b, p in point_configs(dim, rng):
+        got = cm.point_segment_pair_energies(a[None], b[None], [2.0], p[None], [0.7], k=1.5)
+        ln = np.linalg.norm(b - a)
+        ref = 1.5 * 0.7 * (2.0 / ln) * quad_point_segment(a, b, p)
+        assert got.shape == (1, 1)
+        assert abs(got[0, 0] - ref) <= RTOL_QUAD * ref, name
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_segment_segment_matches_quadrature(dim):
+    rng = np.random.default_rng(20 + dim)
+    for name, a, b, c, d in segment_configs(dim, rng):
+        got = cm.segment_segment_pair_energies(a[None], b[None], [1.2], c[None], d[None], [0.8])
+        l1 = np.linalg.norm(b - a)
+        l2 = np.linalg.norm(d - c)
+        ref = 1.2 * 0.8 / (l1 * l2) * quad_segment_segment(a, b, c, d)
+        assert abs(got[0, 0] - ref) <= RTOL_QUAD * ref, (name, got[0, 0], ref)
+
+
+def test_segment_segment_matches_dblquad():
+    a, b = np.array([0.1, -0.2, 0.3]), np.array([1.0, 0.5, -0.2])
+    c, d = np.array([0.5, 1.0, 1.0]), np.array([-0.4, 0.8, 2.0])
+
+    def f(t, s):
+        return 1.0 / np.linalg.norm(a + s * (b - a) - c - t * (d - c))
+
+    ref, _ = integrate.dblquad(f, 0.0, 1.0, 0.0, 1.0, epsabs=0.0, epsrel=1e-12)
+    got = cm.segment_segment_pair_energies(a[None], b[None], [1.0], c[None], d[None], [1.0])
+    assert got[0, 0] == pytest.approx(ref, rel=RTOL_QUAD)
+
+
+def test_many_pairs_match_single_pairs():
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(5, 3))
+    b = a + rng.normal(size=(5, 3))
+    c = rng.normal(size=(4, 3)) + 2.0
+    d = c + rng.normal(size=(4, 3))
+    c[1], d[1] = a[2] + [0, 0.1, 0.2], b[2] + [0, 0.1, 0.2]  # one exactly parallel pair
+    q1 = rng.uniform(0.5, 2.0, 5)
+    q2 = rng.uniform(0.5, 2.0, 4)
+    full = cm.segment_segment_pair_energies(a, b, q1, c, d, q2)
+    for i in range(5):
+        for j in range(4):
+            one = cm.segment_segment_pair_energies(
+                a[i : i + 1], b[i : i + 1], q1[i : i + 1], c[j : j + 1], d[j : j + 1], q2[j : j + 1]
+            )
+            assert full[i, j] == pytest.approx(one[0, 0], rel=1e-14)
+    total = cm.segment_segment_energy(a, b, q1, c, d, q2, gradient=False)
+    assert total.value == pytest.approx(full.sum(), rel=1e-13)
+    assert total.grad_start is None
+    p = rng.normal(size=(6, 3)) + 3.0
+    qp = rng.uniform(0.5, 2.0, 6)
+    pe = cm.point_segment_pair_energies(a, b, q1, p, qp)
+    assert pe.shape == (5, 6)
+    assert cm.point_segment_energy(a, b, q1, p, qp).value == pytest.approx(pe.sum(), rel=1e-13)
+
+
+# ------------------------------------------------------------------------------------------
+# the paper's eqs. 13-15
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("a_", "b_", "c_"), [(-0.4, 0.9, 0.3), (0.2, 1.5, 0.05), (-2.0, -0.5, 1.7)]
+)
+def test_point_charge_force_and_couple_match_eqs_13_to_15(a_, b_, c_):
+    """In the link frame (origin O at the foot of P, x along the link, P = (0, c)):
+
+    F_x = kQq/L (1/ra - 1/rb)                (eq. 13)
+    F_y = kQq/(L c) (a/ra - b/rb)            (eq. 14 with the missing 1/c restored)
+    M_O = kQq/L (c/ra - c/rb)                (eq. 15, clockwise-positive couple about O)
+    """
+    k, big_q, q = 1.3, 2.0, 0.6
+    ln = b_ - a_
+    ra, rb = np.hypot(a_, c_), np.hypot(b_, c_)
+    fx = k * big_q * q / ln * (1 / ra - 1 / rb)
+    fy = k * big_q * q / (ln * c_) * (a_ / ra - b_ / rb)
+    m_cw = k * big_q * q / ln * (c_ / ra - c_ / rb)
+    rng = np.random.default_rng(0)
+    rot = rotation(rng, 2)
+    if np.linalg.det(rot) < 0:
+        rot[:, 1] *= -1
+    o = rng.normal(size=2)
+    a = o + rot @ [a_, 0.0]
+    b = o + rot @ [b_, 0.0]
+    p = o + rot @ [0.0, c_]
+    res = cm.point_segment_energy(a[None], b[None], [big_q], p[None], [q], k)
+    ga, gb = res.grad_start[0], res.grad_end[0]
+    force = rot.T @ -(ga + gb)  # force on the link, in the link frame
+    ra_, rb_ = rot.T @ (a - o), rot.T @ (b - o)
+    ga_l, gb_l = rot.T @ ga, rot.T @ gb
+    m_ccw = -(ra_[0] * ga_l[1] - ra_[1] * ga_l[0]) - (rb_[0] * gb_l[1] - rb_[1] * gb_l[0])
+    assert force[0] == pytest.approx(fx, rel=1e-12)
+    assert force[1] == pytest.approx(fy, rel=1e-12)
+    assert -m_ccw == pytest.approx(m_cw, rel=1e-12)
+    if abs(c_ - 1.0) > 0.1:  # the printed eq. 14 (no 1/c) is not the force
+        assert force[1] != pytest.approx(fy * c_, rel=1e-3)
+
+
+# ------------------------------------------------------------------------------------------
+# gradients against finite differences
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_point_segment_gradient_matches_fd(dim):
+    rng = np.random.default_rng(30 + dim)
+    a = rng.normal(size=(3, dim))
+    b = a + rng.normal(size=(3, dim))
+    p = rng.normal(size=(4, dim)) * 2.0
+    p[0] = 0.3 * a[0] + 0.7 * b[0] + 1e-2 * rng.normal(size=dim)  # close to a link
+    q1, q2 = rng.uniform(0.5, 2.0, 3), rng.uniform(-1.0, 2.0, 4)
+    res = cm.point_segment_energy(a, b, q1, p, q2, 0.9)
+
+    def energy(x, y):
+        return cm.point_segment_energy(x, y, q1, p, q2, 0.9, gradient=False).value
+
+    assert rel(res.grad_start, fd_grad(lambda x: energy(x, b), a, 1e-5)) < RTOL_FD
+    assert rel(res.grad_end, fd_grad(lambda y: energy(a, y), b, 1e-5)) < RTOL_FD
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_segment_segment_gradient_matches_fd(dim):
+    rng = np.random.default_rng(40 + dim)
+    cases = [
+        (n, a, b, c, d)
+        for n, a, b, c, d in segment_configs(dim, rng)
+        # touching: infinite force; coplanar crossing in 3D: a kink (-2π λ1 λ2 |d| / sin θ)
+        if "touching" not in n and n != "very_far" and not (dim == 3 and n == "crossing")
+    ]
+    for name, a, b, c, d in cases:
+        a, b = a[None], b[None]
+        other = (c[None], d[None])
+
+        def energy(x, y, other=other):
+            return cm.segment_segment_energy(x, y, [1.1], *other, [0.9], gradient=False).value
+
+        res = cm.segment_segment_energy(a, b, [1.1], *other, [0.9])
+        eps = 1e-6 if name in ("near",) else 1e-4
+        ga = fd_grad(lambda x, b=b: energy(x, b), a, eps)
+        gb = fd_grad(lambda y, a=a: energy(a, y), b, eps)
+        assert rel(res.grad_start, ga) < RTOL_FD, name
+        assert rel(res.grad_end, gb) < RTOL_FD, name
+
+
+def test_segment_gradient_many_pairs_matches_fd():
+    rng = np.random.default_rng(7)
+    a = rng.normal(size=(3, 3))
+    b = a + rng.normal(size=(3, 3))
+    c = rng.normal(size=(3, 3)) + 1.5
+    d = c + rng.normal(size=(3, 3))
+    c[0], d[0] = a[1] + [0.1, 0.2, 0.0], b[1] + [0.1, 0.2, 1e-9]  # near-parallel pair
+    q1, q2 = rng.uniform(0.5, 2.0, 3), rng.uniform(0.5, 2.0, 3)
+    res = cm.segment_segment_energy(a, b, q1, c, d, q2, 2.0)
+
+    def energy(x, y):
+        return cm.segment_segment_energy(x, y, q1, c, d, q2, 2.0, gradient=False).value
+
+    assert rel(res.grad_start, fd_grad(lambda x: energy(x, b), a, 1e-4)) < RTOL_FD
+    assert rel(res.grad_end, fd_grad(lambda y: energy(a, y), b, 1e-4)) < RTOL_FD
+
+
+# ------------------------------------------------------------------------------------------
+# physical sanity
+# ------------------------------------------------------------------------------------------
+
+
+def test_energy_falls_with_distance_and_is_linear_in_charges():
+    a, b = np.array([[0.0, 0.0, 0.0]]), np.array([[1.0, 0.0, 0.0]])
+    c0, d0 = np.array([0.2, 0.3, 0.1]), np.array([0.9, 1.0, -0.4])
+    direction = np.array([0.3, 0.8, 0.2])
+    seg = [
+        cm.segment_segment_pair_energies(
+            a, b, [1.0], (c0 + t * direction)[None], (d0 + t * direction)[None], [1.0]
+        )[0, 0]
+        for t in np.linspace(0.0, 20.0, 30)
+    ]
+    pt = [
+        cm.point_segment_pair_energies(a, b, [1.0], (c0 + t * direction)[None], [1.0])[0, 0]
+        for t in np.linspace(0.0, 20.0, 30)
+    ]
+    assert np.all(np.diff(seg) < 0)
+    assert np.all(np.diff(pt) < 0)
+    e1 = cm.segment_segment_pair_energies(a, b, [1.0], c0[None], d0[None], [1.0])
+    e2 = cm.segment_segment_pair_energies(a, b, [3.0], c0[None], d0[None], [-0.5], k=2.0)
+    assert e2[0, 0] == pytest.approx(-3.0 * e1[0, 0], rel=1e-14)
+    p1 = cm.point_segment_energy(a, b, [1.0], c0[None], [1.0])
+    p2 = cm.point_segment_energy(a, b, [2.0], c0[None], [-3.0])
+    assert p2.value == pytest.approx(-6.0 * p1.value, rel=1e-14)
+    np.testing.assert_allclose(p2.grad_end, -6.0 * p1.grad_end, rtol=1e-13)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_symmetry_and_rigid_invariance(dim):
+    rng = np.random.default_rng(50 + dim)
+    for _, a, b, c, d in segment_configs(dim, rng):
+        e_ab = cm.segment_segment_pair_energies(a[None], b[None], [1.0], c[None], d[None], [1.0])
+        e_cd = cm.segment_segment_pair_energies(c[None], d[None], [1.0], a[None], b[None], [1.0])
+        e_rev = cm.segment_segment_pair_energies(b[None], a[None], [1.0], d[None], c[None], [1.0])
+        assert e_cd[0, 0] == pytest.approx(e_ab[0, 0], rel=1e-10)
+        assert e_rev[0, 0] == pytest.approx(e_ab[0, 0], rel=1e-10)
+        rot, t = rotation(rng, dim), rng.normal(size=dim) * 3
+        moved = [(x @ rot.T + t)[None] for x in (a, b, c, d)]
+        e_mv = cm.segment_segment_pair_energies(
+            moved[0], moved[1], [1.0], moved[2], moved[3], [1.0]
+        )
+        assert e_mv[0, 0] == pytest.approx(e_ab[0, 0], rel=1e-9)
+        p = 0.5 * (a + b) + rng.normal(size=dim)
+        ep = cm.point_segment_energy(a[None], b[None], [1.0], p[None], [1.0])
+        epm = cm.point_segment_energy(moved[0], moved[1], [1.0], (p @ rot.T + t)[None], [1.0])
+        assert epm.value == pytest.approx(ep.value, rel=1e-12)
+        np.testing.assert_allclose(
+            epm.grad_start, ep.grad_start @ rot.T, atol=1e-12 * abs(ep.value)
+        )
+
+
+def test_crossing_lines_have_finite_energy_and_force():
+    """Long crossing line charges: the normal force tends to 2π k λ1 λ2 / sin(angle)."""
+    half, angle, gap = 200.0, 0.7, 0.01
+    a, b = np.array([[-half, 0, 0]]), np.array([[half, 0, 0]])
+    u = np.array([np.cos(angle), np.sin(angle), 0.0])
+    c, d = (-half * u + [0, 0, gap])[None], (half * u + [0, 0, gap])[None]
+    lam1, lam2, k = 0.5, 2.0, 1.0
+    res = cm.segment_segment_energy(a, b, [lam1 * 2 * half], c, d, [lam2 * 2 * half], k)
+    force_z = -(res.grad_start + res.grad_end)[0, 2]
+    assert np.isfinite(res.value)
+    assert force_z == pytest.approx(-2 * np.pi * k * lam1 * lam2 / np.sin(angle), rel=1e-3)
+    flat = cm.segment_segment_energy(a, b, [1.0], c * [1, 1, 0], d * [1, 1, 0], [1.0])
+    assert np.isfinite(flat.value)
+    assert np.all(np.isfinite(flat.grad_start))
+
+
+# ------------------------------------------------------------------------------------------
+# distances
+# ------------------------------------------------------------------------------------------
+
+
+def _dist_oracle(a, b, c, d):
+    best = np.inf
+    for x0 in [(0.5, 0.5), (0.0, 0.0), (1.0, 1.0), (0.0, 1.0), (1.0, 0.0)]:
+        r = optimize.minimize(
+            lambda x: np.sum((a + x[0] * (b - a) - c - x[1] * (d - c)) ** 2),
+            x0,
+            bounds=[(0, 1), (0, 1)],
+            method="L-BFGS-B",
+            options={"ftol": 1e-15, "gtol": 1e-12},
+        )
+        best = min(best, np.sqrt(r.fun))
+    s = np.linspace(0, 1, 401)
+    pa = a + s[:, None] * (b - a)
+    pc = c + s[:, None] * (d - c)
+    dense = np.sqrt(((pa[:, None] - pc[None]) ** 2).sum(-1)).min()
+    return min(best, dense)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_segment_distances_match_optimizer(dim):
+    rng = np.random.default_rng(60 + dim)
+    configs = segment_configs(dim, rng)
+    a = np.array([x[1] for x in configs])
+    b = np.array([x[2] for x in configs])
+    c = np.array([x[3] for x in configs])
+    d = np.array([x[4] for x in configs])
+    res = cm.segment_segment_distances(a, b, c, d)
+    assert res.distance.shape == (len(a), len(c))
+    for i in range(len(a)):
+        for j in range(len(c)):
+            ref = _dist_oracle(a[i], b[i], c[j], d[j])
+            assert res.distance[i, j] <= ref + 1e-9
+            assert res.distance[i, j] >= ref - 1e-7
+            gap = res.closest_on_segment[i, j] - res.closest_on_obstacle[i, j]
+            assert np.linalg.norm(gap) == pytest.approx(res.distance[i, j], abs=1e-12)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_distance_gradients_match_fd(dim):
+    rng = np.random.default_rng(70 + dim)
+    a = rng.normal(size=(3, dim))
+    b = a + rng.normal(size=(3, dim))
+    c = rng.normal(size=(2, dim)) + 2.0
+    d = c + rng.normal(size=(2, dim))
+    p = rng.normal(size=(2, dim)) + 2.0
+    for fn, args in ((cm.segment_segment_distances, (c, d)), (cm.point_segment_distances, (p,))):
+        res = fn(a, b, *args)
+        for i in range(3):
+            for j in range(res.distance.shape[1]):
+
+                def dist(x, y, j=j, fn=fn, args=args):
+                    return fn(x[None], y[None], *(z[j : j + 1] for z in args)).distance[0, 0]
+
+                ga = fd_grad(lambda x, i=i: dist(x, b[i]), a[i], 1e-6)
+                gb = fd_grad(lambda y, i=i: dist(a[i], y), b[i], 1e-6)
+                np.testing.assert_allclose(res.grad_start[i, j], ga, atol=1e-7)
+                np.testing.assert_allclose(res.grad_end[i, j], gb, atol=1e-7)
+
+
+def test_point_distances_match_dense_sampling():
+    rng = np.random.default_rng(80)
+    a = rng.normal(size=(4, 3))
+    b = a + rng.normal(size=(4, 3))
+    p = rng.normal(size=(5, 3))
+    res = cm.point_segment_distances(a, b, p)
+    s = np.linspace(0, 1, 20001)
+    for i in range(4):
+        line = a[i] + s[:, None] * (b[i] - a[i])
+        ref = np.sqrt(((line[:, None] - p[None]) ** 2).sum(-1)).min(0)
+        np.testing.assert_allclose(res.distance[i], ref, atol=1e-7)
+        assert np.all(res.distance[i] <= ref + 1e-12)
+    np.testing.assert_array_equal(res.closest_on_obstacle[2], p)
+
+
+def test_degenerate_distances():
+    a = np.array([[0.0, 0.0]])
+    res = cm.segment_segment_distances(a, a, np.array([[1.0, -1.0]]), np.array([[1.0, 1.0]]))
+    assert res.distance[0, 0] == pytest.approx(1.0)
+    res = cm.segment_segment_distances(
+        np.array([[0.0, 0.0]]),
+        np.array([[2.0, 0.0]]),
+        np.array([[1.0, 0.0]]),
+        np.array([[3.0, 0.0]]),
+    )
+    assert res.distance[0, 0] == 0.0
+    assert np.all(res.grad_start == 0.0)
+
+
+# ------------------------------------------------------------------------------------------
+# errors
+# ------------------------------------------------------------------------------------------
+
+
+def test_point_on_link_raises_contact_error():
+    a, b = np.array([[0.0, 0.0, 0.0]]), np.array([[1.0, 1.0, 0.0]])
+    for p in ([0.3, 0.3, 0.0], [0.0, 0.0, 0.0], [1.0, 1.0, 0.0]):
+        with pytest.raises(ContactError):
+            cm.point_segment_energy(a, b, [1.0], np.array([p]), [1.0])
+        with pytest.raises(ContactError):
+            cm.point_segment_pair_energies(a, b, [1.0], np.array([p]), [1.0])
+    near = cm.point_segment_energy(a, b, [1.0], np.array([[0.3, 0.3, 1e-9]]), [1.0])
+    assert np.isfinite(near.value)
+    assert np.all(np.isfinite(near.grad_start))
+
+
+def test_segment_contacts():
+    a, b = np.array([[0.0, 0.0]]), np.array([[1.0, 0.0]])
+    with pytest.raises(ContactError):  # collinear overlap: infinite energy
+        cm.segment_segment_pair_energies(
+            a, b, [1.0], np.array([[0.5, 0.0]]), np.array([[2.0, 0.0]]), [1.0]
+        )
+    c, d = np.array([[0.4, 0.0]]), np.array([[0.4, 0.8]])  # T contact: finite energy
+    assert np.isfinite(cm.segment_segment_pair_energies(a, b, [1.0], c, d, [1.0])[0, 0])
+    with pytest.raises(ContactError):  # ... but infinite force
+        cm.segment_segment_energy(a, b, [1.0], c, d, [1.0])
+
+
+@pytest.mark.parametrize("fn", [cm.point_segment_energy, cm.point_segment_pair_energies])
+def test_bad_point_inputs(fn):
+    a, b = np.zeros((2, 3)), np.ones((2, 3))
+    b[1] = 2.0
+    p = np.full((1, 3), 5.0)
+    bad = a.copy()
+    bad[0, 1] = np.nan
+    with pytest.raises(NonFiniteError):
+        fn(bad, b, [1.0, 1.0], p, [1.0])
+    with pytest.raises(NonFiniteError):
+        fn(a, b, [1.0, 1.0], p, [np.inf])
+    with pytest.raises(ShapeError):
+        fn(a, b, [1.0], p, [1.0])
+    with pytest.raises(ShapeError):
+        fn(a, b, [1.0, 1.0], p[:, :2], [1.0])
+    with pytest.raises(ParameterError):
+        fn(a, a, [1.0, 1.0], p, [1.0])
+
+
+def test_bad_segment_inputs():
+    a, b = np.zeros((1, 2)), np.ones((1, 2))
+    c, d = np.full((1, 2), 3.0), np.full((1, 2), 4.0)
+    with pytest.raises(NonFiniteError):
+        cm.segment_segment_energy(a, b, [1.0], c, d * np.nan, [1.0])
+    with pytest.raises(NonFiniteError):
+        cm.segment_segment_distances(a, b, c, d * np.nan)
+    with pytest.raises(ShapeError):
+        cm.segment_segment_energy(a, b, [1.0], c, np.ones((2, 2)), [1.0])
+    with pytest.raises(ShapeError):
+        cm.point_segment_distances(a, b, np.ones((3,)))
+    with pytest.raises(ParameterError):
+        cm.segment_segment_energy(a, b, [1.0], c, c, [1.0])
+
+
+def test_empty_inputs():
+    a, b = np.zeros((0, 3)), np.zeros((0, 3))
+    res = cm.segment_segment_energy(a, b, [], np.zeros((2, 3)), np.ones((2, 3)), [1.0, 1.0])
+    assert res.value == 0.0
+    assert res.grad_start.shape == (0, 3)
+    res = cm.point_segment_energy(np.zeros((1, 2)), np.ones((1, 2)), [1.0], np.zeros((0, 2)), [])
+    assert res.value == 0.0
+    assert res.grad_end.shape == (1, 2)

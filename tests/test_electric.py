@@ -1,0 +1,214 @@
+"""The electric field on the arm (issue 3): joint gradients, obstacles, moving obstacles, safety."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from conftest import PinocchioReference
+
+from hrqp import (
+    Arm,
+    ElectricPotential,
+    Field,
+    GradientProjection,
+    LineCharge,
+    ObstacleSet,
+    PointCharge,
+    StiffnessPotential,
+    box,
+    errors,
+    polygon,
+    wall,
+)
+from hrqp.electric import clearances
+
+
+def _scene_2d() -> list:
+    return [
+        PointCharge([1.2, 1.4], 1.5),
+        PointCharge([-0.5, 1.0], 0.7),
+        LineCharge([2.0, -1.0], [2.5, 1.5], 2.0),
+        *box([0.2, 2.6], [0.6, 0.4], 1.0),
+    ]
+
+
+def _scene_3d() -> list:
+    return [PointCharge([0.8, 0.6, 0.5], 1.0), LineCharge([1.5, -1.0, 0.2], [1.0, 1.0, 0.9], 1.3)]
+
+
+def _fd_gradient(potential, arm, q, h=1e-6):
+    out = np.empty(arm.nv)
+    for j in range(arm.nv):
+        e = np.zeros(arm.nv)
+        e[j] = h
+        out[j] = (potential.value(arm.integrate(q, e)) - potential.value(arm.integrate(q, -e))) / (
+            2 * h
+        )
+    return out
+
+
+@pytest.mark.parametrize("kind", ["planar", "snake"])
+def test_joint_gradient_matches_finite_differences(kind, rng):
+    arm = Arm.planar(8, 0.4) if kind == "planar" else Arm.snake(8, 0.3)
+    obstacles = _scene_2d() if kind == "planar" else _scene_3d()
+    field = ElectricPotential(arm, obstacles, link_charge=np.linspace(0.5, 1.5, 8), k=0.8)
+    q = rng.uniform(-0.4, 0.4, arm.nq)
+    np.testing.assert_allclose(field.gradient(q), _fd_gradient(field, arm, q), rtol=1e-6, atol=1e-8)
+
+
+def test_joint_gradient_equals_pinocchio_sum_of_jacobian_transposes(rng):
+    arm = Arm.snake(6, 0.3)
+    field = ElectricPotential(arm, _scene_3d())
+    q = rng.uniform(-0.5, 0.5, arm.nq)
+    state = arm.kinematics(q)
+    _, point_grad = field.point_forces(state)  # dV/dp_k, (n + 1, 3)
+    ref = PinocchioReference(arm)
+    model, data = ref.model, ref.data
+    pin.computeJointJacobians(model, data, q)
+    pin.updateFramePlacements(model, data)
+    frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    total = np.zeros(arm.nv)
+    for k in range(1, model.njoints):
+        total += pin.getJointJacobian(model, data, k, frame)[:3].T @ point_grad[k - 1]
+    total += pin.getFrameJacobian(model, data, ref.tip_id, frame)[:3].T @ point_grad[-1]
+    np.testing.assert_allclose(field.gradient(q), total, atol=1e-12)
+
+
+def test_potentials_add_and_field_sums():
+    arm = Arm.planar(5)
+    q = np.full(5, 0.2)
+    stiff = StiffnessPotential(2.0, np.zeros(5))
+    field = ElectricPotential(arm, [PointCharge([1.0, 1.0])])
+    total = stiff + field
+    assert isinstance(total, Field)
+    assert total.value(q) == pytest.approx(stiff.value(q) + field.value(q), rel=1e-14)
+    np.testing.assert_allclose(total.gradient(q), stiff.gradient(q) + field.gradient(q), atol=1e-14)
+
+
+def test_energy_falls_with_distance_and_scales_with_charge():
+    arm = Arm.planar(4, 0.5)
+    q = np.zeros(4)
+    values = [ElectricPotential(arm, [PointCharge([1.0, y])]).value(q) for y in (0.3, 0.6, 1.2)]
+    assert values[0] > values[1] > values[2] > 0
+    one = ElectricPotential(arm, [PointCharge([1.0, 0.5], 1.0)], link_charge=1.0).value(q)
+    six = ElectricPotential(arm, [PointCharge([1.0, 0.5], 2.0)], link_charge=3.0).value(q)
+    assert six == pytest.approx(6 * one, rel=1e-13)
+
+
+def test_moving_obstacle_is_read_live():
+    arm = Arm.planar(4, 0.5)
+    ob = PointCharge([1.0, 1.0])
+    field = ElectricPotential(arm, [ob])
+    q = np.zeros(4)
+    before = field.value(q)
+    ob.position = [1.0, 0.5]  # the caller moves it between ticks
+    assert field.value(q) > before
+    timed = PointCharge([5.0, 0.0], trajectory=lambda t: [5.0 - t, 1.0])
+    scene = ObstacleSet([timed])
+    scene.update(2.0)
+    np.testing.assert_allclose(scene.points, [[3.0, 1.0]])
+
+
+def test_clearances_subtract_true_size():
+    arm = Arm.planar(2, 1.0)
+    scene = ObstacleSet(
+        [PointCharge([1.0, 0.5], radius=0.1), wall([3.0, -1.0], [3.0, 1.0], radius=0.2)]
+    )
+    report = clearances(arm.kinematics(np.zeros(2)), scene)
+    np.testing.assert_allclose(report.to_points[:, 0], [0.4, 0.4])
+    np.testing.assert_allclose(report.to_segments[:, 0], [1.8, 0.8])
+    assert report.minimum == pytest.approx(0.4)
+
+
+def test_obstacle_builders():
+    edges = polygon([[0, 0], [1, 0], [1, 1]], density=2.0)
+    assert len(edges) == 3
+    np.testing.assert_allclose([e.charge for e in edges], [2.0, 2.0, 2.0 * np.sqrt(2)])
+    assert len(box([0, 0, 0], [1, 2, 3])) == 12
+    with pytest.raises(errors.ParameterError):
+        LineCharge([0, 0], [0, 0])
+    with pytest.raises(errors.ShapeError):
+        ObstacleSet([PointCharge([0, 0]), PointCharge([0, 0, 0])])
+    with pytest.raises(errors.ShapeError):
+        ElectricPotential(Arm.planar(3), [PointCharge([0, 0, 1])])
+    with pytest.raises(errors.ParameterError):
+        ElectricPotential(Arm.planar(3), [PointCharge([0, 1])], link_charge=-1.0)
+
+
+def test_link_touching_point_charge_raises_contact_error():
+    arm = Arm.planar(3, 0.5)
+    field = ElectricPotential(arm, [PointCharge([0.75, 0.0])])  # on the second link
+    with pytest.raises(errors.ContactError):
+        field.gradient(np.zeros(3))
+
+
+def test_step_control_never_tunnels_through_a_line_charge():
+    # A line charge is no barrier, and one coarse tick can carry a link straight through it. The
+    # step control keeps every chain point's motion per tick below half its distance to the
+    # obstacle, so the links stay on their side while the field gets to act.
+    arm = Arm.planar(3, 0.5)
+    q0 = np.array([0.2, 0.0, 0.0])
+    field = ElectricPotential(arm, [wall([0.2, 0.45], [1.6, 0.45], 0.5)])
+    potential = field + StiffnessPotential(1.0, q0)
+    target, dt = np.array([1.0, 0.9]), 0.05
+
+    def crossed(before, after):
+        """Whether any chain point's straight-line motion cuts the wall segment."""
+        a, b = np.array([0.2, 0.45]), np.array([1.6, 0.45])
+
+        def side(p, u, v):
+            du, dv = v[..., 0] - u[..., 0], v[..., 1] - u[..., 1]
+            return np.sign(du * (p[..., 1] - u[..., 1]) - dv * (p[..., 0] - u[..., 0]))
+
+        cut = (side(before, a, b) != side(after, a, b)) & (
+            side(a, before, after) != side(b, before, after)
+        )
+        return bool(cut.any())
+
+    unguarded = GradientProjection(arm, potential, task_gain=20.0, clearance_fraction=None)
+    q1 = arm.integrate(q0, dt * unguarded.step(q0, target, dt))
+    assert crossed(arm.points(q0), arm.points(q1))  # one coarse tick tunnels
+    guarded = GradientProjection(arm, potential, task_gain=20.0)
+    q = q0.copy()
+    for _ in range(30):
+        before = arm.points(q)
+        distance = field.singular_distance(q)
+        q = arm.integrate(q, dt * guarded.step(q, target, dt))
+        # The cap holds to first order: allow the second-order term of the rotation.
+        moved = np.linalg.norm(arm.points(q) - before, axis=1).max()
+        assert moved <= 0.5 * distance * (1 + 0.1)
+        assert not crossed(before, arm.points(q))
+
+
+def test_moving_obstacle_pushes_and_arm_returns():
+    """Example 2 in small: tip held, an obstacle passes over the arm and leaves."""
+    arm = Arm.planar(8, 0.5)
+    q0 = np.r_[1.2, np.full(7, -2.4 / 7)]
+    top = arm.points(q0)[:, 1].max()
+    far = np.array([25.0, top - 0.15])
+
+    def path(t):
+        s = np.clip(t / 3.0, 0, 1) if t < 3 else np.clip(2 - t / 3.0, 0, 1)
+        return far + s * (np.array([1.6, far[1]]) - far)
+
+    mover = PointCharge(far, 1.0, trajectory=path)
+    scene = ObstacleSet([mover])
+    potential = StiffnessPotential(8.0, q0) + ElectricPotential(arm, scene)
+    law = GradientProjection(arm, potential, null_gain=1.0, task_gain=10.0)
+    tip = arm.tip_position(q0)
+    dt = 0.01
+    q = q0.copy()
+    for _ in range(3000):  # settle at rest with the obstacle far away
+        q = arm.integrate(q, dt * law.step(q, tip, dt))
+    start = q.copy()
+    deflection, min_clear = 0.0, np.inf
+    for i in range(1500):
+        scene.update(i * dt)
+        q = arm.integrate(q, dt * law.step(q, tip, dt))
+        deflection = max(deflection, float(np.abs(q - start).max()))
+        min_clear = min(min_clear, clearances(arm.kinematics(q), scene).minimum)
+    assert deflection > 0.05  # the hump yielded
+    assert min_clear > 0
+    np.testing.assert_allclose(q, start, atol=1e-4)
+    np.testing.assert_allclose(arm.tip_position(q), tip, atol=1e-9)
