@@ -123,7 +123,7 @@ def build_parser() -> argparse.ArgumentParser:
     compare = sub.add_parser(
         "compare-laws", help="gradient projection against the QP controller on one scenario"
     )
-    compare.add_argument("scenario", help="built-in scenario: limits10, wall10, obstacles20")
+    compare.add_argument("scenario", help="scenario file, e.g. experiments/limits10.toml")
     compare.add_argument("--solvers", default="osqp,clarabel", help="comma-separated QP backends")
     compare.add_argument("--steps", type=int, default=None, help="override the number of ticks")
     compare.set_defaults(func=_cmd_compare_laws)

@@ -112,7 +112,7 @@ def run_scenario(scenario: Scenario, *, progress: bool = False) -> RunResult:
             ticks[i] = time.perf_counter() - start
             status = getattr(controller, "status", None)
             if status is not None:
-                statuses.append(str(getattr(status, "value", status)))
+                statuses.append(str(getattr(getattr(status, "code", status), "value", status)))
             qdots[i] = qdot
             q = arm.integrate(q, dt * qdot)
             if bar is not None:

@@ -117,3 +117,25 @@ def test_example1_pseudo_inverse_contrast():
     pi = run_scenario(base.with_controller("pseudo_inverse")).metrics
     gp = run_scenario(base).metrics
     assert pi["min_clearance"] < gp["min_clearance"]
+
+
+def test_compare_laws_gradient_projection_breaks_limits_the_qp_keeps_them():
+    from hrqp.compare import compare_laws
+
+    result = compare_laws(EXPERIMENTS / "limits10.toml", ("osqp", "clarabel"))
+    gp, *qps = result.reports
+    assert gp.law == "gradient-projection"
+    assert gp.limit_violation > 0.1  # eq. 11 has no notion of limits
+    for qp in qps:
+        assert qp.error is None
+        assert qp.limit_violation == 0.0
+        assert qp.velocity_violation == 0.0
+        assert qp.tracking_final < 1e-6  # the target is reachable inside the limits
+    assert "qp:osqp" in result.table()
+
+
+def test_compare_laws_records_a_failing_solver():
+    from hrqp.compare import compare_laws
+
+    result = compare_laws(EXPERIMENTS / "limits10.toml", ("no_such_solver",), steps=20)
+    assert result.reports[1].error is not None
