@@ -1,6 +1,10 @@
-"""Median wall times of the Coulomb kernels (value + gradients).
+"""Median wall times of the Coulomb kernels and of ElectricPotential (value + gradients).
 
 Run: python benchmarks/bench_coulomb.py [--warm-heap]
+
+The field lines time ``ElectricPotential.value_and_gradient`` (kernels plus the O(N) joint
+mapping, the issue's quantity) with its per-state cache cleared before each call, and one
+control tick (``value_and_gradient`` then ``singular_distance`` on the same state).
 
 ``--warm-heap`` first allocates and frees one 32 MB array. glibc then raises its mmap/trim
 thresholds, so the ~200 kB temporaries of the kernels are recycled instead of being mapped
@@ -16,7 +20,10 @@ from functools import partial
 
 import numpy as np
 
+from hrqp import Arm
 from hrqp import coulomb as cm
+from hrqp.electric import ElectricPotential
+from hrqp.obstacles import LineCharge, PointCharge
 
 
 def median_time(fn, reps: int) -> float:
@@ -35,6 +42,45 @@ def arm(n: int, dim: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndar
     steps /= np.linalg.norm(steps, axis=1, keepdims=True) * n / 10.0
     joints = np.vstack([np.zeros(dim), np.cumsum(steps, axis=0)])
     return joints[:-1], joints[1:]
+
+
+def field_scene(kind: str, n: int, n_pt: int, n_seg: int, rng: np.random.Generator):
+    """An arm of total length 10 m and obstacles in a 6 m box off its reach's centre."""
+    arm = (Arm.planar if kind == "planar" else Arm.snake)(n, 10.0 / n)
+    d = arm.task_dim
+    q = rng.uniform(-0.3, 0.3, size=arm.nq)
+    centre = np.r_[5.0, 4.0, np.zeros(d - 2)]
+    obs: list = [PointCharge(rng.uniform(-3, 3, size=d) + centre) for _ in range(n_pt)]
+    for _ in range(n_seg):
+        c = rng.uniform(-3, 3, size=d) + centre
+        obs.append(LineCharge(c, c + rng.normal(size=d)))
+    return arm, q, ElectricPotential(arm, obs)
+
+
+def bench_field(rng: np.random.Generator) -> None:
+    for kind in ("planar", "snake"):
+        for n, n_pt, n_seg, reps in ((20, 8, 0, 5000), (1000, 25, 25, 200)):
+            arm, q, field = field_scene(kind, n, n_pt, n_seg, rng)
+            state = arm.kinematics(q)
+
+            def once(field=field, q=q, state=state):
+                field._cache = None  # time a fresh evaluation, not the per-state cache
+                return field.value_and_gradient(q, state)
+
+            def tick(field=field, q=q, state=state):
+                field._cache = None
+                field.value_and_gradient(q, state)
+                return field.singular_distance(q, state)
+
+            t_vg = median_time(once, reps)
+            t_tick = median_time(tick, reps)
+            t_map = median_time(partial(state.joint_torques, np.ones_like(state.points)), reps)
+            print(
+                f"field {kind:6s} {n:5d} links x ({n_pt} points + {n_seg} segments):"
+                f"  value+joint grad {t_vg * 1e6:8.1f} us"
+                f"  (joint mapping alone {t_map * 1e6:6.1f} us)"
+                f"  tick incl. singular_distance {t_tick * 1e6:8.1f} us"
+            )
 
 
 def main() -> None:
@@ -64,6 +110,7 @@ def main() -> None:
                 f"  segment+grad {t_ss * 1e6:8.1f} us  (value only {t_ssv * 1e6:8.1f} us)"
                 f"  total+grad {(t_pt + t_ss) * 1e6:8.1f} us"
             )
+    bench_field(rng)
 
 
 if __name__ == "__main__":

@@ -344,6 +344,82 @@ def point_segment_energy(
     return EnergyGradient(value, ga, gb)
 
 
+def _ps_nodes(xt, ia, ib, p, qp, qs, k, gradient):
+    """Point-charge energy of links given by node indices: the lean kernel, no validation.
+
+    ``xt`` is a contiguous ``(d, n)`` array of nodes; link ``s`` runs from node ``ia[s]`` to
+    node ``ib[s]`` (slices: ``0:S`` / ``S:2S`` for independent segments, ``0:n-1`` / ``1:n``
+    for a chain, where each interior node is shared by two links and its distances to the
+    points are computed once). Inputs must be finite; zero-length links raise
+    :class:`ParameterError` and contact raises :class:`ContactError`, as in the public API.
+
+    Returns ``(value, grad, work)``: the total energy, the ``(n, d)`` gradient with respect to
+    the nodes (``None`` without ``gradient``) and ``work = (R, r, ab, L2)``, the ``(d, M, n)``
+    node-minus-point vectors, their lengths ``(M, n)``, the ``(d, S)`` link vectors and their
+    squared lengths, for :func:`_ps_min_distance`.
+    """
+    rv = xt[:, None, :] - p.T[:, :, None]  # (d, M, n): node - point
+    r = np.sqrt(np.einsum("dmn,dmn->mn", rv, rv))
+    ir = r + _TINY  # a point on a node gives U = 0 and delta = 0 (contact)
+    np.divide(1.0, ir, out=ir)
+    uv = rv * ir
+    ra = r[:, ia]
+    rb = r[:, ib]
+    hs = uv[:, :, ia] + uv[:, :, ib]
+    d2 = np.einsum("dms,dms->ms", hs, hs)  # 2 delta = ra rb |ua + ub|^2 (see _delta)
+    d2 *= ra
+    d2 *= rb
+    ab = xt[:, ib] - xt[:, ia]
+    l2 = np.einsum("ds,ds->s", ab, ab)
+    length = np.sqrt(l2)
+    if not length.all():
+        raise ParameterError(
+            "links contain zero-length segments; pass them as point charges instead"
+        )
+    if (d2 <= (4.0 * CONTACT_TOL**2) * l2).any():
+        j, i = np.argwhere(d2 <= (4.0 * CONTACT_TOL**2) * l2)[0]
+        raise ContactError(f"point charge {j} lies on link segment {i}: infinite energy")
+    sab = ra + rb
+    phi = sab + length  # log1p(L (S + L) / delta), see _potential
+    phi *= length
+    phi /= d2
+    phi += phi
+    np.log1p(phi, out=phi)
+    kql = (k * qs) / length
+    es = (qp @ phi) * kql  # energy of each link
+    value = float(es.sum())
+    work = (rv, r, ab, l2)
+    if not gradient:
+        return value, None, work
+    # E = kQq φ/L with φ_S = -L/Δ, φ_L = S/Δ (S = ra + rb):
+    #   dE/dA = -(kQq/Δ) a/ra - (kQq/L)(S/Δ - φ/L) e,  dE/dB = -(kQq/Δ) b/rb + (same) e
+    w = np.multiply.outer((2.0 * k) * qp, qs)
+    w /= d2  # kQq/Δ
+    wn = np.zeros(r.shape)
+    wn[:, ia] = w
+    wn[:, ib] += w
+    grad = np.einsum("mn,dmn->nd", wn, uv)
+    np.negative(grad, out=grad)
+    t = np.einsum("ms,ms->s", w, sab)
+    t -= es
+    t /= l2
+    st = ab.T * t[:, None]
+    grad[ia] -= st
+    grad[ib] += st
+    return value, grad, work
+
+
+def _ps_min_distance(work, ia) -> float:
+    """Smallest link-point distance from the ``work`` arrays of :func:`_ps_nodes`."""
+    rv, _, ab, l2 = work
+    ra = rv[:, :, ia]  # start - point
+    u = np.einsum("dms,ds->ms", ra, ab)
+    u /= -l2
+    np.clip(u, 0.0, 1.0, out=u)
+    diff = ra + u * ab[:, None, :]
+    return float(np.sqrt(np.einsum("dms,dms->ms", diff, diff).min()))
+
+
 # --------------------------------------------------------------------------------------------
 # line charge / line charge
 # --------------------------------------------------------------------------------------------
@@ -704,6 +780,18 @@ def segment_segment_energy(
     a0, b0, c0, d0, q1, q2, e1, l1, e2, l2 = _prepare_segment_segment(
         starts, ends, seg_charges, src_starts, src_ends, src_charges, k
     )
+    return _ss_energy(a0, b0, c0, d0, q1, q2, k, gradient, (e1, l1, e2, l2))
+
+
+def _ss_energy(a0, b0, c0, d0, q1, q2, k, gradient, lengths=None) -> EnergyGradient:
+    """:func:`segment_segment_energy` on finite ``(S, d)``/``(M, d)`` float arrays, unchecked.
+
+    ``lengths`` = ``(e1, l1, e2, l2)`` from :func:`_lengths` if the caller has them; otherwise
+    they are computed here (zero-length segments still raise :class:`ParameterError`).
+    """
+    if lengths is None:
+        lengths = (*_lengths(a0, b0, "links"), *_lengths(c0, d0, "obstacle segments"))
+    e1, l1, e2, l2 = lengths
     h, coef, fix = _ss_pairs(a0, b0, c0, d0, e1, l1, e2, l2, gradient)
     kq1 = k * q1
     value = float((q2 @ h) @ kq1)
@@ -753,6 +841,11 @@ def point_segment_distances(starts: ArrayLike, ends: ArrayLike, points: ArrayLik
     a0, b0 = _segments(starts, ends, "link")
     p = _coords(points, "points", a0.shape[1])
     _check_finite(starts=a0, ends=b0, points=p)
+    return _ps_distances(a0, b0, p)
+
+
+def _ps_distances(a0: FloatArray, b0: FloatArray, p: FloatArray) -> Distances:
+    """:func:`point_segment_distances` on finite float arrays, without validation."""
     ab = b0 - a0
     aa = (ab * ab).sum(1)
     rel = p[None, :, :] - a0[:, None, :]
@@ -788,6 +881,11 @@ def segment_segment_distances(
     a0, b0 = _segments(starts, ends, "link")
     c0, d0 = _segments(src_starts, src_ends, "obstacle", a0.shape[1])
     _check_finite(starts=a0, ends=b0, src_starts=c0, src_ends=d0)
+    return _ss_distances(a0, b0, c0, d0)
+
+
+def _ss_distances(a0: FloatArray, b0: FloatArray, c0: FloatArray, d0: FloatArray) -> Distances:
+    """:func:`segment_segment_distances` on finite float arrays, without validation."""
     d1 = b0 - a0
     d2 = d0 - c0
     r = a0[:, None, :] - c0[None, :, :]

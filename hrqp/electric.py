@@ -66,12 +66,10 @@ def clearances(state: ChainState, obstacles: ObstacleSet) -> ClearanceReport:
     to_points = np.empty((n, 0))
     to_segments = np.empty((n, 0))
     if obstacles.n_points:
-        d = coulomb.point_segment_distances(starts, ends, obstacles.points).distance
+        d = coulomb._ps_distances(starts, ends, obstacles.points).distance
         to_points = d - obstacles.point_radii
     if obstacles.n_segments:
-        d = coulomb.segment_segment_distances(
-            starts, ends, obstacles.seg_starts, obstacles.seg_ends
-        ).distance
+        d = coulomb._ss_distances(starts, ends, obstacles.seg_starts, obstacles.seg_ends).distance
         to_segments = d - obstacles.seg_radii
     return ClearanceReport(to_points, to_segments)
 
@@ -120,75 +118,105 @@ class ElectricPotential(Potential):
             raise ParameterError("link charges must be finite and >= 0")
         self.link_charge = charge
         self.k = positive(k, "k")
+        self._cache: dict | None = None
 
     def _state(self, q: ArrayLike, state: ChainState | None) -> ChainState:
         return state if state is not None else self.arm.kinematics(q)
 
+    def _key(self, state: ChainState) -> tuple:
+        """Everything an evaluation depends on (obstacles move in place, so compare contents)."""
+        obs = self.obstacles
+        return (
+            state.points.tobytes(),
+            obs.points.tobytes(),
+            obs.point_charges.tobytes(),
+            obs.seg_starts.tobytes(),
+            obs.seg_ends.tobytes(),
+            obs.seg_charges.tobytes(),
+            self.link_charge.tobytes(),
+            self.k,
+        )
+
+    def _evaluate(self, state: ChainState, gradient: bool) -> dict:
+        """Energy, chain-point gradient and shared work arrays at ``state``, cached per state.
+
+        The control laws ask for the gradient, the value and the singular distance of the
+        same state in one tick; the last evaluation is kept and reused while the chain points,
+        the obstacles and the charges are unchanged.
+        """
+        key = self._key(state)
+        cache = self._cache
+        if (
+            cache is not None
+            and cache["key"] == key
+            and (cache["grad"] is not None or not gradient)
+        ):
+            return cache
+        obs = self.obstacles
+        pts = state.points
+        n = pts.shape[0]
+        energy = 0.0
+        grad = np.zeros_like(pts) if gradient else None
+        work = None
+        if obs.n_points:
+            # the chain's links share their end points: the kernel works on the n + 1 nodes
+            xt = np.ascontiguousarray(pts.T)
+            value, g, work = coulomb._ps_nodes(
+                xt,
+                slice(0, n - 1),
+                slice(1, n),
+                obs.points,
+                obs.point_charges,
+                self.link_charge,
+                self.k,
+                gradient,
+            )
+            energy += value
+            if gradient:
+                grad += g
+        if obs.n_segments:
+            part = coulomb._ss_energy(
+                pts[:-1],
+                pts[1:],
+                obs.seg_starts,
+                obs.seg_ends,
+                self.link_charge,
+                obs.seg_charges,
+                self.k,
+                gradient,
+            )
+            energy += part.value
+            if gradient:
+                grad[:-1] += part.grad_start
+                grad[1:] += part.grad_end
+        self._cache = {
+            "key": key,
+            "value": float(energy),
+            "grad": grad,
+            "joint": state.joint_torques(grad) if gradient else None,
+            "work": work,
+        }
+        return self._cache
+
     def point_forces(self, state: ChainState) -> tuple[float, FloatArray]:
         """Energy (J) and its gradient with respect to the chain points ``(n + 1, task_dim)``."""
-        obs = self.obstacles
-        starts, ends = state.points[:-1], state.points[1:]
-        grad = np.zeros_like(state.points)
-        energy = 0.0
-        parts = []
-        if obs.n_points:
-            parts.append(
-                coulomb.point_segment_energy(
-                    starts, ends, self.link_charge, obs.points, obs.point_charges, self.k
-                )
-            )
-        if obs.n_segments:
-            parts.append(
-                coulomb.segment_segment_energy(
-                    starts,
-                    ends,
-                    self.link_charge,
-                    obs.seg_starts,
-                    obs.seg_ends,
-                    obs.seg_charges,
-                    self.k,
-                )
-            )
-        for part in parts:  # at most two kernels, never a loop over links or obstacles
-            energy += part.value
-            grad[:-1] += part.grad_start
-            grad[1:] += part.grad_end
-        return energy, grad
+        cache = self._evaluate(state, True)
+        return cache["value"], cache["grad"].copy()
 
     def value(self, q: ArrayLike, state: ChainState | None = None) -> float:
         """Coulomb energy (J)."""
-        state = self._state(q, state)
-        obs = self.obstacles
-        starts, ends = state.points[:-1], state.points[1:]
-        energy = 0.0
-        if obs.n_points:
-            energy += coulomb.point_segment_energy(
-                starts,
-                ends,
-                self.link_charge,
-                obs.points,
-                obs.point_charges,
-                self.k,
-                gradient=False,
-            ).value
-        if obs.n_segments:
-            energy += coulomb.segment_segment_energy(
-                starts,
-                ends,
-                self.link_charge,
-                obs.seg_starts,
-                obs.seg_ends,
-                obs.seg_charges,
-                self.k,
-                gradient=False,
-            ).value
-        return float(energy)
+        return self._evaluate(self._state(q, state), False)["value"]
 
     def gradient(self, q: ArrayLike, state: ChainState | None = None) -> FloatArray:
         """``(nv,)`` joint-space gradient: ``sum_k J_k^T dV/dp_k`` (eq. 16)."""
-        state = self._state(q, state)
-        _, grad = self.point_forces(state)
-        return state.joint_torques(grad)
+        return self._evaluate(self._state(q, state), True)["joint"].copy()
+
+    def value_and_gradient(
+        self, q: ArrayLike, state: ChainState | None = None
+    ) -> tuple[float, FloatArray]:
+        """Coulomb energy (J) and the ``(nv,)`` joint-space gradient in one evaluation."""
+        cache = self._evaluate(self._state(q, state), True)
+        return cache["value"], cache["joint"].copy()
 
     def singular_distance(self, q: ArrayLike, state: ChainState | None = None) -> float:
         """Smallest distance from a link to an obstacle's charge (radii not subtracted), m."""
@@ -196,10 +224,15 @@ class ElectricPotential(Potential):
         obs, starts, ends = self.obstacles, state.points[:-1], state.points[1:]
         distance = float("inf")
         if obs.n_points:
-            d = coulomb.point_segment_distances(starts, ends, obs.points).distance
-            distance = min(distance, float(d.min()))
+            cache = self._cache
+            if cache is not None and cache["work"] is not None and cache["key"] == self._key(state):
+                # reuse the node-point vectors of this state's field evaluation
+                d = coulomb._ps_min_distance(cache["work"], slice(0, starts.shape[0]))
+            else:
+                d = float(coulomb._ps_distances(starts, ends, obs.points).distance.min())
+            distance = min(distance, d)
         if obs.n_segments:
-            d = coulomb.segment_segment_distances(starts, ends, obs.seg_starts, obs.seg_ends)
+            d = coulomb._ss_distances(starts, ends, obs.seg_starts, obs.seg_ends)
             distance = min(distance, float(d.distance.min()))
         return distance
 

@@ -232,6 +232,17 @@ class KinematicsKernel(Protocol):
         ...
 
 
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Cross product over the last axis; ``np.cross`` costs ~4x more on small arrays."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    np.subtract(a1 * b2, a2 * b1, out=out[..., 0])
+    np.subtract(a2 * b0, a0 * b2, out=out[..., 1])
+    np.subtract(a0 * b1, a1 * b0, out=out[..., 2])
+    return out
+
+
 def _suffix_sum(values: NDArray[np.generic]) -> NDArray[np.generic]:
     """``out[j] = sum_{k >= j} values[k]`` along axis 0."""
     return np.cumsum(values[::-1], axis=0)[::-1]
@@ -411,15 +422,15 @@ class SpatialKernel:
         moment = np.zeros((n + 1, 3))
         if self._all_revolute:
             spin[:n] = rate
-            moment[:n] = np.cross(rate, state.origins)
+            moment[:n] = _cross(rate, state.origins)
         else:
             rev = self._revolute[:, None]
             spin[:n] = np.where(rev, rate, 0.0)
-            moment[:n] = np.where(rev, np.cross(rate, state.origins), -rate)
-        return np.cross(np.cumsum(spin, axis=0), state.points) - np.cumsum(moment, axis=0)
+            moment[:n] = np.where(rev, _cross(rate, state.origins), -rate)
+        return _cross(np.cumsum(spin, axis=0), state.points) - np.cumsum(moment, axis=0)
 
     def _columns(self, state: ChainState) -> FloatArray:
-        cols = np.cross(state.axes, state.tip - state.origins)
+        cols = _cross(state.axes, state.tip - state.origins)
         if not self._all_revolute:
             cols = np.where(self._revolute[:, None], cols, state.axes)
         return cols
@@ -432,8 +443,8 @@ class SpatialKernel:
         """``Q_j = omega_j . (sum_{k>=j} p_k x F_k - o_j x sum_{k>=j} F_k)`` (or the force)."""
         n = self._n
         total_force = _suffix_sum(forces)[:n]
-        total_moment = _suffix_sum(np.cross(state.points, forces))[:n]
-        lever = total_moment - np.cross(state.origins, total_force)
+        total_moment = _suffix_sum(_cross(state.points, forces))[:n]
+        lever = total_moment - _cross(state.origins, total_force)
         if not self._all_revolute:
             lever = np.where(self._revolute[:, None], lever, total_force)
         return np.einsum("ni,ni->n", state.axes, lever)
@@ -443,7 +454,7 @@ class SpatialKernel:
     ) -> FloatArray:
         """``omega_j . ((p_k - o_j) x v)`` (or ``omega_j . v``) for ``j <= k``."""
         lever = state.points[index][:, None, :] - state.origins[None, :, :]
-        rows = np.einsum("nd,pnd->pn", state.axes, np.cross(lever, vectors[:, None, :]))
+        rows = np.einsum("nd,pnd->pn", state.axes, _cross(lever, vectors[:, None, :]))
         if not self._all_revolute:
             rows = np.where(self._revolute[None, :], rows, vectors @ state.axes.T)
         rows[np.arange(self._n)[None, :] > index[:, None]] = 0.0
@@ -451,7 +462,7 @@ class SpatialKernel:
 
     def tip_hessian_contraction(self, state: ChainState, force: FloatArray) -> FloatArray:
         """``Gamma_jk = (lambda x omega_u) . J_D``, ``u = min(j, k)``, ``D = max(j, k)``."""
-        left = np.cross(force, state.axes)
+        left = _cross(force, state.axes)
         if not self._all_revolute:
             left = np.where(self._revolute[:, None], left, 0.0)
         m = left @ self._columns(state).T

@@ -578,3 +578,75 @@ def test_empty_inputs():
     res = cm.point_segment_energy(np.zeros((1, 2)), np.ones((1, 2)), [1.0], np.zeros((0, 2)), [])
     assert res.value == 0.0
     assert res.grad_end.shape == (1, 2)
+
+
+# ------------------------------------------------------------------------------------------
+# lean hot path: chain kernel shared by the links' common end points, and the field cache
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_chain_kernel_matches_public_kernels(dim):
+    rng = np.random.default_rng(7 + dim)
+    nodes = np.cumsum(rng.normal(size=(13, dim)), axis=0)
+    pts = rng.uniform(-4.0, 4.0, size=(6, dim))
+    qs, qp = rng.uniform(0.5, 2.0, 12), rng.uniform(0.5, 2.0, 6)
+    ref = cm.point_segment_energy(nodes[:-1], nodes[1:], qs, pts, qp, 1.7)
+    pair = cm.point_segment_pair_energies(nodes[:-1], nodes[1:], qs, pts, qp, 1.7)
+    value, grad, work = cm._ps_nodes(
+        np.ascontiguousarray(nodes.T), slice(0, 12), slice(1, 13), pts, qp, qs, 1.7, True
+    )
+    assert value == pytest.approx(ref.value, rel=1e-13)
+    assert value == pytest.approx(pair.sum(), rel=1e-13)
+    expect = np.zeros_like(nodes)
+    expect[:-1] += ref.grad_start
+    expect[1:] += ref.grad_end
+    np.testing.assert_allclose(grad, expect, rtol=0, atol=1e-12 * np.abs(expect).max())
+    dmin = cm.point_segment_distances(nodes[:-1], nodes[1:], pts).distance.min()
+    assert cm._ps_min_distance(work, slice(0, 12)) == pytest.approx(dmin, rel=1e-12)
+
+
+def test_chain_kernel_keeps_safety_checks():
+    nodes = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.0], [2.0, 1.0]])
+    with pytest.raises(ParameterError):
+        cm._ps_nodes(
+            np.ascontiguousarray(nodes.T), slice(0, 3), slice(1, 4),
+            np.array([[5.0, 5.0]]), np.ones(1), np.ones(3), 1.0, True,
+        )  # fmt: skip
+    nodes = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 1.0]])
+    with pytest.raises(ContactError):
+        cm._ps_nodes(
+            np.ascontiguousarray(nodes.T), slice(0, 2), slice(1, 3),
+            np.array([[0.5, 0.0]]), np.ones(1), np.ones(2), 1.0, False,
+        )  # fmt: skip
+
+
+def test_field_cache_follows_state_and_obstacles():
+    from hrqp import Arm
+    from hrqp.electric import ElectricPotential
+    from hrqp.obstacles import LineCharge, PointCharge
+
+    arm = Arm.planar(5, 0.4)
+    ob = PointCharge([1.0, 1.0], 2.0)
+    wall = LineCharge([-1.0, 1.5], [1.0, 1.6])
+    field = ElectricPotential(arm, [ob, wall])
+    q = np.full(5, 0.2)
+    state = arm.kinematics(q)
+    v0, g0 = field.value_and_gradient(q, state)
+    assert field.value(q, state) == v0
+    np.testing.assert_array_equal(field.gradient(q, state), g0)
+    starts, ends = state.points[:-1], state.points[1:]
+    expect = min(
+        cm.point_segment_distances(starts, ends, [[1.0, 1.0]]).distance.min(),
+        cm.segment_segment_distances(starts, ends, [[-1.0, 1.5]], [[1.0, 1.6]]).distance.min(),
+    )
+    assert field.singular_distance(q, state) == pytest.approx(expect, rel=1e-12)
+    ob.position = [1.0, 0.8]  # moved in place: the cached result must not be reused
+    fresh = ElectricPotential(arm, [PointCharge([1.0, 0.8], 2.0), wall])
+    assert field.value(q, state) == pytest.approx(fresh.value(q, state), rel=1e-14)
+    np.testing.assert_allclose(field.gradient(q, state), fresh.gradient(q, state), rtol=1e-13)
+    assert field.singular_distance(q, state) == pytest.approx(
+        fresh.singular_distance(q, state), rel=1e-14
+    )
+    q2 = q + 0.1
+    np.testing.assert_allclose(field.gradient(q2), fresh.gradient(q2), rtol=1e-13)

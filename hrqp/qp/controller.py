@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from hrqp._validation import positive
 from hrqp.arm import Arm
@@ -249,21 +249,3 @@ class QPController(ResolutionLaw):
         )
         self._qdot_prev = qdot
         return qdot
-
-    def step(
-        self,
-        q: ArrayLike,
-        target: ArrayLike,
-        dt: float,
-        target_velocity: ArrayLike | None = None,
-    ) -> FloatArray:
-        """Joint velocity command ``qdot`` ``(nv,)`` for one tick of ``dt`` s; see :attr:`status`.
-
-        Raises
-        ------
-        ShapeError, NonFiniteError
-            ``q``, ``target`` or ``target_velocity`` has the wrong shape or holds NaN/inf.
-        ParameterError
-            ``dt`` is not a finite positive number.
-        """
-        return super().step(q, target, dt, target_velocity)

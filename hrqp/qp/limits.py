@@ -282,12 +282,12 @@ class ClearanceLimit(RowLimit):
         starts, ends = state.points[:-1], state.points[1:]
         parts_d, parts_s, parts_e = [], [], []
         if obs.n_points:
-            r = co.point_segment_distances(starts, ends, obs.points)
+            r = co._ps_distances(starts, ends, obs.points)
             parts_d.append(r.distance - obs.point_radii[None, :])
             parts_s.append(r.grad_start)
             parts_e.append(r.grad_end)
         if obs.n_segments:
-            r = co.segment_segment_distances(starts, ends, obs.seg_starts, obs.seg_ends)
+            r = co._ss_distances(starts, ends, obs.seg_starts, obs.seg_ends)
             parts_d.append(r.distance - obs.seg_radii[None, :])
             parts_s.append(r.grad_start)
             parts_e.append(r.grad_end)
