@@ -24,7 +24,7 @@ from hrqp.potentials import Potential
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["ClearanceReport", "ElectricPotential", "clearances"]
+__all__ = ["ClearanceReport", "ElectricPotential", "LinkDistances", "clearances", "link_distances"]
 
 
 @dataclass(frozen=True)
@@ -51,6 +51,89 @@ class ClearanceReport:
         return float(min(values)) if values else float("inf")
 
 
+@dataclass(frozen=True)
+class LinkDistances:
+    """Every link's distance to every obstacle's surface, with gradients.
+
+    Columns are the point obstacles, then the line obstacles (``ObstacleSet`` order).
+
+    Attributes
+    ----------
+    distance
+        ``(n_links, M)`` surface distances (m): obstacle and link radii subtracted.
+    closest_on_link, closest_on_obstacle
+        ``(n_links, M, d)`` closest points (m).
+    grad_start, grad_end
+        ``(n_links, M, d)`` gradients of ``distance`` with respect to each link's start and end
+        chain points.
+    n_points
+        Number of point-obstacle columns.
+    """
+
+    distance: FloatArray
+    closest_on_link: FloatArray
+    closest_on_obstacle: FloatArray
+    grad_start: FloatArray
+    grad_end: FloatArray
+    n_points: int
+
+    def joint_gradient(
+        self, state: ChainState, link: NDArray[np.intp], obstacle: NDArray[np.intp]
+    ) -> FloatArray:
+        """``(P, nv)`` joint-space gradients of the distances of pairs ``(link, obstacle)``.
+
+        Link ``k`` moves with chain points ``k`` and ``k + 1``: ``J_k^T g_start + J_{k+1}^T
+        g_end``, O(P N).
+        """
+        return state.point_gradients(link, self.grad_start[link, obstacle]) + (
+            state.point_gradients(link + 1, self.grad_end[link, obstacle])
+        )
+
+
+def link_distances(
+    state: ChainState, obstacles: ObstacleSet, link_radius: float = 0.0
+) -> LinkDistances:
+    """Distances from every link to every obstacle's surface (closest points, gradients).
+
+    Parameters
+    ----------
+    state
+        Chain state (its ``points`` define the links).
+    obstacles
+        The scene.
+    link_radius
+        Half thickness of the links (m), subtracted like the obstacles' radii.
+    """
+    starts, ends = state.points[:-1], state.points[1:]
+    parts = []
+    if obstacles.n_points:
+        parts.append((coulomb._ps_distances(starts, ends, obstacles.points), obstacles.point_radii))
+    if obstacles.n_segments:
+        parts.append(
+            (
+                coulomb._ss_distances(starts, ends, obstacles.seg_starts, obstacles.seg_ends),
+                obstacles.seg_radii,
+            )
+        )
+    n, d = starts.shape
+    if not parts:
+        empty = np.empty((n, 0, d))
+        return LinkDistances(np.empty((n, 0)), empty, empty, empty, empty, 0)
+
+    def stack(name: str) -> FloatArray:
+        return np.concatenate([getattr(r, name) for r, _ in parts], axis=1)
+
+    radii = np.concatenate([radius for _, radius in parts])
+    return LinkDistances(
+        distance=stack("distance") - radii[None, :] - link_radius,
+        closest_on_link=stack("closest_on_segment"),
+        closest_on_obstacle=stack("closest_on_obstacle"),
+        grad_start=stack("grad_start"),
+        grad_end=stack("grad_end"),
+        n_points=obstacles.n_points,
+    )
+
+
 def clearances(state: ChainState, obstacles: ObstacleSet) -> ClearanceReport:
     """Distances from every link to every obstacle, minus the obstacles' radii.
 
@@ -61,17 +144,8 @@ def clearances(state: ChainState, obstacles: ObstacleSet) -> ClearanceReport:
     obstacles
         The scene.
     """
-    starts, ends = state.points[:-1], state.points[1:]
-    n = starts.shape[0]
-    to_points = np.empty((n, 0))
-    to_segments = np.empty((n, 0))
-    if obstacles.n_points:
-        d = coulomb._ps_distances(starts, ends, obstacles.points).distance
-        to_points = d - obstacles.point_radii
-    if obstacles.n_segments:
-        d = coulomb._ss_distances(starts, ends, obstacles.seg_starts, obstacles.seg_ends).distance
-        to_segments = d - obstacles.seg_radii
-    return ClearanceReport(to_points, to_segments)
+    d = link_distances(state, obstacles).distance
+    return ClearanceReport(d[:, : obstacles.n_points], d[:, obstacles.n_points :])
 
 
 class ElectricPotential(Potential):

@@ -212,3 +212,26 @@ def test_moving_obstacle_pushes_and_arm_returns():
     assert min_clear > 0
     np.testing.assert_allclose(q, start, atol=1e-4)
     np.testing.assert_allclose(arm.tip_position(q), tip, atol=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["planar", "snake"])
+def test_link_distance_joint_gradients_match_finite_differences(kind, rng):
+    from hrqp.electric import link_distances
+
+    arm = Arm.planar(6, 0.4) if kind == "planar" else Arm.snake(6, 0.4)
+    scene = ObstacleSet(_scene_2d() if kind == "planar" else _scene_3d())
+    q = rng.uniform(-0.5, 0.5, arm.nq)
+    d = link_distances(arm.kinematics(q), scene, link_radius=0.01)
+    link = np.repeat(np.arange(arm.n_links), d.distance.shape[1])
+    obstacle = np.tile(np.arange(d.distance.shape[1]), arm.n_links)
+    rows = d.joint_gradient(arm.kinematics(q), link, obstacle)
+    h = 1e-7
+    for j in range(arm.nv):
+        e = np.zeros(arm.nv)
+        e[j] = h
+        plus = link_distances(arm.kinematics(arm.integrate(q, e)), scene, 0.01).distance
+        minus = link_distances(arm.kinematics(arm.integrate(q, -e)), scene, 0.01).distance
+        np.testing.assert_allclose(rows[:, j], ((plus - minus) / (2 * h)).ravel(), atol=1e-6)
+    # Surface distances: the obstacle's and the link's radii are subtracted.
+    raw = link_distances(arm.kinematics(q), scene).distance
+    np.testing.assert_allclose(d.distance, raw - 0.01)

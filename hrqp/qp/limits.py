@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from hrqp._validation import as_vector, positive
 from hrqp.arm import Arm
+from hrqp.electric import link_distances
 from hrqp.errors import ParameterError, ShapeError
 from hrqp.kinematics import ChainState
 from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge
@@ -206,12 +207,6 @@ def combine_bounds(
     return lower, upper
 
 
-def _coulomb():
-    from hrqp import coulomb
-
-    return coulomb
-
-
 class ClearanceLimit(RowLimit):
     """Velocity damper on each close link/obstacle pair: ``d_dot >= -xi (d - d_s)/(d_i - d_s)``.
 
@@ -275,25 +270,6 @@ class ClearanceLimit(RowLimit):
         self.last_min_distance = np.inf
         self.last_active = 0
 
-    def distances(self, state: ChainState) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Surface distances ``(N, M + L)`` and their gradients w.r.t. link start/end points."""
-        obs = self.obstacles
-        co = _coulomb()
-        starts, ends = state.points[:-1], state.points[1:]
-        parts_d, parts_s, parts_e = [], [], []
-        if obs.n_points:
-            r = co._ps_distances(starts, ends, obs.points)
-            parts_d.append(r.distance - obs.point_radii[None, :])
-            parts_s.append(r.grad_start)
-            parts_e.append(r.grad_end)
-        if obs.n_segments:
-            r = co._ss_distances(starts, ends, obs.seg_starts, obs.seg_ends)
-            parts_d.append(r.distance - obs.seg_radii[None, :])
-            parts_s.append(r.grad_start)
-            parts_e.append(r.grad_end)
-        dist = np.concatenate(parts_d, axis=1) - self.link_radius
-        return dist, np.concatenate(parts_s, axis=1), np.concatenate(parts_e, axis=1)
-
     def compute_qp_inequalities(
         self, state: ChainState, dt: float
     ) -> tuple[FloatArray, FloatArray]:
@@ -311,7 +287,8 @@ class ClearanceLimit(RowLimit):
                 f"clearance gain * dt = {self.gain * dt:g} m must be below d_i - d_s = "
                 f"{d_i - d_s:g} m, or the damper overshoots d_s between ticks"
             )
-        dist, g_start, g_end = self.distances(state)
+        distances = link_distances(state, self.obstacles, self.link_radius)
+        dist = distances.distance
         flat = dist.ravel()
         self.last_min_distance = float(flat.min())
         close = np.flatnonzero(flat < d_i)
@@ -322,10 +299,7 @@ class ClearanceLimit(RowLimit):
             return G, h
         n_obs = dist.shape[1]
         link, obstacle = np.divmod(close, n_obs)
-        grad = state.point_gradients(link, g_start[link, obstacle]) + state.point_gradients(
-            link + 1, g_end[link, obstacle]
-        )
-        G[:k] = -grad
+        G[:k] = -distances.joint_gradient(state, link, obstacle)
         h[:k] = self.gain * (flat[close] - d_s) / (d_i - d_s)
         self.last_active = k
         return G, h
