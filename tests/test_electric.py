@@ -225,13 +225,16 @@ def test_link_distance_joint_gradients_match_finite_differences(kind, rng):
     link = np.repeat(np.arange(arm.n_links), d.distance.shape[1])
     obstacle = np.tile(np.arange(d.distance.shape[1]), arm.n_links)
     rows = d.joint_gradient(arm.kinematics(q), link, obstacle)
+    smooth = d.distance.ravel() > 0  # a link crossing an obstacle segment has no gradient
+    assert smooth.sum() > 10
     h = 1e-7
     for j in range(arm.nv):
         e = np.zeros(arm.nv)
         e[j] = h
         plus = link_distances(arm.kinematics(arm.integrate(q, e)), scene, 0.01).distance
         minus = link_distances(arm.kinematics(arm.integrate(q, -e)), scene, 0.01).distance
-        np.testing.assert_allclose(rows[:, j], ((plus - minus) / (2 * h)).ravel(), atol=1e-6)
+        fd = ((plus - minus) / (2 * h)).ravel()
+        np.testing.assert_allclose(rows[smooth, j], fd[smooth], atol=1e-6)
     # Surface distances: the obstacle's and the link's radii are subtracted.
     raw = link_distances(arm.kinematics(q), scene).distance
     np.testing.assert_allclose(d.distance, raw - 0.01)
