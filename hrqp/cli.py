@@ -6,9 +6,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from hrqp import __version__
-from hrqp.errors import HrqpError
+from hrqp.errors import HrqpError, ParameterError
 
 __all__ = ["main"]
 
@@ -73,6 +74,91 @@ def _cmd_compare_laws(args: argparse.Namespace) -> int:
     return 0
 
 
+def _split_list(text: str) -> list[str]:
+    return [part.strip() for part in text.split(",") if part.strip()]
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    import shlex
+
+    from hrqp.report import REFERENCE_LAW, compare_solvers, write_report
+    from hrqp.scenarios import load_scenario
+
+    scenarios = [load_scenario(path) for path in args.scenario]
+    solvers = _split_list(args.solvers)
+    if args.with_gp:
+        solvers.append(REFERENCE_LAW)
+    try:
+        links = [int(n) for n in _split_list(args.links)] if args.links else None
+    except ValueError as exc:
+        raise ParameterError(f"--links must be comma-separated integers: {exc}") from exc
+
+    def show(r: Any) -> None:
+        if not args.quiet:
+            print(
+                f"{r.scenario:20s} N={r.links:<5d} {r.solver:20s} {r.status:9s} "
+                f"success={'yes' if r.success else 'no ':3s} median={r.tick_us_median:9.0f} us"
+                + (f"  ({r.message[:80]})" if r.message else "")
+            )
+
+    runs = compare_solvers(
+        scenarios,
+        solvers,
+        links,
+        duration_factor=args.duration_factor,
+        time_budget=args.budget,
+        progress=show,
+    )
+    parts = ["hrqp", "compare"]
+    for path in args.scenario:
+        parts += ["--scenario", path]
+    parts += ["--solvers", args.solvers]
+    if args.links:
+        parts += ["--links", args.links]
+    parts += ["--out", args.out]
+    if args.duration_factor != 1.0:
+        parts += ["--duration-factor", f"{args.duration_factor:g}"]
+    if args.budget is not None:
+        parts += ["--budget", f"{args.budget:g}"]
+    if args.with_gp:
+        parts.append("--with-gp")
+    command = " ".join(shlex.quote(p) for p in parts)
+    md = write_report(runs, args.out, name=args.name, command=command)
+    print(f"wrote {md}")
+    return 0
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from hrqp.sweep import SceneConfig, run_sweep, write_sweep
+
+    config = SceneConfig(
+        links=args.links,
+        obstacles=args.obstacles,
+        kinds=tuple(_split_list(args.kinds)),
+        duration=args.duration,
+        hold=min(1.0, args.duration / 3) if args.hold is None else args.hold,
+    )
+    seeds = range(args.seed, args.seed + args.scenes)
+    result = run_sweep(
+        config,
+        seeds,
+        _split_list(args.controllers),
+        workers=args.workers,
+        batch_size=args.batch_size,
+        scheduler=args.scheduler,
+        dask_local=args.dask,
+    )
+    print(result.table())
+    print(
+        f"{result.n_episodes} episodes in {result.seconds:.1f} s on {result.backend}: "
+        f"{result.throughput:.2f} episodes/s"
+    )
+    if args.out:
+        for path in write_sweep(result, args.out):
+            print(f"wrote {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``hrqp`` command."""
     parser = argparse.ArgumentParser(prog="hrqp", description=__doc__)
@@ -127,6 +213,66 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--solvers", default="osqp,clarabel", help="comma-separated QP backends")
     compare.add_argument("--steps", type=int, default=None, help="override the number of ticks")
     compare.set_defaults(func=_cmd_compare_laws)
+
+    solvers = sub.add_parser(
+        "compare",
+        help="QP solvers on scenario files at several arm sizes: Markdown report and plots",
+    )
+    solvers.add_argument(
+        "--scenario", action="append", required=True, help="scenario TOML file (repeatable)"
+    )
+    solvers.add_argument(
+        "--solvers",
+        default="osqp,clarabel,daqp,proxqp,quadprog,piqp",
+        help="comma-separated QP backends (a missing one is recorded, not fatal)",
+    )
+    solvers.add_argument(
+        "--links", default=None, help="comma-separated arm sizes, e.g. 10,20,100 (default: own)"
+    )
+    solvers.add_argument("--out", default="docs/reports", help="report folder")
+    solvers.add_argument("--name", default="solver_comparison", help="report file stem")
+    solvers.add_argument(
+        "--duration-factor", type=float, default=1.0, help="run this fraction of each scenario"
+    )
+    solvers.add_argument(
+        "--budget", type=float, default=None, help="seconds per run before it is stopped"
+    )
+    solvers.add_argument(
+        "--with-gp", action="store_true", help="add gradient projection (eq. 11) as a reference"
+    )
+    solvers.add_argument("--quiet", action="store_true", help="no per-run lines")
+    solvers.set_defaults(func=_cmd_compare)
+
+    sweep = sub.add_parser(
+        "sweep", help="success rates of controllers on seeded random cluttered scenes"
+    )
+    sweep.add_argument("--scenes", type=int, default=20, help="number of scenes (seeds)")
+    sweep.add_argument("--seed", type=int, default=0, help="first seed")
+    sweep.add_argument("--links", type=int, default=10, help="links per arm")
+    sweep.add_argument("--obstacles", type=int, default=4, help="obstacles per scene")
+    sweep.add_argument("--kinds", default="point,wall,box", help="obstacle kinds to draw from")
+    sweep.add_argument("--duration", type=float, default=3.0, help="episode length, s")
+    sweep.add_argument(
+        "--hold", type=float, default=None, help="time at the goal, s (default min(1, T/3))"
+    )
+    sweep.add_argument(
+        "--controllers",
+        default="gradient_projection,qp:osqp",
+        help="comma-separated: gradient_projection, pseudo_inverse, impedance, qp:SOLVER",
+    )
+    sweep.add_argument("--workers", type=int, default=None, help="local processes (default: CPUs)")
+    sweep.add_argument("--batch-size", type=int, default=4, help="episodes per task")
+    sweep.add_argument(
+        "--scheduler", default=None, help="tcp://HOST:PORT of an existing Dask scheduler"
+    )
+    sweep.add_argument(
+        "--dask",
+        choices=["local"],
+        default=None,
+        help="'local': start a Dask LocalCluster with --workers workers",
+    )
+    sweep.add_argument("--out", default=None, help="folder for sweep.json and sweep.md")
+    sweep.set_defaults(func=_cmd_sweep)
     return parser
 
 

@@ -1,0 +1,567 @@
+"""QP solvers compared on scenario files at several arm sizes: metrics, Markdown and plots.
+
+:func:`compare_solvers` runs every (scenario, arm size, solver) combination with the
+:class:`~hrqp.qp.QPController` and records, per run, the tick time (median, p95, p99), whether
+the run succeeded, limit violations, the minimum clearance, the tracking error and the solver
+iterations. A solver that is not installed, raises, or fails every tick is *recorded* (status
+``missing``, ``error`` or a run without success), never a crash. :func:`write_report` turns the
+records into a Markdown report with tables, a JSON file and one log-log plot of tick time
+against the number of links per scenario (``hrqp compare --scenario FILE ...``).
+
+Arm size. :func:`scale_scenario` rescales a scenario's generated arm (``planar``/``snake``) to
+``N`` links and keeps
+
+* the total arm length: ``link_length = links * link_length / N``;
+* the shape of the initial (and relaxation) configuration: the absolute heading of each link,
+  ``cumsum(theta)``, is interpolated linearly in arc length at the new links' midpoints and
+  differenced back into joint angles (clipped into the joint limits);
+* the joint stiffness ``K`` per joint (an array is resampled). Keeping the chain's bending
+  energy instead (``K N / N_0``, since joint angles scale as ``1/N``) makes the null-space
+  relaxation rate ``null_gain K`` grow with ``N`` and explicit Euler at the scenario's ``dt``
+  unstable at large ``N`` (``null_gain K dt = 1`` at ``N = 1000`` for Example 1);
+* the total charge of the arm: each link carries ``link_charge N_0 / N``.
+
+Where a scenario starts at rest (``settle = true``) the equilibrium is computed once per size,
+with gradient projection, and every solver starts from it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hrqp.errors import HrqpError, ScenarioError, SolverError
+from hrqp.scenarios import Scenario, build, make_controller
+
+FloatArray = NDArray[np.float64]
+
+__all__ = [
+    "DEFAULT_SOLVERS",
+    "SolverRun",
+    "compare_solvers",
+    "machine",
+    "prepare_scenario",
+    "scale_scenario",
+    "write_report",
+]
+
+DEFAULT_SOLVERS = ("osqp", "clarabel", "daqp", "proxqp", "quadprog", "piqp")
+"""The solvers ``hrqp compare`` tries by default."""
+
+REFERENCE_LAW = "gradient_projection"
+"""Name under which the unconstrained law (eq. 11) is listed when asked for."""
+
+LIMIT_TOL = 1e-9
+"""Excess over a position (rad) or speed (rad/s) limit that counts as a violation."""
+
+SolverEntry = str | tuple[str, Callable[[], Any]]
+"""A solver name, or ``(label, factory)`` where ``factory()`` returns a fresh QP backend."""
+
+
+# ---------------------------------------------------------------------- scaling
+def _resample_shape(theta: FloatArray, n_new: int) -> FloatArray:
+    """Joint angles of an ``n_new``-link chain with the shape of the chain ``theta``.
+
+    The absolute link headings ``cumsum(theta)`` are interpolated at the new links' midpoints
+    (arc length normalised to 1, constant beyond the first and last midpoints).
+    """
+    n_old = theta.shape[0]
+    if n_new == n_old:
+        return theta.copy()
+    heading = np.cumsum(theta)
+    s_old = (np.arange(n_old) + 0.5) / n_old
+    s_new = (np.arange(n_new) + 0.5) / n_new
+    new_heading = np.interp(s_new, s_old, heading)
+    # The base joint sets the first link's heading; the first heading is kept exactly.
+    new_heading[0] = heading[0] if n_new > 1 else heading[-1]
+    return np.diff(new_heading, prepend=0.0)
+
+
+def _resample_values(values: FloatArray, n_new: int) -> FloatArray:
+    """Per-joint values sampled at the new joints' relative positions (linear interpolation)."""
+    n_old = values.shape[0]
+    if n_new == n_old:
+        return values.copy()
+    s_old = (np.arange(n_old) + 0.5) / n_old
+    s_new = (np.arange(n_new) + 0.5) / n_new
+    return np.interp(s_new, s_old, values)
+
+
+def scale_scenario(scenario: Scenario, n_links: int) -> Scenario:
+    """``scenario`` with its arm rescaled to ``n_links`` links (see the module notes).
+
+    Parameters
+    ----------
+    scenario
+        A scenario whose arm is generated (``kind = "planar"`` or ``"snake"``).
+    n_links
+        New number of links, >= 1.
+
+    Raises
+    ------
+    ScenarioError
+        The arm comes from a URDF file (its geometry is fixed), or ``n_links < 1``.
+    """
+    arm = scenario.arm
+    if isinstance(n_links, bool) or not isinstance(n_links, int | np.integer) or n_links < 1:
+        raise ScenarioError(f"number of links must be an integer >= 1, got {n_links!r}")
+    n_links = int(n_links)
+    if arm.kind == "urdf":
+        raise ScenarioError(f"{scenario.name}: a URDF arm cannot be rescaled to {n_links} links")
+    n0 = int(arm.links)
+    if n_links == n0:
+        return scenario
+    lower = -math.inf if arm.lower is None else arm.lower
+    upper = math.inf if arm.upper is None else arm.upper
+
+    def shape(value: float | FloatArray) -> FloatArray:
+        theta = np.broadcast_to(np.asarray(value, dtype=float), (n0,)).astype(float)
+        return np.clip(_resample_shape(theta, n_links), lower, upper)
+
+    initial = shape(arm.initial)
+    relaxation = None if scenario.relaxation is None else shape(scenario.relaxation)
+    ratio = n_links / n0
+    stiffness = scenario.stiffness
+    if stiffness is not None:
+        k = np.asarray(stiffness, dtype=float)
+        if k.ndim == 1:
+            stiffness = _resample_values(k, n_links)
+        elif k.ndim > 1:
+            raise ScenarioError(f"{scenario.name}: a full stiffness matrix cannot be rescaled")
+    charge = np.asarray(scenario.link_charge, dtype=float)
+    link_charge: float | FloatArray = (
+        float(charge) / ratio if charge.ndim == 0 else _resample_values(charge, n_links) / ratio
+    )
+    new_arm = replace(
+        arm, links=n_links, link_length=arm.link_length * n0 / n_links, initial=initial
+    )
+    return replace(
+        scenario,
+        arm=new_arm,
+        relaxation=relaxation,
+        stiffness=stiffness,
+        link_charge=link_charge,
+    )
+
+
+def prepare_scenario(scenario: Scenario, n_links: int | None = None) -> Scenario:
+    """Rescale (when ``n_links`` is given) and, for ``settle = true``, start at the equilibrium.
+
+    The equilibrium is computed once, as :func:`hrqp.scenarios.build` does, and written into the
+    scenario as its initial configuration (``settle = false``, the relaxation configuration kept
+    explicitly), so every controller run of the returned scenario starts from the same state.
+    """
+    sc = scenario if n_links is None else scale_scenario(scenario, n_links)
+    if not sc.arm.settle:
+        return sc
+    relaxation = sc.relaxation
+    if relaxation is None:
+        n = sc.arm.links
+        relaxation = (
+            np.broadcast_to(np.asarray(sc.arm.initial, dtype=float), (n,)).astype(float)
+            if n is not None
+            else None
+        )
+    probe = replace(sc, controller=replace(sc.controller, law=REFERENCE_LAW))
+    built = build(probe)
+    theta = built.arm.joint_coordinates(built.q_init)
+    if relaxation is None:  # a URDF arm with a scalar initial value
+        relaxation = np.broadcast_to(np.asarray(sc.arm.initial, float), theta.shape).copy()
+    return replace(sc, arm=replace(sc.arm, initial=theta, settle=False), relaxation=relaxation)
+
+
+# ---------------------------------------------------------------------- one run
+@dataclass(frozen=True)
+class SolverRun:
+    """Metrics of one solver on one scenario at one arm size.
+
+    Attributes
+    ----------
+    scenario, solver, links
+        What ran.
+    status
+        ``"completed"`` (all ticks ran), ``"timeout"`` (stopped at the time budget; metrics over
+        the ticks that ran), ``"missing"`` (solver not installed), ``"error"`` (an exception
+        during setup or a tick; metrics over the ticks before it).
+    message
+        Why, for any status but ``completed``.
+    ticks
+        Controller ticks that ran.
+    tick_us_median, tick_us_p95, tick_us_p99
+        Controller step time (µs).
+    success
+        ``completed``, no safe stop, no limit violation and no collision (clearance > 0).
+    safe_stops
+        Ticks where the QP returned its safe command (failed or infeasible solve).
+    limit_violations
+        Samples with a joint beyond its position limit plus ticks with a joint over its speed
+        limit, by more than :data:`LIMIT_TOL`.
+    max_limit_excess
+        Largest excess over a position or speed limit (rad or rad/s; 0 if none).
+    min_clearance
+        Smallest link/obstacle surface distance over the run (m; ``inf`` without obstacles).
+    rms_tracking_error, max_tracking_error, final_tracking_error
+        Tip against target (m).
+    iterations_median, iterations_max
+        Solver iterations per tick (NaN where the backend does not report them).
+    """
+
+    scenario: str
+    solver: str
+    links: int
+    status: str
+    message: str = ""
+    ticks: int = 0
+    tick_us_median: float = math.nan
+    tick_us_p95: float = math.nan
+    tick_us_p99: float = math.nan
+    success: bool = False
+    safe_stops: int = 0
+    limit_violations: int = 0
+    max_limit_excess: float = math.nan
+    min_clearance: float = math.nan
+    rms_tracking_error: float = math.nan
+    max_tracking_error: float = math.nan
+    final_tracking_error: float = math.nan
+    iterations_median: float = math.nan
+    iterations_max: float = math.nan
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (non-finite floats as strings)."""
+        out: dict[str, Any] = {}
+        for key, value in asdict(self).items():
+            if isinstance(value, float) and not math.isfinite(value):
+                value = str(value)
+            out[key] = value
+        return out
+
+
+def _controller(
+    scenario: Scenario, entry: SolverEntry
+) -> tuple[str, Any, Any]:  # (label, built scenario, controller)
+    if isinstance(entry, tuple):
+        label, factory = entry
+        backend: Any = factory()
+    else:
+        label, backend = entry, entry
+    probe = replace(scenario, controller=replace(scenario.controller, law=REFERENCE_LAW))
+    built = build(probe)
+    if label == REFERENCE_LAW:
+        return label, built, built.controller
+    spec = replace(scenario.controller, law="qp", solver=backend)
+    return label, built, make_controller(built.arm, built.potential, built.obstacles, spec)
+
+
+def run_solver(
+    scenario: Scenario,
+    solver: SolverEntry,
+    *,
+    time_budget: float | None = None,
+) -> SolverRun:
+    """Run ``scenario`` (already sized and settled) with one QP solver; never raises.
+
+    Parameters
+    ----------
+    scenario
+        The scenario (see :func:`prepare_scenario`); its controller gains and clearance settings
+        are used, its law is replaced by the QP controller (or by gradient projection when
+        ``solver`` is ``"gradient_projection"``).
+    solver
+        A solver name or ``(label, backend factory)``.
+    time_budget
+        Stop after this many seconds of simulation (status ``timeout``); ``None``: no limit.
+    """
+    label = solver[0] if isinstance(solver, tuple) else str(solver)
+    n_links = int(scenario.arm.links) if scenario.arm.links is not None else -1
+    base = {"scenario": scenario.name, "solver": label, "links": n_links}
+    try:
+        label, built, ctrl = _controller(scenario, solver)
+    except SolverError as exc:
+        return SolverRun(**base, status="missing", message=str(exc))
+    except ScenarioError as exc:
+        status = "missing" if isinstance(exc.__cause__, SolverError) else "error"
+        return SolverRun(**base, status=status, message=str(exc))
+    except Exception as exc:  # a third-party backend's own error types are not known
+        return SolverRun(**base, status="error", message=f"{type(exc).__name__}: {exc}")
+    arm, obstacles, reference = built.arm, built.obstacles, built.reference
+    base["links"] = arm.n_links
+    from hrqp.electric import clearances
+    from hrqp.qp.controller import QPStatusCode
+
+    dt, steps = scenario.dt, scenario.steps
+    lower, upper, vmax = arm.position_lower, arm.position_upper, arm.velocity_limit
+    q = built.q_init.copy()
+    ticks: list[float] = []
+    iterations: list[int] = []
+    errors: list[float] = []
+    clear = math.inf
+    violations, excess_max, stops = 0, 0.0, 0
+    status, message = "completed", ""
+    start_run = time.perf_counter()
+    try:
+        for i in range(steps + 1):
+            t = i * dt
+            obstacles.update(t)
+            target, velocity = reference(t)
+            state = arm.kinematics(q)
+            errors.append(float(np.linalg.norm(state.tip_position - target)))
+            over = np.maximum(state.theta - upper, lower - state.theta)
+            violations += int((over > LIMIT_TOL).sum())
+            excess_max = max(excess_max, float(over.max()))
+            if len(obstacles):
+                clear = min(clear, float(clearances(state, obstacles).minimum))
+            if i == steps:
+                break
+            t0 = time.perf_counter()
+            qdot = ctrl.step(q, target, dt, velocity)
+            ticks.append(time.perf_counter() - t0)
+            st = getattr(ctrl, "status", None)
+            if st is not None:
+                iterations.append(int(st.iterations))
+                stops += st.code is QPStatusCode.SAFE_STOP
+            speed = np.abs(qdot) - vmax
+            violations += int((speed > LIMIT_TOL).sum())
+            excess_max = max(excess_max, float(speed.max()))
+            q = arm.integrate(q, dt * qdot)
+            if time_budget is not None and time.perf_counter() - start_run > time_budget:
+                status = "timeout"
+                message = f"stopped after {i + 1} of {steps} ticks (budget {time_budget:g} s)"
+                break
+    except Exception as exc:  # keep what ran; name the failure
+        status = "error"
+        kind = "" if isinstance(exc, HrqpError) else f"{type(exc).__name__}: "
+        message = f"tick {len(ticks)}: {kind}{exc}"
+    us = np.asarray(ticks) * 1e6
+    its = np.asarray(iterations, dtype=float)
+    reported = its.size and its.max() > 0
+    err = np.asarray(errors)
+    collided = clear <= 0.0
+    return SolverRun(
+        **base,
+        status=status,
+        message=message,
+        ticks=len(ticks),
+        tick_us_median=float(np.median(us)) if us.size else math.nan,
+        tick_us_p95=float(np.percentile(us, 95)) if us.size else math.nan,
+        tick_us_p99=float(np.percentile(us, 99)) if us.size else math.nan,
+        success=status == "completed" and stops == 0 and violations == 0 and not collided,
+        safe_stops=stops,
+        limit_violations=violations,
+        max_limit_excess=max(excess_max, 0.0),
+        min_clearance=clear,
+        rms_tracking_error=float(np.sqrt(np.mean(err**2))) if err.size else math.nan,
+        max_tracking_error=float(err.max()) if err.size else math.nan,
+        final_tracking_error=float(err[-1]) if err.size else math.nan,
+        iterations_median=float(np.median(its)) if reported else math.nan,
+        iterations_max=float(its.max()) if reported else math.nan,
+    )
+
+
+def compare_solvers(
+    scenarios: Sequence[Scenario],
+    solvers: Sequence[SolverEntry] = DEFAULT_SOLVERS,
+    links: Sequence[int] | None = None,
+    *,
+    duration_factor: float = 1.0,
+    time_budget: float | None = None,
+    progress: Callable[[SolverRun], None] | None = None,
+) -> list[SolverRun]:
+    """Every solver on every scenario at every arm size.
+
+    Parameters
+    ----------
+    scenarios
+        Loaded scenarios (:func:`hrqp.scenarios.load_scenario`).
+    solvers
+        Solver names (any qpsolvers name, ``"osqp"``, ``"clarabel"``; ``"gradient_projection"``
+        adds the unconstrained law as a reference) or ``(label, backend factory)`` pairs.
+    links
+        Arm sizes; ``None``: each scenario's own.
+    duration_factor
+        Run this fraction of each scenario (:meth:`Scenario.shortened`).
+    time_budget
+        Seconds per run before it is stopped (status ``timeout``).
+    progress
+        Called with each :class:`SolverRun` as it finishes.
+
+    Returns
+    -------
+    list of SolverRun
+        In the order scenario, size, solver. A size that cannot be prepared (for example a URDF
+        arm, or an arm that does not come to rest) gives one ``error`` record per solver.
+    """
+    out: list[SolverRun] = []
+    for scenario in scenarios:
+        sc0 = scenario.shortened(duration_factor) if duration_factor != 1.0 else scenario
+        sizes: Sequence[int | None] = [None] if links is None else list(links)
+        for n in sizes:
+            try:
+                sc = prepare_scenario(sc0, n)
+            except Exception as exc:  # recorded per solver below
+                for entry in solvers:
+                    label = entry[0] if isinstance(entry, tuple) else str(entry)
+                    run = SolverRun(
+                        sc0.name, label, -1 if n is None else int(n), "error", f"setup: {exc}"
+                    )
+                    out.append(run)
+                    if progress is not None:
+                        progress(run)
+                continue
+            for entry in solvers:
+                run = run_solver(sc, entry, time_budget=time_budget)
+                out.append(run)
+                if progress is not None:
+                    progress(run)
+    return out
+
+
+# ---------------------------------------------------------------------- report
+def machine() -> str:
+    """One line describing this machine and the numerical stack."""
+    import pinocchio
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(line.split(":", 1)[1].strip() for line in f if "model name" in line)
+    except (OSError, StopIteration):
+        pass
+    return (
+        f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+        f"numpy {np.__version__}, pinocchio {pinocchio.__version__}"
+    )
+
+
+def _fmt(value: float, spec: str) -> str:
+    if isinstance(value, float) and math.isnan(value):
+        return "n/a"
+    if isinstance(value, float) and math.isinf(value):
+        return "∞"
+    return format(value, spec)
+
+
+def _table(runs: Sequence[SolverRun]) -> str:
+    head = (
+        "| solver | N | status | success | ticks | tick median (µs) | p95 (µs) | p99 (µs) "
+        "| iterations (median / max) | limit viol. | min clearance (m) | track RMS (m) "
+        "| track max (m) | safe stops |\n"
+        "|---|---:|---|:-:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+    )
+    rows = []
+    for r in runs:
+        its = (
+            "n/a"
+            if math.isnan(r.iterations_median)
+            else f"{r.iterations_median:.0f} / {r.iterations_max:.0f}"
+        )
+        rows.append(
+            f"| {r.solver} | {r.links} | {r.status} | {'yes' if r.success else 'no'} | {r.ticks} "
+            f"| {_fmt(r.tick_us_median, '.0f')} | {_fmt(r.tick_us_p95, '.0f')} "
+            f"| {_fmt(r.tick_us_p99, '.0f')} | {its} | {r.limit_violations} "
+            f"| {_fmt(r.min_clearance, '.3f')} | {_fmt(r.rms_tracking_error, '.2e')} "
+            f"| {_fmt(r.max_tracking_error, '.2e')} | {r.safe_stops} |"
+        )
+    return "\n".join([head, *rows])
+
+
+def plot_tick_times(runs: Sequence[SolverRun], path: str | Path, title: str = "") -> Path:
+    """Log-log plot of tick time (median, p99 dashed) against N, one line per solver."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    solvers = list(dict.fromkeys(r.solver for r in runs))
+    for i, solver in enumerate(solvers):
+        pts = sorted(
+            (r.links, r.tick_us_median, r.tick_us_p99)
+            for r in runs
+            if r.solver == solver and r.ticks > 0 and math.isfinite(r.tick_us_median)
+        )
+        if not pts:
+            continue
+        n, med, p99 = (np.array(v, dtype=float) for v in zip(*pts, strict=True))
+        color = f"C{i % 10}"
+        ax.loglog(n, med, "o-", color=color, label=solver)
+        ax.loglog(n, p99, ":", color=color, alpha=0.7)
+    ax.set_xlabel("links N")
+    ax.set_ylabel("controller tick (µs): median, p99 dotted")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+SCALING_NOTE = (
+    "Arm size: each scenario's arm is rescaled to N links keeping the total length "
+    "(link_length = total / N) and the shape of the initial and relaxation configurations (link "
+    "headings interpolated in arc length); the joint stiffness K stays per joint (scaling it as "
+    "K N/N0 to keep the bending energy makes explicit Euler unstable at large N: null_gain K dt "
+    "reaches 1 at N = 1000) and each link carries link_charge N0/N (same total charge). A scenario "
+    "that starts at rest is settled once per N with gradient projection; every solver starts "
+    "there."
+)
+
+
+def write_report(
+    runs: Sequence[SolverRun],
+    out: str | Path = "docs/reports",
+    *,
+    name: str = "solver_comparison",
+    command: str | None = None,
+    notes: str | None = None,
+) -> Path:
+    """Write ``<name>.md`` (tables, plots), ``<name>.json`` and one PNG per scenario.
+
+    Returns
+    -------
+    Path
+        The Markdown file.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    lines = [f"# QP solver comparison ({name})", "", f"Machine: {machine()}", ""]
+    if command:
+        lines += ["Command:", "", "```bash", command, "```", ""]
+    lines += [SCALING_NOTE, ""]
+    lines += [
+        "Success: every tick ran, no safe stop (failed or infeasible QP), no joint beyond its "
+        f"position or speed limit by more than {LIMIT_TOL:g}, and no collision (minimum "
+        "clearance > 0). Iterations are n/a where the backend (qpsolvers path) does not report "
+        "them. Tick time is the controller's `step` (kinematics, potential, limits, QP).",
+        "",
+    ]
+    if notes:
+        lines += [notes, ""]
+    for scenario in dict.fromkeys(r.scenario for r in runs):
+        sub = [r for r in runs if r.scenario == scenario]
+        png = plot_tick_times(sub, out / f"{name}_{scenario}.png", title=scenario)
+        lines += [f"## {scenario}", "", f"![tick time against N]({png.name})", "", _table(sub), ""]
+        issues = [r for r in sub if r.message]
+        if issues:
+            lines += ["Notes:", ""]
+            lines += [f"- {r.solver}, N = {r.links}: {r.status}: {r.message}" for r in issues]
+            lines.append("")
+    md = out / f"{name}.md"
+    md.write_text("\n".join(lines))
+    (out / f"{name}.json").write_text(
+        json.dumps({"machine": machine(), "runs": [r.to_dict() for r in runs]}, indent=2) + "\n"
+    )
+    return md

@@ -1,0 +1,655 @@
+"""Randomised cluttered scenes and a sweep runner: success rates of controllers, with CIs.
+
+:func:`generate_scene` draws one planar scene from a seed (arm size, obstacle count and kinds,
+target path) as an ordinary :class:`~hrqp.scenarios.Scenario`; the same seed always gives the
+same scene. :func:`run_sweep` runs several controllers on the same scenes and reports, per
+controller, the success rate (target reached, no collision, no limit violation) with a 95 %
+Wilson score interval (Clopper-Pearson also given).
+
+Episodes run in local processes by default (``workers`` processes; ``workers=0`` runs them in
+this process). ``scheduler="tcp://HOST:PORT"`` sends them to an existing Dask distributed cluster
+and ``dask_local=True`` starts a :class:`distributed.LocalCluster`. Either way the episodes go out
+in batches (``batch_size`` per task) and BLAS is held to one thread per worker, so a worker
+process never oversubscribes its core. Each episode depends only on its seed and controller, so
+every backend gives the same results, scene by scene.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import json
+import math
+import os
+import time
+from collections.abc import Iterable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hrqp.errors import ParameterError
+from hrqp.scenarios import LAWS, ArmSpec, ControllerSpec, ObstacleSpec, Scenario, TaskSpec
+
+FloatArray = NDArray[np.float64]
+
+__all__ = [
+    "KINDS",
+    "ControllerSummary",
+    "EpisodeResult",
+    "SceneConfig",
+    "SweepResult",
+    "clopper_pearson_interval",
+    "generate_scene",
+    "run_episode",
+    "run_sweep",
+    "wilson_interval",
+    "write_sweep",
+]
+
+KINDS = ("point", "wall", "box")
+"""Obstacle kinds the generator draws from."""
+
+_BLAS_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
+
+
+# ---------------------------------------------------------------------- scenes
+@dataclass(frozen=True)
+class SceneConfig:
+    """What the scene generator draws from.
+
+    Attributes
+    ----------
+    links
+        Links of the planar arm.
+    total_length
+        Arm length (m); ``link_length = total_length / links``.
+    obstacles
+        Obstacles per scene (fewer if they cannot be placed clear of the arm and the path).
+    kinds
+        Obstacle kinds to draw from (:data:`KINDS`).
+    duration
+        Episode length (s): the tip moves for ``duration - hold`` s, then holds the goal.
+    hold
+        Time at the goal at the end (s).
+    dt
+        Control tick (s).
+    joint_limit
+        Joint position limits ``+-joint_limit`` (rad); speed limit ``velocity`` (rad/s).
+    velocity
+        Joint speed limit (rad/s).
+    margin
+        Least distance (m) of every obstacle from the initial arm, the target path and the goal.
+    reach_tolerance
+        Final tip error (m) below which the target counts as reached.
+    """
+
+    links: int = 10
+    total_length: float = 5.0
+    obstacles: int = 4
+    kinds: tuple[str, ...] = KINDS
+    duration: float = 3.0
+    hold: float = 1.0
+    dt: float = 0.01
+    joint_limit: float = 1.2
+    velocity: float = 2.0
+    margin: float = 0.2
+    reach_tolerance: float = 0.02
+
+    def __post_init__(self) -> None:
+        if self.links < 1 or self.obstacles < 0:
+            raise ParameterError("links must be >= 1 and obstacles >= 0")
+        bad = set(self.kinds) - set(KINDS)
+        if bad or not self.kinds:
+            raise ParameterError(f"obstacle kinds must be among {KINDS}, got {self.kinds}")
+        if not 0.0 <= self.hold < self.duration:
+            raise ParameterError("need 0 <= hold < duration")
+
+
+def _point_segment_distance(points: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
+    """Distance of each of ``points`` ``(P, 2)`` from the segment ``a -> b``."""
+    ab = b - a
+    den = float(ab @ ab)
+    u = np.clip(((points - a) @ ab) / den, 0.0, 1.0) if den > 0 else np.zeros(len(points))
+    return np.linalg.norm(points - (a + u[:, None] * ab), axis=1)
+
+
+def _polyline_samples(vertices: FloatArray, step: float) -> FloatArray:
+    """Points along a polyline, at most ``step`` apart."""
+    out = [vertices[:1]]
+    for a, b in itertools.pairwise(vertices):
+        k = max(1, math.ceil(float(np.linalg.norm(b - a)) / step))
+        s = np.linspace(0.0, 1.0, k + 1)[1:, None]
+        out.append(a + s * (b - a))
+    return np.concatenate(out)
+
+
+def _chain_points(theta: FloatArray, link_length: float) -> FloatArray:
+    heading = np.cumsum(theta)
+    steps = link_length * np.column_stack([np.cos(heading), np.sin(heading)])
+    return np.vstack([np.zeros(2), np.cumsum(steps, axis=0)])
+
+
+def _edges(kind: str, params: dict[str, Any]) -> list[tuple[FloatArray, FloatArray]]:
+    if kind == "wall":
+        return [(params["start"], params["end"])]
+    c, half = params["center"], 0.5 * params["size"]
+    corners = c + half * np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]])
+    return [(corners[i], corners[(i + 1) % 4]) for i in range(4)]
+
+
+def _clear_of(kind: str, params: dict[str, Any], samples: FloatArray, margin: float) -> bool:
+    if kind == "point":
+        d = np.linalg.norm(samples - params["position"], axis=1) - params["radius"]
+        return bool(d.min() > margin)
+    for a, b in _edges(kind, params):
+        if _point_segment_distance(samples, a, b).min() - params["radius"] <= margin:
+            return False
+    if kind == "box":  # a sample inside the box is not clear either
+        lo = params["center"] - 0.5 * params["size"]
+        hi = params["center"] + 0.5 * params["size"]
+        if np.all((samples > lo) & (samples < hi), axis=1).any():
+            return False
+    return True
+
+
+def generate_scene(config: SceneConfig, seed: int) -> Scenario:
+    """One random cluttered scene, fully determined by ``config`` and ``seed``.
+
+    The arm (base at the origin, pointing up, a gentle random bend) moves its tip along a
+    minimum-jerk path through a random via point to a random goal inside the workspace, then
+    holds the goal. Obstacles (points, walls, boxes, all charged) are placed by rejection
+    sampling at least ``config.margin`` from the initial arm, the path and the goal; the QP
+    controller gets hard clearance rows for them (``d_s = 0.05``, ``d_i = 0.3`` m).
+
+    Parameters
+    ----------
+    config
+        What to draw from.
+    seed
+        Seed of :func:`numpy.random.default_rng`.
+    """
+    rng = np.random.default_rng(seed)
+    n, length = config.links, config.total_length
+    link = length / n
+    theta = np.full(n, rng.uniform(-1.0, 1.0) / max(n - 1, 1))
+    theta[0] = math.pi / 2 + rng.uniform(-0.3, 0.3)
+    theta = np.clip(theta, -config.joint_limit + 0.05, config.joint_limit - 0.05)
+    arm_points = _chain_points(theta, link)
+    start = arm_points[-1]
+    while True:  # a goal inside the workspace, away from the start
+        radius = rng.uniform(0.35, 0.8) * length
+        angle = math.pi / 2 + rng.uniform(-1.0, 1.0)
+        goal = radius * np.array([math.cos(angle), math.sin(angle)])
+        if np.linalg.norm(goal - start) > 0.2 * length:
+            break
+    mid = 0.5 * (start + goal)
+    normal = np.array([-(goal - start)[1], (goal - start)[0]]) / np.linalg.norm(goal - start)
+    via = mid + normal * rng.uniform(-0.15, 0.15) * length
+    move = config.duration - config.hold
+    waypoints = np.array([start, via, goal])
+    times = np.array([0.0, 0.5 * move, move])
+    samples = np.vstack(
+        [_polyline_samples(arm_points, 0.02 * length), _polyline_samples(waypoints, 0.02 * length)]
+    )
+    lo = np.minimum(samples.min(0), goal) - 0.3 * length
+    hi = np.maximum(samples.max(0), goal) + 0.3 * length
+    lo[1] = max(lo[1], 0.0)
+    specs: list[ObstacleSpec] = []
+    for _ in range(50 * config.obstacles):
+        if len(specs) == config.obstacles:
+            break
+        kind = str(rng.choice(config.kinds))
+        center = rng.uniform(lo, hi)
+        if kind == "point":
+            params: dict[str, Any] = {"position": center, "charge": 0.5, "radius": 0.05}
+        elif kind == "wall":
+            half = 0.5 * rng.uniform(0.1, 0.3) * length
+            phi = rng.uniform(0.0, math.pi)
+            offset = half * np.array([math.cos(phi), math.sin(phi)])
+            params = {
+                "start": center - offset,
+                "end": center + offset,
+                "density": 0.5,
+                "radius": 0.02,
+            }
+        else:
+            size = rng.uniform(0.05, 0.15, 2) * length
+            params = {"center": center, "size": size, "density": 0.5, "radius": 0.02}
+        if _clear_of(kind, params, samples, config.margin):
+            specs.append(ObstacleSpec(kind, params))
+    return Scenario(
+        name=f"scene{seed}",
+        description=f"random scene, seed {seed}, {n} links, {len(specs)} obstacles",
+        dt=config.dt,
+        duration=config.duration,
+        arm=ArmSpec(
+            kind="planar",
+            links=n,
+            link_length=link,
+            lower=-config.joint_limit,
+            upper=config.joint_limit,
+            velocity=config.velocity,
+            initial=theta,
+        ),
+        task=TaskSpec("waypoints", waypoints, times),
+        controller=ControllerSpec(d_safe=0.05, d_influence=0.3, xi=1.0),
+        stiffness=1.0,
+        link_charge=5.0 / n,
+        obstacles=tuple(specs),
+    )
+
+
+# ---------------------------------------------------------------------- episodes
+def _parse_controller(name: str) -> tuple[str, str | None]:
+    """``"qp:osqp"`` -> ``("qp", "osqp")``; a law name -> ``(law, None)``."""
+    law, _, solver = name.partition(":")
+    if law not in LAWS:
+        raise ParameterError(f"controller must be one of {LAWS} or qp:SOLVER, got {name!r}")
+    if law == "qp":
+        return law, solver or "osqp"
+    if solver:
+        raise ParameterError(f"only qp takes a solver, got {name!r}")
+    return law, None
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """Outcome of one controller on one scene.
+
+    ``success`` is ``reached and not collision and not violation and error is None``;
+    ``seconds`` (wall time) is the only field that differs between identical runs.
+    """
+
+    seed: int
+    controller: str
+    success: bool
+    reached: bool
+    collision: bool
+    violation: bool
+    error: str | None
+    final_error: float
+    min_clearance: float
+    limit_violations: int
+    obstacles: int
+    seconds: float
+
+    def outcome(self) -> tuple[Any, ...]:
+        """Everything but the wall time (what must agree between backends)."""
+        d = asdict(self)
+        d.pop("seconds")
+        return tuple(d.values())
+
+
+def run_episode(config: SceneConfig, seed: int, controller: str) -> EpisodeResult:
+    """Generate scene ``seed`` and run ``controller`` on it; errors are outcomes, not raised."""
+    from hrqp.runner import run_scenario
+
+    law, solver = _parse_controller(controller)
+    scene = generate_scene(config, seed).with_controller(law, solver)
+    start = time.perf_counter()
+    try:
+        metrics = run_scenario(scene).metrics
+    except Exception as exc:  # a contact, a solver error: the episode failed
+        return EpisodeResult(
+            seed,
+            controller,
+            False,
+            False,
+            False,
+            False,
+            f"{type(exc).__name__}: {exc}",
+            math.nan,
+            math.nan,
+            0,
+            len(scene.obstacles),
+            time.perf_counter() - start,
+        )
+    final = float(metrics["final_tracking_error"])
+    clearance = float(metrics["min_clearance"])
+    violations = int(metrics["limit_violations"])
+    reached = final < config.reach_tolerance
+    collision = clearance <= 0.0
+    violation = violations > 0
+    return EpisodeResult(
+        seed=seed,
+        controller=controller,
+        success=reached and not collision and not violation,
+        reached=reached,
+        collision=collision,
+        violation=violation,
+        error=None,
+        final_error=final,
+        min_clearance=clearance,
+        limit_violations=violations,
+        obstacles=len(scene.obstacles),
+        seconds=time.perf_counter() - start,
+    )
+
+
+@contextlib.contextmanager
+def single_thread_blas() -> Iterator[None]:
+    """Hold BLAS/OpenMP to one thread: threadpoolctl when installed, and the environment.
+
+    The environment variables reach processes started inside the block (and libraries loaded
+    after it); threadpoolctl also limits the already loaded BLAS of this process.
+    """
+    saved = {k: os.environ.get(k) for k in _BLAS_VARS}
+    os.environ.update(dict.fromkeys(_BLAS_VARS, "1"))
+    try:
+        try:
+            from threadpoolctl import threadpool_limits
+        except ImportError:
+            yield
+        else:
+            with threadpool_limits(limits=1):
+                yield
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+
+def run_batch(config: SceneConfig, episodes: Sequence[tuple[int, str]]) -> list[EpisodeResult]:
+    """Run a batch of ``(seed, controller)`` episodes (one task), BLAS on one thread."""
+    with single_thread_blas():
+        return [run_episode(config, seed, controller) for seed, controller in episodes]
+
+
+def _warm() -> int:
+    """Import the episode code in a worker (so timing excludes it)."""
+    import hrqp.runner  # noqa: F401
+
+    return os.getpid()
+
+
+# ---------------------------------------------------------------------- statistics
+def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion (``(0, 1)`` when ``n = 0``).
+
+    ``(p + z^2/2n -+ z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n)`` with ``z`` the normal quantile
+    of ``(1 + confidence)/2``.
+    """
+    from scipy.stats import norm
+
+    if n == 0:
+        return 0.0, 1.0
+    z = float(norm.ppf(0.5 + confidence / 2))
+    p = successes / n
+    den = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def clopper_pearson_interval(
+    successes: int, n: int, confidence: float = 0.95
+) -> tuple[float, float]:
+    """Exact (Clopper-Pearson) interval from beta quantiles (``(0, 1)`` when ``n = 0``)."""
+    from scipy.stats import beta
+
+    if n == 0:
+        return 0.0, 1.0
+    alpha = 1 - confidence
+    lo = 0.0 if successes == 0 else float(beta.ppf(alpha / 2, successes, n - successes + 1))
+    hi = 1.0 if successes == n else float(beta.ppf(1 - alpha / 2, successes + 1, n - successes))
+    return lo, hi
+
+
+# ---------------------------------------------------------------------- sweep
+@dataclass(frozen=True)
+class ControllerSummary:
+    """Success statistics of one controller over the sweep's scenes."""
+
+    controller: str
+    episodes: int
+    successes: int
+    reached: int
+    collisions: int
+    violations: int
+    errors: int
+    wilson: tuple[float, float]
+    clopper_pearson: tuple[float, float]
+
+    @property
+    def rate(self) -> float:
+        """Success rate (NaN without episodes)."""
+        return self.successes / self.episodes if self.episodes else math.nan
+
+
+@dataclass
+class SweepResult:
+    """All episodes of a sweep, in (seed, controller) order, and how they ran."""
+
+    config: SceneConfig
+    seeds: list[int]
+    controllers: list[str]
+    episodes: list[EpisodeResult]
+    backend: str
+    seconds: float
+    batch_size: int
+    workers: int
+    summaries: list[ControllerSummary] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if not self.summaries:
+            self.summaries = [self._summary(c) for c in self.controllers]
+
+    def _summary(self, controller: str) -> ControllerSummary:
+        eps = [e for e in self.episodes if e.controller == controller]
+        k, n = sum(e.success for e in eps), len(eps)
+        return ControllerSummary(
+            controller,
+            n,
+            k,
+            sum(e.reached for e in eps),
+            sum(e.collision for e in eps),
+            sum(e.violation for e in eps),
+            sum(e.error is not None for e in eps),
+            wilson_interval(k, n),
+            clopper_pearson_interval(k, n),
+        )
+
+    @property
+    def n_episodes(self) -> int:
+        """Number of episodes."""
+        return len(self.episodes)
+
+    @property
+    def throughput(self) -> float:
+        """Episodes per second of wall time."""
+        return self.n_episodes / self.seconds if self.seconds > 0 else math.inf
+
+    def table(self) -> str:
+        """Markdown table of the success rates with 95 % intervals."""
+        head = (
+            "| controller | episodes | success | rate | 95 % CI (Wilson) | 95 % CI (exact) "
+            "| reached | collisions | limit violations | errors |\n"
+            "|---|---:|---:|---:|---|---|---:|---:|---:|---:|"
+        )
+        rows = [
+            f"| {s.controller} | {s.episodes} | {s.successes} | {s.rate:.2f} "
+            f"| [{s.wilson[0]:.2f}, {s.wilson[1]:.2f}] "
+            f"| [{s.clopper_pearson[0]:.2f}, {s.clopper_pearson[1]:.2f}] | {s.reached} "
+            f"| {s.collisions} | {s.violations} | {s.errors} |"
+            for s in self.summaries
+        ]
+        return "\n".join([head, *rows])
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict."""
+        return {
+            "config": asdict(self.config),
+            "backend": self.backend,
+            "workers": self.workers,
+            "batch_size": self.batch_size,
+            "seconds": self.seconds,
+            "episodes_per_second": self.throughput,
+            "summaries": [asdict(s) | {"rate": s.rate} for s in self.summaries],
+            "episodes": [
+                {k: (str(v) if isinstance(v, float) and not math.isfinite(v) else v)
+                 for k, v in asdict(e).items()}
+                for e in self.episodes
+            ],
+        }  # fmt: skip
+
+
+def _batches(items: Sequence[tuple[int, str]], size: int) -> list[list[tuple[int, str]]]:
+    return [list(items[i : i + size]) for i in range(0, len(items), size)]
+
+
+def _run_local(
+    config: SceneConfig, batches: list[list[tuple[int, str]]], workers: int
+) -> tuple[list[EpisodeResult], float]:
+    import multiprocessing as mp
+
+    if workers == 0:
+        start = time.perf_counter()
+        out = [e for b in batches for e in run_batch(config, b)]
+        return out, time.perf_counter() - start
+    with (
+        single_thread_blas(),  # inherited by the spawned workers before they import numpy
+        ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool,
+    ):
+        list(pool.map(_warm_sleep, range(workers)))
+        start = time.perf_counter()
+        results = list(pool.map(run_batch, [config] * len(batches), batches))
+        seconds = time.perf_counter() - start
+    return [e for batch in results for e in batch], seconds
+
+
+def _warm_sleep(_: int) -> int:
+    # Long enough that every worker takes one: all of them start and import before timing.
+    time.sleep(0.5)
+    return _warm()
+
+
+def _run_dask(
+    config: SceneConfig,
+    batches: list[list[tuple[int, str]]],
+    client: Any,
+) -> tuple[list[EpisodeResult], float]:
+    client.run(_warm)
+    start = time.perf_counter()
+    futures = client.map(run_batch, [config] * len(batches), batches, pure=False)
+    results = client.gather(futures)
+    seconds = time.perf_counter() - start
+    return [e for batch in results for e in batch], seconds
+
+
+def run_sweep(
+    config: SceneConfig,
+    seeds: Iterable[int],
+    controllers: Sequence[str],
+    *,
+    workers: int | None = None,
+    batch_size: int = 4,
+    scheduler: str | None = None,
+    dask_local: bool = False,
+    client: Any = None,
+    processes: bool = True,
+) -> SweepResult:
+    """Run every controller on every seed's scene.
+
+    Parameters
+    ----------
+    config
+        Scene generator settings.
+    seeds
+        One scene per seed.
+    controllers
+        ``"gradient_projection"``, ``"pseudo_inverse"``, ``"impedance"`` or ``"qp:SOLVER"``.
+    workers
+        Local processes (default: CPU count; 0: this process), or the LocalCluster's workers.
+    batch_size
+        Episodes per task.
+    scheduler
+        Address of an existing Dask scheduler (``tcp://HOST:PORT``).
+    dask_local
+        Start a Dask LocalCluster of ``workers`` single-threaded workers for this sweep.
+    client
+        An existing ``distributed.Client`` to use instead.
+    processes
+        LocalCluster workers as processes (``True``) or threads of this process.
+
+    Returns
+    -------
+    SweepResult
+        Episodes sorted by (seed, controller), per-controller summaries, wall time (timing
+        starts once the workers are up and have imported hrqp).
+    """
+    seeds = [int(s) for s in seeds]
+    controllers = list(controllers)
+    for name in controllers:
+        _parse_controller(name)
+    if batch_size < 1:
+        raise ParameterError("batch_size must be >= 1")
+    episodes = [(s, c) for s in seeds for c in controllers]
+    batches = _batches(episodes, batch_size)
+    n_workers = (os.cpu_count() or 1) if workers is None else int(workers)
+    if client is not None or scheduler is not None or dask_local:
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError as exc:
+            raise ParameterError(
+                "the Dask backend needs the 'dask' extra: pip install 'hrqp[dask]'"
+            ) from exc
+        if client is not None:
+            results, seconds = _run_dask(config, batches, client)
+            backend = f"dask client {client.scheduler.address}"
+            n_workers = len(client.scheduler_info()["workers"])
+        elif scheduler is not None:
+            with Client(scheduler) as own:
+                n_workers = len(own.scheduler_info()["workers"])
+                results, seconds = _run_dask(config, batches, own)
+            backend = f"dask {scheduler}"
+        else:
+            n_workers = max(1, n_workers)
+            with (
+                single_thread_blas(),
+                LocalCluster(
+                    n_workers=n_workers,
+                    threads_per_worker=1,
+                    processes=processes,
+                    dashboard_address=None,
+                ) as cluster,
+                Client(cluster) as own,
+            ):
+                results, seconds = _run_dask(config, batches, own)
+            backend = f"dask LocalCluster ({n_workers} workers)"
+    else:
+        results, seconds = _run_local(config, batches, n_workers)
+        backend = "this process" if n_workers == 0 else f"local processes ({n_workers})"
+    order = {key: i for i, key in enumerate(episodes)}
+    results.sort(key=lambda e: order[(e.seed, e.controller)])
+    return SweepResult(config, seeds, controllers, results, backend, seconds, batch_size, n_workers)
+
+
+def write_sweep(result: SweepResult, out: str | Path) -> list[Path]:
+    """Write ``sweep.json`` (every episode) and ``sweep.md`` (the table) into ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    js, md = out / "sweep.json", out / "sweep.md"
+    js.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
+    md.write_text(
+        "\n".join(
+            [
+                "# Sweep",
+                "",
+                f"Scenes: {len(result.seeds)} (seeds {result.seeds[0]}..{result.seeds[-1]}), "
+                f"config: {asdict(result.config)}",
+                "",
+                result.table(),
+                "",
+                f"{result.n_episodes} episodes in {result.seconds:.2f} s on {result.backend} "
+                f"(batch size {result.batch_size}): {result.throughput:.2f} episodes/s",
+                "",
+            ]
+        )
+    )
+    return [js, md]
