@@ -259,7 +259,9 @@ def _controller(
     if label == REFERENCE_LAW:
         return label, built, built.controller
     spec = replace(scenario.controller, law="qp", solver=backend)
-    return label, built, make_controller(built.arm, built.potential, built.obstacles, spec)
+    # No fallback backend: the report measures each solver on its own.
+    controller = make_controller(built.arm, built.potential, built.obstacles, spec, fallback=None)
+    return label, built, controller
 
 
 def run_solver(

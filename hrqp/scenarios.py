@@ -566,9 +566,14 @@ def _settle(
 
 
 def make_controller(
-    arm: Arm, potential: Potential, obstacles: ObstacleSet, spec: ControllerSpec
+    arm: Arm,
+    potential: Potential,
+    obstacles: ObstacleSet,
+    spec: ControllerSpec,
+    *,
+    fallback: str | None = "clarabel",
 ) -> Any:
-    """The law or QP controller that ``spec`` names."""
+    """The law or QP controller that ``spec`` names (``fallback``: the QP's second backend)."""
     common = {"task_gain": spec.task_gain, "clearance_fraction": spec.clearance_fraction}
     if spec.law == "pseudo_inverse":
         return PseudoInverse(arm, task_gain=spec.task_gain)
@@ -589,4 +594,6 @@ def make_controller(
                 gain=spec.xi,
             )
         )
-    return QPController(arm, potential, spec.solver, limits, null_gain=spec.null_gain, **common)
+    return QPController(
+        arm, potential, spec.solver, limits, null_gain=spec.null_gain, fallback=fallback, **common
+    )

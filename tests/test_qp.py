@@ -337,3 +337,26 @@ def test_hard_clearance_from_a_line_charge_wall():
     qp_min = min(clearances(arm.kinematics(q), obstacles).minimum for q in run.q)
     assert free_min < d_s  # without the constraint the arm goes through the wall's margin
     assert qp_min >= d_s
+
+
+def test_failed_solve_falls_back_to_a_second_backend_then_to_the_safe_command():
+    from hrqp.qp import BackendResult, QPBackend, QPStatusCode
+
+    class Failing(QPBackend):
+        name = "failing"
+
+        def solve(self, form):
+            return BackendResult(None, SolveStatus.FAILED, 0, 0.0, "deliberate failure")
+
+    arm = Arm.planar(10)
+    potential = StiffnessPotential(1.0, np.zeros(10), arm)
+    q = np.full(10, 0.1)
+    target = arm.tip_position(q) + [0.05, 0.02]
+    reference = GradientProjection(arm, potential).step(q, target, 0.01)
+    rescued = QPController(arm, potential, Failing(), fallback="clarabel")
+    np.testing.assert_allclose(rescued.step(q, target, 0.01), reference, rtol=1e-6, atol=1e-9)
+    assert rescued.status.code is QPStatusCode.OPTIMAL
+    assert rescued.status.solver == "clarabel"
+    alone = QPController(arm, potential, Failing(), fallback=None)
+    np.testing.assert_array_equal(alone.step(q, target, 0.01), np.zeros(10))
+    assert alone.status.code is QPStatusCode.SAFE_STOP

@@ -133,6 +133,9 @@ class QPController(ResolutionLaw):
         :data:`~hrqp.qp.backends.CLARABEL_SETTINGS`).
     slack_tolerance
         Slack norm (m/s) above which the status is ``TASK_RELAXED``.
+    fallback
+        Backend that re-solves a tick whose solve failed, before the safe command is used
+        (default Clarabel; ``None`` for none). :attr:`status` names the backend that answered.
     **kwargs
         ``task_gain`` (1/s) of :class:`~hrqp.laws.ResolutionLaw`.
 
@@ -156,6 +159,7 @@ class QPController(ResolutionLaw):
         slack_weight: float = 10.0,
         solver_settings: Mapping[str, Any] | None = None,
         slack_tolerance: float = 1e-6,
+        fallback: str | QPBackend | None = "clarabel",
         **kwargs: float,
     ) -> None:
         super().__init__(arm, **kwargs)
@@ -171,6 +175,11 @@ class QPController(ResolutionLaw):
         self._k = sum(r.n_rows for r in self._rows)
         self._clearance = [r for r in self._rows if isinstance(r, ClearanceLimit)]
         self.backend = make_backend(solver, solver_settings)
+        # A second, independent backend for the rare tick where the first fails (OSQP's ADMM
+        # can stall at its iteration cap when many clearance rows are active).
+        self.fallback = (
+            None if fallback is None or fallback == self.backend.name else make_backend(fallback)
+        )
         self.formulation = SparseFormulation(arm.nv, arm.task_dim, self._k, self.slack_weight)
         self._free = np.full(arm.nv, np.inf)
         self._qdot_prev: FloatArray | None = None
@@ -187,6 +196,8 @@ class QPController(ResolutionLaw):
         """Forget the previous command (acceleration limits) and the solver's warm start."""
         self._qdot_prev = None
         self.backend.reset()
+        if self.fallback is not None:
+            self.fallback.reset()
         self.status = None
 
     def bounds(self, state: ChainState, dt: float) -> tuple[FloatArray, FloatArray]:
@@ -214,6 +225,9 @@ class QPController(ResolutionLaw):
         form = self.formulation
         form.fill(jac, xdot, self.null_gain * grad, self.slack_l1, lower, upper, G, h)
         res = self.backend.solve(form)
+        used = self.backend
+        if res.x is None and self.fallback is not None:
+            res, used = self.fallback.solve(form), self.fallback
         self.lower, self.upper = lower, upper
         n = self.arm.nv
         if res.x is None:
@@ -238,7 +252,7 @@ class QPController(ResolutionLaw):
         self.status = QPStatus(
             code=code,
             solve=res.status,
-            solver=self.backend.name,
+            solver=used.name,
             iterations=res.iterations,
             solve_seconds=res.seconds,
             task_residual=math.sqrt(float(residual @ residual)),
