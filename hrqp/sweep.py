@@ -31,6 +31,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hrqp.arm import Arm
+from hrqp.coulomb import point_segment_distances
 from hrqp.errors import ParameterError
 from hrqp.scenarios import LAWS, ArmSpec, ControllerSpec, ObstacleSpec, Scenario, TaskSpec
 
@@ -109,14 +111,6 @@ class SceneConfig:
             raise ParameterError("need 0 <= hold < duration")
 
 
-def _point_segment_distance(points: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
-    """Distance of each of ``points`` ``(P, 2)`` from the segment ``a -> b``."""
-    ab = b - a
-    den = float(ab @ ab)
-    u = np.clip(((points - a) @ ab) / den, 0.0, 1.0) if den > 0 else np.zeros(len(points))
-    return np.linalg.norm(points - (a + u[:, None] * ab), axis=1)
-
-
 def _polyline_samples(vertices: FloatArray, step: float) -> FloatArray:
     """Points along a polyline, at most ``step`` apart."""
     out = [vertices[:1]]
@@ -125,12 +119,6 @@ def _polyline_samples(vertices: FloatArray, step: float) -> FloatArray:
         s = np.linspace(0.0, 1.0, k + 1)[1:, None]
         out.append(a + s * (b - a))
     return np.concatenate(out)
-
-
-def _chain_points(theta: FloatArray, link_length: float) -> FloatArray:
-    heading = np.cumsum(theta)
-    steps = link_length * np.column_stack([np.cos(heading), np.sin(heading)])
-    return np.vstack([np.zeros(2), np.cumsum(steps, axis=0)])
 
 
 def _edges(kind: str, params: dict[str, Any]) -> list[tuple[FloatArray, FloatArray]]:
@@ -146,7 +134,8 @@ def _clear_of(kind: str, params: dict[str, Any], samples: FloatArray, margin: fl
         d = np.linalg.norm(samples - params["position"], axis=1) - params["radius"]
         return bool(d.min() > margin)
     for a, b in _edges(kind, params):
-        if _point_segment_distance(samples, a, b).min() - params["radius"] <= margin:
+        gap = point_segment_distances(a[None], b[None], samples).distance.min()
+        if gap - params["radius"] <= margin:
             return False
     if kind == "box":  # a sample inside the box is not clear either
         lo = params["center"] - 0.5 * params["size"]
@@ -178,7 +167,7 @@ def generate_scene(config: SceneConfig, seed: int) -> Scenario:
     theta = np.full(n, rng.uniform(-1.0, 1.0) / max(n - 1, 1))
     theta[0] = math.pi / 2 + rng.uniform(-0.3, 0.3)
     theta = np.clip(theta, -config.joint_limit + 0.05, config.joint_limit - 0.05)
-    arm_points = _chain_points(theta, link)
+    arm_points = Arm.planar(n, link).points(theta)
     start = arm_points[-1]
     while True:  # a goal inside the workspace, away from the start
         radius = rng.uniform(0.35, 0.8) * length
