@@ -78,7 +78,7 @@ def settings_cost(n: int = 20, trials: int = 200) -> None:
     targets = np.array([arm.tip_position(q) for q in qs]) + rng.normal(0, 0.2, (trials, 2))
     variants = {
         "shipped: eps 1e-4 + polishing (+ re-solve at 1e-8 if polish fails)": None,
-        "OSQP defaults: eps 1e-3, no polishing": {
+        "eps 1e-3, no polishing": {
             "eps_abs": 1e-3,
             "eps_rel": 1e-3,
             "polishing": False,

@@ -88,9 +88,11 @@ class EnergyGradient:
     grad_end: FloatArray | None
 
 
-@dataclass(frozen=True)
 class Distances:
     """Minimum Euclidean distances between link segments and obstacles.
+
+    Only ``distance`` is computed up front; the ``(S, M, d)`` closest points and gradients are
+    built on first access (most callers read a handful of pairs: :meth:`pair_gradients`).
 
     Attributes
     ----------
@@ -108,11 +110,61 @@ class Distances:
         ``(S, M, d)`` (sub)gradient with respect to the link end point, ``u n``.
     """
 
-    distance: FloatArray
-    closest_on_segment: FloatArray
-    closest_on_obstacle: FloatArray
-    grad_start: FloatArray
-    grad_end: FloatArray
+    __slots__ = ("_a0", "_ab", "_c0", "_d2", "_lazy", "_sep", "_t", "_u", "distance")
+
+    def __init__(self, distance, sep, a0, ab, u, c0, d2=None, t=None) -> None:
+        # sep[i, j]: closest point on link i minus closest point on obstacle j, (S, M, d);
+        # closest points: a0[i] + u[i, j] ab[i] on the links, c0[j] + t[i, j] d2[j] on the
+        # obstacles (c0[j] itself for point obstacles: d2 is None)
+        self.distance = distance
+        self._sep = sep
+        self._a0, self._ab, self._u, self._c0, self._d2, self._t = a0, ab, u, c0, d2, t
+        self._lazy: dict = {}
+
+    def _gradients(self, i, j) -> tuple[FloatArray, FloatArray]:
+        dist = self.distance[i, j]
+        n = self._sep[i, j] / np.where(dist > 0.0, dist, 1.0)[..., None]  # zero sep.: zero
+        u = self._u[i, j][..., None]
+        return n - u * n, u * n
+
+    def pair_gradients(
+        self, link: NDArray[np.intp], obstacle: NDArray[np.intp]
+    ) -> tuple[FloatArray, FloatArray]:
+        """``(P, d)`` gradients with respect to the start and end of pairs ``(link, obstacle)``."""
+        return self._gradients(link, obstacle)
+
+    def _full(self, name: str) -> FloatArray:
+        lazy = self._lazy
+        if name not in lazy:
+            s, m = self.distance.shape
+            i, j = np.arange(s)[:, None], np.arange(m)[None, :]
+            u = self._u[..., None]
+            p = self._a0[:, None, :] + u * self._ab[:, None, :]
+            q = self._c0[None] if self._d2 is None else self._c0 + self._t[..., None] * self._d2
+            lazy["closest_on_segment"] = p
+            lazy["closest_on_obstacle"] = np.broadcast_to(q, p.shape).copy()
+            lazy["grad_start"], lazy["grad_end"] = self._gradients(i, j)
+        return lazy[name]
+
+    @property
+    def closest_on_segment(self) -> FloatArray:
+        """``(S, M, d)`` closest point on each link segment."""
+        return self._full("closest_on_segment")
+
+    @property
+    def closest_on_obstacle(self) -> FloatArray:
+        """``(S, M, d)`` closest point on each obstacle."""
+        return self._full("closest_on_obstacle")
+
+    @property
+    def grad_start(self) -> FloatArray:
+        """``(S, M, d)`` gradient of ``distance`` with respect to the link start point."""
+        return self._full("grad_start")
+
+    @property
+    def grad_end(self) -> FloatArray:
+        """``(S, M, d)`` gradient of ``distance`` with respect to the link end point."""
+        return self._full("grad_end")
 
 
 # --------------------------------------------------------------------------------------------
@@ -813,15 +865,6 @@ def _ss_energy(a0, b0, c0, d0, q1, q2, k, gradient, lengths=None) -> EnergyGradi
 # --------------------------------------------------------------------------------------------
 
 
-def _distance_result(p, q, u):
-    """Assemble :class:`Distances` from closest points p (on links), q and link parameters u."""
-    diff = p - q
-    dist = np.sqrt((diff * diff).sum(-1))
-    n = diff / np.where(dist > 0.0, dist, 1.0)[..., None]  # zero separation -> zero subgradient
-    u3 = u[..., None]
-    return Distances(dist, p, q, (1.0 - u3) * n, u3 * n)
-
-
 def point_segment_distances(starts: ArrayLike, ends: ArrayLike, points: ArrayLike) -> Distances:
     """Minimum distance between each link segment and each point.
 
@@ -847,12 +890,27 @@ def point_segment_distances(starts: ArrayLike, ends: ArrayLike, points: ArrayLik
 def _ps_distances(a0: FloatArray, b0: FloatArray, p: FloatArray) -> Distances:
     """:func:`point_segment_distances` on finite float arrays, without validation."""
     ab = b0 - a0
-    aa = (ab * ab).sum(1)
-    rel = p[None, :, :] - a0[:, None, :]
-    u = (rel @ ab[:, :, None])[..., 0] / np.where(aa > 0.0, aa, 1.0)[:, None]
-    u = np.clip(u, 0.0, 1.0)
-    closest = a0[:, None, :] + u[..., None] * ab[:, None, :]
-    return _distance_result(closest, np.broadcast_to(p, closest.shape).copy(), u)
+    if ab.shape[1] == 2:  # the plane: complex coordinates, a third of the array operations
+        z_ab = ab.view(np.complex128)  # (S, 1)
+        sep = a0.view(np.complex128) - p.view(np.complex128).T  # (S, M): link start - point
+        aa = np.abs(z_ab)
+        aa *= -aa
+        np.minimum(aa, -_TINY, out=aa)  # a zero-length link: u = 0
+        u = (sep * z_ab.conj()).real
+        u /= aa
+        np.minimum(np.maximum(u, 0.0, out=u), 1.0, out=u)
+        sep += u * z_ab
+        dist = np.abs(sep)
+        sep = sep.view(np.float64).reshape(*dist.shape, 2)
+    else:
+        aa = np.einsum("ij,ij->i", ab, ab)
+        sep = a0[:, None, :] - p[None, :, :]
+        u = np.einsum("smd,sd->sm", sep, ab)
+        u /= -np.where(aa > 0.0, aa, 1.0)[:, None]
+        np.clip(u, 0.0, 1.0, out=u)
+        sep += u[..., None] * ab[:, None, :]
+        dist = np.sqrt(np.einsum("smd,smd->sm", sep, sep))
+    return Distances(dist, sep, a0, ab, u, p)
 
 
 def segment_segment_distances(
@@ -907,6 +965,8 @@ def _ss_distances(a0: FloatArray, b0: FloatArray, c0: FloatArray, d0: FloatArray
     u = np.where(e > 0.0, u, np.clip(-c / a_s, 0.0, 1.0))  # point obstacle
     u = np.where(a > 0.0, u, 0.0)
     t = np.clip(t, 0.0, 1.0)
-    p = a0[:, None, :] + u[..., None] * d1[:, None, :]
-    q = c0[None, :, :] + t[..., None] * d2[None, :, :]
-    return _distance_result(p, q, u)
+    diff = (a0[:, None, :] + u[..., None] * d1[:, None, :]) - (
+        c0[None, :, :] + t[..., None] * d2[None, :, :]
+    )
+    dist = np.sqrt((diff * diff).sum(-1))
+    return Distances(dist, diff, a0, d1, u, c0, d2, t)

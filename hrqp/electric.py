@@ -51,11 +51,12 @@ class ClearanceReport:
         return float(min(values)) if values else float("inf")
 
 
-@dataclass(frozen=True)
 class LinkDistances:
     """Every link's distance to every obstacle's surface, with gradients.
 
-    Columns are the point obstacles, then the line obstacles (``ObstacleSet`` order).
+    Columns are the point obstacles, then the line obstacles (``ObstacleSet`` order). Only
+    ``distance`` is computed up front; the ``(n_links, M, d)`` arrays are built when read, and
+    :meth:`joint_gradient` evaluates the gradients of the requested pairs only.
 
     Attributes
     ----------
@@ -70,12 +71,64 @@ class LinkDistances:
         Number of point-obstacle columns.
     """
 
-    distance: FloatArray
-    closest_on_link: FloatArray
-    closest_on_obstacle: FloatArray
-    grad_start: FloatArray
-    grad_end: FloatArray
-    n_points: int
+    __slots__ = ("_parts", "_starts", "distance", "n_points")
+
+    def __init__(
+        self,
+        distance: FloatArray,
+        parts: list[tuple[int, coulomb.Distances]],
+        n_points: int,
+        starts: FloatArray,
+    ) -> None:
+        self.distance = distance
+        self._parts = parts  # (first column, raw distances) per obstacle kind
+        self.n_points = n_points
+        self._starts = starts
+
+    def _stack(self, name: str) -> FloatArray:
+        parts = self._parts
+        if not parts:
+            n, d = self._starts.shape
+            return np.empty((n, 0, d))
+        if len(parts) == 1:
+            return getattr(parts[0][1], name)
+        return np.concatenate([getattr(r, name) for _, r in parts], axis=1)
+
+    @property
+    def closest_on_link(self) -> FloatArray:
+        """``(n_links, M, d)`` closest points on the links (m)."""
+        return self._stack("closest_on_segment")
+
+    @property
+    def closest_on_obstacle(self) -> FloatArray:
+        """``(n_links, M, d)`` closest points on the obstacles (m)."""
+        return self._stack("closest_on_obstacle")
+
+    @property
+    def grad_start(self) -> FloatArray:
+        """``(n_links, M, d)`` gradients with respect to each link's start point."""
+        return self._stack("grad_start")
+
+    @property
+    def grad_end(self) -> FloatArray:
+        """``(n_links, M, d)`` gradients with respect to each link's end point."""
+        return self._stack("grad_end")
+
+    def pair_gradients(
+        self, link: NDArray[np.intp], obstacle: NDArray[np.intp]
+    ) -> tuple[FloatArray, FloatArray]:
+        """``(P, d)`` gradients of the pairs' distances with respect to link start and end."""
+        parts = self._parts
+        if len(parts) == 1:
+            return parts[0][1].pair_gradients(link, obstacle)
+        p, d = link.shape[0], self._starts.shape[1]
+        gs, ge = np.empty((p, d)), np.empty((p, d))
+        split = self.n_points
+        for first, part in parts:
+            sel = obstacle >= split if first else obstacle < split
+            if sel.any():
+                gs[sel], ge[sel] = part.pair_gradients(link[sel], obstacle[sel] - first)
+        return gs, ge
 
     def joint_gradient(
         self, state: ChainState, link: NDArray[np.intp], obstacle: NDArray[np.intp]
@@ -83,11 +136,13 @@ class LinkDistances:
         """``(P, nv)`` joint-space gradients of the distances of pairs ``(link, obstacle)``.
 
         Link ``k`` moves with chain points ``k`` and ``k + 1``: ``J_k^T g_start + J_{k+1}^T
-        g_end``, O(P N).
+        g_end``, O(P N), in one ``point_gradients`` call for both end points.
         """
-        return state.point_gradients(link, self.grad_start[link, obstacle]) + (
-            state.point_gradients(link + 1, self.grad_end[link, obstacle])
-        )
+        link = np.asarray(link, dtype=np.intp)
+        p = link.shape[0]
+        gs, ge = self.pair_gradients(link, np.asarray(obstacle, dtype=np.intp))
+        rows = state.point_gradients(np.concatenate([link, link + 1]), np.concatenate([gs, ge]))
+        return rows[:p] + rows[p:]
 
 
 def link_distances(
@@ -104,34 +159,37 @@ def link_distances(
     link_radius
         Half thickness of the links (m), subtracted like the obstacles' radii.
     """
-    starts, ends = state.points[:-1], state.points[1:]
-    parts = []
-    if obstacles.n_points:
-        parts.append((coulomb._ps_distances(starts, ends, obstacles.points), obstacles.point_radii))
-    if obstacles.n_segments:
+    pts = state.points
+    starts, ends = pts[:-1], pts[1:]
+    n_points, n_segments = obstacles.n_points, obstacles.n_segments
+    if n_points and not n_segments:  # the common case: one kernel, nothing to stack
+        raw = coulomb._ps_distances(starts, ends, obstacles.points)
+        distance = raw.distance - obstacles.point_radii
+        if link_radius:
+            distance -= link_radius
+        return LinkDistances(distance, [(0, raw)], n_points, starts)
+    parts: list[tuple[int, coulomb.Distances]] = []
+    radii = []
+    if n_points:
+        parts.append((0, coulomb._ps_distances(starts, ends, obstacles.points)))
+        radii.append(obstacles.point_radii)
+    if n_segments:
         parts.append(
             (
+                n_points,
                 coulomb._ss_distances(starts, ends, obstacles.seg_starts, obstacles.seg_ends),
-                obstacles.seg_radii,
             )
         )
-    n, d = starts.shape
+        radii.append(obstacles.seg_radii)
     if not parts:
-        empty = np.empty((n, 0, d))
-        return LinkDistances(np.empty((n, 0)), empty, empty, empty, empty, 0)
-
-    def stack(name: str) -> FloatArray:
-        return np.concatenate([getattr(r, name) for r, _ in parts], axis=1)
-
-    radii = np.concatenate([radius for _, radius in parts])
-    return LinkDistances(
-        distance=stack("distance") - radii[None, :] - link_radius,
-        closest_on_link=stack("closest_on_segment"),
-        closest_on_obstacle=stack("closest_on_obstacle"),
-        grad_start=stack("grad_start"),
-        grad_end=stack("grad_end"),
-        n_points=obstacles.n_points,
-    )
+        return LinkDistances(np.empty((starts.shape[0], 0)), parts, 0, starts)
+    if len(parts) == 1:
+        distance = parts[0][1].distance - radii[0]
+    else:
+        distance = np.concatenate([r.distance for _, r in parts], axis=1) - np.concatenate(radii)
+    if link_radius:
+        distance -= link_radius
+    return LinkDistances(distance, parts, n_points, starts)
 
 
 def clearances(state: ChainState, obstacles: ObstacleSet) -> ClearanceReport:

@@ -357,7 +357,10 @@ class PlanarKernel:
                 self._revolute, state.axes * (z[:, None] - state.origins), state.axes[None, :]
             )
         rows = (np.conj(cols) * v[:, None]).real
-        rows[np.arange(self._n)[None, :] > index[:, None]] = 0.0
+        ids = self.__dict__.get("_joint_ids")
+        if ids is None:  # built once: the joint numbers, against which index is compared
+            ids = self._joint_ids = np.arange(self._n)[None, :]
+        rows[ids > index[:, None]] = 0.0
         return rows
 
     def tip_hessian_contraction(self, state: ChainState, force: FloatArray) -> FloatArray:
@@ -457,7 +460,10 @@ class SpatialKernel:
         rows = np.einsum("nd,pnd->pn", state.axes, _cross(lever, vectors[:, None, :]))
         if not self._all_revolute:
             rows = np.where(self._revolute[None, :], rows, vectors @ state.axes.T)
-        rows[np.arange(self._n)[None, :] > index[:, None]] = 0.0
+        ids = self.__dict__.get("_joint_ids")
+        if ids is None:  # built once: the joint numbers, against which index is compared
+            ids = self._joint_ids = np.arange(self._n)[None, :]
+        rows[ids > index[:, None]] = 0.0
         return rows
 
     def tip_hessian_contraction(self, state: ChainState, force: FloatArray) -> FloatArray:

@@ -360,3 +360,64 @@ def test_failed_solve_falls_back_to_a_second_backend_then_to_the_safe_command():
     alone = QPController(arm, potential, Failing(), fallback=None)
     np.testing.assert_array_equal(alone.step(q, target, 0.01), np.zeros(10))
     assert alone.status.code is QPStatusCode.SAFE_STOP
+
+
+# ------------------------------------------------------------------ lean clearance rows
+@pytest.mark.parametrize("kind", ["planar", "snake"])
+def test_pair_gradients_match_the_full_distance_arrays(kind, rng):
+    # The clearance rows evaluate gradients for the active pairs only, in one point_gradients
+    # call; they must equal the full (S, M, d) arrays mapped through two calls.
+    from hrqp.electric import link_distances
+    from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge
+
+    dim = 2 if kind == "planar" else 3
+    arm = Arm.planar(7, 0.4) if kind == "planar" else Arm.snake(7, 0.4)
+    pts = [PointCharge(rng.normal(size=dim), 1.0, radius=0.05) for _ in range(3)]
+    segs = [LineCharge(rng.normal(size=dim), rng.normal(size=dim), 1.0)]
+    q = rng.uniform(-0.5, 0.5, arm.nq)
+    state = arm.kinematics(q)
+    for scene in (pts, segs, pts + segs):
+        d = link_distances(state, ObstacleSet(scene), link_radius=0.01)
+        s, m = d.distance.shape
+        link = rng.integers(0, s, 9)
+        obstacle = rng.integers(0, m, 9)
+        gs, ge = d.pair_gradients(link, obstacle)
+        np.testing.assert_allclose(gs, d.grad_start[link, obstacle], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(ge, d.grad_end[link, obstacle], rtol=0, atol=1e-15)
+        ref = state.point_gradients(link, d.grad_start[link, obstacle]) + state.point_gradients(
+            link + 1, d.grad_end[link, obstacle]
+        )
+        np.testing.assert_allclose(d.joint_gradient(state, link, obstacle), ref, atol=1e-14)
+        gap = d.closest_on_link - d.closest_on_obstacle
+        radii = np.concatenate(
+            [[o.radius for o in scene if isinstance(o, PointCharge)]]
+            + [[o.radius for o in scene if isinstance(o, LineCharge)]]
+        )
+        np.testing.assert_allclose(
+            np.linalg.norm(gap, axis=-1) - radii - 0.01, d.distance, atol=1e-12
+        )
+
+
+def test_osqp_restarts_rho_after_an_adaptive_update():
+    # A rho tuned to one tick's active set must not stick (it tripled the iterations).
+    arm = Arm.planar(20, 0.5, lower=-1.0, upper=1.0, velocity=2.0)
+    from hrqp.obstacles import ObstacleSet, PointCharge
+
+    obstacles = ObstacleSet(
+        [PointCharge([x, y], 1.0, radius=0.05) for x in (2.0, 4.0, 6.0, 8.0) for y in (0.6, -0.6)]
+    )
+    limits = [VelocityLimit(arm), PositionLimit(arm), ClearanceLimit(arm, obstacles)]
+    qp = QPController(arm, StiffnessPotential(1.0, np.zeros(20), arm), "osqp", limits)
+    ref_qp = QPController(arm, StiffnessPotential(1.0, np.zeros(20), arm), "clarabel", limits)
+    q = np.full(20, 0.02)
+    x0 = arm.tip_position(q)
+    iterations, active = [], 0
+    for i in range(60):
+        target = x0 + 0.8 * np.array([np.cos(0.01 * i) - 1.0, np.sin(0.01 * i)])
+        got = qp.step(q, target, 0.01)
+        iterations.append(qp.status.iterations)
+        active += qp.status.active_rows > 0
+        np.testing.assert_allclose(got, ref_qp.step(q, target, 0.01), atol=1e-6)
+        q = q + 0.01 * got
+    assert active > 30
+    assert np.median(iterations) <= 50  # 125 with a sticky rho, the dual-gap test, 25-step checks

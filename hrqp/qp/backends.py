@@ -43,6 +43,8 @@ OSQP_SETTINGS: dict[str, Any] = {
     "polishing": True,
     "polish_refine_iter": 5,
     "warm_starting": True,
+    "check_termination": 10,
+    "scaling": 1,
     "max_iter": 4000,
     "verbose": False,
 }
@@ -101,12 +103,18 @@ class OSQPBackend(QPBackend):
         OSQP settings overriding :data:`OSQP_SETTINGS`.
     refine_eps
         Tolerance of the re-solve after a failed polish (only with ``polishing``).
+    reset_rho
+        Set rho back to its initial value after a solve in which adaptive rho changed it (the
+        next tick's active set is usually the one rho started from; see docs/qp.md).
     """
 
     name = "osqp"
 
     def __init__(
-        self, settings: Mapping[str, Any] | None = None, refine_eps: float = OSQP_REFINE_EPS
+        self,
+        settings: Mapping[str, Any] | None = None,
+        refine_eps: float = OSQP_REFINE_EPS,
+        reset_rho: bool = True,
     ) -> None:
         import osqp
 
@@ -117,6 +125,8 @@ class OSQPBackend(QPBackend):
         self._eps = (self.settings["eps_abs"], self.settings["eps_rel"])
         self._refine_eps = float(refine_eps)
         self._refine = bool(self.settings.get("polishing")) and self._refine_eps < min(self._eps)
+        self._rho = float(self.settings.get("rho", 0.1))
+        self._reset_rho = bool(self.settings.get("adaptive_rho", True)) and reset_rho
         self.refines = 0  # how many solves needed the fallback re-solve
         self.last_iterations_extra = 0
         codes = osqp.SolverStatus
@@ -157,6 +167,10 @@ class OSQPBackend(QPBackend):
             info = self._solver.info
             self.refines += 1
             self.last_iterations_extra = iters
+        if self._reset_rho and info.rho_updates:
+            # Adaptive rho tuned itself to this tick's active set; a value that sticks slows
+            # the next ticks down (measured: median 50 iterations instead of 20), so restart.
+            self._solver.update_rho(self._rho)
         seconds = time.perf_counter() - start
         status = self._codes.get(int(info.status_val), SolveStatus.FAILED)
         x = None

@@ -275,8 +275,10 @@ class ClearanceLimit(RowLimit):
     ) -> tuple[FloatArray, FloatArray]:
         """Rows of the closest pairs within ``d_i``; ``(n_rows, nv)`` and ``(n_rows,)``."""
         G, h = self._G, self._h
-        G[...] = 0.0
-        h[...] = np.inf
+        used = self.last_active  # rows beyond it are still zero with h = inf
+        if used:
+            G[:used] = 0.0
+            h[:used] = np.inf
         self.last_active = 0
         if self.n_rows == 0:
             self.last_min_distance = np.inf
@@ -291,7 +293,7 @@ class ClearanceLimit(RowLimit):
         dist = distances.distance
         flat = dist.ravel()
         self.last_min_distance = float(flat.min())
-        close = np.flatnonzero(flat < d_i)
+        close = (flat < d_i).nonzero()[0]
         if close.size > self.n_rows:  # keep the closest K pairs
             close = close[np.argpartition(flat[close], self.n_rows - 1)[: self.n_rows]]
         k = close.size
