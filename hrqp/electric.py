@@ -231,6 +231,8 @@ class ElectricPotential(Potential):
         (at evaluation) a link touches a point charge, where the energy is infinite.
     """
 
+    stiff = True  # -ln d near a point charge: the curvature is unbounded
+
     def __init__(
         self,
         arm: Arm,

@@ -32,6 +32,7 @@ FloatArray = NDArray[np.float64]
 __all__ = [
     "GradientProjection",
     "ImpedanceExtrapolation",
+    "NullStepControl",
     "PseudoInverse",
     "ResolutionLaw",
     "damped_gram_solve",
@@ -183,6 +184,126 @@ class PseudoInverse(ResolutionLaw):
         return jac.T @ damped_gram_solve(jac, xdot, self.singular_eps, self.damping)
 
 
+class NullStepControl:
+    """Null-space step control: keeps the discrete null-space flow of eq. 11 stable.
+
+    Under explicit Euler at ``dt`` the projected gradient ``p = (I - J+ J) grad V`` evolves as
+    ``p <- (I - g dt A) p`` (``g`` the null-space gain, ``A = P (H - Gamma) P`` the reduced Hessian,
+    ``H`` the Hessian of ``V``, ``Gamma = sum_i lambda_i d^2 f_i/dq^2``), so the flow is stable
+    only while ``g dt lambda_max(A) < 2``. The electric field's joint-space curvature grows with
+    the number of links (moving joint ``j`` swings every link beyond it; ``lambda_max ~ 320`` for
+    Example 1 rescaled to 1000 links, against ``2 / (g dt) = 200`` at ``dt = 0.01``), so a fixed
+    gain that is fine at 20 links falls into a period-2 oscillation at 1000.
+
+    Each tick estimates ``kappa ~ |lambda|_max(A)`` with one extra gradient evaluation:
+    ``w = (p(q + eps u) - p(q)) / eps`` along a unit null-space direction ``u``,
+    ``kappa = |P w|``, ``u <- P w / |P w|`` for the next tick (one warm-started power-iteration
+    step per tick, so ``kappa`` tracks the stiffest null-space mode as the arm moves; the first
+    tick probes along ``p`` itself; ``eps`` moves no chain point more than 1 um). The tick's gain
+    is then scaled by
+
+        alpha = min(1, limit / (g dt kappa)).
+
+    The default ``limit = 1.5`` leaves a 25 % margin below 2 and contracts every null-space mode
+    by at least a factor 2 per tick. Where ``alpha = 1`` the command is eq. 11 exactly, so the
+    equilibria are those of eq. 11; only the speed of convergence to them changes. The probe
+    reads ``V`` at the current instant, so a moving field is not mistaken for curvature.
+
+    Parameters
+    ----------
+    arm, potential
+        The chain and ``V``.
+    limit
+        Largest ``g dt kappa`` one tick may take.
+    singular_eps, damping
+        The law's pseudo-inverse damping (see :func:`damped_gram_solve`).
+    """
+
+    def __init__(
+        self,
+        arm: Arm,
+        potential: Potential,
+        limit: float = 1.5,
+        *,
+        singular_eps: float = 1e-3,
+        damping: float = 1e-2,
+    ) -> None:
+        self.arm = arm
+        self.potential = potential
+        self.limit = positive(limit, "null_step_limit")
+        self.singular_eps, self.damping = singular_eps, damping
+        self.curvature = math.nan
+        self._probe: FloatArray | None = None
+
+    def reset(self) -> None:
+        """Forget the warm-started probe direction."""
+        self._probe = None
+        self.curvature = math.nan
+
+    def project(self, jac: FloatArray, v: FloatArray) -> FloatArray:
+        """``(I - J+ J) v`` with the law's damped pseudo-inverse."""
+        return v - jac.T @ damped_gram_solve(jac, jac @ v, self.singular_eps, self.damping)
+
+    def estimate(self, state: ChainState, p: FloatArray | None = None) -> float:
+        """``kappa``: one power-iteration step on the reduced Hessian at ``state``.
+
+        ``p`` is the projected gradient at ``state`` when the caller has it. Returns 0 where
+        there is no null-space direction to probe.
+        """
+        jac = state.tip_jacobian()
+        if p is None:
+            p = self.project(jac, self.potential.gradient(None, state))
+        u = None
+        if self._probe is not None and self._probe.shape == p.shape:
+            u = self.project(jac, self._probe)
+            if not float(u @ u) > 1e-6:  # the old direction left the null space
+                u = None
+        if u is None:
+            u = p
+        norm = math.sqrt(float(u @ u))
+        if not norm > 0.0:
+            return 0.0
+        u = u / norm
+        v = state.point_velocities(u)
+        speed = math.sqrt(float(np.max(np.einsum("kd,kd->k", v, v))))
+        if not speed > 0.0:
+            return 0.0
+        eps = 1e-6 / speed
+        probe = self.arm.kinematics(self.arm.configuration(state.theta + eps * u))
+        p2 = self.project(probe.tip_jacobian(), self.potential.gradient(None, probe))
+        w = self.project(jac, (p2 - p) / eps)
+        kappa = math.sqrt(float(w @ w))
+        self._probe = w / kappa if kappa > 0.0 else u
+        return kappa
+
+    def scale(self, state: ChainState, p: FloatArray, gain: float, dt: float) -> float:
+        """``alpha`` for this tick (and ``self.curvature``), given the projected gradient."""
+        kappa = self.estimate(state, p)
+        self.curvature = kappa
+        step = gain * dt * kappa
+        return 1.0 if step <= self.limit else self.limit / step
+
+
+def make_null_step_control(law: ResolutionLaw, limit: float | str | None) -> NullStepControl | None:
+    """The step control a law asked for: ``"auto"`` turns it on for potentials that need it.
+
+    ``"auto"`` enables it when the potential reports :attr:`~hrqp.potentials.Potential.stiff`
+    (an electric field, whose curvature is unbounded near its charges); a pure stiffness
+    potential has the constant curvature ``K``, for which the caller picks ``null_gain`` (stable
+    while ``null_gain dt lambda_max(K) < 2``). A number enables it with that limit; ``None``
+    gives the literal eq. 11.
+    """
+    if limit == "auto":
+        if not law.potential.stiff:
+            return None
+        limit = 1.5
+    if limit is None:
+        return None
+    return NullStepControl(
+        law.arm, law.potential, float(limit), singular_eps=law.singular_eps, damping=law.damping
+    )
+
+
 class GradientProjection(ResolutionLaw):
     """Gradient projection, eq. 11: ``qdot = J+ xdot - null_gain (I - J+ J) grad V``.
 
@@ -194,31 +315,98 @@ class GradientProjection(ResolutionLaw):
         ``V`` (stiffness, electric field or their sum).
     null_gain
         Gain on the projected gradient (rad/s per N m).
+    null_step_limit
+        Null-space step control (:class:`NullStepControl`): the largest ``null_gain dt kappa``
+        one tick may take, ``kappa`` the null-space curvature of ``V``. ``"auto"`` (default):
+        1.5 for potentials whose curvature is unbounded (electric fields), off for a pure
+        stiffness; ``None``: the literal eq. 11 at every tick, with no curvature probe.
     **kwargs
-        ``task_gain``, ``singular_eps``, ``damping`` of :class:`ResolutionLaw`.
+        ``task_gain``, ``singular_eps``, ``damping``, ``max_point_step``,
+        ``clearance_fraction`` of :class:`ResolutionLaw`.
+
+    Attributes
+    ----------
+    null_scale
+        The factor ``alpha`` (in ``(0, 1]``) applied to ``null_gain`` at the last tick (1: eq. 11).
+    curvature
+        The null-space curvature estimate ``kappa`` of the last tick (1/s per ``null_gain``;
+        N m/rad^2), NaN when no probe ran.
+    rate
+        ``max |qdot|`` that eq. 11 itself (``alpha = 1``, no step control) commanded at the
+        last tick (rad/s): zero exactly at an equilibrium whatever the step control does.
 
     Notes
     -----
-    Both terms share one solve: ``qdot = J^T y - null_gain g`` with
-    ``(J J^T) y = xdot + null_gain J g``; with ``mu = 0`` this is exactly eq. 11.
+    Both terms share one solve: ``qdot = J^T y - a g`` with ``(J J^T) y = xdot + a J g`` and
+    ``a = alpha null_gain``; with ``mu = 0`` and ``alpha = 1`` this is exactly eq. 11.
+
+    With the step control (:class:`NullStepControl`) the null-space term is scaled by
+    ``alpha = min(1, limit / (null_gain dt kappa))``: ``qdot = J+ xdot - alpha null_gain p``,
+    ``p = (I - J+ J) grad V``. Where ``alpha = 1`` (all of Example 1 at its own 20 links) the
+    command is eq. 11 exactly; the probe costs one kinematics and one gradient evaluation.
     """
 
     def __init__(
-        self, arm: Arm, potential: Potential, *, null_gain: float = 1.0, **kwargs: float
+        self,
+        arm: Arm,
+        potential: Potential,
+        *,
+        null_gain: float = 1.0,
+        null_step_limit: float | str | None = "auto",
+        **kwargs: float,
     ) -> None:
         super().__init__(arm, **kwargs)
         if potential.nv != arm.nv:
             raise ShapeError(f"potential has nv={potential.nv}, arm has nv={arm.nv}")
         self.potential = potential
         self.null_gain = positive(null_gain, "null_gain", allow_zero=True)
+        self.control = make_null_step_control(self, null_step_limit)
+        self.null_step_limit = None if self.control is None else self.control.limit
+        self.null_scale = 1.0
+        self.rate = math.nan
+
+    @property
+    def curvature(self) -> float:
+        """The null-space curvature estimate ``kappa`` of the last tick; NaN when none ran."""
+        return math.nan if self.control is None else self.control.curvature
+
+    def reset(self) -> None:
+        """Forget the warm-started curvature probe direction."""
+        if self.control is not None:
+            self.control.reset()
+        self.null_scale, self.rate = 1.0, math.nan
+
+    def null_curvature(self, state: ChainState, p: FloatArray | None = None) -> float:
+        """Estimate ``|lambda|_max`` of the reduced Hessian at ``state`` (see NullStepControl)."""
+        control = self.control or NullStepControl(
+            self.arm, self.potential, singular_eps=self.singular_eps, damping=self.damping
+        )
+        return control.estimate(state, p)
 
     def command(self, state: ChainState, xdot: FloatArray, dt: float) -> FloatArray:
-        """Eq. 11 at ``state``."""
+        """Eq. 11 at ``state``, its null-space gain bounded by the step control."""
         jac = state.tip_jacobian()
         grad = self.potential.gradient(None, state)
         ng = self.null_gain
-        y = damped_gram_solve(jac, xdot + ng * (jac @ grad), self.singular_eps, self.damping)
-        return jac.T @ y - ng * grad
+        eps, mu = self.singular_eps, self.damping
+        if self.control is None or ng == 0.0:
+            y = damped_gram_solve(jac, xdot + ng * (jac @ grad), eps, mu)
+            qdot = jac.T @ y - ng * grad
+            self.null_scale = 1.0
+            self.rate = float(np.abs(qdot).max())
+            return qdot
+        # one solve for both right-hand sides: y[:, 0] = G^-1 (xdot + ng J g), y[:, 1] = G^-1 J g
+        jg = jac @ grad
+        y = damped_gram_solve(jac, np.column_stack([xdot + ng * jg, jg]), eps, mu)
+        qdot = jac.T @ y[:, 0] - ng * grad  # eq. 11, computed as the fixed-gain law does
+        self.rate = float(np.abs(qdot).max())
+        p = grad - jac.T @ y[:, 1]
+        alpha = self.control.scale(state, p, ng, dt)
+        self.null_scale = alpha
+        if alpha == 1.0:
+            return qdot
+        # J+ xdot - alpha ng p, with J+ xdot = J^T (y0 - ng y1)
+        return jac.T @ (y[:, 0] - (1.0 - alpha) * ng * y[:, 1]) - (alpha * ng) * grad
 
 
 def kkt_step(

@@ -52,6 +52,9 @@ class Potential(ABC):
         """``(nv, nv)`` Hessian of ``V`` at ``q``, where it has a closed form."""
         raise NotImplementedError(f"{type(self).__name__} has no closed-form Hessian")
 
+    stiff: bool = False
+    """Whether the curvature is unbounded (near charges): the laws then control their step."""
+
     def singular_distance(self, q: ArrayLike, state: ChainState | None = None) -> float:
         """Distance (m) from the links to where this potential is singular; ``inf`` if nowhere.
 
@@ -190,6 +193,7 @@ class Field(Potential):
             raise ShapeError(f"potentials over different joint spaces: nv = {sorted(sizes)}")
         self.nv = sizes.pop()
         self.terms: tuple[Potential, ...] = tuple(flat)
+        self.stiff = any(t.stiff for t in flat)
 
     def value(self, q: ArrayLike, state: ChainState | None = None) -> float:
         """Sum of the terms' values (J)."""

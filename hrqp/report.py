@@ -22,7 +22,8 @@ Arm size. :func:`scale_scenario` rescales a scenario's generated arm (``planar``
 * the total charge of the arm: each link carries ``link_charge N_0 / N``.
 
 Where a scenario starts at rest (``settle = true``) the equilibrium is computed once per size,
-with gradient projection, and every solver starts from it.
+with gradient projection (and its null-space step control, which keeps the settle stable where
+the field's curvature grows with ``N``), and every solver starts from it.
 """
 
 from __future__ import annotations
@@ -522,6 +523,25 @@ SCALING_NOTE = (
 )
 
 
+STEP_CONTROL_NOTE = (
+    "Null-space step. Explicit Euler on the null-space flow of eq. 11 is stable only while "
+    "null_gain dt lambda_max < 2, lambda_max the largest curvature of V on the task manifold "
+    "(P (H - Gamma) P). The electric field's joint-space curvature grows about linearly with N "
+    "(Example 1 at its equilibrium: lambda_max ~ 11, 19, 97 and 980 at N = 10, 20, 100 and "
+    "1000, and up to ~950 at N = 20 when the links pass a few cm from the charges), so the "
+    "fixed step of "
+    "eq. 11 at dt = 0.01 s is unstable at N = 1000 (a period-2 oscillation: the settle never "
+    "came to rest) and locally near the obstacles at every N. Gradient projection (the settle "
+    "and the gradient_projection rows) therefore runs with its null-space step control: one "
+    "extra gradient evaluation per tick estimates lambda_max (warm-started power iteration) and "
+    "the tick's null-space gain becomes alpha null_gain, alpha = min(1, 1.5 / (null_gain dt "
+    "lambda_max)); eq. 11 is unchanged wherever alpha = 1. The QP controller's null-space term "
+    "(null_gain grad V in its objective) has no such control yet: where the fixed step is "
+    "unstable its runs can complete, inside every limit, while losing the task, so read the "
+    "tracking columns with the success column."
+)
+
+
 def write_report(
     runs: Sequence[SolverRun],
     out: str | Path = "docs/reports",
@@ -542,7 +562,7 @@ def write_report(
     lines = [f"# QP solver comparison ({name})", "", f"Machine: {machine()}", ""]
     if command:
         lines += ["Command:", "", "```bash", command, "```", ""]
-    lines += [SCALING_NOTE, ""]
+    lines += [SCALING_NOTE, "", STEP_CONTROL_NOTE, ""]
     lines += [
         "Success: every tick ran, no safe stop (failed or infeasible QP), no joint beyond its "
         f"position or speed limit by more than {LIMIT_TOL:g}, and no collision (minimum "

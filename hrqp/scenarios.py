@@ -541,11 +541,21 @@ def _settle(
     *,
     max_seconds: float = 200.0,
     rate_tol: float = 1e-7,
+    max_ticks: int | None = None,
 ) -> FloatArray:
     """Let the arm come to rest (eq. 11 held on ``target``): the equilibrium of eq. 4.
 
     Integrating the law itself, with its step control, is what a real start would do and is
-    robust where the field's curvature makes a large-step search stall.
+    robust where the field's curvature makes a large-step search stall. The law runs with its
+    null-space step control (:class:`~hrqp.laws.GradientProjection`): where the field's
+    null-space curvature ``kappa`` makes the fixed step unstable (``null_gain dt kappa > 2``,
+    long arms in a strong field) each tick takes the null-space gain ``alpha null_gain`` that
+    keeps the flow stable and monotone, so the arm still comes to rest, at the same equilibrium.
+
+    Rest: the rate eq. 11 itself commands (before any step control) is below ``rate_tol``
+    (rad/s). Budget: ``max_seconds`` of null-space flow, each tick counting ``alpha dt`` (a
+    shortened tick advances the flow by less), but no more than ``max_ticks`` ticks (default:
+    ten times ``max_seconds / dt``). Running out of either raises :class:`ScenarioError`.
     """
     law = GradientProjection(
         arm,
@@ -554,14 +564,21 @@ def _settle(
         task_gain=spec.task_gain,
         clearance_fraction=spec.clearance_fraction,
     )
-    for _ in range(round(max_seconds / dt)):
+    ticks = 10 * round(max_seconds / dt) if max_ticks is None else max_ticks
+    flow = 0.0
+    rate = math.inf
+    for _ in range(ticks):
         qdot = law.step(q, target, dt)
-        q = arm.integrate(q, dt * qdot)
-        if float(np.abs(qdot).max()) < rate_tol:
+        rate = law.rate
+        if rate < rate_tol:
             return q
+        q = arm.integrate(q, dt * qdot)
+        flow += law.null_scale * dt
+        if flow >= max_seconds:
+            break
     raise ScenarioError(
         f"the arm did not come to rest within {max_seconds} s (|qdot| = "
-        f"{float(np.abs(qdot).max()):.2e} rad/s); check the initial configuration"
+        f"{rate:.2e} rad/s); check the initial configuration"
     )
 
 

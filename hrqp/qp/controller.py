@@ -24,7 +24,7 @@ from hrqp._validation import positive
 from hrqp.arm import Arm
 from hrqp.errors import ShapeError
 from hrqp.kinematics import ChainState
-from hrqp.laws import ResolutionLaw
+from hrqp.laws import ResolutionLaw, make_null_step_control
 from hrqp.potentials import Potential
 from hrqp.qp.backends import QPBackend, SolveStatus, make_backend
 from hrqp.qp.formulation import SparseFormulation
@@ -133,6 +133,9 @@ class QPController(ResolutionLaw):
         :data:`~hrqp.qp.backends.CLARABEL_SETTINGS`).
     slack_tolerance
         Slack norm (m/s) above which the status is ``TASK_RELAXED``.
+    null_step_limit
+        Null-space step control, as in :class:`~hrqp.laws.GradientProjection` (``"auto"``: on
+        for electric fields; ``None``: off).
     fallback
         Backend that re-solves a tick whose solve failed, before the safe command is used
         (default Clarabel; ``None`` for none). :attr:`status` names the backend that answered.
@@ -160,6 +163,7 @@ class QPController(ResolutionLaw):
         solver_settings: Mapping[str, Any] | None = None,
         slack_tolerance: float = 1e-6,
         fallback: str | QPBackend | None = "clarabel",
+        null_step_limit: float | str | None = "auto",
         **kwargs: float,
     ) -> None:
         super().__init__(arm, **kwargs)
@@ -167,6 +171,8 @@ class QPController(ResolutionLaw):
             raise ShapeError(f"potential has nv={potential.nv}, arm has nv={arm.nv}")
         self.potential = potential
         self.null_gain = positive(null_gain, "null_gain", allow_zero=True)
+        self.control = make_null_step_control(self, null_step_limit)
+        self.null_scale = 1.0
         self.slack_l1 = positive(slack_l1, "slack_l1")
         self.slack_weight = positive(slack_weight, "slack_weight")
         self.slack_tolerance = positive(slack_tolerance, "slack_tolerance")
@@ -198,6 +204,9 @@ class QPController(ResolutionLaw):
         self.backend.reset()
         if self.fallback is not None:
             self.fallback.reset()
+        if self.control is not None:
+            self.control.reset()
+        self.null_scale = 1.0
         self.status = None
 
     def bounds(self, state: ChainState, dt: float) -> tuple[FloatArray, FloatArray]:
@@ -220,10 +229,16 @@ class QPController(ResolutionLaw):
         """Solve the tick's QP at ``state`` for the task velocity ``xdot`` (m/s)."""
         jac = state.tip_jacobian()
         grad = self.potential.gradient(None, state)
+        gain = self.null_gain
+        if self.control is not None and gain > 0.0:
+            # The same null-space step control as GradientProjection (the QP's null-space term
+            # is the same explicit-Euler flow and goes unstable the same way).
+            self.null_scale = self.control.scale(state, self.control.project(jac, grad), gain, dt)
+            gain *= self.null_scale
         lower, upper = self.bounds(state, dt)
         G, h = self.rows(state, dt)
         form = self.formulation
-        form.fill(jac, xdot, self.null_gain * grad, self.slack_l1, lower, upper, G, h)
+        form.fill(jac, xdot, gain * grad, self.slack_l1, lower, upper, G, h)
         res = self.backend.solve(form)
         used = self.backend
         if res.x is None and self.fallback is not None:

@@ -1,0 +1,233 @@
+"""Null-space step control of gradient projection: stability of the discrete eq. 11 flow.
+
+Explicit Euler on ``qdot = J+ xdot - null_gain P grad V`` is stable only while
+``null_gain dt lambda_max(P (H - Gamma) P) < 2``. The electric field's joint-space curvature grows
+with the number of links, so Example 1 rescaled to 1000 links (or the 20-link arm with a high
+null-space gain) breaks that at ``dt = 0.01``; the law's step control must keep the flow stable,
+monotone and at the same equilibrium, and leave eq. 11 alone where the fixed step is fine.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hrqp.arm import Arm
+from hrqp.errors import ScenarioError
+from hrqp.laws import GradientProjection
+from hrqp.potentials import StiffnessPotential
+from hrqp.report import scale_scenario
+from hrqp.scenarios import ControllerSpec, _settle, build, load_scenario
+
+EXAMPLE1 = Path(__file__).resolve().parents[1] / "experiments" / "example1_wiggle.toml"
+DT = 0.01
+
+
+def _example1(n_links: int | None = None, *, settle: bool = False):
+    sc = load_scenario(EXAMPLE1)
+    if n_links is not None:
+        sc = scale_scenario(sc, n_links)
+    built = build(replace(sc, arm=replace(sc.arm, settle=settle)))
+    built.obstacles.update(0.0)
+    return sc, built
+
+
+def _flow(law, arm, potential, q, target, dt, steps):
+    """Integrate the law on a held target; per tick: V, eq. 11's rate, alpha, the command."""
+    values, rates, alphas, commands = [], [], [], []
+    for _ in range(steps):
+        values.append(potential.value(q))
+        qdot = law.step(q, target, dt)
+        rates.append(law.rate)
+        alphas.append(law.null_scale)
+        commands.append(qdot)
+        q = arm.integrate(q, dt * qdot)
+    return q, np.array(values), np.array(rates), np.array(alphas), np.array(commands)
+
+
+def _cosines(commands):
+    a, b = commands[1:], commands[:-1]
+    return np.einsum("ij,ij->i", a, b) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+
+
+@pytest.fixture(scope="module")
+def stiff_case():
+    """Example 1's 20-link arm and field with null_gain 15: null_gain dt kappa ~ 3.6 > 2."""
+    _, built = _example1()
+    arm, pot, q0 = built.arm, built.potential, built.q_init
+    target = arm.tip_position(q0)  # hold the tip: all the motion is the null-space flow
+    gains = {"null_gain": 15.0, "task_gain": 10.0}
+    # reference: the fixed-step law at dt / 16 (null_gain dt kappa ~ 0.25, stable)
+    reference = GradientProjection(arm, pot, null_step_limit=None, **gains)
+    q_ref, *_ = _flow(reference, arm, pot, q0, target, DT / 16, 3200)
+    assert reference.rate < 1e-8
+    return arm, pot, q0, target, gains, q_ref
+
+
+def test_fixed_step_oscillates_where_the_adaptive_step_converges(stiff_case):
+    arm, pot, q0, target, gains, q_ref = stiff_case
+    fixed = GradientProjection(arm, pot, null_step_limit=None, **gains)
+    fixed_q, _, r_fix, _, c_fix = _flow(fixed, arm, pot, q0, target, DT, 500)
+    # the fixed step never comes to rest: a sustained period-2 oscillation
+    assert r_fix[-100:].min() > 1.0
+    assert _cosines(c_fix[-100:]).max() < -0.9
+    assert np.abs(fixed_q - q_ref).max() > 0.02
+
+    law = GradientProjection(arm, pot, **gains)
+    q, v, _, alpha, _ = _flow(law, arm, pot, q0, target, DT, 500)
+    assert alpha.min() < 0.5  # the step control was needed ...
+    assert law.rate < 1e-9  # ... and the arm comes to rest
+    np.testing.assert_allclose(q, q_ref, atol=1e-8)  # at the small-step equilibrium
+    assert abs(v[-1] - pot.value(q_ref)) < 1e-9
+
+
+def test_adaptive_null_flow_is_monotone_near_equilibrium(stiff_case):
+    arm, pot, _, target, gains, q_ref = stiff_case
+    # perturb the equilibrium along the stiffest null-space mode (the law's probe direction)
+    probe = GradientProjection(arm, pot, **gains)
+    state = arm.kinematics(q_ref)
+    for _ in range(50):
+        kappa = probe.null_curvature(state)
+    assert gains["null_gain"] * DT * kappa > 2.0  # the fixed step is unstable here
+    q_start = arm.integrate(q_ref, 1e-3 * probe.control._probe)
+    for _ in range(3):  # back onto the task manifold (Gauss-Newton on the tip)
+        jac = arm.tip_jacobian(q_start)
+        step = jac.T @ np.linalg.solve(jac @ jac.T, target - arm.tip_position(q_start))
+        q_start = arm.integrate(q_start, step)
+    v_eq = pot.value(q_ref)
+
+    fixed = GradientProjection(arm, pot, null_step_limit=None, **gains)
+    q_fix, *_ = _flow(fixed, arm, pot, q_start, target, DT, 40)
+    assert np.abs(q_fix - q_ref).max() > 100 * np.abs(q_start - q_ref).max()  # diverges
+
+    law = GradientProjection(arm, pot, **gains)
+    q, v, _, alpha, c = _flow(law, arm, pot, q_start, target, DT, 200)
+    states = [arm.kinematics(q_start)]
+    for qdot in c[:-1]:
+        states.append(arm.kinematics(arm.integrate(arm.configuration(states[-1].theta), DT * qdot)))
+    # The null-space flow contracts, without the fixed step's growth: the stiff mode decays by
+    # the designed factor |1 - null_step_limit| = 1/2 per tick, and the projected gradient
+    # |P grad V| never grows (beyond a few per cent of task-feedback coupling) down to rounding.
+    p = np.array([law.control.project(st.tip_jacobian(), pot.gradient(None, st)) for st in states])
+    p_norm = np.linalg.norm(p, axis=1)
+    assert p_norm[0] > 1e-3
+    ratio = p_norm[1:] / p_norm[:-1]
+    np.testing.assert_allclose(ratio[:8], 0.5, atol=0.01)
+    live = p_norm[:-1] > 1e-10
+    assert np.all(ratio[live] < 1.05)
+    assert np.all(alpha[:-1][live] < 1.0)
+    np.testing.assert_allclose(q, q_ref, atol=1e-9)
+    assert abs(v[-1] - v_eq) < 1e-8
+
+
+def test_curvature_estimate_is_the_reduced_hessian_and_bounds_the_step(stiff_case):
+    arm, pot, _, _, gains, q_ref = stiff_case
+    law = GradientProjection(arm, pot, **gains)
+    state = arm.kinematics(q_ref)
+    for _ in range(80):
+        kappa = law.null_curvature(state)
+
+    # reduced Hessian Z^T dp/dq Z by central differences, Z an orthonormal null-space basis
+    def projected_gradient(q):
+        st = arm.kinematics(q)
+        return law.control.project(st.tip_jacobian(), pot.gradient(None, st))
+
+    n, h = arm.nv, 1e-6
+    dp = np.column_stack(
+        [
+            (projected_gradient(q_ref + h * e) - projected_gradient(q_ref - h * e)) / (2 * h)
+            for e in np.eye(n)
+        ]
+    )
+    z = np.linalg.svd(arm.tip_jacobian(q_ref))[2][arm.task_dim :].T
+    reduced = z.T @ dp @ z
+    lam = np.linalg.eigvalsh(0.5 * (reduced + reduced.T))
+    assert kappa == pytest.approx(np.abs(lam).max(), rel=1e-3)
+    assert lam.min() > 0  # a minimum of V on the task manifold
+
+    law.step(q_ref, arm.tip_position(q_ref), DT)
+    nd = gains["null_gain"] * DT * law.curvature
+    assert law.null_scale == pytest.approx(min(1.0, 1.5 / nd), rel=1e-12)
+
+
+def test_law_is_eq11_wherever_the_fixed_step_is_stable():
+    # Example 1 as shipped (20 links, null_gain 1): the tip rises to the obstacles' channel in
+    # the first 3 s with null_gain dt kappa < 1.5 (eq. 11 unchanged, bit for bit); in the
+    # channel the links pass within a few cm of the charges and the fixed step is unstable
+    # (null_gain dt kappa up to ~7), where the control acts.
+    _, built = _example1(settle=True)
+    arm, pot = built.arm, built.potential
+    laws = [
+        GradientProjection(arm, pot, null_gain=1.0, task_gain=10.0),
+        GradientProjection(arm, pot, null_gain=1.0, task_gain=10.0, null_step_limit=None),
+    ]
+    qs = [built.q_init.copy(), built.q_init.copy()]
+    for i in range(300):
+        t = i * DT
+        built.obstacles.update(t)
+        target, velocity = built.reference(t)
+        commands = [law.step(q, target, DT, velocity) for law, q in zip(laws, qs, strict=True)]
+        assert DT * laws[0].curvature <= 1.5
+        assert laws[0].null_scale == 1.0
+        np.testing.assert_array_equal(commands[0], commands[1])
+        qs = [arm.integrate(q, DT * c) for q, c in zip(qs, commands, strict=True)]
+    unstable = 0
+    for i in range(300, 800):  # in the channel: alpha < 1 exactly where the limit is exceeded
+        t = i * DT
+        built.obstacles.update(t)
+        target, velocity = built.reference(t)
+        laws[0].step(qs[0], target, DT, velocity)
+        nd = DT * laws[0].curvature
+        assert laws[0].null_scale == (1.0 if nd <= 1.5 else pytest.approx(1.5 / nd, rel=1e-12))
+        unstable += nd > 2.0
+        qs[0] = arm.integrate(qs[0], DT * laws[0].step(qs[0], target, DT, velocity))
+    assert unstable > 100
+
+
+def test_example1_rescaled_to_1000_links_settles():
+    sc, _ = _example1(1000)
+    built = build(sc)  # settle = true: raised "did not come to rest" before the step control
+    arm, pot = built.arm, built.potential
+    built.obstacles.update(0.0)
+    target = built.reference(0.0)[0]
+    law = GradientProjection(arm, pot, null_gain=1.0, task_gain=10.0)
+    law.step(built.q_init, target, DT)
+    assert law.rate < 1e-7  # at rest: eq. 11 commands nothing
+    assert np.linalg.norm(arm.tip_position(built.q_init) - target) < 1e-8
+    state = arm.kinematics(built.q_init)
+    for _ in range(30):  # power iteration up to the stiffest null-space mode
+        kappa = law.null_curvature(state)
+    assert DT * kappa > 2.0  # where the fixed step is unstable ...
+
+    fixed = GradientProjection(arm, pot, null_step_limit=None, null_gain=1.0, task_gain=10.0)
+    q0 = arm.configuration(np.broadcast_to(np.asarray(sc.arm.initial, float), (arm.nv,)))
+    *_, r, _, c = _flow(fixed, arm, pot, q0, target, DT, 300)
+    assert r[-50:].min() > 0.1  # ... and locks into a period-2 oscillation
+    assert _cosines(c[-50:]).max() < -0.99
+
+
+def test_settle_still_fails_where_rest_is_impossible():
+    arm = Arm.planar(10, 0.5)  # 5 m long
+    potential = StiffnessPotential(1.0, np.zeros(10), arm)
+    q = arm.configuration(np.full(10, 0.1))
+    with pytest.raises(ScenarioError, match=r"did not come to rest within 2\.0 s"):
+        _settle(arm, potential, np.array([0.0, 30.0]), q, DT, ControllerSpec(), max_seconds=2.0)
+
+
+def test_qp_controller_takes_the_same_controlled_null_step(stiff_case):
+    from hrqp.qp import QPController
+
+    arm, pot, _, target, gains, q_ref = stiff_case
+    gp = GradientProjection(arm, pot, **gains)
+    qp = QPController(arm, pot, "clarabel", limits=[], **gains)
+    q = arm.integrate(q_ref, np.full(arm.nv, 1e-3))
+    for _ in range(20):
+        expected = gp.step(q, target, DT)
+        got = qp.step(q, target, DT)
+        assert qp.null_scale == pytest.approx(gp.null_scale, rel=1e-9)
+        np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-8)
+        q = arm.integrate(q, DT * got)
+    assert gp.null_scale < 1.0  # the control was acting
