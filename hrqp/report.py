@@ -535,10 +535,8 @@ STEP_CONTROL_NOTE = (
     "and the gradient_projection rows) therefore runs with its null-space step control: one "
     "extra gradient evaluation per tick estimates lambda_max (warm-started power iteration) and "
     "the tick's null-space gain becomes alpha null_gain, alpha = min(1, 1.5 / (null_gain dt "
-    "lambda_max)); eq. 11 is unchanged wherever alpha = 1. The QP controller's null-space term "
-    "(null_gain grad V in its objective) has no such control yet: where the fixed step is "
-    "unstable its runs can complete, inside every limit, while losing the task, so read the "
-    "tracking columns with the success column."
+    "lambda_max)); eq. 11 is unchanged wherever alpha = 1. The QP controller applies the same "
+    "control to its null-space term (null_gain grad V in its objective)."
 )
 
 
