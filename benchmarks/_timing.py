@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
-import os
-import platform
 import time
 from collections.abc import Callable
 
 import numpy as np
+
+from hrqp.report import machine
+
+__all__ = ["loglog_slope", "machine", "median_us"]
 
 
 def median_us(fn: Callable[[], object], *, repeat: int = 2000, warmup: int = 200) -> float:
@@ -20,23 +22,6 @@ def median_us(fn: Callable[[], object], *, repeat: int = 2000, warmup: int = 200
         fn()
         samples[i] = time.perf_counter() - start
     return float(np.median(samples) * 1e6)
-
-
-def machine() -> str:
-    """One line describing this machine and the numerical stack."""
-    import numpy
-    import pinocchio
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if "model name" in line)
-    except (OSError, StopIteration):
-        pass
-    return (
-        f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-        f"numpy {numpy.__version__}, pinocchio {pinocchio.__version__}"
-    )
 
 
 def loglog_slope(sizes: list[int], times: list[float]) -> float:
