@@ -421,3 +421,32 @@ def test_osqp_restarts_rho_after_an_adaptive_update():
         q = q + 0.01 * got
     assert active > 30
     assert np.median(iterations) <= 50  # 125 with a sticky rho, the dual-gap test, 25-step checks
+
+
+def test_osqp_solves_with_the_used_rows_only(rng):
+    # Rows with h = +inf constrain nothing: the OSQP backend drops them (one workspace per
+    # number of used rows) and must agree with the full K-row workspace and with Clarabel.
+    from hrqp.qp import ClarabelBackend, OSQPBackend
+
+    n, k = 12, 5
+    compact, full, clarabel = OSQPBackend(), OSQPBackend(compact=False), ClarabelBackend()
+    form = SparseFormulation(n, 2, k, 1e4)
+    counts = set()
+    for used in [0, 2, 5, 2, 1, 0, 3, 2]:
+        jac, xdot, grad, lower, upper, _, _ = _tick_data(rng, n=n, k=k)
+        rows = np.zeros((k, n))
+        rows_upper = np.full(k, np.inf)
+        which = rng.choice(k, used, replace=False)
+        rows[which] = rng.normal(size=(used, n))
+        rows_upper[which] = rng.uniform(-0.02, 0.02, used)
+        form.fill(jac, xdot, grad, 1e3, lower, upper, rows, rows_upper)
+        np.testing.assert_array_equal(form.used_rows(), np.sort(which))
+        got = compact.solve(form)
+        assert got.status is SolveStatus.SOLVED
+        np.testing.assert_allclose(got.x, full.solve(form).x, atol=1e-6)
+        np.testing.assert_allclose(got.x, clarabel.solve(form).x, atol=1e-6)
+        counts.add(used)
+    assert compact.workspaces == len(counts)
+    assert full.workspaces == 1
+    compact.reset()
+    assert compact.workspaces == 0

@@ -3,7 +3,8 @@
 The persistent backends set their solver up once, on the first tick, from the fixed sparsity
 pattern of :class:`~hrqp.qp.formulation.SparseFormulation`; later ticks only write new values
 (OSQP's ``update(q, l, u, Ax)``, Clarabel's ``update(q, A, b)``), so the symbolic factorisation
-and the ~0.5 ms setup of ``qpsolvers.solve_qp`` stay out of the hot path.
+and the ~0.5 ms setup of ``qpsolvers.solve_qp`` stay out of the hot path. OSQP keeps one such
+workspace per number of general rows in use (the unused ones, ``h = +inf``, are left out).
 """
 
 from __future__ import annotations
@@ -94,8 +95,26 @@ class QPBackend(ABC):
         """Forget warm-start data and workspaces (the next solve sets up again)."""
 
 
+class _OSQPWorkspace:
+    """One OSQP workspace for a QP with ``k`` general rows, and its compact data buffer."""
+
+    __slots__ = ("form", "solver", "wrapper")
+
+    def __init__(self, form: SparseFormulation | None, wrapper: Any) -> None:
+        self.form = form  # None: the full formulation itself (all K rows)
+        self.wrapper = wrapper  # keeps the workspace alive
+        self.solver = wrapper._solver  # the C workspace: the wrapper's per-call work is skipped
+
+
 class OSQPBackend(QPBackend):
-    """One persistent OSQP workspace, updated in place and warm-started each tick.
+    """Persistent OSQP workspaces, updated in place and warm-started each tick.
+
+    The general (clearance) rows with ``h = +inf`` constrain nothing, so each tick solves the QP
+    of the rows in use only: one workspace per number ``k`` of used rows (set up the first time
+    that ``k`` occurs; the pattern of ``k`` dense rows does not depend on which rows they are).
+    Unused rows are dense over the joints and would otherwise stay in every factorisation and
+    iteration (measured at N = 1000 with 20 rows: update 670 us instead of 75, each ADMM
+    iteration 62 us instead of 11).
 
     Parameters
     ----------
@@ -106,6 +125,8 @@ class OSQPBackend(QPBackend):
     reset_rho
         Set rho back to its initial value after a solve in which adaptive rho changed it (the
         next tick's active set is usually the one rho started from; see docs/qp.md).
+    compact
+        Solve with the used general rows only (default); ``False``: one workspace with all ``K``.
     """
 
     name = "osqp"
@@ -115,16 +136,23 @@ class OSQPBackend(QPBackend):
         settings: Mapping[str, Any] | None = None,
         refine_eps: float = OSQP_REFINE_EPS,
         reset_rho: bool = True,
+        compact: bool = True,
     ) -> None:
         import osqp
 
         self._osqp = osqp
         self.settings = {**OSQP_SETTINGS, **(settings or {})}
-        self._solver: Any = None
-        self._wrapper: Any = None
+        self.compact = bool(compact)
+        self._spaces: dict[int, _OSQPWorkspace] = {}
+        self._last: _OSQPWorkspace | None = None
+        # Last solution, its duals and its rows (indices into K), to warm-start a switch.
+        self._x: FloatArray | None = None
+        self._y: FloatArray | None = None
+        self._rows: NDArray[np.intp] | None = None
         self._eps = (self.settings["eps_abs"], self.settings["eps_rel"])
         self._refine_eps = float(refine_eps)
         self._refine = bool(self.settings.get("polishing")) and self._refine_eps < min(self._eps)
+        self._warm = bool(self.settings.get("warm_starting", True))
         self._rho = float(self.settings.get("rho", 0.1))
         self._reset_rho = bool(self.settings.get("adaptive_rho", True)) and reset_rho
         self.refines = 0  # how many solves needed the fallback re-solve
@@ -138,51 +166,103 @@ class OSQPBackend(QPBackend):
         }
         self._usable = {int(codes.OSQP_SOLVED), int(codes.OSQP_SOLVED_INACCURATE)}
 
+    @property
+    def workspaces(self) -> int:
+        """Number of OSQP workspaces set up (one per number of used rows seen)."""
+        return len(self._spaces)
+
     def reset(self) -> None:
-        """Drop the workspace."""
-        self._solver = self._wrapper = None
+        """Drop the workspaces."""
+        self._spaces.clear()
+        self._last = None
+        self._x = self._y = self._rows = None
+
+    def _workspace(
+        self, form: SparseFormulation, rows: NDArray[np.intp]
+    ) -> tuple[_OSQPWorkspace, SparseFormulation, bool]:
+        """The workspace for ``rows``, its data written; whether it was set up just now."""
+        k = int(rows.size)
+        space = self._spaces.get(k)
+        if space is None:
+            sub = None
+            if k != form.k:
+                sub = SparseFormulation(form.nv, form.m, k, 1.0)
+                sub.P_diag[:] = form.P_diag
+                sub.l[sub.clearance_rows] = -INFINITY
+                form.compact_into(sub, rows)
+            data = form if sub is None else sub
+            wrapper = self._osqp.OSQP()
+            A = sp.csc_matrix((data.A_data, data.indices, data.indptr), shape=(data.nc, data.nz))
+            P = sp.diags(data.P_diag, format="csc")
+            wrapper.setup(P, data.q, A, data.l, data.u, **self.settings)
+            space = self._spaces[k] = _OSQPWorkspace(sub, wrapper)
+            return space, data, True
+        if space.form is None:
+            return space, form, False
+        form.compact_into(space.form, rows)
+        return space, space.form, False
 
     def solve(self, form: SparseFormulation) -> BackendResult:
-        """Update the workspace with ``form``'s values and solve (setup on the first call)."""
+        """Update the workspace with ``form``'s values and solve (setup on first use)."""
         start = time.perf_counter()
-        if self._solver is None:
-            solver = self._osqp.OSQP()
-            A = sp.csc_matrix((form.A_data, form.indices, form.indptr), shape=(form.nc, form.nz))
-            P = sp.diags(form.P_diag, format="csc")
-            solver.setup(P, form.q, A, form.l, form.u, **self.settings)
-            self._wrapper = solver  # keeps the workspace alive
-            self._solver = solver._solver  # the C workspace: the wrapper's per-call work is skipped
-        else:
+        rows = form.used_rows() if self.compact else np.arange(form.k)
+        space, data, fresh = self._workspace(form, rows)
+        solver = space.solver
+        if not fresh:
             # ``form`` keeps l, u within +-OSQP_INFTY, which the wrapper's update would enforce.
-            self._solver.update_data_vec(q=form.q, l=form.l, u=form.u)
-            self._solver.update_data_mat(P_x=None, P_i=None, A_x=form.A_data, A_i=None)
-        self._solver.solve()
-        info = self._solver.info
+            solver.update_data_vec(q=data.q, l=data.l, u=data.u)
+            solver.update_data_mat(P_x=None, P_i=None, A_x=data.A_data, A_i=None)
+        if space is not self._last and self._warm and self._x is not None:
+            # Another workspace answered last tick: start from its solution (the duals of rows
+            # present in both; a new row starts at 0).
+            solver.warm_start(self._x, self._warm_duals(form, rows))
+        self._last = space
+        solver.solve()
+        info = solver.info
         if self._refine and info.status_polish != 1 and int(info.status_val) in self._usable:
             # Polishing failed (or was skipped): finish the ADMM at a tight tolerance instead.
             iters = info.iter
-            self._wrapper.update_settings(eps_abs=self._refine_eps, eps_rel=self._refine_eps)
-            self._solver.solve()
-            self._wrapper.update_settings(eps_abs=self._eps[0], eps_rel=self._eps[1])
-            info = self._solver.info
+            space.wrapper.update_settings(eps_abs=self._refine_eps, eps_rel=self._refine_eps)
+            solver.solve()
+            space.wrapper.update_settings(eps_abs=self._eps[0], eps_rel=self._eps[1])
+            info = solver.info
             self.refines += 1
             self.last_iterations_extra = iters
         if self._reset_rho and info.rho_updates:
             # Adaptive rho tuned itself to this tick's active set; a value that sticks slows
             # the next ticks down (measured: median 50 iterations instead of 20), so restart.
-            self._solver.update_rho(self._rho)
+            solver.update_rho(self._rho)
         seconds = time.perf_counter() - start
         status = self._codes.get(int(info.status_val), SolveStatus.FAILED)
         x = None
         if status in (SolveStatus.SOLVED, SolveStatus.INACCURATE):
-            x = np.array(self._solver.solution.x)
+            x = np.array(solver.solution.x)
             if not np.isfinite(x).all():
                 x, status = None, SolveStatus.FAILED
+        if x is not None:
+            self._x, self._y, self._rows = x, np.array(solver.solution.y), rows
+        else:
+            # The next solve warm-starts from nothing but the workspace's own iterates.
+            self._x = self._y = self._rows = self._last = None
         # status_polish: 1 polished (exact on the active set), 0 not run, -1 failed.
         message = "solved" if status is SolveStatus.SOLVED else str(info.status)
         return BackendResult(
             x, status, info.iter, seconds, f"{message} (polish {info.status_polish})"
         )
+
+    def _warm_duals(self, form: SparseFormulation, rows: NDArray[np.intp]) -> FloatArray:
+        """Last solution's duals rearranged for this tick's ``rows`` (0 for a new row)."""
+        y_prev, prev = self._y, self._rows
+        base = form.nc - form.k
+        y = np.zeros(base + rows.size)
+        y[:base] = y_prev[:base]
+        if rows.size and prev is not None and prev.size:
+            where = np.full(form.k, -1)
+            where[prev] = np.arange(prev.size)
+            src = where[rows]
+            keep = src >= 0
+            y[base:][keep] = y_prev[base + src[keep]]
+        return y
 
 
 class ClarabelBackend(QPBackend):

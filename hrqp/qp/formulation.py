@@ -214,6 +214,30 @@ class SparseFormulation:
             self.row_block[...] = rows.T
             np.minimum(rows_upper, INFINITY, out=self.u[self.clearance_rows])
 
+    def used_rows(self) -> IntArray:
+        """Indices (within the ``K`` general rows) of the rows with a finite upper bound.
+
+        The others read ``-inf <= G_i qdot <= +inf``: no constraint at all, so a QP without
+        them is the same problem.
+        """
+        return np.flatnonzero(self.u[self.clearance_rows] < INFINITY)
+
+    def compact_into(self, other: SparseFormulation, rows: IntArray) -> None:
+        """Write this tick's data into ``other``, which holds only the general ``rows``.
+
+        ``other`` must have the same ``nv``, ``m`` and slack weight, and ``K = len(rows)``; the
+        result states the same QP when the rows left out are unused (:meth:`used_rows`).
+        """
+        m, n = self.m, self.nv
+        other.column_block[:, : m + 1] = self.column_block[:, : m + 1]
+        if other.k:
+            other.row_block[...] = self.row_block[:, rows]
+            other.u[other.clearance_rows] = self.u[self.clearance_rows][rows]
+        other.q[:] = self.q
+        base = m + n
+        other.l[:base] = self.l[:base]
+        other.u[:base] = self.u[:base]
+
     def problem(self) -> QPProblem:
         """A copy of the current data as a :class:`QPProblem` (sparse)."""
         A = sp.csc_matrix((self.A_data.copy(), self.indices, self.indptr), shape=(self.nc, self.nz))
