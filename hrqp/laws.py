@@ -32,6 +32,7 @@ FloatArray = NDArray[np.float64]
 __all__ = [
     "GradientProjection",
     "ImpedanceExtrapolation",
+    "NullSpaceLaw",
     "NullStepControl",
     "PseudoInverse",
     "ResolutionLaw",
@@ -304,7 +305,66 @@ def make_null_step_control(law: ResolutionLaw, limit: float | str | None) -> Nul
     )
 
 
-class GradientProjection(ResolutionLaw):
+class NullSpaceLaw(ResolutionLaw):
+    """A law whose potential acts in the task's null space, with its null-space step control.
+
+    Shared by :class:`GradientProjection` and :class:`~hrqp.qp.QPController`: both move
+    ``-null_gain grad V`` in the null space and both need :class:`NullStepControl`.
+
+    Parameters
+    ----------
+    arm
+        The arm.
+    potential
+        ``V`` (stiffness, electric field or their sum).
+    null_gain
+        Gain on the projected gradient (rad/s per N m).
+    null_step_limit
+        Null-space step control (:class:`NullStepControl`): the largest ``null_gain dt kappa``
+        one tick may take, ``kappa`` the null-space curvature of ``V``. ``"auto"`` (default):
+        1.5 for potentials whose curvature is unbounded (electric fields), off for a pure
+        stiffness; ``None``: no control, no curvature probe.
+    **kwargs
+        ``task_gain``, ``singular_eps``, ``damping``, ``max_point_step``,
+        ``clearance_fraction`` of :class:`ResolutionLaw`.
+
+    Attributes
+    ----------
+    null_scale
+        The factor ``alpha`` (in ``(0, 1]``) applied to ``null_gain`` at the last tick.
+    """
+
+    def __init__(
+        self,
+        arm: Arm,
+        potential: Potential,
+        *,
+        null_gain: float = 1.0,
+        null_step_limit: float | str | None = "auto",
+        **kwargs: float,
+    ) -> None:
+        super().__init__(arm, **kwargs)
+        if potential.nv != arm.nv:
+            raise ShapeError(f"potential has nv={potential.nv}, arm has nv={arm.nv}")
+        self.potential = potential
+        self.null_gain = positive(null_gain, "null_gain", allow_zero=True)
+        self.control = make_null_step_control(self, null_step_limit)
+        self.null_step_limit = None if self.control is None else self.control.limit
+        self.null_scale = 1.0
+
+    @property
+    def curvature(self) -> float:
+        """The null-space curvature estimate ``kappa`` of the last tick; NaN when none ran."""
+        return math.nan if self.control is None else self.control.curvature
+
+    def reset(self) -> None:
+        """Forget the warm-started curvature probe direction."""
+        if self.control is not None:
+            self.control.reset()
+        self.null_scale = 1.0
+
+
+class GradientProjection(NullSpaceLaw):
     """Gradient projection, eq. 11: ``qdot = J+ xdot - null_gain (I - J+ J) grad V``.
 
     Parameters
@@ -355,26 +415,15 @@ class GradientProjection(ResolutionLaw):
         null_step_limit: float | str | None = "auto",
         **kwargs: float,
     ) -> None:
-        super().__init__(arm, **kwargs)
-        if potential.nv != arm.nv:
-            raise ShapeError(f"potential has nv={potential.nv}, arm has nv={arm.nv}")
-        self.potential = potential
-        self.null_gain = positive(null_gain, "null_gain", allow_zero=True)
-        self.control = make_null_step_control(self, null_step_limit)
-        self.null_step_limit = None if self.control is None else self.control.limit
-        self.null_scale = 1.0
+        super().__init__(
+            arm, potential, null_gain=null_gain, null_step_limit=null_step_limit, **kwargs
+        )
         self.rate = math.nan
-
-    @property
-    def curvature(self) -> float:
-        """The null-space curvature estimate ``kappa`` of the last tick; NaN when none ran."""
-        return math.nan if self.control is None else self.control.curvature
 
     def reset(self) -> None:
         """Forget the warm-started curvature probe direction."""
-        if self.control is not None:
-            self.control.reset()
-        self.null_scale, self.rate = 1.0, math.nan
+        super().reset()
+        self.rate = math.nan
 
     def null_curvature(self, state: ChainState, p: FloatArray | None = None) -> float:
         """Estimate ``|lambda|_max`` of the reduced Hessian at ``state`` (see NullStepControl)."""

@@ -22,9 +22,8 @@ from numpy.typing import NDArray
 
 from hrqp._validation import positive
 from hrqp.arm import Arm
-from hrqp.errors import ShapeError
 from hrqp.kinematics import ChainState
-from hrqp.laws import ResolutionLaw, make_null_step_control
+from hrqp.laws import NullSpaceLaw
 from hrqp.potentials import Potential
 from hrqp.qp.backends import QPBackend, SolveStatus, make_backend
 from hrqp.qp.formulation import SparseFormulation
@@ -103,7 +102,7 @@ class QPStatus:
         return self.code is not QPStatusCode.SAFE_STOP
 
 
-class QPController(ResolutionLaw):
+class QPController(NullSpaceLaw):
     """Resolved-rate control as a QP with limits: the laws' ``step`` contract.
 
     Parameters
@@ -166,13 +165,9 @@ class QPController(ResolutionLaw):
         null_step_limit: float | str | None = "auto",
         **kwargs: float,
     ) -> None:
-        super().__init__(arm, **kwargs)
-        if potential.nv != arm.nv:
-            raise ShapeError(f"potential has nv={potential.nv}, arm has nv={arm.nv}")
-        self.potential = potential
-        self.null_gain = positive(null_gain, "null_gain", allow_zero=True)
-        self.control = make_null_step_control(self, null_step_limit)
-        self.null_scale = 1.0
+        super().__init__(
+            arm, potential, null_gain=null_gain, null_step_limit=null_step_limit, **kwargs
+        )
         self.slack_l1 = positive(slack_l1, "slack_l1")
         self.slack_weight = positive(slack_weight, "slack_weight")
         self.slack_tolerance = positive(slack_tolerance, "slack_tolerance")
@@ -204,9 +199,7 @@ class QPController(ResolutionLaw):
         self.backend.reset()
         if self.fallback is not None:
             self.fallback.reset()
-        if self.control is not None:
-            self.control.reset()
-        self.null_scale = 1.0
+        super().reset()
         self.status = None
 
     def bounds(self, state: ChainState, dt: float) -> tuple[FloatArray, FloatArray]:
