@@ -75,9 +75,18 @@ def bench_field(rng: np.random.Generator) -> None:
             t_vg = median_time(once, reps)
             t_tick = median_time(tick, reps)
             t_map = median_time(partial(state.joint_torques, np.ones_like(state.points)), reps)
+            seg = ""
+            if n_seg:  # the field's segment-segment part: the chain kernel on the chain points
+                obs, pts = field.obstacles, state.points
+                m = pts.shape[0]
+                chain = partial(
+                    cm._ss_nodes, np.ascontiguousarray(pts.T), slice(0, m - 1), slice(1, m),
+                    obs.seg_starts, obs.seg_ends, field.link_charge, obs.seg_charges, field.k, True,
+                )  # fmt: skip
+                seg = f"  (segment-segment part {median_time(chain, reps) * 1e6:8.1f} us)"
             print(
                 f"field {kind:6s} {n:5d} links x ({n_pt} points + {n_seg} segments):"
-                f"  value+joint grad {t_vg * 1e6:8.1f} us"
+                f"  value+joint grad {t_vg * 1e6:8.1f} us{seg}"
                 f"  (joint mapping alone {t_map * 1e6:6.1f} us)"
                 f"  tick incl. singular_distance {t_tick * 1e6:8.1f} us"
             )

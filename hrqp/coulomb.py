@@ -710,7 +710,7 @@ def _ss_pairs(a0, b0, c0, d0, e1, l1, e2, l2, want_grad):
     near = s2 < _SIN_EXTENDED**2
     fix = None
     if near.any():
-        jm, js = np.nonzero(near)
+        jm, js = np.divmod(np.flatnonzero(near), near.shape[1])  # 2-D np.nonzero is slow
         hf, gaf, gbf = _ss_near_parallel(a0, b0, c0, d0, js, jm, want_grad)
         h[jm, js] = hf
         if want_grad:
@@ -858,6 +858,225 @@ def _ss_energy(a0, b0, c0, d0, q1, q2, k, gradient, lengths=None) -> EnergyGradi
         np.add.at(ga, js, (gaf * w).T)
         np.add.at(gb, js, (gbf * w).T)
     return EnergyGradient(value, ga, gb)
+
+
+def _sq_norm(v) -> NDArray:
+    """``|v|²`` of a stacked ``(d, ...)`` array, summed in component order like :func:`_dot`.
+
+    ``v`` is overwritten (squared in place): pass a temporary.
+    """
+    np.multiply(v, v, out=v)
+    return _comp_sum(v)
+
+
+def _comp_sum(w) -> NDArray:
+    """``w[0] + w[1] (+ w[2])`` of a stacked ``(d, ...)`` array."""
+    out = w[0] + w[1]
+    if len(w) == 3:
+        out += w[2]
+    return out
+
+
+def _log_potential(ra, rb, dl, length, floor, dl_min, floor_min) -> NDArray:
+    """:func:`_potential` with ``delta = max(dl, floor)``, skipping the clip where it is moot.
+
+    ``floor`` broadcasts against ``dl``; ``dl_min`` and ``floor_min`` are the minima of ``dl``
+    and the floor over the axis the floor is constant along, so ``max(dl, floor)`` is ``dl``
+    (exactly) when every ``dl_min > floor_min``.
+    """
+    t = ra + rb
+    t += length
+    t *= length
+    if (dl_min > floor_min).all():
+        t /= dl
+    else:
+        t /= np.maximum(dl, floor)
+    return np.log1p(t, out=t)
+
+
+def _ss_nodes(xt, ia, ib, c0, d0, q1, q2, k, gradient):
+    """Segment-segment energy of links given by node indices: the lean kernel, no validation.
+
+    ``xt`` is a contiguous ``(d, n)`` array of nodes; link ``s`` runs from node ``ia[s]`` to
+    node ``ib[s]`` (slices: ``0:n-1`` / ``1:n`` for a chain, ``0:S`` / ``S:2S`` for independent
+    segments); every node must be an end of some link. Per (obstacle, node) the vectors,
+    distances and unit vectors to the obstacle's end points and the obstacle's own potential
+    are computed once for the node's two links (:func:`_ss_general` has the formulas, which
+    this evaluates term by term on ``(M, S)`` arrays). The ``1/(L1 L2)`` factors are folded
+    into the charges and the sums over obstacles are matrix-vector products. Nearly parallel
+    pairs are recomputed by :func:`_ss_near_parallel`, as in :func:`_ss_energy`. Inputs must be
+    finite; zero-length segments raise :class:`ParameterError` and contact raises
+    :class:`ContactError`, as in the public API.
+
+    Returns ``(value, grad)``: the total energy and the ``(n, d)`` gradient with respect to the
+    nodes (``None`` without ``gradient``).
+    """
+    dim = xt.shape[0]
+    ab = xt[:, ib] - xt[:, ia]  # (d, S)
+    l1 = np.sqrt((ab * ab).sum(0))
+    if not l1.all():
+        raise ParameterError(
+            "links contain zero-length segments; pass them as point charges instead"
+        )
+    e1 = ab / l1
+    e2, l2 = _lengths(c0, d0, "obstacle segments")  # (d, M), (M,)
+    l2c = l2[:, None]
+    # per (obstacle, node), (M, n): vectors node - C / node - D, lengths, 1/lengths, units
+    nodes = []
+    for p in (c0, d0):
+        rv = xt[:, None, :] - np.ascontiguousarray(p.T)[:, :, None]
+        r = _comp_sum(rv * rv)
+        np.sqrt(r, out=r)
+        ir = r + _TINY  # a node on an end point gives U = 0 and delta = 0 (contact)
+        np.divide(1.0, ir, out=ir)
+        nodes.append((rv, r, ir, rv * ir))
+    (rvc, rc, ic, uc), (_, rd, id_, ud) = nodes
+    dn = 0.5 * rc  # _delta of each node w.r.t. the obstacle: (0.5 ra) rb |ua + ub|²
+    dn *= rd
+    dn *= _sq_norm(uc + ud)
+    # per pair, (M, S): corners 00 = A-C, 01 = A-D, 10 = B-C, 11 = B-D
+    r00, r10, r01, r11 = rc[:, ia], rc[:, ib], rd[:, ia], rd[:, ib]
+    u00, u10, u01, u11 = uc[:, :, ia], uc[:, :, ib], ud[:, :, ia], ud[:, :, ib]
+    del_c = 0.5 * r00  # _delta of the obstacle's end points w.r.t. the link
+    del_c *= r10
+    del_c *= _sq_norm(u00 + u10)
+    del_d = 0.5 * r01
+    del_d *= r11
+    del_d *= _sq_norm(u01 + u11)
+    dn_min, c_min, d_min = dn.min(1), del_c.min(0), del_d.min(0)
+    if gradient and (
+        (dn_min <= 2.0 * CONTACT_TOL**2 * (l2 * l2)).any()
+        or (np.minimum(c_min, d_min) <= 2.0 * CONTACT_TOL**2 * (l1 * l1)).any()
+    ):  # as _raise_segment_contact
+        _raise_segment_contact((dn, dn, del_c, del_d), l1, l2c)
+    f1 = 1e-200 * l1 * l1  # touching end points: finite (≈ 460) instead of inf
+    f2 = 1e-200 * l2 * l2
+    ph = _log_potential(rc, rd, dn, l2c, f2[:, None], dn_min, f2)  # φ2 at every node
+    ph_c = _log_potential(r00, r10, del_c, l1, f1, c_min, f1)
+    ph_d = _log_potential(r01, r11, del_d, l1, f1, d_min, f1)
+    ph_a, ph_b = ph[:, ia], ph[:, ib]
+    r0 = rvc[:, :, ia]  # A - C, (d, M, S)
+    c = e2.T @ e1  # e1·e2
+    dd = r0[0] * e1[0]
+    tmp = np.empty_like(dd)
+    for x, y in zip(r0[1:], e1[1:], strict=True):
+        dd += np.multiply(x, y, out=tmp)
+    if dim == 3:
+        e1v, e2v = tuple(e1), tuple(e2[:, :, None])
+        nv = _cross(e1v, e2v)
+        s2 = _dot(nv, nv)
+        near = s2 < _SIN_EXTENDED**2
+        any_near = bool(near.any())
+        is2 = np.maximum(s2, _S2_FLOOR)
+        np.divide(1.0, is2, out=is2)
+        tau_c = _dot(r0, _cross(nv, e1v))
+        tau_c *= is2
+        np.negative(tau_c, out=tau_c)
+        tn = _dot(r0, nv)
+    else:
+        nv = e2.T @ np.stack((-e1[1], e1[0]))  # e1 × e2 (z)
+        s2 = nv * nv
+        near = s2 < _SIN_EXTENDED**2
+        any_near = bool(near.any())
+        if any_near:  # n'/sin²θ, floored like is2 (those pairs are recomputed)
+            g = np.maximum(s2, _S2_FLOOR)
+            np.divide(nv, g, out=g)
+        else:
+            g = np.divide(1.0, nv)
+        tau_c = e1[1] * r0[0]  # -(e1 × (A - C)) n' / sin²θ
+        tau_c -= np.multiply(e1[0], r0[1], out=tmp)
+        tau_c *= g
+    sig_a = c * tau_c
+    sig_a += dd
+    xx = ph_a - ph_b  # -(φ2(B) - φ2(A))
+    dphi1 = ph_d - ph_c
+    l2ph_d = l2c * ph_d
+    yy = tau_c * dphi1  # W - L1 φ2(B)
+    yy += l2ph_d
+    yy -= np.multiply(sig_a, xx, out=tmp)
+    if dim == 3:
+        sx = [x + y + z for x, y, z in zip(u00, u10, u11, strict=True)]
+        sy = [x + y + z for x, y, z in zip(u00, u11, u01, strict=True)]
+        x1 = 0.5 * (_dot(sx, sx) - 1.0)
+        x2 = 0.5 * (_dot(sy, sy) - 1.0)
+        t = tn * (l1 * l2c) * ic[:, ia] * id_[:, ib]
+        y1 = t * ic[:, ib]
+        y2 = t * id_[:, ia]
+        om = 2.0 * np.arctan2(y1 * x2 + y2 * x1, x1 * x2 - y1 * y2)
+        yy -= tn * om * is2
+    qq = q2 / l2
+    kq1 = k * q1
+    kk = kq1 / l1
+    value_fix = 0.0
+    if any_near:
+        jm, js = np.divmod(np.flatnonzero(near), near.shape[1])  # 2-D np.nonzero is slow
+        hf, gaf, gbf = _ss_near_parallel(xt[:, ia].T, xt[:, ib].T, c0, d0, js, jm, gradient)
+        w_near = q2[jm] * kq1[js]
+        # replace the pairs' h = (yy + L1 φ2(B)) / (L1 L2) by the extended-precision value
+        value_fix = float((hf - ph_b[jm, js] / l2[jm]) @ w_near)
+        yy[jm, js] = 0.0
+    value = float((qq @ yy) @ kk + (qq @ ph)[ib] @ kq1) + value_fix
+    if not gradient:
+        return value, None
+    # V0 = X1 e1 + Vm m' (+ Vn n'), V1 = Y1 e1 + V1m m' (+ V1n n'), see _ss_general
+    vm = np.multiply(c, xx, out=sig_a if dim == 2 else None)
+    np.subtract(dphi1, vm, out=vm)
+    y2c = r11 - r01
+    y2c -= r10
+    y2c += r00
+    y2c += np.multiply(c, l2ph_d, out=tmp)
+    y2c -= np.multiply(dd, dphi1, out=tmp)
+    v1m = np.multiply(c, yy, out=tau_c if dim == 2 else None)
+    np.subtract(y2c, v1m, out=v1m)
+    if dim == 3:
+        vm *= is2
+        v1m *= is2
+        vn = om * is2
+        v1n = c * dphi1
+        np.subtract(xx, v1n, out=v1n)
+        v1n *= tn
+        v1n *= is2
+        v1n -= sig_a * om
+        v1n *= is2
+        parts = (xx, yy, vm, v1m, vn, v1n)
+    else:
+        vm *= g  # times n': the 2D reduction needs c2 n' only
+        v1m *= g
+        parts = (xx, yy, vm, v1m)
+    if any_near:
+        for arr in parts:
+            arr[jm, js] = 0.0
+    sxx = qq @ xx
+    syy = qq @ yy
+    syy /= l1
+    e1t = e1.T
+    if dim == 3:
+        qe2 = qq[:, None] * e2.T
+        vmv, v1mv, vnv, v1nv = (x.T @ qe2 for x in (vm, v1m, vn, v1n))
+        v1mv /= l1[:, None]
+        v1nv /= l1[:, None]
+        ga = (syy - sxx)[:, None] * e1t
+        ga += np.cross(np.cross(e1t, v1mv - vmv), e1t)
+        ga += np.cross(e1t, v1nv - vnv)
+        gb = syy[:, None] * e1t
+        gb += np.cross(np.cross(e1t, v1mv), e1t)
+        gb += np.cross(e1t, v1nv)
+    else:
+        svm = qq @ vm
+        sv1m = qq @ v1m
+        sv1m /= l1
+        perp = np.stack((-e1[1], e1[0]), axis=1)
+        ga = (syy - sxx)[:, None] * e1t + (sv1m - svm)[:, None] * perp
+        gb = syy[:, None] * e1t + sv1m[:, None] * perp
+    ga *= kk[:, None]
+    gb *= -kk[:, None]
+    if any_near:
+        np.add.at(ga, js, (gaf * w_near).T)
+        np.add.at(gb, js, (gbf * w_near).T)
+    grad = np.zeros((xt.shape[1], dim))
+    grad[ia] += ga
+    grad[ib] += gb
+    return value, grad
 
 
 # --------------------------------------------------------------------------------------------

@@ -309,9 +309,11 @@ class ElectricPotential(Potential):
             if gradient:
                 grad += g
         if obs.n_segments:
-            part = coulomb._ss_energy(
-                pts[:-1],
-                pts[1:],
+            # likewise: per chain point work shared by the two links meeting there
+            value, g = coulomb._ss_nodes(
+                np.ascontiguousarray(pts.T),
+                slice(0, n - 1),
+                slice(1, n),
                 obs.seg_starts,
                 obs.seg_ends,
                 self.link_charge,
@@ -319,10 +321,9 @@ class ElectricPotential(Potential):
                 self.k,
                 gradient,
             )
-            energy += part.value
+            energy += value
             if gradient:
-                grad[:-1] += part.grad_start
-                grad[1:] += part.grad_end
+                grad += g
         self._cache = {
             "key": key,
             "value": float(energy),

@@ -650,3 +650,73 @@ def test_field_cache_follows_state_and_obstacles():
     )
     q2 = q + 0.1
     np.testing.assert_allclose(field.gradient(q2), fresh.gradient(q2), rtol=1e-13)
+
+
+def _chain_scene(dim, n, m, seed):
+    """A random chain with an almost parallel (sin ≈ 1e-9) and an exactly parallel obstacle."""
+    rng = np.random.default_rng(seed)
+    steps = rng.normal(size=(n, dim))
+    steps /= np.linalg.norm(steps, axis=1, keepdims=True) * n / 10.0
+    nodes = np.vstack([np.zeros(dim), np.cumsum(steps, axis=0)])
+    c = rng.uniform(-3.0, 3.0, size=(m, dim)) + 2.0
+    d = c + rng.normal(size=(m, dim))
+    off = 0.1 * np.r_[0.3, 1.0, np.zeros(dim - 2)]
+    c[0], d[0] = nodes[1] + off, nodes[2] + off + 1e-9
+    c[1], d[1] = nodes[2] + 0.2, nodes[3] + 0.2
+    return nodes, c, d, rng.uniform(0.5, 2.0, n), rng.uniform(0.5, 2.0, m)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("gradient", [True, False])
+def test_segment_chain_kernel_matches_public_kernel(dim, gradient):
+    nodes, c, d, q1, q2 = _chain_scene(dim, 40, 7, 11 + dim)
+    ref = cm.segment_segment_energy(nodes[:-1], nodes[1:], q1, c, d, q2, 1.7, gradient=gradient)
+    pair = cm.segment_segment_pair_energies(nodes[:-1], nodes[1:], q1, c, d, q2, 1.7)
+    n = nodes.shape[0]
+    xt = np.ascontiguousarray(nodes.T)
+    value, grad = cm._ss_nodes(xt, slice(0, n - 1), slice(1, n), c, d, q1, q2, 1.7, gradient)
+    assert value == pytest.approx(ref.value, rel=1e-13)
+    assert value == pytest.approx(pair.sum(), rel=1e-13)
+    if not gradient:
+        assert grad is None
+        return
+    expect = np.zeros_like(nodes)
+    expect[:-1] += ref.grad_start
+    expect[1:] += ref.grad_end
+    np.testing.assert_allclose(grad, expect, rtol=0, atol=1e-11 * np.abs(expect).max())
+    # independent links: nodes 0:S are the starts, S:2S the ends
+    a, b = nodes[:-1], nodes[1:]
+    value, grad = cm._ss_nodes(
+        np.ascontiguousarray(np.vstack([a, b]).T), slice(0, n - 1), slice(n - 1, 2 * n - 2),
+        c, d, q1, q2, 1.7, True,
+    )  # fmt: skip
+    assert value == pytest.approx(ref.value, rel=1e-13)
+    scale = np.abs(ref.grad_start).max()
+    np.testing.assert_allclose(grad[: n - 1], ref.grad_start, rtol=0, atol=1e-11 * scale)
+    np.testing.assert_allclose(grad[n - 1 :], ref.grad_end, rtol=0, atol=1e-11 * scale)
+
+
+def test_segment_chain_kernel_keeps_safety_checks():
+    nodes = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.0], [2.0, 1.0]])
+    c, d = np.array([[5.0, 5.0]]), np.array([[6.0, 5.0]])
+    with pytest.raises(ParameterError):  # zero-length link
+        cm._ss_nodes(
+            np.ascontiguousarray(nodes.T), slice(0, 3), slice(1, 4), c, d, np.ones(1), np.ones(3),
+            1.0, True,
+        )  # fmt: skip
+    nodes = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 1.0]])
+    xt = np.ascontiguousarray(nodes.T)
+    with pytest.raises(ParameterError):  # zero-length obstacle
+        cm._ss_nodes(xt, slice(0, 2), slice(1, 3), c, c, np.ones(2), np.ones(1), 1.0, True)
+    c, d = np.array([[0.4, 0.0]]), np.array([[0.4, 0.8]])  # T contact: finite energy ...
+    value, _ = cm._ss_nodes(xt, slice(0, 2), slice(1, 3), c, d, np.ones(2), np.ones(1), 1.0, False)
+    ref = cm.segment_segment_pair_energies(nodes[:-1], nodes[1:], np.ones(2), c, d, [1.0])
+    assert value == pytest.approx(ref.sum(), rel=1e-13)
+    with pytest.raises(ContactError):  # ... but infinite force
+        cm._ss_nodes(xt, slice(0, 2), slice(1, 3), c, d, np.ones(2), np.ones(1), 1.0, True)
+    c, d = np.array([[1.0, 0.0]]), np.array([[1.5, 3.0]])  # an obstacle end on a chain point
+    with pytest.raises(ContactError):
+        cm._ss_nodes(xt, slice(0, 2), slice(1, 3), c, d, np.ones(2), np.ones(1), 1.0, True)
+    c, d = np.array([[0.5, 0.0]]), np.array([[3.0, 0.0]])  # collinear overlap: infinite energy
+    with pytest.raises(ContactError):
+        cm._ss_nodes(xt, slice(0, 2), slice(1, 3), c, d, np.ones(2), np.ones(1), 1.0, False)
