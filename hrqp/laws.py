@@ -66,11 +66,18 @@ def damped_gram_solve(
         mu2 = mu_max * mu_max * (1.0 - lam_min / (eps * eps)) if lam_min < eps * eps else 0.0
         a, d = a + mu2, d + mu2
         det = a * d - b * b
-        r0, r1 = rhs[0], rhs[1]
-        return np.array([(d * r0 - b * r1) / det, (a * r1 - b * r0) / det])
-    lam_min = float(np.linalg.eigvalsh(gram)[0])
+        if det > 1e-13 * (a + d) * (a + d):
+            r0, r1 = rhs[0], rhs[1]
+            return np.array([(d * r0 - b * r1) / det, (a * r1 - b * r0) / det])
+        # Undamped (mu_max = 0) at an exact singularity: the minimum-norm solution stays finite.
+        return np.linalg.lstsq(gram + mu2 * np.eye(2), rhs, rcond=1e-12)[0]
+    lam = np.linalg.eigvalsh(gram)
+    lam_min = float(lam[0])
     mu2 = mu_max * mu_max * (1.0 - lam_min / (eps * eps)) if lam_min < eps * eps else 0.0
-    return np.linalg.solve(gram + mu2 * np.eye(gram.shape[0]), rhs)
+    damped = gram + mu2 * np.eye(gram.shape[0])
+    if lam_min + mu2 > 1e-13 * float(lam[-1]):
+        return np.linalg.solve(damped, rhs)
+    return np.linalg.lstsq(damped, rhs, rcond=1e-12)[0]
 
 
 class ResolutionLaw(ABC):

@@ -109,3 +109,18 @@ def test_impedance_needs_hessian():
     arm = Arm.planar(3)
     with pytest.raises(errors.ParameterError):
         ImpedanceExtrapolation(arm, NoHessian(1.0, np.zeros(3)))
+
+
+@pytest.mark.parametrize("kind", ["planar", "snake"])
+def test_undamped_law_at_an_exact_singularity_stays_finite(kind):
+    arm = Arm.planar(5) if kind == "planar" else Arm.snake(5)
+    law = GradientProjection(arm, StiffnessPotential(1.0, np.zeros(5)), damping=0.0)
+    q = np.zeros(5)  # fully stretched: J J^T is exactly singular
+    target = arm.tip_position(q) + (0.5 if kind == "planar" else 0.3)
+    qdot = law.step(q, target, 0.01)
+    assert np.isfinite(qdot).all()
+    # The reachable part of the task (sideways) is still tracked: J qdot is the projection.
+    jac = arm.tip_jacobian(q)
+    xdot = law.task_gain * (target - arm.tip_position(q))
+    achieved = jac @ qdot
+    np.testing.assert_allclose(achieved, jac @ np.linalg.pinv(jac) @ xdot, atol=1e-9)
