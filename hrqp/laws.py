@@ -483,18 +483,32 @@ def kkt_step(
     """
     jac = state.tip_jacobian()
     grad = potential.gradient(None, state)
-    lam = np.linalg.solve(jac @ jac.T, jac @ grad)
+    lam = _solve(jac @ jac.T, jac @ grad)
     hess = potential.hessian(None, state) - state.tip_hessian_contraction(lam)
     # One factorisation serves both H^-1 J^T and H^-1 r.
     rhs = np.column_stack([jac.T, grad - jac.T @ lam]) if correct else jac.T
-    sol = np.linalg.solve(hess, rhs)
+    sol = _solve(hess, rhs)
     h_jt = sol[:, : jac.shape[0]]
     schur = jac @ h_jt
     if correct:
         h_r = sol[:, -1]
-        dlam = np.linalg.solve(schur, dx + jac @ h_r)
+        dlam = _solve(schur, dx + jac @ h_r)
         return h_jt @ dlam - h_r, lam
-    return h_jt @ np.linalg.solve(schur, dx), lam
+    return h_jt @ _solve(schur, dx), lam
+
+
+def _solve(matrix: FloatArray, rhs: FloatArray) -> FloatArray:
+    """``matrix^-1 rhs``, or the minimum-norm least-squares solution where it is singular.
+
+    A singular arm, or ``K - Gamma`` losing rank, must not make eq. 7 return NaN.
+    """
+    try:
+        out = np.linalg.solve(matrix, rhs)
+        if np.isfinite(out).all():
+            return out
+    except np.linalg.LinAlgError:
+        pass
+    return np.linalg.lstsq(matrix, rhs, rcond=1e-12)[0]
 
 
 class ImpedanceExtrapolation(ResolutionLaw):

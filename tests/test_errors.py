@@ -124,3 +124,11 @@ def test_undamped_law_at_an_exact_singularity_stays_finite(kind):
     xdot = law.task_gain * (target - arm.tip_position(q))
     achieved = jac @ qdot
     np.testing.assert_allclose(achieved, jac @ np.linalg.pinv(jac) @ xdot, atol=1e-9)
+
+
+def test_impedance_extrapolation_at_a_singularity_stays_finite():
+    arm = Arm.planar(4)
+    law = ImpedanceExtrapolation(arm, StiffnessPotential(1.0, np.zeros(4)))
+    q = np.zeros(4)  # stretched: J J^T singular
+    qdot = law.step(q, arm.tip_position(q) + [0.0, 0.2], 0.01)
+    assert np.isfinite(qdot).all()
