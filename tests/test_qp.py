@@ -450,3 +450,20 @@ def test_osqp_solves_with_the_used_rows_only(rng):
     assert full.workspaces == 1
     compact.reset()
     assert compact.workspaces == 0
+
+
+def test_a_non_finite_solution_is_never_a_command():
+    from hrqp.qp import BackendResult, QPBackend, QPStatusCode
+
+    class NaNBackend(QPBackend):
+        name = "nan"
+
+        def solve(self, form):
+            return BackendResult(np.full(form.nz, np.nan), SolveStatus.SOLVED, 1, 0.0, "nan")
+
+    arm = Arm.planar(6)
+    ctrl = QPController(arm, StiffnessPotential(1.0, np.zeros(6), arm), NaNBackend(), fallback=None)
+    q = np.full(6, 0.1)
+    qdot = ctrl.step(q, arm.tip_position(q) + [0.05, 0.0], 0.01)
+    assert np.isfinite(qdot).all()
+    assert ctrl.status.code is QPStatusCode.SAFE_STOP

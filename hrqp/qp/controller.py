@@ -25,7 +25,7 @@ from hrqp.arm import Arm
 from hrqp.kinematics import ChainState
 from hrqp.laws import NullSpaceLaw
 from hrqp.potentials import Potential
-from hrqp.qp.backends import QPBackend, SolveStatus, make_backend
+from hrqp.qp.backends import BackendResult, QPBackend, SolveStatus, make_backend
 from hrqp.qp.formulation import SparseFormulation
 from hrqp.qp.limits import (
     BoxLimit,
@@ -232,10 +232,10 @@ class QPController(NullSpaceLaw):
         G, h = self.rows(state, dt)
         form = self.formulation
         form.fill(jac, xdot, gain * grad, self.slack_l1, lower, upper, G, h)
-        res = self.backend.solve(form)
+        res = _finite(self.backend.solve(form))
         used = self.backend
         if res.x is None and self.fallback is not None:
-            res, used = self.fallback.solve(form), self.fallback
+            res, used = _finite(self.fallback.solve(form)), self.fallback
         self.lower, self.upper = lower, upper
         n = self.arm.nv
         if res.x is None:
@@ -271,3 +271,10 @@ class QPController(NullSpaceLaw):
         )
         self._qdot_prev = qdot
         return qdot
+
+
+def _finite(res: BackendResult) -> BackendResult:
+    """A solution holding NaN or inf is a failed solve (so it can never become a command)."""
+    if res.x is None or np.isfinite(res.x).all():
+        return res
+    return BackendResult(None, SolveStatus.FAILED, res.iterations, res.seconds, "non-finite")
