@@ -211,6 +211,41 @@ def main() -> None:
         )
     if notes:
         print("\n" + "\n".join(f"- {line}" for line in notes))
+    if "--plot" in args:
+        plot(rows, args[args.index("--plot") + 1])
+
+
+def plot(rows: list, path: str) -> None:
+    """Tick time against N on log-log axes, hrqp and pink, one line per controller."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    series = [
+        ("hrqp", "qp:osqp", "hrqp QP, OSQP", "-o"),
+        ("hrqp", "qp:clarabel", "hrqp QP, Clarabel", "-s"),
+        ("hrqp", "qp:daqp", "hrqp QP, daqp (qpsolvers)", "-^"),
+        ("hrqp", "gradient_projection", "hrqp gradient projection", "-d"),
+        ("pink", "daqp", "pink, daqp", "--^"),
+        ("pink", "osqp", "pink, osqp", "--o"),
+    ]
+    for lib, key, label, style in series:
+        pts = [
+            (n, (h if lib == "hrqp" else p)[key]["tick_us"])
+            for n, _, h, p in rows
+            if key in (h if lib == "hrqp" else p)
+        ]
+        if pts:
+            ax.loglog(*zip(*pts, strict=True), style, label=label)
+    ax.set_xlabel("links N")
+    ax.set_ylabel("tick median (µs)")
+    ax.set_title("hrqp against pink, same task (pink stops where pin.Data exceeds 4 GB)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=130, bbox_inches="tight")
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":
