@@ -83,19 +83,10 @@ def _draw_obstacles(
     return artists
 
 
-def _radii(result: object) -> tuple[FloatArray, FloatArray]:
-    specs = result.scenario.obstacles
-    pr = [s.params.get("radius", 0.0) for s in specs if s.type == "point"]
-    n_seg = result.obstacle_segments.shape[1]
-    sr = [s.params.get("radius", 0.0) for s in specs if s.type != "point"]
-    seg_r = np.full(n_seg, max(sr) if sr else 0.0)
-    return np.asarray(pr, dtype=float), seg_r
-
-
 def plot_run(result: object, path: str | Path, *, snapshots: int = 8) -> Path:
     """The paper's figure style: the arm at several instants over the obstacles, tip path dotted."""
     fig, ax = plt.subplots(figsize=(7, 6))
-    point_r, seg_r = _radii(result)
+    point_r, seg_r = result.point_radii, result.seg_radii
     idx = instants(len(result.t), snapshots)
     if np.isfinite(result.clearance).any():  # always show the closest approach
         idx = sorted({*idx, int(np.argmin(result.clearance))})
@@ -147,7 +138,7 @@ def animate_run(result: object, path: str | Path, *, frames: int = 60, fps: int 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(5, 4.5))
-    point_r, seg_r = _radii(result)
+    point_r, seg_r = result.point_radii, result.seg_radii
     lo, hi = _view(result)
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])

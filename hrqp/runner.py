@@ -35,6 +35,8 @@ class RunResult:
         ``(T, n + 1, task_dim)`` chain points over time.
     obstacle_points, obstacle_segments
         ``(T, M, d)`` point-obstacle positions and ``(T, L, 2, d)`` segment ends over time.
+    point_radii, seg_radii
+        ``(M,)`` and ``(L,)`` true sizes of the obstacles (m).
     clearance
         ``(T,)`` smallest link-to-obstacle clearance at each sample (m; obstacles' true size).
     tick_seconds
@@ -54,6 +56,8 @@ class RunResult:
     points: FloatArray
     obstacle_points: FloatArray
     obstacle_segments: FloatArray
+    point_radii: FloatArray
+    seg_radii: FloatArray
     clearance: FloatArray
     tick_seconds: FloatArray
     statuses: list[str]
@@ -130,6 +134,8 @@ def run_scenario(scenario: Scenario, *, progress: bool = False) -> RunResult:
         points,
         obs_pts,
         obs_segs,
+        obstacles.point_radii.copy(),
+        obstacles.seg_radii.copy(),
         clear,
         ticks,
         statuses,

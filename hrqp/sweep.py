@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 from hrqp.arm import Arm
 from hrqp.coulomb import point_segment_distances
 from hrqp.errors import ParameterError
+from hrqp.obstacles import box, wall
 from hrqp.scenarios import LAWS, ArmSpec, ControllerSpec, ObstacleSpec, Scenario, TaskSpec
 
 FloatArray = NDArray[np.float64]
@@ -123,10 +124,10 @@ def _polyline_samples(vertices: FloatArray, step: float) -> FloatArray:
 
 def _edges(kind: str, params: dict[str, Any]) -> list[tuple[FloatArray, FloatArray]]:
     if kind == "wall":
-        return [(params["start"], params["end"])]
-    c, half = params["center"], 0.5 * params["size"]
-    corners = c + half * np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]])
-    return [(corners[i], corners[(i + 1) % 4]) for i in range(4)]
+        lines = [wall(params["start"], params["end"])]
+    else:
+        lines = box(params["center"], params["size"])
+    return [(line.start, line.end) for line in lines]
 
 
 def _clear_of(kind: str, params: dict[str, Any], samples: FloatArray, margin: float) -> bool:
