@@ -9,6 +9,7 @@ evaluation costs O(N M) for M obstacles with no Python loop over either.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -145,6 +146,39 @@ class LinkDistances:
         return rows[:p] + rows[p:]
 
 
+def _ps_raw(state: ChainState, obstacles: ObstacleSet) -> coulomb.Distances:
+    """Link/point-obstacle distances of ``state``, computed once per state and obstacle layout."""
+    return _memo(state, obstacles, "ps", lambda a, b: coulomb._ps_distances(a, b, obstacles.points))
+
+
+def _ss_raw(state: ChainState, obstacles: ObstacleSet) -> coulomb.Distances:
+    """Link/segment-obstacle distances of ``state``, computed once per state and layout."""
+    return _memo(
+        state,
+        obstacles,
+        "ss",
+        lambda a, b: coulomb._ss_distances(a, b, obstacles.seg_starts, obstacles.seg_ends),
+    )
+
+
+def _memo(
+    state: ChainState,
+    obstacles: ObstacleSet,
+    kind: str,
+    compute: Callable[[FloatArray, FloatArray], coulomb.Distances],
+) -> coulomb.Distances:
+    arrays = (obstacles.points,) if kind == "ps" else (obstacles.seg_starts, obstacles.seg_ends)
+    entry = state.memo.get((kind, id(obstacles)))
+    # The obstacles may have moved in place since (the same state reused across a move).
+    if entry is not None and all(
+        np.array_equal(x, y) for x, y in zip(entry[0], arrays, strict=True)
+    ):
+        return entry[1]
+    result = compute(state.points[:-1], state.points[1:])
+    state.memo[kind, id(obstacles)] = (tuple(x.copy() for x in arrays), result)
+    return result
+
+
 def link_distances(
     state: ChainState, obstacles: ObstacleSet, link_radius: float = 0.0
 ) -> LinkDistances:
@@ -159,11 +193,10 @@ def link_distances(
     link_radius
         Half thickness of the links (m), subtracted like the obstacles' radii.
     """
-    pts = state.points
-    starts, ends = pts[:-1], pts[1:]
+    starts = state.points[:-1]
     n_points, n_segments = obstacles.n_points, obstacles.n_segments
     if n_points and not n_segments:  # the common case: one kernel, nothing to stack
-        raw = coulomb._ps_distances(starts, ends, obstacles.points)
+        raw = _ps_raw(state, obstacles)
         distance = raw.distance - obstacles.point_radii
         if link_radius:
             distance -= link_radius
@@ -171,15 +204,10 @@ def link_distances(
     parts: list[tuple[int, coulomb.Distances]] = []
     radii = []
     if n_points:
-        parts.append((0, coulomb._ps_distances(starts, ends, obstacles.points)))
+        parts.append((0, _ps_raw(state, obstacles)))
         radii.append(obstacles.point_radii)
     if n_segments:
-        parts.append(
-            (
-                n_points,
-                coulomb._ss_distances(starts, ends, obstacles.seg_starts, obstacles.seg_ends),
-            )
-        )
+        parts.append((n_points, _ss_raw(state, obstacles)))
         radii.append(obstacles.seg_radii)
     if not parts:
         return LinkDistances(np.empty((starts.shape[0], 0)), parts, 0, starts)
@@ -356,7 +384,7 @@ class ElectricPotential(Potential):
     def singular_distance(self, q: ArrayLike, state: ChainState | None = None) -> float:
         """Smallest distance from a link to an obstacle's charge (radii not subtracted), m."""
         state = self._state(q, state)
-        obs, starts, ends = self.obstacles, state.points[:-1], state.points[1:]
+        obs, starts = self.obstacles, state.points[:-1]
         distance = float("inf")
         if obs.n_points:
             cache = self._cache
@@ -364,11 +392,10 @@ class ElectricPotential(Potential):
                 # reuse the node-point vectors of this state's field evaluation
                 d = coulomb._ps_min_distance(cache["work"], slice(0, starts.shape[0]))
             else:
-                d = float(coulomb._ps_distances(starts, ends, obs.points).distance.min())
+                d = float(_ps_raw(state, obs).distance.min())
             distance = min(distance, d)
         if obs.n_segments:
-            d = coulomb._ss_distances(starts, ends, obs.seg_starts, obs.seg_ends)
-            distance = min(distance, float(d.distance.min()))
+            distance = min(distance, float(_ss_raw(state, obs).distance.min()))
         return distance
 
     def clearances(self, q: ArrayLike, state: ChainState | None = None) -> ClearanceReport:

@@ -110,7 +110,7 @@ class ChainState:
         Link ``k`` is the segment ``points[k] -> points[k + 1]``.
     """
 
-    __slots__ = ("_jacobian", "_kernel", "axes", "origins", "points", "theta", "tip")
+    __slots__ = ("_jacobian", "_kernel", "axes", "memo", "origins", "points", "theta", "tip")
 
     def __init__(
         self,
@@ -128,6 +128,9 @@ class ChainState:
         self.origins = origins  # kernel-specific joint origins
         self.tip = tip  # kernel-specific tip position
         self._jacobian: FloatArray | None = None
+        # Per-tick results that several consumers of this state need (e.g. link/obstacle
+        # distances for the step control and the QP's clearance rows): computed once.
+        self.memo: dict[object, object] = {}
 
     @property
     def tip_position(self) -> FloatArray:

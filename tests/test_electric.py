@@ -238,3 +238,25 @@ def test_link_distance_joint_gradients_match_finite_differences(kind, rng):
     # Surface distances: the obstacle's and the link's radii are subtracted.
     raw = link_distances(arm.kinematics(q), scene).distance
     np.testing.assert_allclose(d.distance, raw - 0.01)
+
+
+def test_link_distances_are_computed_once_per_state_and_follow_moved_obstacles(monkeypatch):
+    import hrqp.coulomb as coulomb
+    from hrqp.electric import link_distances
+
+    calls = []
+    real = coulomb._ps_distances
+    monkeypatch.setattr(coulomb, "_ps_distances", lambda *a: calls.append(1) or real(*a))
+    arm = Arm.planar(6, 0.5)
+    ob = PointCharge([1.0, 1.0])
+    scene = ObstacleSet([ob])
+    field = ElectricPotential(arm, scene)
+    state = arm.kinematics(np.full(6, 0.1))
+    first = link_distances(state, scene).distance.copy()
+    link_distances(state, scene, link_radius=0.01)  # the QP's clearance rows
+    field.clearances(None, state)  # the run's metrics
+    assert len(calls) == 1
+    ob.position = [1.0, 0.6]  # moved in place: the same state must not serve stale distances
+    moved = link_distances(state, scene).distance
+    assert len(calls) == 2
+    assert not np.allclose(moved, first)
