@@ -19,7 +19,7 @@ from _timing import loglog_slope, machine
 
 from hrqp import Arm, GradientProjection, StiffnessPotential
 from hrqp.obstacles import ObstacleSet, PointCharge
-from hrqp.qp import ClearanceLimit, PositionLimit, QPController, VelocityLimit
+from hrqp.qp import ClearanceLimit, OSQPBackend, PositionLimit, QPController, VelocityLimit
 
 SIZES = [20, 100, 300, 1000]
 
@@ -38,12 +38,15 @@ def scene(n: int, solver: str, settings: dict | None = None):
     return arm, pot, ctrl
 
 
-def tick_us(n: int, solver: str, steps: int, settings: dict | None = None) -> tuple[float, float]:
-    """Median tick (µs) over a closed-loop run, and the fraction of ticks with active rows."""
+def tick_us(
+    n: int, solver: str, steps: int, settings: dict | None = None
+) -> tuple[float, float, np.ndarray, float]:
+    """Median tick (µs) over a closed-loop run, the fraction of ticks with rows in use, the
+    solver iterations of each tick, and the fraction answered by OSQP's active-set guess."""
     arm, _, ctrl = scene(n, solver, settings)
     q = np.full(n, 0.02)
     x0 = arm.tip_position(q)
-    samples, active = np.empty(steps), 0
+    samples, active, iterations = np.empty(steps), 0, np.empty(steps)
     for i in range(steps):
         t = i * 0.01
         target = x0 + 0.8 * np.array([np.cos(t) - 1.0, np.sin(t)])
@@ -51,8 +54,11 @@ def tick_us(n: int, solver: str, steps: int, settings: dict | None = None) -> tu
         qdot = ctrl.step(q, target, 0.01)
         samples[i] = time.perf_counter() - start
         active += ctrl.status.active_rows > 0
+        iterations[i] = ctrl.status.iterations
         q = q + 0.01 * qdot
-    return float(np.median(samples[steps // 10 :]) * 1e6), active / steps
+    guess = getattr(ctrl.backend, "guess", None)
+    guessed = float("nan") if guess is None else guess.accepted / steps
+    return float(np.median(samples[steps // 10 :]) * 1e6), active / steps, iterations, guessed
 
 
 def peak_mb(n: int, solver: str) -> float:
@@ -88,11 +94,14 @@ def settings_cost(n: int = 20, trials: int = 200) -> None:
         "eps 1e-8, no polishing": {"eps_abs": 1e-8, "eps_rel": 1e-8, "polishing": False},
         "clarabel (defaults, tol 1e-8)": "clarabel",
     }
+    guessed = QPController(arm, pot, "osqp")
     print(f"\n| settings (N = {n}) | max rel. error vs eq. 11 | median solve (µs) | iterations |")
     print("|---|---:|---:|---:|")
     for label, st in variants.items():
-        solver = "clarabel" if st == "clarabel" else "osqp"
-        ctrl = QPController(arm, pot, solver, solver_settings=None if st == "clarabel" else st)
+        # OSQP itself on every tick: with the active-set guess on, these independent ticks (no
+        # constraint binds) would all be answered by the guess, whatever the settings.
+        solver = "clarabel" if st == "clarabel" else OSQPBackend(st, active_set_guess=False)
+        ctrl = QPController(arm, pot, solver)
         errs, secs, its = [], [], []
         for q, target in zip(qs, targets, strict=True):
             ref = gp.step(q, target, 0.01)
@@ -101,23 +110,44 @@ def settings_cost(n: int = 20, trials: int = 200) -> None:
             secs.append(ctrl.status.solve_seconds)
             its.append(ctrl.status.iterations)
         print(f"| {label} | {max(errs):.1e} | {np.median(secs) * 1e6:.0f} | {np.median(its):.0f} |")
+    errs, secs, its = [], [], []
+    for q, target in zip(qs, targets, strict=True):
+        ref = gp.step(q, target, 0.01)
+        got = guessed.step(q, target, 0.01)
+        errs.append(np.linalg.norm(got - ref) / np.linalg.norm(ref))
+        secs.append(guessed.status.solve_seconds)
+        its.append(guessed.status.iterations)
+    share = guessed.backend.guess.accepted / trials
+    print(
+        f"| shipped, with the active-set guess ({share:.0%} of ticks) | {max(errs):.1e} "
+        f"| {np.median(secs) * 1e6:.0f} | {np.median(its):.0f} |"
+    )
 
 
 def main() -> None:
     quick = "--quick" in sys.argv
     print(f"machine: {machine()}\n")
-    print("| solver | N | tick median (µs) | ticks with clearance rows | peak RSS (MB) |")
-    print("|---|---:|---:|---:|---:|")
+    print(
+        "| solver | N | tick median (µs) | ticks with clearance rows | iterations per tick "
+        "(median / mean) | ticks answered by the active-set guess | peak RSS (MB) |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---:|")
     for solver in ("osqp", "clarabel"):
         times = []
         for n in SIZES:
-            t, frac = tick_us(n, solver, 200 if quick else (1000 if n <= 100 else 300))
+            t, frac, its, guessed = tick_us(
+                n, solver, 200 if quick else (1000 if n <= 100 else 300)
+            )
             times.append(t)
             mem = peak_mb(n, solver) if n == SIZES[-1] else float("nan")
-            print(f"| {solver} | {n} | {t:.0f} | {frac:.0%} | {mem:.0f} |")
+            share = "" if np.isnan(guessed) else f"{guessed:.0%}"
+            print(
+                f"| {solver} | {n} | {t:.0f} | {frac:.0%} | {np.median(its):.0f} / "
+                f"{its.mean():.1f} | {share} | {mem:.0f} |"
+            )
         i100 = SIZES.index(100)
         slope = loglog_slope([SIZES[i100], SIZES[-1]], [times[i100], times[-1]])
-        print(f"| {solver} | slope 100->1000 | {slope:.2f} | | |")
+        print(f"| {solver} | slope 100->1000 | {slope:.2f} | | | | |")
     settings_cost(trials=50 if quick else 200)
 
 

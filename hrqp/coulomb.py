@@ -44,6 +44,7 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+ComplexArray = NDArray[np.complex128]
 Vec = Sequence[NDArray]  # a vector as a tuple of broadcastable component arrays
 
 #: Relative contact tolerance. A point charge is "on" a link when the semi-minor axis of the
@@ -461,6 +462,243 @@ def _ps_nodes(xt, ia, ib, p, qp, qs, k, gradient):
     return value, grad, work
 
 
+#: Above this value of ``L (S + L) / Δ`` (see :func:`_ps_rigid_planar`) a pair may be within the
+#: contact tolerance: contact means ``2Δ <= 4 CONTACT_TOL² L²`` and ``S >= L``, so it implies
+#: ``L (S + L) / Δ >= 1 / CONTACT_TOL²``.
+_PHI_CONTACT = 1.0 / CONTACT_TOL**2
+
+
+@dataclass(frozen=True)
+class RigidChain:
+    """What stays constant, tick after tick, for a chain of rigid links and M point charges.
+
+    Build it with :meth:`build`; it is valid while the link lengths, the link charges, ``k``
+    and the number of point charges are unchanged (revolute joints keep the lengths).
+
+    Attributes
+    ----------
+    length, two_length
+        ``(n, M)`` link length ``L_s`` (m), and ``2 L_s``, repeated for every point (contiguous
+        arrays: a column broadcast costs twice as much as a plain product at this size).
+    energy_weights
+        ``(n, M)`` ``k Q_s q_m / L_s``: the energy is ``sum_sm energy_weights_sm φ_sm``.
+    force_scale
+        ``(n,)`` ``2 k Q_s``: the force on point ``m`` from link ``s`` is
+        ``2 k Q_s q_m / conj(h_sm)`` (see :func:`_ps_rigid_planar`).
+    suffix
+        ``(n, n)`` upper-triangular ``force_scale`` matrix, whose product is the suffix sum over
+        links (one BLAS call instead of a scaling and a cumulative sum), for ``n <= 64``;
+        ``None`` for longer chains, which use the O(n) cumulative sum.
+    """
+
+    length: FloatArray
+    two_length: FloatArray
+    energy_weights: FloatArray
+    force_scale: FloatArray
+    suffix: FloatArray | None
+
+    @classmethod
+    def build(
+        cls, length: FloatArray, link_charge: FloatArray, k: float, point_charge: FloatArray
+    ) -> RigidChain:
+        """Constants for links of ``length`` (m) and ``link_charge`` against ``point_charge``."""
+        n = length.shape[0]
+        full = np.repeat(length[:, None], point_charge.shape[0], axis=1)
+        weights = np.multiply.outer(k * link_charge / length, point_charge)
+        force = (2.0 * k) * link_charge
+        suffix = np.triu(np.ones((n, n))) * force[None, :] if n <= 64 else None
+        return cls(full, 2.0 * full, weights, force, suffix)
+
+
+def _planar_point_coefficients(p: ComplexArray, qp: FloatArray) -> FloatArray:
+    """``(2M, 4)`` real matrix of the complex products ``y @ [q p, q]`` in :func:`_ps_rigid_planar`.
+
+    With ``y`` viewed as reals ``[Re y_0, Im y_0, Re y_1, ...]``, ``y.view(float) @ C`` returns
+    ``[Re, Im]`` of ``sum_m y_m q_m p_m`` and of ``sum_m y_m q_m`` (a real BLAS call; the
+    complex one costs more at this size).
+    """
+    m = p.shape[0]
+    c = p * qp
+    out = np.zeros((m, 2, 4))
+    out[:, 0, 0] = c.real
+    out[:, 0, 1] = c.imag
+    out[:, 0, 2] = qp
+    out[:, 1, 0] = -c.imag
+    out[:, 1, 1] = c.real
+    out[:, 1, 3] = qp
+    return out.reshape(2 * m, 4)
+
+
+def _ps_rigid_planar(
+    z: ComplexArray,
+    axes: ComplexArray,
+    p: ComplexArray,
+    chain: RigidChain,
+    coefficients: FloatArray,
+    gradient: bool,
+) -> tuple[float, FloatArray | None, ComplexArray] | None:
+    """Point-charge energy of a planar chain of rigid links and its joint gradient, fused.
+
+    The chain's nodes are ``z`` (``(n + 1,)`` complex: joint origins, then the tip), joint ``j``
+    sits at ``z[j]`` and moves the nodes after it by ``axes[j] (z_k - z_j)`` per radian
+    (``axes = i s_j``, the planar kernel's). With ``a = A - P``, ``b = B - P`` for link ``s``
+    (``A = z_s``, ``B = z_{s+1}``) and point ``m``, ``h = r_b a + r_a b = r_a r_b (u_a + u_b)``:
+
+    * ``2Δ = S² - L² = |h|² / (r_a r_b)`` without cancellation (``S = r_a + r_b``), and the
+      energy is ``k (Q/L) q ln(1 + 2 L (S + L) / (2Δ))`` (eq. 13's integral in closed form);
+    * the force on the *point* is ``-grad_P E = -(kQq/Δ)(u_a + u_b) = -2kQq / conj(h)``.
+
+    A rigid link's energy does not change when the link and the point turn together, so
+    turning joint ``j`` changes it as turning the point by ``-dθ`` about ``z_j`` would, for
+    every link ``s >= j``:
+    ``dE/dθ_j = -Re(axes_j sum_{s>=j} sum_m conj(grad_P E)(p_m - z_j))``. That is two complex
+    sums per link (``sum_m q_m p_m / h`` and ``sum_m q_m / h``, one real matrix product) and one
+    suffix sum over links: no per-node gradient, no direction terms, O(n M).
+
+    Returns ``(value, joint_gradient, node_minus_point)`` or ``None`` when some pair may be in
+    contact (the caller then uses :func:`_ps_nodes`, which raises the precise
+    :class:`ContactError`); ``joint_gradient`` is ``None`` without ``gradient``.
+    """
+    rv = z[:, None] - p  # (n + 1, M): node - point
+    r = np.abs(rv)
+    ra = r[:-1]
+    rb = r[1:]
+    rc = r.astype(np.complex128)  # complex x complex products are cheaper than mixed ones
+    h = rv[:-1] * rc[1:]
+    h += rv[1:] * rc[:-1]
+    # h = 0 only at exact contact (a point on a link or a node): inf/nan, caught below
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        y = np.divide(1.0, h)
+        phi = np.abs(y)
+        phi *= phi
+        phi *= ra
+        phi *= rb  # 1 / (2Δ)
+        phi *= chain.two_length
+        s_plus_l = ra + rb
+        s_plus_l += chain.length
+        phi *= s_plus_l  # 2 L (S + L) / (2Δ)
+    if not phi.max() < _PHI_CONTACT:  # also false for nan
+        return None
+    np.log1p(phi, out=phi)
+    value = float(np.vdot(phi, chain.energy_weights))
+    if not gradient:
+        return value, None, rv
+    sums = np.dot(y.view(np.float64), coefficients)  # (n, 4): [sum q p / h, sum q / h]
+    if chain.suffix is not None:
+        suffix = np.dot(chain.suffix, sums)
+    else:
+        sums *= chain.force_scale[:, None]
+        suffix = np.cumsum(sums[::-1], axis=0)[::-1]
+    pair = suffix.view(np.complex128)
+    lever = z[:-1] * pair[:, 1]
+    np.subtract(pair[:, 0], lever, out=lever)
+    lever *= axes
+    return value, np.negative(lever.real), rv
+
+
+def _ps_planar_min_distance(z: ComplexArray, rv: ComplexArray, length: FloatArray) -> float:
+    """Smallest link-point distance from :func:`_ps_rigid_planar`'s node-minus-point ``rv``.
+
+    In the frame of link ``s`` (``x`` along the link from its start ``A``), ``w = (A - P)
+    conj(B - A) / L`` holds ``-x_P`` and the offset; the closest point is ``x`` clipped to
+    ``[0, L]``. ``length`` is the chain's ``(n, M)`` link-length array.
+    """
+    e = np.conj(z[1:] - z[:-1])
+    e /= length[:, 0]
+    w = rv[:-1] * e[:, None]
+    along = w.real
+    excess = np.negative(along)
+    np.maximum(excess, 0.0, out=excess)
+    np.minimum(excess, length, out=excess)
+    excess += along
+    return float(np.hypot(excess, w.imag).min())
+
+
+def _spatial_point_coefficients(p: FloatArray, qp: FloatArray) -> FloatArray:
+    """``(3, M, 6)`` matrices of the sums ``[sum_m q_m p_m x y_m, sum_m q_m y_m]``.
+
+    For the ``(3, n, M)`` component planes ``y`` of :func:`_ps_rigid_spatial`,
+    ``(y @ C).sum(0)`` is ``(n, 6)``: the cross product ``p x y = [p]_x y`` and the plain sum
+    as one batched real matrix product.
+    """
+    m = p.shape[0]
+    c = np.zeros((3, m, 6))
+    px, py, pz = (p * qp[:, None]).T
+    # (p x y)_i = sum_j ([p]_x)_ij y_j; row j of c holds the coefficients of y_j
+    c[1, :, 0], c[2, :, 0] = -pz, py
+    c[0, :, 1], c[2, :, 1] = pz, -px
+    c[0, :, 2], c[1, :, 2] = -py, px
+    c[0, :, 3] = c[1, :, 4] = c[2, :, 5] = qp
+    return c
+
+
+def _ps_rigid_spatial(
+    xt: FloatArray,
+    axes: FloatArray,
+    origins: FloatArray,
+    pt: FloatArray,
+    chain: RigidChain,
+    coefficients: FloatArray,
+    gradient: bool,
+) -> tuple[float, FloatArray | None, FloatArray] | None:
+    """:func:`_ps_rigid_planar` in space: rigid links, revolute joints, point charges.
+
+    ``xt`` is the ``(3, n + 1)`` chain nodes, ``pt`` the ``(3, M)`` points, ``axes`` and
+    ``origins`` the ``(n, 3)`` world joint axes and origins. With ``h = r_b a + r_a b``, the
+    force on point ``m`` from link ``s`` is ``-2 k Q_s q_m h / |h|²`` and turning joint ``j``
+    changes the energy by ``dE/dθ_j = -ω_j . sum_{s>=j} sum_m (p_m - o_j) x grad_P E`` (the
+    rigid-rotation argument of the planar kernel). Component planes ``(3, n + 1, M)`` keep every
+    array operation contiguous. Returns ``(value, joint_gradient, node_minus_point)`` or
+    ``None`` when a pair may be in contact.
+    """
+    rv = xt[:, :, None] - pt[:, None, :]  # (3, n + 1, M): node - point
+    r = np.sqrt(np.einsum("dnm,dnm->nm", rv, rv))
+    ra = r[:-1]
+    rb = r[1:]
+    h = rv[:, :-1] * rb
+    h += rv[:, 1:] * ra
+    h2 = np.einsum("dnm,dnm->nm", h, h)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        phi = np.divide(1.0, h2)  # |h|² = 0 only at exact contact: caught below
+        h *= phi  # h / |h|²
+        phi *= ra
+        phi *= rb  # 1 / (2Δ)
+        phi *= chain.two_length
+        s_plus_l = ra + rb
+        s_plus_l += chain.length
+        phi *= s_plus_l  # 2 L (S + L) / (2Δ)
+    if not phi.max() < _PHI_CONTACT:  # also false for nan
+        return None
+    np.log1p(phi, out=phi)
+    value = float(np.vdot(phi, chain.energy_weights))
+    if not gradient:
+        return value, None, rv
+    sums = np.matmul(h, coefficients).sum(axis=0)  # (n, 6): [sum q p x h/|h|², sum q h/|h|²]
+    if chain.suffix is not None:
+        suffix = np.dot(chain.suffix, sums)
+    else:
+        sums *= chain.force_scale[:, None]
+        suffix = np.cumsum(sums[::-1], axis=0)[::-1]
+    moment, force = suffix[:, :3], suffix[:, 3:]
+    o0, o1, o2 = origins[:, 0], origins[:, 1], origins[:, 2]
+    lever = np.empty_like(moment)  # moment - o x force
+    np.subtract(moment[:, 0], o1 * force[:, 2] - o2 * force[:, 1], out=lever[:, 0])
+    np.subtract(moment[:, 1], o2 * force[:, 0] - o0 * force[:, 2], out=lever[:, 1])
+    np.subtract(moment[:, 2], o0 * force[:, 1] - o1 * force[:, 0], out=lever[:, 2])
+    return value, np.negative(np.einsum("nd,nd->n", axes, lever)), rv
+
+
+def _ps_spatial_min_distance(xt: FloatArray, rv: FloatArray, length: FloatArray) -> float:
+    """Smallest link-point distance from :func:`_ps_rigid_spatial`'s ``(3, n + 1, M)`` ``rv``."""
+    a = rv[:, :-1]  # start - point
+    ab = xt[:, 1:] - xt[:, :-1]  # (3, n)
+    u = np.einsum("dnm,dn->nm", a, ab)
+    u /= -(length * length)
+    np.clip(u, 0.0, 1.0, out=u)
+    diff = a + u * ab[:, :, None]
+    return float(np.sqrt(np.einsum("dnm,dnm->nm", diff, diff).min()))
+
+
 def _ps_min_distance(work, ia) -> float:
     """Smallest link-point distance from the ``work`` arrays of :func:`_ps_nodes`."""
     rv, _, ab, l2 = work
@@ -502,7 +740,10 @@ def _ss_general(A, B, C, D, e1, e2, l1, l2, want_grad):
     R01 = [x - y for x, y in zip(A, D, strict=True)]
     R10 = [x - y for x, y in zip(B, C, strict=True)]
     R11 = [x - y for x, y in zip(B, D, strict=True)]
-    r00, r01, r10, r11 = (np.sqrt(_dot(v, v)) for v in (R00, R01, R10, R11))
+    if len(A) == 3:
+        r00, r01, r10, r11 = (np.sqrt(_dot(v, v)) for v in (R00, R01, R10, R11))
+    else:  # |x + iy| (hypot, ≤ 1 ulp) as _ss_nodes_planar: the same distances there and here
+        r00, r01, r10, r11 = (np.abs(v[0] + 1j * v[1]) for v in (R00, R01, R10, R11))
     i00, i01, i10, i11 = (1.0 / (r + _TINY) for r in (r00, r01, r10, r11))
     U00 = [x * i00 for x in R00]
     U01 = [x * i01 for x in R01]
@@ -555,8 +796,11 @@ def _ss_general(A, B, C, D, e1, e2, l1, l2, want_grad):
     xx = -dphi2
     vm = (dphi1 - c * xx) * is2
     yy = w - l1 * ph_b
-    y2c = (r11 - r01 - r10 + r00) + l2 * c * ph_d - dd * dphi1
-    v1m = (y2c - c * yy) * is2
+    if len(A) == 3:
+        y2c = (r11 - r01 - r10 + r00) + l2 * c * ph_d - dd * dphi1
+        v1m = (y2c - c * yy) * is2
+    else:  # d = 0: Y2 - c Y1 = y2c - σ_A (X2 - c X1), fewer rounded terms (no W)
+        v1m = ((r11 - r01 - r10 + r00) - sig_a * (dphi1 - c * xx)) * is2
     inv1 = 1.0 / l1
     ca = [(yy * inv1 - xx) * inv12, (v1m * inv1 - vm) * inv12]
     cb = [-yy * inv1 * inv12, -v1m * inv1 * inv12]
@@ -658,32 +902,89 @@ def _raise_segment_contact(deltas, l1, l2) -> None:
         )
 
 
+def _ss_planar_stacked(a, b, c, d, want_grad):
+    """2-D :func:`_ss_general` on flat ``(2, K)`` arrays (any dtype), corners stacked.
+
+    The formulas of :func:`_ss_general` in its 3-D form (``sqrt`` distances, :func:`_delta` /
+    :func:`_potential`, V1m through W: bit for bit the former extended-precision results; the
+    planar double-precision refinements gain nothing at this precision), but the four corner
+    vectors, distances, deltas and potentials each take one ufunc call on ``(4, K)`` arrays:
+    this runs on the few nearly parallel pairs, where call overhead dominates. Returns
+    ``(h, deltas, s2, e1, l1, l2, ga, gb)`` with ``ga, gb`` the ``(2, K)`` gradients of h with
+    respect to the first segment's start and end (``None`` without ``want_grad``).
+    """
+    ab, cd = b - a, d - c
+    l1 = np.sqrt(ab[0] * ab[0] + ab[1] * ab[1])
+    l2 = np.sqrt(cd[0] * cd[0] + cd[1] * cd[1])
+    e1, e2 = ab / l1, cd / l2
+    # (corner, component, K), corners 00 01 10 11; np.array is much cheaper than np.stack
+    rv = np.array((a, a, b, b)) - np.array((c, d, c, d))
+    r = np.sqrt(rv[:, 0] * rv[:, 0] + rv[:, 1] * rv[:, 1])
+    uv = rv * (1.0 / (r + _TINY))[:, None]
+    i1, i2 = [0, 2, 0, 1], [1, 3, 2, 3]  # deltas of A, B (w.r.t. segment 2), C, D (segment 1)
+    su = uv[i1] + uv[i2]
+    ra, rb = r[i1], r[i2]
+    dl = (0.5 * ra) * rb * (su[:, 0] * su[:, 0] + su[:, 1] * su[:, 1])
+    ln = np.array((l2, l2, l1, l1))
+    ph_a, ph_b, ph_c, ph_d = np.log1p(ln * (ra + rb + ln) / np.maximum(dl, 1e-200 * ln * ln))
+    r00, r01, r10, r11 = r
+    w0 = rv[0]
+    cos = e1[0] * e2[0] + e1[1] * e2[1]
+    dd = w0[0] * e1[0] + w0[1] * e1[1]
+    nv = e1[0] * e2[1] - e1[1] * e2[0]
+    s2 = nv * nv
+    is2 = 1.0 / np.maximum(s2, _S2_FLOOR)
+    tau_c = -(nv * (e1[0] * w0[1] - e1[1] * w0[0])) * is2
+    sig_a = dd + cos * tau_c
+    dphi2 = ph_b - ph_a
+    dphi1 = ph_d - ph_c
+    w = l1 * ph_b + l2 * ph_d + sig_a * dphi2 + tau_c * dphi1
+    inv12 = 1.0 / (l1 * l2)
+    h = w * inv12
+    if not want_grad:
+        return h, tuple(dl), s2, e1, l1, l2, None, None
+    xx = -dphi2
+    vm = (dphi1 - cos * xx) * is2
+    yy = w - l1 * ph_b
+    y2c = (r11 - r01 - r10 + r00) + l2 * cos * ph_d - dd * dphi1
+    v1m = (y2c - cos * yy) * is2
+    inv1 = 1.0 / l1
+    mv = np.array((-e1[1] * nv, e1[0] * nv))  # m' = n' perp(e1)
+    ga = ((yy * inv1 - xx) * inv12) * e1 + ((v1m * inv1 - vm) * inv12) * mv
+    gb = (-yy * inv1 * inv12) * e1 + (-v1m * inv1 * inv12) * mv
+    return h, tuple(dl), s2, e1, l1, l2, ga, gb
+
+
 def _ss_near_parallel(a0, b0, c0, d0, i, j, want_grad):
     """Re-evaluate nearly parallel pairs (link i[n], obstacle j[n]) in extended precision."""
     ext = np.longdouble
-    a, b, c, d = (x[idx].T.astype(ext) for x, idx in ((a0, i), (b0, i), (c0, j), (d0, j)))
-    ab = b - a
-    l1 = np.sqrt((ab * ab).sum(0))
-    e1 = ab / l1
-    cd = d - c
-    l2 = np.sqrt((cd * cd).sum(0))
-    e2 = cd / l2
-    h, deltas, s2, coef = _ss_general(
-        tuple(a), tuple(b), tuple(c), tuple(d), tuple(e1), tuple(e2), l1, l2, want_grad
-    )
-    if want_grad:
-        _raise_segment_contact(deltas, l1, l2)
+    a, b, c, d = np.array((a0[i], b0[i], c0[j], d0[j]), dtype=ext).transpose(0, 2, 1)
+    ga = gb = None
+    if a.shape[0] == 2:  # few pairs, call-bound: the four corners in one ufunc call per step
+        h, deltas, s2, e1, l1, l2, ga, gb = _ss_planar_stacked(a, b, c, d, want_grad)
+        if want_grad:
+            _raise_segment_contact(deltas, l1, l2)
+    else:
+        ab = b - a
+        l1 = np.sqrt((ab * ab).sum(0))
+        e1 = ab / l1
+        cd = d - c
+        l2 = np.sqrt((cd * cd).sum(0))
+        e2 = cd / l2
+        h, deltas, s2, coef = _ss_general(
+            tuple(a), tuple(b), tuple(c), tuple(d), tuple(e1), tuple(e2), l1, l2, want_grad
+        )
+        if want_grad:
+            _raise_segment_contact(deltas, l1, l2)
+            ca, cb, nv = coef
+            mv, nn = _basis_vectors(tuple(e1), nv)
+            ga = np.stack([ca[0] * x + ca[1] * y for x, y in zip(e1, mv, strict=True)])
+            gb = np.stack([cb[0] * x + cb[1] * y for x, y in zip(e1, mv, strict=True)])
+            if nn is not None:
+                ga = ga + ca[2] * np.stack(nn)
+                gb = gb + cb[2] * np.stack(nn)
     s = np.sqrt(s2)
     par = s < max(_SIN_PARALLEL_VALUE, _SIN_PARALLEL_GRAD if want_grad else 0.0)
-    ga = gb = None
-    if want_grad:
-        ca, cb, nv = coef
-        mv, nn = _basis_vectors(tuple(e1), nv)
-        ga = np.stack([ca[0] * x + ca[1] * y for x, y in zip(e1, mv, strict=True)])
-        gb = np.stack([cb[0] * x + cb[1] * y for x, y in zip(e1, mv, strict=True)])
-        if nn is not None:
-            ga = ga + ca[2] * np.stack(nn)
-            gb = gb + cb[2] * np.stack(nn)
     if np.any(par):
         k = np.nonzero(par)[0]
         hp, gp = _ss_parallel(a[:, k], b[:, k], c[:, k], d[:, k], e1[:, k], l1[k], l2[k], want_grad)
@@ -906,12 +1207,15 @@ def _ss_nodes(xt, ia, ib, c0, d0, q1, q2, k, gradient):
     into the charges and the sums over obstacles are matrix-vector products. Nearly parallel
     pairs are recomputed by :func:`_ss_near_parallel`, as in :func:`_ss_energy`. Inputs must be
     finite; zero-length segments raise :class:`ParameterError` and contact raises
-    :class:`ContactError`, as in the public API.
+    :class:`ContactError`, as in the public API. Planar nodes (``d = 2``) go to
+    :func:`_ss_nodes_planar`; the code below is the spatial (3-D) kernel.
 
     Returns ``(value, grad)``: the total energy and the ``(n, d)`` gradient with respect to the
     nodes (``None`` without ``gradient``).
     """
     dim = xt.shape[0]
+    if dim == 2:
+        return _ss_nodes_planar(xt, ia, ib, c0, d0, q1, q2, k, gradient)
     ab = xt[:, ib] - xt[:, ia]  # (d, S)
     l1 = np.sqrt((ab * ab).sum(0))
     if not l1.all():
@@ -961,31 +1265,17 @@ def _ss_nodes(xt, ia, ib, c0, d0, q1, q2, k, gradient):
     tmp = np.empty_like(dd)
     for x, y in zip(r0[1:], e1[1:], strict=True):
         dd += np.multiply(x, y, out=tmp)
-    if dim == 3:
-        e1v, e2v = tuple(e1), tuple(e2[:, :, None])
-        nv = _cross(e1v, e2v)
-        s2 = _dot(nv, nv)
-        near = s2 < _SIN_EXTENDED**2
-        any_near = bool(near.any())
-        is2 = np.maximum(s2, _S2_FLOOR)
-        np.divide(1.0, is2, out=is2)
-        tau_c = _dot(r0, _cross(nv, e1v))
-        tau_c *= is2
-        np.negative(tau_c, out=tau_c)
-        tn = _dot(r0, nv)
-    else:
-        nv = e2.T @ np.stack((-e1[1], e1[0]))  # e1 × e2 (z)
-        s2 = nv * nv
-        near = s2 < _SIN_EXTENDED**2
-        any_near = bool(near.any())
-        if any_near:  # n'/sin²θ, floored like is2 (those pairs are recomputed)
-            g = np.maximum(s2, _S2_FLOOR)
-            np.divide(nv, g, out=g)
-        else:
-            g = np.divide(1.0, nv)
-        tau_c = e1[1] * r0[0]  # -(e1 × (A - C)) n' / sin²θ
-        tau_c -= np.multiply(e1[0], r0[1], out=tmp)
-        tau_c *= g
+    e1v, e2v = tuple(e1), tuple(e2[:, :, None])
+    nv = _cross(e1v, e2v)
+    s2 = _dot(nv, nv)
+    near = s2 < _SIN_EXTENDED**2
+    any_near = bool(near.any())
+    is2 = np.maximum(s2, _S2_FLOOR)
+    np.divide(1.0, is2, out=is2)
+    tau_c = _dot(r0, _cross(nv, e1v))
+    tau_c *= is2
+    np.negative(tau_c, out=tau_c)
+    tn = _dot(r0, nv)
     sig_a = c * tau_c
     sig_a += dd
     xx = ph_a - ph_b  # -(φ2(B) - φ2(A))
@@ -994,16 +1284,15 @@ def _ss_nodes(xt, ia, ib, c0, d0, q1, q2, k, gradient):
     yy = tau_c * dphi1  # W - L1 φ2(B)
     yy += l2ph_d
     yy -= np.multiply(sig_a, xx, out=tmp)
-    if dim == 3:
-        sx = [x + y + z for x, y, z in zip(u00, u10, u11, strict=True)]
-        sy = [x + y + z for x, y, z in zip(u00, u11, u01, strict=True)]
-        x1 = 0.5 * (_dot(sx, sx) - 1.0)
-        x2 = 0.5 * (_dot(sy, sy) - 1.0)
-        t = tn * (l1 * l2c) * ic[:, ia] * id_[:, ib]
-        y1 = t * ic[:, ib]
-        y2 = t * id_[:, ia]
-        om = 2.0 * np.arctan2(y1 * x2 + y2 * x1, x1 * x2 - y1 * y2)
-        yy -= tn * om * is2
+    sx = [x + y + z for x, y, z in zip(u00, u10, u11, strict=True)]
+    sy = [x + y + z for x, y, z in zip(u00, u11, u01, strict=True)]
+    x1 = 0.5 * (_dot(sx, sx) - 1.0)
+    x2 = 0.5 * (_dot(sy, sy) - 1.0)
+    t = tn * (l1 * l2c) * ic[:, ia] * id_[:, ib]
+    y1 = t * ic[:, ib]
+    y2 = t * id_[:, ia]
+    om = 2.0 * np.arctan2(y1 * x2 + y2 * x1, x1 * x2 - y1 * y2)
+    yy -= tn * om * is2
     qq = q2 / l2
     kq1 = k * q1
     kk = kq1 / l1
@@ -1018,62 +1307,232 @@ def _ss_nodes(xt, ia, ib, c0, d0, q1, q2, k, gradient):
     value = float((qq @ yy) @ kk + (qq @ ph)[ib] @ kq1) + value_fix
     if not gradient:
         return value, None
-    # V0 = X1 e1 + Vm m' (+ Vn n'), V1 = Y1 e1 + V1m m' (+ V1n n'), see _ss_general
-    vm = np.multiply(c, xx, out=sig_a if dim == 2 else None)
+    # V0 = X1 e1 + Vm m' + Vn n', V1 = Y1 e1 + V1m m' + V1n n', see _ss_general
+    vm = np.multiply(c, xx)
     np.subtract(dphi1, vm, out=vm)
     y2c = r11 - r01
     y2c -= r10
     y2c += r00
     y2c += np.multiply(c, l2ph_d, out=tmp)
     y2c -= np.multiply(dd, dphi1, out=tmp)
-    v1m = np.multiply(c, yy, out=tau_c if dim == 2 else None)
+    v1m = np.multiply(c, yy)
     np.subtract(y2c, v1m, out=v1m)
-    if dim == 3:
-        vm *= is2
-        v1m *= is2
-        vn = om * is2
-        v1n = c * dphi1
-        np.subtract(xx, v1n, out=v1n)
-        v1n *= tn
-        v1n *= is2
-        v1n -= sig_a * om
-        v1n *= is2
-        parts = (xx, yy, vm, v1m, vn, v1n)
-    else:
-        vm *= g  # times n': the 2D reduction needs c2 n' only
-        v1m *= g
-        parts = (xx, yy, vm, v1m)
+    vm *= is2
+    v1m *= is2
+    vn = om * is2
+    v1n = c * dphi1
+    np.subtract(xx, v1n, out=v1n)
+    v1n *= tn
+    v1n *= is2
+    v1n -= sig_a * om
+    v1n *= is2
     if any_near:
-        for arr in parts:
+        for arr in (xx, yy, vm, v1m, vn, v1n):
             arr[jm, js] = 0.0
     sxx = qq @ xx
     syy = qq @ yy
     syy /= l1
     e1t = e1.T
-    if dim == 3:
-        qe2 = qq[:, None] * e2.T
-        vmv, v1mv, vnv, v1nv = (x.T @ qe2 for x in (vm, v1m, vn, v1n))
-        v1mv /= l1[:, None]
-        v1nv /= l1[:, None]
-        ga = (syy - sxx)[:, None] * e1t
-        ga += np.cross(np.cross(e1t, v1mv - vmv), e1t)
-        ga += np.cross(e1t, v1nv - vnv)
-        gb = syy[:, None] * e1t
-        gb += np.cross(np.cross(e1t, v1mv), e1t)
-        gb += np.cross(e1t, v1nv)
-    else:
-        svm = qq @ vm
-        sv1m = qq @ v1m
-        sv1m /= l1
-        perp = np.stack((-e1[1], e1[0]), axis=1)
-        ga = (syy - sxx)[:, None] * e1t + (sv1m - svm)[:, None] * perp
-        gb = syy[:, None] * e1t + sv1m[:, None] * perp
+    qe2 = qq[:, None] * e2.T
+    vmv, v1mv, vnv, v1nv = (x.T @ qe2 for x in (vm, v1m, vn, v1n))
+    v1mv /= l1[:, None]
+    v1nv /= l1[:, None]
+    ga = (syy - sxx)[:, None] * e1t
+    ga += np.cross(np.cross(e1t, v1mv - vmv), e1t)
+    ga += np.cross(e1t, v1nv - vnv)
+    gb = syy[:, None] * e1t
+    gb += np.cross(np.cross(e1t, v1mv), e1t)
+    gb += np.cross(e1t, v1nv)
     ga *= kk[:, None]
     gb *= -kk[:, None]
     if any_near:
         np.add.at(ga, js, (gaf * w_near).T)
         np.add.at(gb, js, (gbf * w_near).T)
     grad = np.zeros((xt.shape[1], dim))
+    grad[ia] += ga
+    grad[ib] += gb
+    return value, grad
+
+
+def _careful_log_potential(px, py, qx, qy, ra, rb, length) -> tuple[NDArray, NDArray]:
+    """``(delta, φ)`` of :func:`_delta` and :func:`_potential` on flat arrays (any dtype).
+
+    ``(px, py)``, ``(qx, qy)`` are the 2-D vectors from the point X to the segment's end points,
+    ``ra, rb`` their lengths; delta is floored at ``1e-200 L²`` as in :func:`_ss_general`. Used
+    where ``S - L`` cancels (X near the segment), on the few pairs selected by a mask.
+    """
+    wa, wb = 1.0 / (ra + _TINY), 1.0 / (rb + _TINY)  # 0 at a coincident end point
+    sx, sy = px * wa + qx * wb, py * wa + qy * wb
+    dl = (0.5 * ra) * rb * (sx * sx + sy * sy)
+    return dl, np.log1p(length * (ra + rb + length) / np.maximum(dl, 1e-200 * length * length))
+
+
+def _planar_log_potential(ra, rb, length, axis, vec, gradient) -> NDArray:
+    """φ = ln((S+L)/(S-L)) = log1p(2L / (S - L)) of a segment at points at distances ra, rb.
+
+    ``S - L`` (``S = ra + rb``) loses at most one bit where ``S >= 2L`` (relative error
+    ≲ eps S/(S-L)), as good as the delta form of :func:`_potential`; the pairs with ``S < 2L``
+    (the point within about L of the segment) are redone by :func:`_careful_log_potential`.
+    ``ra, rb`` are ``(R, C)``; ``length`` is ``(R, 1)`` (constant along ``axis`` 1) or ``(C,)``
+    (along ``axis`` 0). ``vec(f)`` returns, for flat indices f, the vectors from the point to
+    the end points, their lengths and L: ``(px, py, qx, qy, ra, rb, L)``. With ``gradient`` a
+    delta at contact raises :class:`ContactError` (as :func:`_raise_segment_contact`).
+    """
+    t = np.add(ra, rb)
+    t -= length
+    # candidates by a reduction along the axis where L is constant (cheaper than a 2-D mask)
+    lv = length.ravel()
+    hit = np.flatnonzero(t.min(axis) < lv)
+    if hit.size == 0:
+        np.divide(2.0 * length, t, out=t)
+        return np.log1p(t, out=t)
+    ncol = t.shape[1]
+    if axis == 1:
+        k = np.flatnonzero(t[hit] < lv[hit, None])
+        rows, cols = np.divmod(k, ncol)
+        f = hit[rows] * ncol + cols
+    else:
+        k = np.flatnonzero(t[:, hit] < lv[hit])
+        rows, cols = np.divmod(k, hit.size)
+        f = rows * ncol + hit[cols]
+    *v, lf = vec(f)
+    dl, fix = _careful_log_potential(*v, lf)
+    if gradient and (dl <= 2.0 * CONTACT_TOL**2 * (lf * lf)).any():
+        _raise_segment_contact((dl, dl, dl, dl), 0.0, lf)
+    t.flat[f] = 1.0  # placeholder, no division by ~0
+    np.divide(2.0 * length, t, out=t)
+    np.log1p(t, out=t)
+    t.flat[f] = fix
+    return t
+
+
+def _ss_nodes_planar(xt, ia, ib, c0, d0, q1, q2, k, gradient) -> tuple[float, FloatArray | None]:
+    """:func:`_ss_nodes` for planar chains (``xt`` is ``(2, n)``).
+
+    In the plane the common perpendicular has length d = 0: W of :func:`_ss_general` has no
+    solid-angle term, n' = e1 × e2 = sin θ is a scalar and n'/sin²θ = 1/n'. Vectors are complex
+    numbers (one multiplication gives (A - C)·e1 and e1 × (A - C)); the potentials use the cheap
+    ``log1p(2L/(S-L))`` where it is exact to an ulp (:func:`_planar_log_potential`), and V1m is
+    rewritten with ``Y2 - c Y1 = y2c - σ_A (X2 - c X1)`` (fewer passes, same accuracy). Nearly
+    parallel pairs go to :func:`_ss_near_parallel`, as in :func:`_ss_nodes`.
+    """
+    n = xt.shape[1]
+    ab = xt[:, ib] - xt[:, ia]  # (2, S)
+    l1 = np.sqrt((ab * ab).sum(0))
+    if not l1.all():
+        raise ParameterError(
+            "links contain zero-length segments; pass them as point charges instead"
+        )
+    e1 = ab / l1
+    e2, l2 = _lengths(c0, d0, "obstacle segments")  # (2, M), (M,)
+    l2c = l2[:, None]
+    s_links, m = l1.shape[0], c0.shape[0]
+    if m == 0:  # no obstacle segments (the reductions below need M > 0)
+        return 0.0, np.zeros((n, 2)) if gradient else None
+    # per (obstacle, node), (M, n): conj(node - C), conj(node - D) as complex numbers, from one
+    # exact GEMM: [1, -1, -C_x, C_y] @ [x; y; 1; 1] interleaved (x·1 + y·0 - C_x·1 has a single
+    # rounding, the subtraction; the conjugate makes z e1 = (A - C)·e1 + i (A - C) × e1)
+    lhs = np.empty((2, m, 4))
+    lhs[:, :, 0], lhs[:, :, 1] = 1.0, -1.0
+    np.negative(c0[:, 0], out=lhs[0, :, 2])
+    lhs[0, :, 3] = c0[:, 1]
+    np.negative(d0[:, 0], out=lhs[1, :, 2])
+    lhs[1, :, 3] = d0[:, 1]
+    rhs = np.zeros((4, n, 2))
+    rhs[0, :, 0], rhs[1, :, 1] = xt
+    rhs[2, :, 0] = rhs[3, :, 1] = 1.0
+    zz = (lhs.reshape(2 * m, 4) @ rhs.reshape(4, 2 * n)).view(np.complex128)  # (2M, n)
+    rr = np.abs(zz)
+    zc, zd, rc, rd = zz[:m], zz[m:], rr[:m], rr[m:]
+
+    def node_vec(f):  # vectors node -> C, node -> D (conjugated, signs: irrelevant for _delta)
+        u, v = zc.flat[f], zd.flat[f]
+        return u.real, u.imag, v.real, v.imag, rc.flat[f], rd.flat[f], l2[f // n]
+
+    ph = _planar_log_potential(rc, rd, l2c, 1, node_vec, gradient)  # φ2 at every node
+    na = nb = None
+
+    def link_vec(z, r):  # vectors C -> A, C -> B (or D -> ...) for flat (M, S) indices
+        def vec(f):
+            nonlocal na, nb
+            if na is None:
+                na, nb = np.arange(n)[ia], np.arange(n)[ib]
+            j, s = np.divmod(f, s_links)
+            u, v = z[j, na[s]], z[j, nb[s]]
+            return u.real, u.imag, v.real, v.imag, r[j, na[s]], r[j, nb[s]], l1[s]
+
+        return vec
+
+    # per pair, (M, S): corners 00 = A-C, 01 = A-D, 10 = B-C, 11 = B-D; φ1 at C and D in one
+    # (2M, S) pass over the stacked distances
+    ph_cd = _planar_log_potential(rr[:, ia], rr[:, ib], l1, 0, link_vec(zz, rr), gradient)
+    ph_c, ph_d = ph_cd[:m], ph_cd[m:]
+    ph_a, ph_b = ph[:, ia], ph[:, ib]
+    c = e2.T @ e1  # e1·e2
+    nv = e2.T @ np.array((-e1[1], e1[0]))  # e1 × e2 (z) = sin θ
+    tmp = np.empty_like(c)
+    s2 = np.multiply(nv, nv, out=tmp)
+    cand = np.flatnonzero(s2.min(0) < _SIN_EXTENDED**2)  # links with nearly parallel pairs
+    any_near = cand.size > 0
+    if any_near:
+        kn = np.flatnonzero(s2[:, cand] < _SIN_EXTENDED**2)
+        jm, ks = np.divmod(kn, cand.size)
+        js = cand[ks]
+        nv[jm, js] = 1.0  # no 1/0: these pairs are recomputed
+    g = np.divide(1.0, nv, out=nv)  # n'/sin²θ
+    w0 = np.multiply(zc[:, ia], e1[0] + 1j * e1[1])  # (A - C)·e1 + i (A - C) × e1
+    tau_c = w0.imag * g  # -(e1 × (A - C)) n' / sin²θ
+    sig_a = np.multiply(c, tau_c)
+    sig_a += w0.real
+    xx = ph_a - ph_b  # -(φ2(B) - φ2(A))
+    dphi1 = np.subtract(ph_d, ph_c, out=ph_c)
+    yy = np.multiply(l2c, ph_d, out=ph_d)  # W - L1 φ2(B) = L2 φ1(D) + τ_C dφ1 - σ_A X1
+    yy += np.multiply(tau_c, dphi1, out=tmp)
+    yy -= np.multiply(sig_a, xx, out=tmp)
+    qq = q2 / l2
+    kq1 = k * q1
+    kk = kq1 / l1
+    value_fix = 0.0
+    if any_near:
+        hf, gaf, gbf = _ss_near_parallel(xt[:, ia].T, xt[:, ib].T, c0, d0, js, jm, gradient)
+        w_near = q2[jm] * kq1[js]
+        # replace the pairs' h = (yy + L1 φ2(B)) / (L1 L2) by the extended-precision value
+        value_fix = float((hf - ph_b[jm, js] / l2[jm]) @ w_near)
+        yy[jm, js] = 0.0
+    value = float((qq @ yy) @ kk + (qq @ ph)[ib] @ kq1) + value_fix
+    if not gradient:
+        return value, None
+    # Vm = (X2 - c X1)/sin²θ, V1m = (Y2 - c Y1)/sin²θ with Y2 - c Y1 = y2c - σ_A (X2 - c X1)
+    # and y2c = r11 - r01 - r10 + r00 (_ss_general), both times n' for the 2D reduction
+    vm = np.multiply(c, xx, out=c)
+    np.subtract(dphi1, vm, out=vm)
+    vm *= g
+    rdc = np.subtract(rd, rc, out=rd)
+    v1m = np.subtract(rdc[:, ib], rdc[:, ia], out=dphi1)
+    v1m *= g
+    v1m -= np.multiply(sig_a, vm, out=tmp)
+    if any_near:
+        for arr in (xx, yy, vm, v1m):
+            arr[jm, js] = 0.0
+    sxx = qq @ xx
+    syy = qq @ yy
+    syy /= l1
+    svm = qq @ vm
+    sv1m = qq @ v1m
+    sv1m /= l1
+    # (S, 2) gradients, on the basis e1 and perp(e1) = (-e1_y, e1_x)
+    pa, pb = (syy - sxx) * kk, syy * kk
+    qa, qb = (sv1m - svm) * kk, sv1m * kk
+    ga = np.empty((s_links, 2))
+    gb = np.empty((s_links, 2))
+    ga[:, 0] = pa * e1[0] - qa * e1[1]
+    ga[:, 1] = pa * e1[1] + qa * e1[0]
+    gb[:, 0] = qb * e1[1] - pb * e1[0]
+    gb[:, 1] = -(pb * e1[1] + qb * e1[0])
+    if any_near:
+        np.add.at(ga, js, (gaf * w_near).T)
+        np.add.at(gb, js, (gbf * w_near).T)
+    grad = np.zeros((n, 2))
     grad[ia] += ga
     grad[ib] += gb
     return value, grad

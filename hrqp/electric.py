@@ -167,15 +167,16 @@ def _memo(
     kind: str,
     compute: Callable[[FloatArray, FloatArray], coulomb.Distances],
 ) -> coulomb.Distances:
-    arrays = (obstacles.points,) if kind == "ps" else (obstacles.seg_starts, obstacles.seg_ends)
+    if kind == "ps":
+        layout = obstacles.points.tobytes()
+    else:
+        layout = obstacles.seg_starts.tobytes() + obstacles.seg_ends.tobytes()
     entry = state.memo.get((kind, id(obstacles)))
     # The obstacles may have moved in place since (the same state reused across a move).
-    if entry is not None and all(
-        np.array_equal(x, y) for x, y in zip(entry[0], arrays, strict=True)
-    ):
+    if entry is not None and entry[0] == layout:
         return entry[1]
     result = compute(state.points[:-1], state.points[1:])
-    state.memo[kind, id(obstacles)] = (tuple(x.copy() for x in arrays), result)
+    state.memo[kind, id(obstacles)] = (layout, result)
     return result
 
 
@@ -281,6 +282,15 @@ class ElectricPotential(Potential):
         self.link_charge = charge
         self.k = positive(k, "k")
         self._cache: dict | None = None
+        # Chains with revolute joints only have rigid links: the fused point-charge kernels
+        # apply (links of zero length, which the general kernel rejects, keep the general path).
+        self._rigid = bool(arm.revolute.all())
+        self._lengths: FloatArray | None = None
+        if self._rigid:
+            nodes = arm.kinematics(arm.neutral()).points
+            self._lengths = np.linalg.norm(np.diff(nodes, axis=0), axis=1)
+            self._rigid = bool((self._lengths > 0.0).all())
+        self._plan: tuple | None = None
 
     def _state(self, q: ArrayLike, state: ChainState | None) -> ChainState:
         return state if state is not None else self.arm.kinematics(q)
@@ -299,8 +309,35 @@ class ElectricPotential(Potential):
             self.k,
         )
 
+    def _rigid_plan(self, key: tuple) -> tuple[coulomb.RigidChain, FloatArray] | None:
+        """The fused kernel's constants and point coefficients, or ``None``.
+
+        The fused kernels (:func:`hrqp.coulomb._ps_rigid_planar`, ``_ps_rigid_spatial``) need
+        links of fixed, nonzero length: revolute joints only. Their constants are rebuilt only
+        when the charges or the number of point obstacles change, the coefficients only when
+        the point obstacles move.
+        """
+        if not self._rigid:
+            return None
+        obs = self.obstacles
+        plan = self._plan
+        constants = (key[2], key[6], key[7])  # point charges, link charges, k
+        if plan is None or plan[0] != constants:
+            chain = coulomb.RigidChain.build(
+                self._lengths, self.link_charge, self.k, obs.point_charges
+            )
+            plan = self._plan = (constants, key[1], chain, None)
+        if plan[1] != key[1] or plan[3] is None:
+            if self.arm.is_planar:
+                p = np.ascontiguousarray(obs.points).view(np.complex128).ravel()
+                coeff = coulomb._planar_point_coefficients(p, obs.point_charges)
+            else:
+                coeff = coulomb._spatial_point_coefficients(obs.points, obs.point_charges)
+            plan = self._plan = (plan[0], key[1], plan[2], coeff)
+        return plan[2], plan[3]
+
     def _evaluate(self, state: ChainState, gradient: bool) -> dict:
-        """Energy, chain-point gradient and shared work arrays at ``state``, cached per state.
+        """Energy, joint gradient and shared work arrays at ``state``, cached per state.
 
         The control laws ask for the gradient, the value and the singular distance of the
         same state in one tick; the last evaluation is kept and reused while the chain points,
@@ -311,35 +348,45 @@ class ElectricPotential(Potential):
         if (
             cache is not None
             and cache["key"] == key
-            and (cache["grad"] is not None or not gradient)
+            and (cache["joint"] is not None or not gradient)
         ):
             return cache
         obs = self.obstacles
-        pts = state.points
-        n = pts.shape[0]
         energy = 0.0
-        grad = np.zeros_like(pts) if gradient else None
-        work = None
+        joint = None
+        grad = None  # chain-point gradient, for the general kernels
+        work = fused_work = None
         if obs.n_points:
-            # the chain's links share their end points: the kernel works on the n + 1 nodes
-            xt = np.ascontiguousarray(pts.T)
-            value, g, work = coulomb._ps_nodes(
-                xt,
-                slice(0, n - 1),
-                slice(1, n),
-                obs.points,
-                obs.point_charges,
-                self.link_charge,
-                self.k,
-                gradient,
-            )
-            energy += value
-            if gradient:
-                grad += g
+            fused = self._rigid_plan(key)
+            result = None
+            if fused is not None and self.arm.is_planar:
+                result = coulomb._ps_rigid_planar(
+                    state.points.view(np.complex128).ravel(),
+                    state.axes,
+                    obs.points.view(np.complex128).ravel(),
+                    fused[0],
+                    fused[1],
+                    gradient,
+                )
+            elif fused is not None:
+                result = coulomb._ps_rigid_spatial(
+                    np.ascontiguousarray(state.points.T),
+                    state.axes,
+                    state.origins,
+                    np.ascontiguousarray(obs.points.T),
+                    fused[0],
+                    fused[1],
+                    gradient,
+                )
+            if result is not None:
+                energy, joint, fused_work = result
+            else:  # general chains, or a pair near contact (the kernel raises ContactError)
+                energy, grad, work = self._point_nodes(state, gradient)
         if obs.n_segments:
             # likewise: per chain point work shared by the two links meeting there
+            n = state.points.shape[0]
             value, g = coulomb._ss_nodes(
-                np.ascontiguousarray(pts.T),
+                np.ascontiguousarray(state.points.T),
                 slice(0, n - 1),
                 slice(1, n),
                 obs.seg_starts,
@@ -351,20 +398,64 @@ class ElectricPotential(Potential):
             )
             energy += value
             if gradient:
-                grad += g
+                grad = g if grad is None else grad + g
+        if gradient and grad is not None:
+            torques = state.joint_torques(grad)
+            joint = torques if joint is None else joint + torques
+        elif gradient and joint is None:
+            joint = np.zeros(self.nv)
         self._cache = {
             "key": key,
             "value": float(energy),
-            "grad": grad,
-            "joint": state.joint_torques(grad) if gradient else None,
+            "joint": joint,
             "work": work,
+            "fused": fused_work,
         }
         return self._cache
 
+    def _point_nodes(self, state: ChainState, gradient: bool) -> tuple:
+        """The general point-charge kernel on the chain's nodes (any chain, exact contact test)."""
+        obs = self.obstacles
+        n = state.points.shape[0]
+        return coulomb._ps_nodes(
+            np.ascontiguousarray(state.points.T),
+            slice(0, n - 1),
+            slice(1, n),
+            obs.points,
+            obs.point_charges,
+            self.link_charge,
+            self.k,
+            gradient,
+        )
+
     def point_forces(self, state: ChainState) -> tuple[float, FloatArray]:
-        """Energy (J) and its gradient with respect to the chain points ``(n + 1, task_dim)``."""
-        cache = self._evaluate(state, True)
-        return cache["value"], cache["grad"].copy()
+        """Energy (J) and its gradient with respect to the chain points ``(n + 1, task_dim)``.
+
+        Computed with the general kernels (the control ticks need the joint gradient only).
+        """
+        obs = self.obstacles
+        pts = state.points
+        n = pts.shape[0]
+        energy, grad = 0.0, np.zeros_like(pts)
+        if obs.n_points:
+            value, g, _ = self._point_nodes(state, True)
+            energy += value
+            grad += g
+        if obs.n_segments:
+            value, g = coulomb._ss_nodes(
+                np.ascontiguousarray(pts.T),
+                slice(0, n - 1),
+                slice(1, n),
+                obs.seg_starts,
+                obs.seg_ends,
+                self.link_charge,
+                obs.seg_charges,
+                self.k,
+                True,
+            )
+            energy += value
+            grad += g
+        return float(energy), grad
 
     def value(self, q: ArrayLike, state: ChainState | None = None) -> float:
         """Coulomb energy (J)."""
@@ -388,8 +479,17 @@ class ElectricPotential(Potential):
         distance = float("inf")
         if obs.n_points:
             cache = self._cache
-            if cache is not None and cache["work"] is not None and cache["key"] == self._key(state):
-                # reuse the node-point vectors of this state's field evaluation
+            fresh = cache is not None and cache["key"] == self._key(state)
+            if fresh and cache["fused"] is not None:
+                # reuse the node-minus-point array of this state's field evaluation
+                length = self._plan[2].length
+                if self.arm.is_planar:
+                    z = state.points.view(np.complex128).ravel()
+                    d = coulomb._ps_planar_min_distance(z, cache["fused"], length)
+                else:
+                    xt = np.ascontiguousarray(state.points.T)
+                    d = coulomb._ps_spatial_min_distance(xt, cache["fused"], length)
+            elif fresh and cache["work"] is not None:
                 d = coulomb._ps_min_distance(cache["work"], slice(0, starts.shape[0]))
             else:
                 d = float(_ps_raw(state, obs).distance.min())

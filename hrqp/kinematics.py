@@ -187,6 +187,28 @@ class ChainState:
         """
         return self._kernel.point_gradients(self, index, vectors)
 
+    def segment_gradients(
+        self, link: NDArray[np.intp], g_start: FloatArray, g_end: FloatArray
+    ) -> FloatArray:
+        """Rows ``J_k^T g_start[p] + J_{k+1}^T g_end[p]`` for links ``k = link[p]``.
+
+        The joint-space gradient of a function of link ``k``'s end points (a link/obstacle
+        distance, for instance), given its gradients with respect to the start and end point.
+
+        Parameters
+        ----------
+        link
+            ``(P,)`` link indices in ``[0, n)`` (link ``k`` runs from point ``k`` to ``k + 1``).
+        g_start, g_end
+            ``(P, task_dim)`` gradients with respect to the link's start and end points.
+
+        Returns
+        -------
+        ndarray
+            ``(P, nv)``; equal to two :meth:`point_gradients` calls, summed.
+        """
+        return self._kernel.segment_gradients(self, link, g_start, g_end)
+
     def tip_hessian_contraction(self, force: FloatArray) -> FloatArray:
         """``Gamma_jk = sum_i lambda_i d^2 f_i / dq_j dq_k`` for an end-effector force (eq. 7).
 
@@ -230,6 +252,12 @@ class KinematicsKernel(Protocol):
         """``(P, nv)`` rows ``J_{index[p]}^T vectors[p]``."""
         ...
 
+    def segment_gradients(
+        self, state: ChainState, link: NDArray[np.intp], g_start: FloatArray, g_end: FloatArray
+    ) -> FloatArray:
+        """``(P, nv)`` rows ``J_k^T g_start[p] + J_{k+1}^T g_end[p]``, ``k = link[p]``."""
+        ...
+
     def point_velocities(self, state: ChainState, qdot: FloatArray) -> FloatArray:
         """``(n + 1, task_dim)`` chain-point velocities."""
         ...
@@ -249,6 +277,25 @@ def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
 def _suffix_sum(values: NDArray[np.generic]) -> NDArray[np.generic]:
     """``out[j] = sum_{k >= j} values[k]`` along axis 0."""
     return np.cumsum(values[::-1], axis=0)[::-1]
+
+
+_PERP = np.array([[0.0, -1.0], [1.0, 0.0]])
+"""``v @ _PERP = (v_y, -v_x)``, so that ``a . (v @ _PERP) = a x v`` in the plane."""
+
+
+def _two_point_gradients(
+    kernel: KinematicsKernel,
+    state: ChainState,
+    link: NDArray[np.intp],
+    g_start: FloatArray,
+    g_end: FloatArray,
+) -> FloatArray:
+    """``J_k^T g_start + J_{k+1}^T g_end`` through one ``point_gradients`` call."""
+    p = link.shape[0]
+    rows = kernel.point_gradients(
+        state, np.concatenate([link, link + 1]), np.concatenate([g_start, g_end])
+    )
+    return rows[:p] + rows[p:]
 
 
 class PlanarKernel:
@@ -295,7 +342,8 @@ class PlanarKernel:
         n = self._n
         phase = np.empty(n + 1)  # phase[i] = c_{i-1}, the rotation of the frame before joint i
         phase[0] = 0.0
-        np.cumsum(theta if self._unit_sense else self._sense * theta, out=phase[1:])
+        # np.add.accumulate is np.cumsum without its Python wrapper (~1 us a call at small N).
+        np.add.accumulate(theta if self._unit_sense else self._sense * theta, out=phase[1:])
         rot = np.exp(1j * phase)
         increments = rot * self._steps
         if self._all_revolute:
@@ -304,7 +352,7 @@ class PlanarKernel:
             slide = rot[:n] * self._slide
             increments[:n] += slide * theta
             axes = np.where(self._revolute, self._spin, slide)
-        z = np.cumsum(increments)
+        z = np.add.accumulate(increments)
         points = z.view(np.float64).reshape(n + 1, 2)
         return ChainState(self, theta, points, axes, z[:n], z[n])
 
@@ -365,6 +413,43 @@ class PlanarKernel:
             ids = self._joint_ids = np.arange(self._n)[None, :]
         rows[ids > index[:, None]] = 0.0
         return rows
+
+    def segment_gradients(
+        self, state: ChainState, link: NDArray[np.intp], g_start: FloatArray, g_end: FloatArray
+    ) -> FloatArray:
+        """``s_j (p_k x g_s + p_{k+1} x g_e - o_j x (g_s + g_e))`` for ``j <= k`` (revolute).
+
+        With ``x`` the planar cross product, the two point gradients share the joint columns:
+        ``Re(conj(i s_j (p - o_j)) v) = s_j (p - o_j) x v``, and joint ``k + 1`` does not move
+        ``p_{k+1}`` (its own origin). So one ``(P, nv)`` product instead of two, in the handful
+        of array operations that dominate at small ``P`` and ``N``.
+        """
+        if not self._all_revolute:
+            return _two_point_gradients(self, state, link, g_start, g_end)
+        z = state.points.view(np.complex128).ravel()
+        gs = np.ascontiguousarray(g_start, dtype=np.float64)
+        ge = np.ascontiguousarray(g_end, dtype=np.float64)
+        # p x v = Im(conj(p) v)
+        lever = (
+            z[link].conj() * gs.view(np.complex128).ravel()
+            + z[link + 1].conj() * ge.view(np.complex128).ravel()
+        ).imag
+        # o_j x n = (n_y, -n_x) . o_j: one (P, 2) @ (2, n) product.
+        rows = np.dot((gs + ge) @ _PERP, state.points[: self._n].T)
+        np.subtract(lever[:, None], rows, out=rows)
+        rows *= self._lower_mask(link)
+        if not self._unit_sense:
+            rows *= self._sense
+        return rows
+
+    def _lower_mask(self, link: NDArray[np.intp]) -> FloatArray | NDArray[np.bool_]:
+        """``(P, n)`` mask ``j <= link[p]``: rows of a table built once, up to 512 joints."""
+        if self._n > 512:  # the table would take n^2 doubles (2 MB at 512)
+            return np.arange(self._n)[None, :] <= link[:, None]
+        tri = self.__dict__.get("_tri")
+        if tri is None:
+            tri = self._tri = np.tril(np.ones((self._n, self._n)))
+        return tri.take(link, axis=0)
 
     def tip_hessian_contraction(self, state: ChainState, force: FloatArray) -> FloatArray:
         """``Gamma_jk = lambda . (omega_u x J_D)``, ``u = min(j, k)``, ``D = max(j, k)``."""
@@ -468,6 +553,12 @@ class SpatialKernel:
             ids = self._joint_ids = np.arange(self._n)[None, :]
         rows[ids > index[:, None]] = 0.0
         return rows
+
+    def segment_gradients(
+        self, state: ChainState, link: NDArray[np.intp], g_start: FloatArray, g_end: FloatArray
+    ) -> FloatArray:
+        """Both end points in one :meth:`point_gradients` call, summed."""
+        return _two_point_gradients(self, state, link, g_start, g_end)
 
     def tip_hessian_contraction(self, state: ChainState, force: FloatArray) -> FloatArray:
         """``Gamma_jk = (lambda x omega_u) . J_D``, ``u = min(j, k)``, ``D = max(j, k)``."""

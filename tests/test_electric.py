@@ -260,3 +260,128 @@ def test_link_distances_are_computed_once_per_state_and_follow_moved_obstacles(m
     moved = link_distances(state, scene).distance
     assert len(calls) == 2
     assert not np.allclose(moved, first)
+
+
+# --- the fused kernel of planar chains with rigid links (revolute joints only) ---------------
+
+PLANAR_FLIPPED_URDF = """<?xml version="1.0"?>
+<robot name="planar_flipped">
+  <link name="base"/><link name="a"/><link name="b"/><link name="c"/><link name="tip"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="a"/>
+    <origin xyz="0.2 0.1 0.4" rpy="0 0 0.3"/><axis xyz="0 0 1"/>
+    <limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
+  <joint name="j2" type="revolute"><parent link="a"/><child link="b"/>
+    <origin xyz="0.5 0 0" rpy="3.141592653589793 0 0.4"/><axis xyz="0 0 1"/>
+    <limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
+  <joint name="j3" type="continuous"><parent link="b"/><child link="c"/>
+    <origin xyz="0.3 -0.1 0"/><axis xyz="0 0 -1"/></joint>
+  <joint name="tip_joint" type="fixed"><parent link="c"/><child link="tip"/>
+    <origin xyz="0.35 0.05 0"/></joint>
+</robot>
+"""
+
+
+def _pair_kernel_oracle(arm, field, q):
+    """Energy and joint gradient from the public pair kernel and Pinocchio's joint Jacobians."""
+    from hrqp import coulomb
+
+    state = arm.kinematics(q)
+    pts, obs = state.points, field.obstacles
+    res = coulomb.point_segment_energy(
+        pts[:-1], pts[1:], field.link_charge, obs.points, obs.point_charges, k=field.k
+    )
+    force = np.zeros_like(pts)  # dV/dp at the chain points, task coordinates
+    force[:-1] += res.grad_start
+    force[1:] += res.grad_end
+    ref = PinocchioReference(arm)
+    model, data = ref.model, ref.data
+    pin.computeJointJacobians(model, data, q)
+    pin.updateFramePlacements(model, data)
+    frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    basis = arm.task_basis  # (3, 2): world = origin + basis @ task
+    total = np.zeros(arm.nv)
+    for k in range(1, model.njoints):
+        total += pin.getJointJacobian(model, data, k, frame)[:3].T @ (basis @ force[k - 1])
+    total += pin.getFrameJacobian(model, data, ref.tip_id, frame)[:3].T @ (basis @ force[-1])
+    return res.value, total
+
+
+@pytest.mark.parametrize("kind", ["planar", "snake"])
+@pytest.mark.parametrize("n", [12, 90])  # the triangular-product and the cumulative-sum paths
+def test_fused_field_matches_pair_kernel_and_pinocchio(kind, n, rng):
+    arm = Arm.planar(n, 6.0 / n) if kind == "planar" else Arm.snake(n, 6.0 / n)
+    low, high = ([-2, -2], [6, 4]) if kind == "planar" else ([-2, -2, -2], [6, 4, 2])
+    points = [PointCharge(rng.uniform(low, high), rng.uniform(0.2, 2)) for _ in range(7)]
+    field = ElectricPotential(arm, points, link_charge=rng.uniform(0.3, 1.5, n), k=0.7)
+    assert field._rigid  # the fused kernel is the one under test
+    for _ in range(3):
+        q = rng.uniform(-0.5, 0.5, arm.nq)
+        value, grad = field.value_and_gradient(q)
+        ref_value, ref_grad = _pair_kernel_oracle(arm, field, q)
+        assert value == pytest.approx(ref_value, rel=1e-13)
+        np.testing.assert_allclose(grad, ref_grad, rtol=1e-11, atol=1e-12 * np.abs(ref_grad).max())
+
+
+def test_fused_planar_field_on_flipped_and_continuous_axes(rng):
+    arm = Arm.from_urdf(PLANAR_FLIPPED_URDF, tip="tip")
+    assert arm.is_planar
+    assert arm.nq == arm.nv + 1  # one continuous joint: (cos, sin)
+    field = ElectricPotential(arm, [PointCharge([0.9, 0.9], 1.2), PointCharge([0.1, -0.6], 0.5)])
+    assert field._rigid
+    for _ in range(3):
+        q = arm.random_configuration(rng)
+        value, grad = field.value_and_gradient(q)
+        ref_value, ref_grad = _pair_kernel_oracle(arm, field, q)
+        assert value == pytest.approx(ref_value, rel=1e-13)
+        np.testing.assert_allclose(grad, ref_grad, rtol=1e-10, atol=1e-13)
+        np.testing.assert_allclose(grad, _fd_gradient(field, arm, q), rtol=1e-6, atol=1e-8)
+
+
+@pytest.mark.parametrize("kind", ["planar", "snake"])
+def test_fused_field_near_and_at_contact(kind):
+    from hrqp import coulomb
+
+    arm = Arm.planar(3, 0.5) if kind == "planar" else Arm.snake(3, 0.5)
+    q = np.zeros(arm.nq)
+    along = arm.kinematics(q).points  # a straight chain along x
+    pad = [] if kind == "planar" else [0.0]
+    for gap in (1e-9, 1e-6):  # close, not touching: finite and equal to the pair kernel
+        point = [0.6, gap, *pad]
+        field = ElectricPotential(arm, [PointCharge(point)])
+        ref = coulomb.point_segment_energy(along[:-1], along[1:], np.ones(3), [point], [1.0])
+        assert field.value(q) == pytest.approx(ref.value, rel=1e-12)
+        assert np.isfinite(field.gradient(q)).all()
+    for point in ([0.6, 1e-14], [0.5, 0.0], [1.5, 0.0]):  # on a link, on a joint, on the tip
+        field = ElectricPotential(arm, [PointCharge([*point, *pad])])
+        with pytest.raises(errors.ContactError):
+            field.value_and_gradient(q)
+
+
+def test_fused_planar_field_follows_moved_obstacles_and_changed_charges(rng):
+    arm = Arm.planar(6, 0.4)
+    obstacle = PointCharge([1.0, 0.8], 1.0)
+    field = ElectricPotential(arm, [obstacle, PointCharge([2.0, -0.5], 0.5)])
+    q = rng.uniform(-0.3, 0.3, 6)
+    field.value_and_gradient(q)
+    obstacle.position = [1.2, 0.5]  # moved in place between ticks
+    field.link_charge[:] = np.linspace(0.5, 2.0, 6)  # and the link charges changed in place
+    value, grad = field.value_and_gradient(q)
+    ref_value, ref_grad = _pair_kernel_oracle(arm, field, q)
+    assert value == pytest.approx(ref_value, rel=1e-13)
+    np.testing.assert_allclose(grad, ref_grad, rtol=1e-11, atol=1e-13)
+
+
+@pytest.mark.parametrize("kind", ["planar", "snake"])
+def test_fused_singular_distance_is_the_exact_link_point_distance(kind, rng):
+    from hrqp import coulomb
+
+    arm = Arm.planar(15, 0.3) if kind == "planar" else Arm.snake(15, 0.3)
+    d = arm.task_dim
+    points = rng.uniform([-1, -2, -1][:d], [4, 2, 1][:d], (9, d))
+    field = ElectricPotential(arm, [PointCharge(p) for p in points])
+    for _ in range(5):
+        q = rng.uniform(-0.6, 0.6, arm.nq)
+        state = arm.kinematics(q)
+        field.value_and_gradient(q, state)  # the distance reuses this evaluation's arrays
+        ref = coulomb.point_segment_distances(state.points[:-1], state.points[1:], points)
+        assert field.singular_distance(q, state) == pytest.approx(ref.distance.min(), rel=1e-12)

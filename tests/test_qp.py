@@ -407,7 +407,11 @@ def test_osqp_restarts_rho_after_an_adaptive_update():
         [PointCharge([x, y], 1.0, radius=0.05) for x in (2.0, 4.0, 6.0, 8.0) for y in (0.6, -0.6)]
     )
     limits = [VelocityLimit(arm), PositionLimit(arm), ClearanceLimit(arm, obstacles)]
-    qp = QPController(arm, StiffnessPotential(1.0, np.zeros(20), arm), "osqp", limits)
+    from hrqp.qp import OSQPBackend
+
+    # OSQP on every tick (no active-set guess), so that its iterations are what is measured.
+    osqp = OSQPBackend(active_set_guess=False)
+    qp = QPController(arm, StiffnessPotential(1.0, np.zeros(20), arm), osqp, limits)
     ref_qp = QPController(arm, StiffnessPotential(1.0, np.zeros(20), arm), "clarabel", limits)
     q = np.full(20, 0.02)
     x0 = arm.tip_position(q)
@@ -429,7 +433,8 @@ def test_osqp_solves_with_the_used_rows_only(rng):
     from hrqp.qp import ClarabelBackend, OSQPBackend
 
     n, k = 12, 5
-    compact, full, clarabel = OSQPBackend(), OSQPBackend(compact=False), ClarabelBackend()
+    compact = OSQPBackend(active_set_guess=False)  # OSQP every time: its workspaces count
+    full, clarabel = OSQPBackend(compact=False, active_set_guess=False), ClarabelBackend()
     form = SparseFormulation(n, 2, k, 1e4)
     counts = set()
     for used in [0, 2, 5, 2, 1, 0, 3, 2]:
@@ -467,3 +472,264 @@ def test_a_non_finite_solution_is_never_a_command():
     qdot = ctrl.step(q, arm.tip_position(q) + [0.05, 0.0], 0.01)
     assert np.isfinite(qdot).all()
     assert ctrl.status.code is QPStatusCode.SAFE_STOP
+
+
+# ------------------------------------------------------------------ tick cost (issue 4)
+_SENSE_URDF = """<?xml version="1.0"?>
+<robot name="planar_sense">
+  <link name="base"/><link name="a"/><link name="b"/><link name="c"/><link name="tip"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="a"/>
+    <origin xyz="0.1 0.2 0" rpy="0 0 0.3"/><axis xyz="0 0 1"/>
+    <limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
+  <joint name="j2" type="revolute"><parent link="a"/><child link="b"/>
+    <origin xyz="0.5 0 0"/><axis xyz="0 0 -1"/>
+    <limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
+  <joint name="j3" type="continuous"><parent link="b"/><child link="c"/>
+    <origin xyz="0.4 0.1 0" rpy="0 0 -0.5"/><axis xyz="0 0 1"/></joint>
+  <joint name="tip_joint" type="fixed"><parent link="c"/><child link="tip"/>
+    <origin xyz="0.35 0.05 0"/></joint>
+</robot>
+"""
+
+
+@pytest.mark.parametrize("kind", ["planar", "sense", "planar_mixed", "snake"])
+def test_segment_gradients_match_point_gradients_and_finite_differences(kind, rng):
+    # The planar all-revolute path shares the joint columns of both link ends; the others sum
+    # two point gradients. Both must be the gradient of g_s . p_k + g_e . p_{k+1}.
+    from conftest import PLANAR_MIXED_URDF
+
+    arm = {
+        "planar": lambda: Arm.planar(9, 0.4),
+        "sense": lambda: Arm.from_urdf(_SENSE_URDF),  # axis senses +1, -1; a continuous joint
+        "planar_mixed": lambda: Arm.from_urdf(PLANAR_MIXED_URDF),  # prismatic: general path
+        "snake": lambda: Arm.snake(6, 0.4),
+    }[kind]()
+    q = arm.configuration(rng.uniform(-1.0, 1.0, arm.nv))
+    state = arm.kinematics(q)
+    d = state.points.shape[1]
+    link = rng.integers(0, arm.nv, 12)
+    g_start, g_end = rng.normal(size=(12, d)), rng.normal(size=(12, d))
+    got = state.segment_gradients(link, g_start, g_end)
+    ref = state.point_gradients(link, g_start) + state.point_gradients(link + 1, g_end)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-13)
+
+    def f(qq):
+        pts = arm.points(qq)
+        return np.einsum("pd,pd->p", pts[link], g_start) + np.einsum(
+            "pd,pd->p", pts[link + 1], g_end
+        )
+
+    h = 1e-6
+    fd = np.stack(
+        [
+            (f(arm.integrate(q, h * e)) - f(arm.integrate(q, -h * e))) / (2 * h)
+            for e in np.eye(arm.nv)
+        ],
+        axis=1,
+    )
+    np.testing.assert_allclose(got, fd, rtol=0, atol=1e-7)
+
+
+def test_clearance_rows_keep_the_closest_pairs_in_pair_order(rng):
+    # With more pairs within d_i than rows, the closest K are kept, sorted by pair index (so a
+    # pair keeps its row across ticks); each row is -grad_q d, checked against the distances'
+    # own joint gradient and finite differences.
+    from hrqp.electric import link_distances
+    from hrqp.obstacles import ObstacleSet, PointCharge
+
+    arm = Arm.planar(12, 0.4)
+    q = np.full(12, 0.05)
+    pts = arm.points(q)
+    obstacles = ObstacleSet(
+        [PointCharge(p + [0.0, 0.12], 1.0, radius=0.02) for p in pts[2:10:2]]
+        + [PointCharge(p - [0.0, 0.15], 1.0, radius=0.02) for p in pts[3:11:2]]
+    )
+    limit = ClearanceLimit(arm, obstacles, safety_distance=0.02, influence_distance=0.5, max_rows=6)
+    state = arm.kinematics(q)
+    G, h = limit.compute_qp_inequalities(state, 0.01)
+    dist = link_distances(state, obstacles).distance
+    flat = dist.ravel()
+    assert (flat < 0.5).sum() > 6  # the selection has to choose
+    chosen = np.sort(np.argsort(flat)[:6])
+    link, obstacle = np.divmod(chosen, dist.shape[1])
+    np.testing.assert_allclose(h, 1.0 * (flat[chosen] - 0.02) / (0.5 - 0.02), rtol=1e-14)
+    ref = -link_distances(state, obstacles).joint_gradient(state, link, obstacle)
+    np.testing.assert_allclose(G, ref, rtol=0, atol=1e-14)
+    step = 1e-6
+    for j in range(12):
+        e = np.zeros(12)
+        e[j] = step
+        up = link_distances(arm.kinematics(q + e), obstacles).distance[link, obstacle]
+        dn = link_distances(arm.kinematics(q - e), obstacles).distance[link, obstacle]
+        np.testing.assert_allclose(-G[:, j], (up - dn) / (2 * step), rtol=0, atol=1e-6)
+    assert limit.last_active == 6
+    # A later tick with fewer close pairs clears the rows it no longer uses.
+    far = np.full(12, 0.6)
+    G2, h2 = limit.compute_qp_inequalities(arm.kinematics(far), 0.01)
+    k = limit.last_active
+    assert k < 6
+    assert np.all(G2[k:] == 0.0)
+    assert np.all(h2[k:] == np.inf)
+
+
+def _exact(form):
+    """The QP of ``form`` solved by daqp (an exact active-set method) on the dense problem."""
+    return qpsolvers.solve_problem(form.problem().dense().to_qpsolvers(sparse=False), "daqp").x
+
+
+def test_osqp_prefix_and_gathered_rows_agree(rng):
+    # The OSQP backend reads rows 0..k-1 straight from the formulation and gathers any other
+    # row set; mixing both on one workspace must give the exact QP solution (daqp).
+    from hrqp.qp import OSQPBackend
+
+    n, k = 10, 4
+    compact = OSQPBackend(active_set_guess=False)  # OSQP every time: its workspaces count
+    form = SparseFormulation(n, 2, k, 10.0)
+    solved = 0
+    for which in [[0, 1], [1, 3], [0, 1], [2, 3], [0, 1, 2], [0, 2, 3], [], [0]]:
+        jac, xdot, grad, lower, upper, _, _ = _tick_data(rng, n=n, k=k)
+        rows = np.zeros((k, n))
+        rows_upper = np.full(k, np.inf)
+        rows[which] = rng.normal(size=(len(which), n))
+        rows_upper[which] = rng.uniform(0.0, 0.02, len(which))  # qdot = 0 stays feasible
+        form.fill(jac, xdot, grad, 100.0, lower, upper, rows, rows_upper)
+        got = compact.solve(form)
+        if got.status is not SolveStatus.SOLVED:  # OSQP's ADMM can stall on a random QP (the
+            continue  # controller then falls back to Clarabel): nothing to compare
+        solved += 1
+        np.testing.assert_allclose(got.x, _exact(form), rtol=0, atol=1e-6)
+    assert solved >= 6
+
+
+def test_status_fields_are_the_returned_commands(rng):
+    # task_residual and clip are evaluated when read; they describe the returned command even
+    # if the caller changes that array in place.
+    arm = Arm.planar(8, 0.5, lower=-0.3, upper=0.3, velocity=0.5)
+    pot = StiffnessPotential(1.0, np.zeros(8), arm)
+    qp = QPController(arm, pot, "osqp")
+    q = rng.uniform(-0.2, 0.2, 8)
+    target = arm.tip_position(q) + [0.4, -0.3]  # fast: the speed limits bind
+    qdot = qp.step(q, target, 0.01)
+    state = arm.kinematics(q)
+    xdot = qp.task_velocity(state, target, None)
+    expected = float(np.linalg.norm(state.tip_jacobian() @ qdot - xdot))
+    raw = qp.backend._x[:8]
+    expected_clip = float(np.abs(np.clip(raw, qp.lower, qp.upper) - raw).max())
+    qdot *= 0.0
+    assert qp.status.task_residual == pytest.approx(expected, rel=1e-12, abs=1e-15)
+    assert expected > 1e-3  # the task is relaxed: a nonzero residual is being checked
+    assert qp.status.clip == expected_clip
+    assert "task_residual=" in repr(qp.status)
+
+
+def _obstacle_scene(n=20):
+    from hrqp.obstacles import ObstacleSet, PointCharge
+
+    arm = Arm.planar(n, 10.0 / n, lower=-1.0, upper=1.0, velocity=2.0)
+    obstacles = ObstacleSet(
+        [PointCharge([x, y], 1.0, radius=0.05) for x in (2.0, 4.0, 6.0, 8.0) for y in (0.6, -0.6)]
+    )
+    limits = [
+        VelocityLimit(arm),
+        PositionLimit(arm),
+        ClearanceLimit(arm, obstacles, safety_distance=0.05, influence_distance=0.3),
+    ]
+    return arm, StiffnessPotential(1.0, np.zeros(n), arm), limits
+
+
+@pytest.mark.parametrize("scene", ["obstacles", "limits"])
+def test_active_set_guess_is_the_exact_optimum(scene):
+    # Each tick first solves on the last tick's binding set and keeps that point only if it
+    # passes every KKT test. Compare each tick with Clarabel (interior point, tight) and with
+    # daqp (exact active set) on the same data; both accepted and rejected guesses must occur.
+    from hrqp.qp import ClarabelBackend
+
+    if scene == "obstacles":
+        arm, pot, limits = _obstacle_scene()
+        q = np.full(20, 0.02)
+        x0 = arm.tip_position(q)
+
+        def target(i):
+            return x0 + 0.8 * np.array([np.cos(0.01 * i) - 1.0, np.sin(0.01 * i)])
+
+        ticks, task_gain = 150, 10.0
+    else:  # joint limits and speed limits that bind
+        arm, pot, q, goal, _ = _limits_task()
+        arm = Arm.planar(10, 0.5, lower=-0.4, upper=0.4, velocity=0.6)
+        limits = [VelocityLimit(arm), PositionLimit(arm)]
+
+        def target(i):
+            return goal
+
+        ticks, task_gain = 150, 3.0
+    qp = QPController(arm, pot, "osqp", limits, task_gain=task_gain)
+    tight = ClarabelBackend({"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10})
+    n = arm.nv
+    bound = 0
+    for i in range(ticks):
+        qdot = qp.step(q, target(i), 0.01)
+        form = qp.formulation
+        ref = tight.solve(form).x[:n]
+        np.testing.assert_allclose(qdot, np.clip(ref, qp.lower, qp.upper), rtol=0, atol=1e-6)
+        exact = np.clip(_exact(form)[:n], qp.lower, qp.upper)
+        np.testing.assert_allclose(qdot, exact, rtol=0, atol=1e-6)
+        guess = qp.backend.guess
+        if qp.status.message.startswith("solved (last active set"):  # answered by the guess
+            assert qp.status.iterations == 1
+            # Exactly feasible (no ADMM tolerance):
+            G, h = form.row_block.T, form.u[form.clearance_rows]
+            assert np.all(G @ qdot <= h + 1e-9)
+            assert np.all(qdot <= qp.upper + 1e-9)
+            assert np.all(qdot >= qp.lower - 1e-9)
+            bound += bool(guess.rows.size) or bool(guess.upper.any() or guess.lower.any())
+        q = q + 0.01 * qdot
+    assert guess.accepted > ticks // 2
+    assert guess.rejected > 0
+    assert bound > 10  # accepted points with binding rows or box sides, not only free ones
+
+
+def test_a_wrong_active_set_guess_is_rejected(rng):
+    # Learn the binding set of one QP, then change the data so that another set binds: the
+    # guess must refuse the new QP (KKT fails), and the backend then answers with OSQP.
+    from hrqp.qp import OSQPBackend
+
+    n, k = 10, 3
+    backend = OSQPBackend()
+    form = SparseFormulation(n, 2, k, 10.0)
+    jac, xdot, grad, _, _, _, _ = _tick_data(rng, n=n, k=k)
+    rows = rng.normal(size=(k, n))
+    wide = np.full(n, 100.0)
+    form.fill(jac, xdot, grad, 100.0, -wide, wide, rows, np.full(k, 10.0))
+    first = backend.solve(form)  # nothing binds: the guess is "no active constraint"
+    assert first.iterations > 1
+    assert backend.guess.rows.size == 0
+    assert not backend.guess.upper.any()
+    assert not backend.guess.lower.any()
+    # Now a row must bind: at the unconstrained optimum it reads G_0 qdot = a, so ask for less.
+    a = rows[0] @ first.x[:n]
+    form.fill(jac, xdot, grad, 100.0, -wide, wide, rows, np.array([a - 0.05, 10.0, 10.0]))
+    assert backend.guess.solve(form) is None
+    got = backend.solve(form)
+    assert got.iterations > 1  # OSQP answered
+    ref = _exact(form)
+    np.testing.assert_allclose(got.x, ref, rtol=0, atol=1e-6)
+    assert rows[0] @ got.x[:n] == pytest.approx(a - 0.05, abs=1e-9)
+    # The binding set was learnt: the same QP again is answered by the guess, exactly.
+    again = backend.solve(form)
+    assert again.iterations == 1
+    assert again.message.startswith("solved (last active set")
+    np.testing.assert_array_equal(backend.guess.rows, [0])
+    np.testing.assert_allclose(again.x, ref, rtol=0, atol=1e-6)
+    # A task velocity whose multiplier exceeds rho (and nothing else binds): a zero slack is no
+    # longer optimal, so the guess (learnt with s = 0) must refuse it and the slack opens.
+    backend, huge = OSQPBackend(), np.full(n, 1e6)
+    form.fill(jac, xdot, grad, 100.0, -huge, huge, rows, np.full(k, 1e6))
+    assert backend.solve(form).iterations > 1
+    assert backend.guess.solve(form) is not None  # the same QP: the guess holds
+    fast = 1e5 * xdot / np.linalg.norm(xdot)  # |lam| >= 1e5 / sigma_max(J)^2 >> rho = 100
+    form.fill(jac, fast, grad, 100.0, -huge, huge, rows, np.full(k, 1e6))
+    assert backend.guess.solve(form) is None
+    relaxed = backend.solve(form)
+    assert np.abs(relaxed.x[n:]).max() > 1e-3
+    exact = _exact(form)
+    np.testing.assert_allclose(relaxed.x, exact, rtol=0, atol=1e-9 * np.abs(exact).max())

@@ -1,5 +1,6 @@
 """QP control of hyper-redundant arms: formulation, limits, backends and the controller."""
 
+from hrqp.qp.active_set import ActiveSetGuess
 from hrqp.qp.backends import (
     CLARABEL_SETTINGS,
     OSQP_SETTINGS,
@@ -27,6 +28,7 @@ __all__ = [
     "CLARABEL_SETTINGS",
     "OSQP_SETTINGS",
     "AccelerationLimit",
+    "ActiveSetGuess",
     "BackendResult",
     "BoxLimit",
     "ClarabelBackend",

@@ -4,23 +4,26 @@ The persistent backends set their solver up once, on the first tick, from the fi
 pattern of :class:`~hrqp.qp.formulation.SparseFormulation`; later ticks only write new values
 (OSQP's ``update(q, l, u, Ax)``, Clarabel's ``update(q, A, b)``), so the symbolic factorisation
 and the ~0.5 ms setup of ``qpsolvers.solve_qp`` stay out of the hot path. OSQP keeps one such
-workspace per number of general rows in use (the unused ones, ``h = +inf``, are left out).
+workspace per number of general rows in use (the unused ones, ``h = +inf``, are left out), and is
+called only when the exact solve on the last tick's binding set
+(:class:`~hrqp.qp.active_set.ActiveSetGuess`) fails its KKT check.
 """
 
 from __future__ import annotations
 
 import enum
+import math
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from hrqp.errors import SolverError
+from hrqp.qp.active_set import ActiveSetGuess
 from hrqp.qp.formulation import INFINITY, SparseFormulation
 
 FloatArray = NDArray[np.float64]
@@ -42,7 +45,7 @@ OSQP_SETTINGS: dict[str, Any] = {
     "eps_abs": 1e-4,
     "eps_rel": 1e-4,
     "polishing": True,
-    "polish_refine_iter": 5,
+    "polish_refine_iter": 3,
     "warm_starting": True,
     "check_termination": 10,
     "scaling": 1,
@@ -71,9 +74,12 @@ class SolveStatus(enum.Enum):
     FAILED = "failed"
 
 
-@dataclass(frozen=True)
-class BackendResult:
-    """Primal solution ``x`` (``None`` unless solved), status, iterations, seconds, message."""
+class BackendResult(NamedTuple):
+    """Primal solution ``x`` (``None`` unless solved), status, iterations, seconds, message.
+
+    Immutable, like the frozen dataclass it was; a named tuple is built several times faster
+    (one per tick).
+    """
 
     x: FloatArray | None
     status: SolveStatus
@@ -86,6 +92,10 @@ class QPBackend(ABC):
     """Solves the current data of a :class:`SparseFormulation`."""
 
     name: str
+
+    checks_finite: bool = False
+    """Whether :meth:`solve` itself turns a non-finite solution into a failed solve (then the
+    controller does not check it a second time)."""
 
     @abstractmethod
     def solve(self, form: SparseFormulation) -> BackendResult:
@@ -127,9 +137,20 @@ class OSQPBackend(QPBackend):
         next tick's active set is usually the one rho started from; see docs/qp.md).
     compact
         Solve with the used general rows only (default); ``False``: one workspace with all ``K``.
+    active_set_guess
+        First solve each tick exactly on the last solution's binding set
+        (:class:`~hrqp.qp.active_set.ActiveSetGuess`), and call OSQP only if that point fails
+        the KKT conditions (default); ``False``: OSQP every tick.
+
+    Attributes
+    ----------
+    guess
+        The :class:`~hrqp.qp.active_set.ActiveSetGuess` (``None`` when off); its ``accepted``
+        and ``rejected`` count the ticks it answered and those it left to OSQP.
     """
 
     name = "osqp"
+    checks_finite = True
 
     def __init__(
         self,
@@ -137,6 +158,7 @@ class OSQPBackend(QPBackend):
         refine_eps: float = OSQP_REFINE_EPS,
         reset_rho: bool = True,
         compact: bool = True,
+        active_set_guess: bool = True,
     ) -> None:
         import osqp
 
@@ -145,10 +167,14 @@ class OSQPBackend(QPBackend):
         self.compact = bool(compact)
         self._spaces: dict[int, _OSQPWorkspace] = {}
         self._last: _OSQPWorkspace | None = None
-        # Last solution, its duals and its rows (indices into K), to warm-start a switch.
+        # Last solution and its rows (indices into K), to warm-start a switch; its duals are
+        # read from the last workspace only then (they stay there until it solves again).
         self._x: FloatArray | None = None
-        self._y: FloatArray | None = None
         self._rows: NDArray[np.intp] | None = None
+        self.guess = ActiveSetGuess() if active_set_guess else None
+        # Multipliers of a tick that the guess answered, and its form: OSQP's next warm start.
+        self._y_guess: tuple[FloatArray, FloatArray | None] | None = None
+        self._guess_form: SparseFormulation | None = None
         self._eps = (self.settings["eps_abs"], self.settings["eps_rel"])
         self._refine_eps = float(refine_eps)
         self._refine = bool(self.settings.get("polishing")) and self._refine_eps < min(self._eps)
@@ -165,6 +191,9 @@ class OSQPBackend(QPBackend):
             int(codes.OSQP_PRIMAL_INFEASIBLE_INACCURATE): SolveStatus.INFEASIBLE,
         }
         self._usable = {int(codes.OSQP_SOLVED), int(codes.OSQP_SOLVED_INACCURATE)}
+        self._solved = int(codes.OSQP_SOLVED)
+        # Messages by (status, polish status): built once, not formatted every tick.
+        self._messages: dict[tuple[int, int], str] = {}
 
     @property
     def workspaces(self) -> int:
@@ -175,7 +204,9 @@ class OSQPBackend(QPBackend):
         """Drop the workspaces."""
         self._spaces.clear()
         self._last = None
-        self._x = self._y = self._rows = None
+        self._x = self._rows = self._y_guess = None
+        if self.guess is not None:
+            self.guess.clear()
 
     def _workspace(
         self, form: SparseFormulation, rows: NDArray[np.intp]
@@ -202,57 +233,114 @@ class OSQPBackend(QPBackend):
         form.compact_into(space.form, rows)
         return space, space.form, False
 
+    def _update_prefix(self, form: SparseFormulation, space: _OSQPWorkspace) -> None:
+        """Write the data of the first ``k`` general rows straight from ``form``.
+
+        ``q`` is the same, and with the rows ``0..k-1`` in use the compact ``l`` and ``u`` are
+        the first entries of ``form``'s (the general rows come last); only ``A`` is gathered.
+        """
+        sub = space.form
+        # Column j of the compact A is the first m + 1 + k entries of column j of form's A
+        # (the slack columns never change).
+        sub.column_block[...] = form.column_block[:, : sub.column_block.shape[1]]
+        nc = sub.nc
+        space.solver.update_data_vec(q=form.q, l=form.l[:nc], u=form.u[:nc])
+        space.solver.update_data_mat(P_x=None, P_i=None, A_x=sub.A_data, A_i=None)
+
     def solve(self, form: SparseFormulation) -> BackendResult:
         """Update the workspace with ``form``'s values and solve (setup on first use)."""
         start = time.perf_counter()
+        guess = self.guess
+        if guess is not None and guess.rows is not None:
+            found = guess.solve(form)
+            if found is not None:
+                self._x, self._y_guess = found[0], found[1]
+                self._guess_form = form
+                return BackendResult(
+                    found[0],
+                    SolveStatus.SOLVED,
+                    1,  # one active-set iteration: the equality-constrained solve
+                    time.perf_counter() - start,
+                    "solved (last active set, KKT verified)",
+                )
         rows = form.used_rows() if self.compact else np.arange(form.k)
-        space, data, fresh = self._workspace(form, rows)
+        k = rows.size
+        space = self._spaces.get(k)
+        if (
+            space is not None
+            and space.form is not None
+            and (k == 0 or rows[k - 1] == k - 1)  # sorted and distinct: rows 0..k-1
+        ):
+            self._update_prefix(form, space)
+        else:
+            space, data, fresh = self._workspace(form, rows)
+            if not fresh:
+                # ``form`` keeps l, u within +-OSQP_INFTY, which the wrapper's update would
+                # enforce.
+                space.solver.update_data_vec(q=data.q, l=data.l, u=data.u)
+                space.solver.update_data_mat(P_x=None, P_i=None, A_x=data.A_data, A_i=None)
         solver = space.solver
-        if not fresh:
-            # ``form`` keeps l, u within +-OSQP_INFTY, which the wrapper's update would enforce.
-            solver.update_data_vec(q=data.q, l=data.l, u=data.u)
-            solver.update_data_mat(P_x=None, P_i=None, A_x=data.A_data, A_i=None)
-        if space is not self._last and self._warm and self._x is not None:
-            # Another workspace answered last tick: start from its solution (the duals of rows
-            # present in both; a new row starts at 0).
-            solver.warm_start(self._x, self._warm_duals(form, rows))
+        if self._warm and self._x is not None:
+            if self._y_guess is not None:
+                if self._guess_form is form:
+                    # The guess answered last tick: start from its exact solution.
+                    y = guess.duals(form, self._y_guess)
+                    base = form.nc - form.k
+                    solver.warm_start(self._x, np.concatenate([y[:base], y[base:][rows]]))
+            elif space is not self._last:
+                # Another workspace answered last tick: start from its solution (the duals of
+                # rows present in both; a new row starts at 0).
+                solver.warm_start(self._x, self._warm_duals(form, rows))
+        self._y_guess = None
         self._last = space
         solver.solve()
         info = solver.info
-        if self._refine and info.status_polish != 1 and int(info.status_val) in self._usable:
+        code, polish = int(info.status_val), int(info.status_polish)
+        if self._refine and polish != 1 and code in self._usable:
             # Polishing failed (or was skipped): finish the ADMM at a tight tolerance instead.
             iters = info.iter
             space.wrapper.update_settings(eps_abs=self._refine_eps, eps_rel=self._refine_eps)
             solver.solve()
             space.wrapper.update_settings(eps_abs=self._eps[0], eps_rel=self._eps[1])
             info = solver.info
+            code, polish = int(info.status_val), int(info.status_polish)
             self.refines += 1
             self.last_iterations_extra = iters
         if self._reset_rho and info.rho_updates:
             # Adaptive rho tuned itself to this tick's active set; a value that sticks slows
             # the next ticks down (measured: median 50 iterations instead of 20), so restart.
             solver.update_rho(self._rho)
-        seconds = time.perf_counter() - start
-        status = self._codes.get(int(info.status_val), SolveStatus.FAILED)
+        status = self._codes.get(code, SolveStatus.FAILED)
         x = None
-        if status in (SolveStatus.SOLVED, SolveStatus.INACCURATE):
-            x = np.array(solver.solution.x)
-            if not np.isfinite(x).all():
+        if code in self._usable:
+            x = solver.solution.x  # a fresh array on every read (osqp 1.x) ...
+            if not x.flags.owndata:  # ... or a view of the workspace, which the next solve reuses
+                x = x.copy()
+            # One dot product catches NaN and inf (inf - inf and 0 * inf are NaN).
+            if math.isfinite(x @ x):
+                self._x, self._rows = x, rows
+                if guess is not None:
+                    guess.learn(form, rows, x, solver.solution.y)
+            else:
                 x, status = None, SolveStatus.FAILED
-        if x is not None:
-            self._x, self._y, self._rows = x, np.array(solver.solution.y), rows
-        else:
+        if x is None:
             # The next solve warm-starts from nothing but the workspace's own iterates.
-            self._x = self._y = self._rows = self._last = None
-        # status_polish: 1 polished (exact on the active set), 0 not run, -1 failed.
-        message = "solved" if status is SolveStatus.SOLVED else str(info.status)
-        return BackendResult(
-            x, status, info.iter, seconds, f"{message} (polish {info.status_polish})"
-        )
+            self._x = self._rows = self._last = None
+            if guess is not None:
+                guess.clear()
+        message = self._messages.get((code, polish))
+        if message is None:
+            # status_polish: 1 polished (exact on the active set), 0 not run, -1 failed.
+            text = "solved" if code == self._solved else str(info.status)
+            message = self._messages[code, polish] = f"{text} (polish {polish})"
+        if status is SolveStatus.FAILED and x is None and code in self._usable:
+            message = "non-finite solution"
+        iterations = info.iter
+        return BackendResult(x, status, iterations, time.perf_counter() - start, message)
 
     def _warm_duals(self, form: SparseFormulation, rows: NDArray[np.intp]) -> FloatArray:
         """Last solution's duals rearranged for this tick's ``rows`` (0 for a new row)."""
-        y_prev, prev = self._y, self._rows
+        y_prev, prev = self._last.solver.solution.y, self._rows
         base = form.nc - form.k
         y = np.zeros(base + rows.size)
         y[:base] = y_prev[:base]
@@ -281,6 +369,7 @@ class ClarabelBackend(QPBackend):
     """
 
     name = "clarabel"
+    checks_finite = True
 
     def __init__(self, settings: Mapping[str, Any] | None = None) -> None:
         import clarabel

@@ -14,7 +14,6 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -57,9 +56,11 @@ class QPStatusCode(enum.Enum):
     SAFE_STOP = "safe_stop"
 
 
-@dataclass(slots=True)
 class QPStatus:
     """Status of the last :meth:`QPController.step`.
+
+    ``task_residual`` and ``clip`` are evaluated when first read (from the tick's own copies of
+    the data), so that a tick whose status is not inspected does not pay for them.
 
     Attributes
     ----------
@@ -85,21 +86,86 @@ class QPStatus:
         The backend's own status text.
     """
 
-    code: QPStatusCode
-    solve: SolveStatus
-    solver: str
-    iterations: int
-    solve_seconds: float
-    task_residual: float
-    clip: float
-    active_rows: int
-    min_clearance: float
-    message: str
+    __slots__ = (
+        "_clip",
+        "_data",
+        "_residual",
+        "active_rows",
+        "code",
+        "iterations",
+        "message",
+        "min_clearance",
+        "solve",
+        "solve_seconds",
+        "solver",
+    )
+
+    def __init__(
+        self,
+        code: QPStatusCode,
+        solve: SolveStatus,
+        solver: str,
+        iterations: int,
+        solve_seconds: float,
+        task_residual: float | None,
+        clip: float | None,
+        active_rows: int,
+        min_clearance: float,
+        message: str,
+        data: tuple[FloatArray, FloatArray, FloatArray, FloatArray | None] | None = None,
+    ) -> None:
+        self.code = code
+        self.solve = solve
+        self.solver = solver
+        self.iterations = iterations
+        self.solve_seconds = solve_seconds
+        self.active_rows = active_rows
+        self.min_clearance = min_clearance
+        self.message = message
+        self._residual = task_residual
+        self._clip = clip
+        # (jacobian, xdot, qdot, raw solution or None): private copies, for the lazy fields.
+        self._data = data
+
+    @property
+    def task_residual(self) -> float:
+        """``||J qdot - xdot||`` of the returned command (m/s)."""
+        if self._residual is None:
+            jac, xdot, qdot, _ = self._data
+            r = jac @ qdot - xdot
+            self._residual = math.sqrt(float(r @ r))
+        return self._residual
+
+    @property
+    def clip(self) -> float:
+        """Largest change made by clipping the solution into the box (rad/s)."""
+        if self._clip is None:
+            _, _, qdot, raw = self._data
+            self._clip = 0.0 if raw is None else float(np.abs(qdot - raw).max())
+        return self._clip
 
     @property
     def ok(self) -> bool:
         """Whether the command came from a solution (not the safe stop)."""
         return self.code is not QPStatusCode.SAFE_STOP
+
+    def __repr__(self) -> str:
+        fields = ", ".join(f"{name}={getattr(self, name)!r}" for name in _STATUS_FIELDS)
+        return f"QPStatus({fields})"
+
+
+_STATUS_FIELDS = (
+    "code",
+    "solve",
+    "solver",
+    "iterations",
+    "solve_seconds",
+    "task_residual",
+    "clip",
+    "active_rows",
+    "min_clearance",
+    "message",
+)
 
 
 class QPController(NullSpaceLaw):
@@ -231,43 +297,56 @@ class QPController(NullSpaceLaw):
         lower, upper = self.bounds(state, dt)
         G, h = self.rows(state, dt)
         form = self.formulation
-        form.fill(jac, xdot, gain * grad, self.slack_l1, lower, upper, G, h)
-        res = _finite(self.backend.solve(form))
-        used = self.backend
+        form.fill(
+            jac, xdot, grad if gain == 1.0 else gain * grad, self.slack_l1, lower, upper, G, h
+        )
+        backend = self.backend
+        res = backend.solve(form)
+        if not backend.checks_finite:
+            res = _finite(res)
+        used = backend
         if res.x is None and self.fallback is not None:
             res, used = _finite(self.fallback.solve(form)), self.fallback
         self.lower, self.upper = lower, upper
-        n = self.arm.nv
-        if res.x is None:
+        x = res.x
+        if x is None:
             # Safe command: no motion, except what the box itself demands (limit recovery).
             qdot = np.clip(0.0, lower, upper)
             code = QPStatusCode.SAFE_STOP
-            clip = 0.0
+            raw = None
         else:
-            raw = res.x[:n]
+            n = self.arm.nv
+            raw = x[:n]
             # Clipping is exact for box bounds: solver tolerance can never exceed a limit.
             qdot = np.minimum(np.maximum(raw, lower), upper)
-            clip = float(np.abs(qdot - raw).max())
-            slack = res.x[n:]
+            slack = x[n:]
             if res.status is SolveStatus.INACCURATE:
                 code = QPStatusCode.INACCURATE
             elif math.sqrt(float(slack @ slack)) > self.slack_tolerance:
                 code = QPStatusCode.TASK_RELAXED
             else:
                 code = QPStatusCode.OPTIMAL
-        residual = jac @ qdot - xdot
         clearance = self._clearance
+        if len(clearance) == 1:
+            active, min_clear = clearance[0].last_active, clearance[0].last_min_distance
+        elif clearance:
+            active = sum(r.last_active for r in clearance)
+            min_clear = min(r.last_min_distance for r in clearance)
+        else:
+            active, min_clear = 0, math.inf
         self.status = QPStatus(
-            code=code,
-            solve=res.status,
-            solver=used.name,
-            iterations=res.iterations,
-            solve_seconds=res.seconds,
-            task_residual=math.sqrt(float(residual @ residual)),
-            clip=clip,
-            active_rows=sum(r.last_active for r in clearance) if clearance else 0,
-            min_clearance=min(r.last_min_distance for r in clearance) if clearance else math.inf,
-            message=res.message,
+            code,
+            res.status,
+            used.name,
+            res.iterations,
+            res.seconds,
+            None,
+            None if raw is not None else 0.0,
+            active,
+            min_clear,
+            res.message,
+            # The caller owns qdot (and may change it in place): the status keeps its own.
+            (jac, xdot, qdot.copy(), raw),
         )
         self._qdot_prev = qdot
         return qdot

@@ -173,6 +173,8 @@ class SparseFormulation:
         self.u = np.empty(self.nc)
         self.l[self.slack_rows], self.u[self.slack_rows] = 0.0, INFINITY
         self.l[self.clearance_rows], self.u[self.clearance_rows] = -INFINITY, INFINITY
+        self._rows_upper = self.u[self.clearance_rows]  # a view: h of the general rows
+        self._base = m + n  # task and box rows: the rows before the slack rows
 
     def fill(
         self,
@@ -202,17 +204,19 @@ class SparseFormulation:
         rows, rows_upper
             ``(K, nv)`` and ``(K,)`` general rows ``G qdot <= h`` (or ``None`` when ``K = 0``).
         """
-        m = self.m
+        m, n = self.m, self.nv
         self.jac_block[...] = jacobian.T
-        self.q[: self.nv] = gradient_term
-        self.q[self.nv :] = rho
-        self.l[:m] = xdot
-        self.u[:m] = xdot
-        np.maximum(lower, -INFINITY, out=self.l[self.box_rows])
-        np.minimum(upper, INFINITY, out=self.u[self.box_rows])
+        q = self.q
+        q[:n] = gradient_term
+        q[n:] = rho
+        lo, up = self.l, self.u
+        lo[:m] = xdot
+        up[:m] = xdot
+        np.maximum(lower, -INFINITY, out=lo[m : m + n])
+        np.minimum(upper, INFINITY, out=up[m : m + n])
         if self.k:
             self.row_block[...] = rows.T
-            np.minimum(rows_upper, INFINITY, out=self.u[self.clearance_rows])
+            np.minimum(rows_upper, INFINITY, out=self._rows_upper)
 
     def used_rows(self) -> IntArray:
         """Indices (within the ``K`` general rows) of the rows with a finite upper bound.
@@ -220,21 +224,27 @@ class SparseFormulation:
         The others read ``-inf <= G_i qdot <= +inf``: no constraint at all, so a QP without
         them is the same problem.
         """
-        return np.flatnonzero(self.u[self.clearance_rows] < INFINITY)
+        return (self._rows_upper < INFINITY).nonzero()[0]
 
     def compact_into(self, other: SparseFormulation, rows: IntArray) -> None:
         """Write this tick's data into ``other``, which holds only the general ``rows``.
 
-        ``other`` must have the same ``nv``, ``m`` and slack weight, and ``K = len(rows)``; the
-        result states the same QP when the rows left out are unused (:meth:`used_rows`).
+        ``other`` must have the same ``nv``, ``m`` and slack weight, and ``K = len(rows)``, and
+        ``rows`` must be sorted and distinct (as :meth:`used_rows` returns them); the result
+        states the same QP when the rows left out are unused (:meth:`used_rows`).
         """
-        m, n = self.m, self.nv
+        m = self.m
         other.column_block[:, : m + 1] = self.column_block[:, : m + 1]
-        if other.k:
-            other.row_block[...] = self.row_block[:, rows]
-            other.u[other.clearance_rows] = self.u[self.clearance_rows][rows]
+        k = other.k
+        if k:
+            if rows[k - 1] == k - 1:  # the first k rows (sorted, distinct): plain slices
+                other.row_block[...] = self.row_block[:, :k]
+                other._rows_upper[...] = self._rows_upper[:k]
+            else:
+                other.row_block[...] = self.row_block[:, rows]
+                other._rows_upper[...] = self._rows_upper[rows]
         other.q[:] = self.q
-        base = m + n
+        base = self._base
         other.l[:base] = self.l[:base]
         other.u[:base] = self.u[:base]
 

@@ -198,7 +198,7 @@ def combine_bounds(
         new_lo = np.maximum(lower, lo)
         new_hi = np.minimum(upper, hi)
         empty = new_lo > new_hi
-        if empty.any():
+        if np.count_nonzero(empty):  # cheaper than .any() on short arrays
             # lo above the current interval: pin to its top; hi below it: pin to its bottom.
             pin = np.where(lo > upper, upper, lower)
             new_lo = np.where(empty, pin, new_lo)
@@ -275,20 +275,16 @@ class ClearanceLimit(RowLimit):
     ) -> tuple[FloatArray, FloatArray]:
         """Rows of the closest pairs within ``d_i``; ``(n_rows, nv)`` and ``(n_rows,)``."""
         G, h = self._G, self._h
-        used = self.last_active  # rows beyond it are still zero with h = inf
-        if used:
-            G[:used] = 0.0
-            h[:used] = np.inf
-        self.last_active = 0
-        if self.n_rows == 0:
-            self.last_min_distance = np.inf
-            return G, h
         d_s, d_i = self.safety_distance, self.influence_distance
         if self.gain * dt >= d_i - d_s:
             raise ParameterError(
                 f"clearance gain * dt = {self.gain * dt:g} m must be below d_i - d_s = "
                 f"{d_i - d_s:g} m, or the damper overshoots d_s between ticks"
             )
+        used = self.last_active  # rows beyond it are still zero with h = inf
+        if self.n_rows == 0:
+            self.last_min_distance = np.inf
+            return G, h
         distances = link_distances(state, self.obstacles, self.link_radius)
         dist = distances.distance
         flat = dist.ravel()
@@ -296,14 +292,21 @@ class ClearanceLimit(RowLimit):
         close = (flat < d_i).nonzero()[0]
         if close.size > self.n_rows:  # keep the closest K pairs
             close = close[np.argpartition(flat[close], self.n_rows - 1)[: self.n_rows]]
+            # In pair order, so that a pair keeps its row (and its warm-started dual) from one
+            # tick to the next as long as the set of pairs does not change.
+            close.sort()
         k = close.size
+        if used > k:  # rows this tick leaves unused: back to zero with h = inf
+            G[k:used] = 0.0
+            h[k:used] = np.inf
+        # Rows 0..k-1 are rewritten below; should that raise, the next call still clears them.
+        self.last_active = k
         if k == 0:
             return G, h
-        n_obs = dist.shape[1]
-        link, obstacle = np.divmod(close, n_obs)
-        G[:k] = -distances.joint_gradient(state, link, obstacle)
-        h[:k] = self.gain * (flat[close] - d_s) / (d_i - d_s)
-        self.last_active = k
+        link, obstacle = np.divmod(close, dist.shape[1])
+        grad = state.segment_gradients(link, *distances.pair_gradients(link, obstacle))
+        np.negative(grad, out=G[:k])  # G = -grad_q d
+        np.multiply(flat[close] - d_s, self.gain / (d_i - d_s), out=h[:k])
         return G, h
 
 
