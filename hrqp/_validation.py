@@ -16,7 +16,8 @@ def as_vector(value: ArrayLike, size: int, name: str) -> NDArray[np.float64]:
     if arr.shape != (size,):
         raise ShapeError(f"{name} must have shape ({size},), got {arr.shape}")
     # One dot product catches NaN and inf (inf - inf and 0 * inf are NaN).
-    if not math.isfinite(arr @ arr):
+    # (ndarray.dot: half the overhead of the @ operator on a short vector.)
+    if not math.isfinite(arr.dot(arr)):
         raise NonFiniteError(f"{name} holds NaN or inf: {arr}")
     return arr
 

@@ -134,6 +134,20 @@ class Distances:
         """``(P, d)`` gradients with respect to the start and end of pairs ``(link, obstacle)``."""
         return self._gradients(link, obstacle)
 
+    def pair_contacts(
+        self, link: NDArray[np.intp], obstacle: NDArray[np.intp]
+    ) -> tuple[FloatArray, FloatArray]:
+        """``(P, d)`` closest points on the obstacles and unit separations of pairs.
+
+        The separation points from the obstacle to the link (zero where the distance is zero),
+        so it is the gradient of the distance with respect to the link's closest point.
+        """
+        dist = self.distance[link, obstacle]
+        normal = self._sep[link, obstacle] / np.where(dist > 0.0, dist, 1.0)[:, None]
+        if self._d2 is None:
+            return self._c0[obstacle], normal
+        return self._c0[obstacle] + self._t[link, obstacle][:, None] * self._d2[obstacle], normal
+
     def _full(self, name: str) -> FloatArray:
         lazy = self._lazy
         if name not in lazy:

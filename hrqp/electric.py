@@ -131,19 +131,38 @@ class LinkDistances:
                 gs[sel], ge[sel] = part.pair_gradients(link[sel], obstacle[sel] - first)
         return gs, ge
 
+    def pair_contacts(
+        self, link: NDArray[np.intp], obstacle: NDArray[np.intp]
+    ) -> tuple[FloatArray, FloatArray]:
+        """``(P, d)`` closest points on the obstacles and unit separations (obstacle to link)."""
+        parts = self._parts
+        if len(parts) == 1:
+            return parts[0][1].pair_contacts(link, obstacle)
+        p, d = link.shape[0], self._starts.shape[1]
+        points, normals = np.empty((p, d)), np.empty((p, d))
+        split = self.n_points
+        for first, part in parts:
+            sel = obstacle >= split if first else obstacle < split
+            if sel.any():
+                points[sel], normals[sel] = part.pair_contacts(link[sel], obstacle[sel] - first)
+        return points, normals
+
     def joint_gradient(
         self, state: ChainState, link: NDArray[np.intp], obstacle: NDArray[np.intp]
     ) -> FloatArray:
         """``(P, nv)`` joint-space gradients of the distances of pairs ``(link, obstacle)``.
 
-        Link ``k`` moves with chain points ``k`` and ``k + 1``: ``J_k^T g_start + J_{k+1}^T
-        g_end``, O(P N), in one ``point_gradients`` call for both end points.
+        With rigid links (revolute joints), turning a link is turning the obstacle the other
+        way, so a row is the Jacobian transpose of the obstacle's closest point, attached to the
+        link, applied to the unit separation (:meth:`ChainState.attached_point_gradients`).
+        Otherwise link ``k`` moves with chain points ``k`` and ``k + 1``:
+        ``J_k^T g_start + J_{k+1}^T g_end`` (:meth:`ChainState.segment_gradients`). O(P N).
         """
         link = np.asarray(link, dtype=np.intp)
-        p = link.shape[0]
-        gs, ge = self.pair_gradients(link, np.asarray(obstacle, dtype=np.intp))
-        rows = state.point_gradients(np.concatenate([link, link + 1]), np.concatenate([gs, ge]))
-        return rows[:p] + rows[p:]
+        obstacle = np.asarray(obstacle, dtype=np.intp)
+        if state.rigid_links:
+            return state.attached_point_gradients(link, *self.pair_contacts(link, obstacle))
+        return state.segment_gradients(link, *self.pair_gradients(link, obstacle))
 
 
 def _ps_raw(state: ChainState, obstacles: ObstacleSet) -> coulomb.Distances:
@@ -355,7 +374,7 @@ class ElectricPotential(Potential):
         energy = 0.0
         joint = None
         grad = None  # chain-point gradient, for the general kernels
-        work = fused_work = None
+        work = None
         if obs.n_points:
             fused = self._rigid_plan(key)
             result = None
@@ -380,6 +399,9 @@ class ElectricPotential(Potential):
                 )
             if result is not None:
                 energy, joint, fused_work = result
+                # kept on the state too: the laws ask for this state's singular distance after
+                # the null-space step control has evaluated the field at a probe state
+                state.memo["field", id(self)] = (key[1], fused_work)
             else:  # general chains, or a pair near contact (the kernel raises ContactError)
                 energy, grad, work = self._point_nodes(state, gradient)
         if obs.n_segments:
@@ -409,7 +431,6 @@ class ElectricPotential(Potential):
             "value": float(energy),
             "joint": joint,
             "work": work,
-            "fused": fused_work,
         }
         return self._cache
 
@@ -480,15 +501,16 @@ class ElectricPotential(Potential):
         if obs.n_points:
             cache = self._cache
             fresh = cache is not None and cache["key"] == self._key(state)
-            if fresh and cache["fused"] is not None:
+            fused = state.memo.get(("field", id(self)))
+            if fused is not None and fused[0] == obs.points.tobytes():
                 # reuse the node-minus-point array of this state's field evaluation
                 length = self._plan[2].length
                 if self.arm.is_planar:
                     z = state.points.view(np.complex128).ravel()
-                    d = coulomb._ps_planar_min_distance(z, cache["fused"], length)
+                    d = coulomb._ps_planar_min_distance(z, fused[1], length)
                 else:
                     xt = np.ascontiguousarray(state.points.T)
-                    d = coulomb._ps_spatial_min_distance(xt, cache["fused"], length)
+                    d = coulomb._ps_spatial_min_distance(xt, fused[1], length)
             elif fresh and cache["work"] is not None:
                 d = coulomb._ps_min_distance(cache["work"], slice(0, starts.shape[0]))
             else:

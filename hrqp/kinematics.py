@@ -33,6 +33,8 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from hrqp.errors import ParameterError
+
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
 BoolArray = NDArray[np.bool_]
@@ -209,6 +211,45 @@ class ChainState:
         """
         return self._kernel.segment_gradients(self, link, g_start, g_end)
 
+    @property
+    def rigid_links(self) -> bool:
+        """Whether every joint is revolute, so that no joint changes a link's length."""
+        return self._kernel.all_revolute
+
+    def attached_point_gradients(
+        self, link: NDArray[np.intp], points: FloatArray, vectors: FloatArray
+    ) -> FloatArray:
+        """Rows ``J^T v`` of points rigidly attached to the links ``link[p]``.
+
+        Point ``p`` is fixed in the body that joint ``link[p]`` turns (the body of link
+        ``link[p]``), so joints ``j <= link[p]`` move it, by ``omega_j x (x_p - o_j)``. With a
+        distance from that link to a fixed obstacle, ``x_p`` the obstacle's closest point and
+        ``v`` the unit separation (link minus obstacle), the rows are the distance's joint
+        gradient: turning the link is turning the obstacle the other way (rigid links only).
+
+        Parameters
+        ----------
+        link
+            ``(P,)`` link indices in ``[0, n)``.
+        points
+            ``(P, task_dim)`` positions of the attached points (m).
+        vectors
+            ``(P, task_dim)`` task-space vectors.
+
+        Returns
+        -------
+        ndarray
+            ``(P, nv)``.
+
+        Raises
+        ------
+        ParameterError
+            The chain has a prismatic joint (its links are not rigid bodies of one joint).
+        """
+        if not self._kernel.all_revolute:
+            raise ParameterError("attached-point gradients need a chain of revolute joints")
+        return self._kernel.attached_point_gradients(self, link, points, vectors)
+
     def tip_hessian_contraction(self, force: FloatArray) -> FloatArray:
         """``Gamma_jk = sum_i lambda_i d^2 f_i / dq_j dq_k`` for an end-effector force (eq. 7).
 
@@ -229,6 +270,7 @@ class KinematicsKernel(Protocol):
     """Contract of a chain kinematics kernel."""
 
     task_dim: int
+    all_revolute: bool
 
     def forward(self, theta: FloatArray) -> ChainState:
         """Chain state at joint coordinates ``theta``."""
@@ -260,6 +302,12 @@ class KinematicsKernel(Protocol):
 
     def point_velocities(self, state: ChainState, qdot: FloatArray) -> FloatArray:
         """``(n + 1, task_dim)`` chain-point velocities."""
+        ...
+
+    def attached_point_gradients(
+        self, state: ChainState, link: NDArray[np.intp], points: FloatArray, vectors: FloatArray
+    ) -> FloatArray:
+        """``(P, nv)`` rows ``J^T v`` of points fixed in link ``link[p]`` (revolute chains)."""
         ...
 
 
@@ -323,6 +371,7 @@ class PlanarKernel:
         self._steps: ComplexArray = np.einsum("nij,nj->ni", prev_rot, steps) @ to_plane
         self._revolute: BoolArray = chain.revolute.copy()
         self._all_revolute = bool(chain.revolute.all())
+        self.all_revolute = self._all_revolute
         self._sense: FloatArray = np.where(chain.revolute, np.sign(axes @ normal), 0.0)
         # Prismatic axes at theta = 0 in the plane (zero for revolute joints).
         slide = np.einsum("nij,nj->ni", rotations[:n], chain.axis) @ to_plane
@@ -442,6 +491,20 @@ class PlanarKernel:
             rows *= self._sense
         return rows
 
+    def attached_point_gradients(
+        self, state: ChainState, link: NDArray[np.intp], points: FloatArray, vectors: FloatArray
+    ) -> FloatArray:
+        """``s_j (x_p - o_j) x v_p`` for ``j <= link[p]``: one ``(P, 2) @ (2, n)`` product."""
+        x = np.ascontiguousarray(points, dtype=np.float64).view(np.complex128).ravel()
+        v = np.ascontiguousarray(vectors, dtype=np.float64)
+        lever = (x.conj() * v.view(np.complex128).ravel()).imag  # x x v
+        rows = np.dot(v @ _PERP, state.points[: self._n].T)  # o_j x v
+        np.subtract(lever[:, None], rows, out=rows)
+        rows *= self._lower_mask(link)
+        if not self._unit_sense:
+            rows *= self._sense
+        return rows
+
     def _lower_mask(self, link: NDArray[np.intp]) -> FloatArray | NDArray[np.bool_]:
         """``(P, n)`` mask ``j <= link[p]``: rows of a table built once, up to 512 joints."""
         if self._n > 512:  # the table would take n^2 doubles (2 MB at 512)
@@ -482,6 +545,7 @@ class SpatialKernel:
         self._axis = a
         self._revolute = chain.revolute.copy()
         self._all_revolute = bool(chain.revolute.all())
+        self.all_revolute = self._all_revolute
         self._n = chain.n_joints
 
     def forward(self, theta: FloatArray) -> ChainState:
@@ -559,6 +623,16 @@ class SpatialKernel:
     ) -> FloatArray:
         """Both end points in one :meth:`point_gradients` call, summed."""
         return _two_point_gradients(self, state, link, g_start, g_end)
+
+    def attached_point_gradients(
+        self, state: ChainState, link: NDArray[np.intp], points: FloatArray, vectors: FloatArray
+    ) -> FloatArray:
+        """``omega_j . ((x_p - o_j) x v_p) = (x_p x v_p) . omega_j - v_p . (omega_j x o_j)``."""
+        v = np.asarray(vectors, dtype=np.float64)
+        rows = _cross(points, v) @ state.axes.T
+        rows -= v @ _cross(state.axes, state.origins).T
+        rows[np.arange(self._n)[None, :] > link[:, None]] = 0.0
+        return rows
 
     def tip_hessian_contraction(self, state: ChainState, force: FloatArray) -> FloatArray:
         """``Gamma_jk = (lambda x omega_u) . J_D``, ``u = min(j, k)``, ``D = max(j, k)``."""

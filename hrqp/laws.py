@@ -29,6 +29,8 @@ from hrqp.potentials import Potential
 
 FloatArray = NDArray[np.float64]
 
+_REAL = (int, float)  # a tuple: ``int | float`` would build a union object on every tick
+
 __all__ = [
     "GradientProjection",
     "ImpedanceExtrapolation",
@@ -159,7 +161,7 @@ class ResolutionLaw(ABC):
         ParameterError
             ``dt`` is not a finite positive number.
         """
-        if not (isinstance(dt, int | float) and 0.0 < dt < math.inf):
+        if not (isinstance(dt, _REAL) and 0.0 < dt < math.inf):
             dt = positive(dt, "dt")
         state = self.arm.kinematics(q)
         qdot = self.command(state, self.task_velocity(state, target, target_velocity), dt)

@@ -383,5 +383,8 @@ def test_fused_singular_distance_is_the_exact_link_point_distance(kind, rng):
         q = rng.uniform(-0.6, 0.6, arm.nq)
         state = arm.kinematics(q)
         field.value_and_gradient(q, state)  # the distance reuses this evaluation's arrays
+        field.gradient(q + 0.01)  # an evaluation elsewhere (the null-space probe) in between
         ref = coulomb.point_segment_distances(state.points[:-1], state.points[1:], points)
         assert field.singular_distance(q, state) == pytest.approx(ref.distance.min(), rel=1e-12)
+    field.obstacles.points[0] = state.points[3]  # moved in place onto a joint: distance 0
+    assert field.singular_distance(q, state) == pytest.approx(0.0, abs=1e-12)

@@ -243,6 +243,41 @@ def test_combine_bounds_priorities():
     np.testing.assert_array_equal(hi, [1.0, -1.0, 0.2])
 
 
+@pytest.mark.parametrize("speed", [0.5, np.inf])
+def test_speed_and_position_box_by_clipping_equals_combine_bounds(speed, rng):
+    # The controller's fast path for the default pair clips the position interval into the
+    # speed interval; combine_bounds (intersect, pin where empty) is the oracle. Joints inside,
+    # near and far outside their limits, continuous joints, several tick lengths.
+    n = 40
+    arm = Arm.planar(n, 0.1, lower=-1.0, upper=1.0, velocity=2.0)
+    lower, upper = np.full(n, -1.0), np.full(n, 1.0)
+    lower[:4], upper[:4] = -np.inf, np.inf  # continuous joints
+    limit = np.full(n, 0.5)
+    limit[::3] = speed  # some joints without (or with the same) speed limit
+    vel, pos = VelocityLimit(arm, limit), PositionLimit(arm, gain=0.7, lower=lower, upper=upper)
+    ctrl = QPController(arm, StiffnessPotential(1.0, np.zeros(n), arm), "osqp", [pos, vel])
+    assert ctrl._speed_position  # sorted by priority: speed first
+    generic = QPController(
+        arm,
+        StiffnessPotential(1.0, np.zeros(n), arm),
+        "osqp",
+        [pos, vel, AccelerationLimit(arm, 1e9)],
+    )
+    for dt in (1e-3, 0.01, 0.5):
+        theta = rng.uniform(-3.0, 3.0, n)
+        theta[4:8] = [-1.0, 1.0, -1.0 - 1e-12, 1.0 + 1e-12]  # at and just past a limit
+        state = arm.kinematics(arm.configuration(theta))
+        got = ctrl.bounds(state, dt)
+        want = combine_bounds([b.compute_bounds(state, dt, None) for b in (vel, pos)])
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+        assert np.all(got[0] <= got[1])
+        # The generic path (an acceleration limit too wide to bind) agrees as well.
+        wide = generic.bounds(state, dt)
+        np.testing.assert_array_equal(wide[0], want[0])
+        np.testing.assert_array_equal(wide[1], want[1])
+
+
 # ------------------------------------------------------------------ formulations and workspaces
 def _tick_data(rng, n=12, k=3):
     jac = rng.normal(size=(2, n))
@@ -271,6 +306,66 @@ def test_sparse_and_dense_formulations_agree(rng):
     x_sparse = qpsolvers.solve_problem(form.problem().to_qpsolvers(), solver="clarabel").x
     x_dense = qpsolvers.solve_problem(dense.to_qpsolvers(sparse=False), solver="daqp").x
     np.testing.assert_allclose(x_sparse, x_dense, atol=1e-6)
+
+
+def test_an_inaccurate_active_set_solve_is_rejected(rng, monkeypatch):
+    # Fault injection: the equality check (C qdot = r to 1e-9) is the one KKT test that catches
+    # an inaccurate small solve on its own (nothing else binds here: a wide box, rows far away).
+    from hrqp.qp import OSQPBackend, active_set
+
+    n, k = 10, 3
+    backend = OSQPBackend()
+    form = SparseFormulation(n, 2, k, 10.0)
+    jac, xdot, grad, _, _, _, _ = _tick_data(rng, n=n, k=k)
+    wide = np.full(n, 100.0)
+    form.fill(jac, xdot, grad, 100.0, -wide, wide, rng.normal(size=(k, n)), np.full(k, 10.0))
+    backend.solve(form)
+    assert backend.guess.solve(form) is not None
+    exact = active_set._posv
+
+    def perturbed(error):
+        def posv(a, b, *args):
+            c, x, info = exact(a, b, *args)
+            return c, x + error, info
+
+        return posv
+
+    monkeypatch.setattr(active_set, "_posv", perturbed(1e-6))
+    assert backend.guess.solve(form) is None
+    monkeypatch.setattr(active_set, "_posv", perturbed(1e-14))  # rounding-sized: still exact
+    assert backend.guess.solve(form) is not None
+
+
+def test_large_row_block_copies_only_the_rows_in_use(rng):
+    # Above PREFIX_COPY_MIN fill writes the rows up to the last used one and zeroes the rows it
+    # wrote before; the dense formulation (with the unused rows zero, as RowLimit promises) is
+    # the oracle, tick after tick as the number of used rows rises and falls.
+    from hrqp.qp.formulation import PREFIX_COPY_MIN
+
+    n, k = 300, 20
+    assert n * k >= PREFIX_COPY_MIN
+    form = SparseFormulation(n, 2, k, 10.0)
+    for used in (20, 5, 0, 12, 3, 20):
+        jac, xdot, grad = rng.normal(size=(2, n)), rng.normal(size=2), rng.normal(size=n)
+        rows = np.zeros((k, n))
+        rows[:used] = rng.normal(size=(used, n))
+        rows_upper = np.full(k, np.inf)
+        rows_upper[:used] = rng.uniform(0.0, 1.0, used)
+        lower, upper = -np.ones(n), np.ones(n)
+        form.fill(jac, xdot, grad, 100.0, lower, upper, rows, rows_upper)
+        dense = dense_problem(jac, xdot, grad, 100.0, 10.0, lower, upper, rows, rows_upper)
+        got = form.problem().dense()
+        np.testing.assert_array_equal(got.A, dense.A)
+        np.testing.assert_array_equal(got.u, dense.u)
+        np.testing.assert_array_equal(got.l, dense.l)
+    # A row with h = +inf but nonzero values (against the contract) past the last used row is
+    # stored as zero: the same QP, since such a row constrains nothing.
+    rows = rng.normal(size=(k, n))
+    rows_upper = np.full(k, np.inf)
+    rows_upper[:2] = 1.0
+    form.fill(jac, xdot, grad, 100.0, lower, upper, rows, rows_upper)
+    np.testing.assert_array_equal(form.row_block[:, :2], rows[:2].T)
+    assert not form.row_block[:, 2:].any()
 
 
 @pytest.mark.parametrize("solver", PERSISTENT)

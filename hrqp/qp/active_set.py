@@ -56,8 +56,17 @@ class ActiveSetGuess:
     __slots__ = (
         "_box",
         "_cols",
+        "_fixed",
         "_form",
+        "_free",
+        "_tail",
         "_urows",
+        "_v",
+        "_v_rows",
+        "_viol",
+        "_viol2",
+        "_z_box",
+        "_z_rows",
         "accepted",
         "lower",
         "rejected",
@@ -73,6 +82,13 @@ class ActiveSetGuess:
         self._form: SparseFormulation | None = None  # the form the guess was learnt on
         self._cols: IntArray | None = None  # columns of column_block holding [J; G_R]^T
         self._urows: IntArray | None = None  # entries of u holding [xdot; h_R]
+        self._fixed: BoolArray | None = None  # joints at a box side
+        self._free: FloatArray | None = None  # (nv, 1): 1.0 for a free joint, 0.0 for a fixed one
+        # Scratch of the primal check, per form: v = column_block^T qdot = [J qdot; 1^T qdot;
+        # G qdot], and the rows after the task rows of A [qdot; 0] (the slack rows stay 0).
+        self._v: FloatArray | None = None
+        self._v_rows = self._z_box = self._z_rows = self._viol = self._viol2 = self._v
+        self._tail: tuple[FloatArray, FloatArray, FloatArray] | None = None  # z, l, u after task
         self.accepted = 0
         self.rejected = 0
 
@@ -98,13 +114,22 @@ class ActiveSetGuess:
         y_box = y[m : m + n]
         self.upper = y_box > ACTIVE_TOL
         self.lower = y_box < -ACTIVE_TOL
-        self._box = bool(np.count_nonzero(self.upper) or np.count_nonzero(self.lower))
+        self._fixed = self.upper | self.lower
+        self._box = bool(np.count_nonzero(self._fixed))
+        self._free = (~self._fixed).astype(float)[:, None]
         R = rows[y[n + 3 * m :] > ACTIVE_TOL]
         self.rows = R
         task = np.arange(m)
         # Column j of column_block is [J[:, j], 1, G[:, j]]; the task rows have l = u = xdot.
         self._cols = np.concatenate([task, m + 1 + R])
         self._urows = np.concatenate([task, n + 3 * m + R])
+        if self._form is not form or self._v is None:
+            self._v = np.empty(m + 1 + form.k)
+            self._v_rows = self._v[m + 1 :]
+            z = np.zeros(form.nc - m)
+            self._z_box, self._z_rows = z[:n], z[n + 2 * m :]
+            self._tail = (z, form.l[m:], form.u[m:])
+            self._viol, self._viol2 = np.empty(z.size), np.empty(z.size)
         self._form = form
 
     def solve(
@@ -119,46 +144,61 @@ class ActiveSetGuess:
             return None
         n, m = form.nv, form.m
         R = self.rows
-        r = form.u.take(self._urows)
-        if R.size and r[m:].max() >= INFINITY:  # a binding row went out of use
+        r = form.u.take(self._urows)  # [xdot; h_R]
+        r_list = r.tolist()  # (Python floats: a few entries)
+        if R.size and max(r_list[m:]) >= INFINITY:  # a binding row went out of use
             self.rejected += 1
             return None
         Ct = form.column_block.take(self._cols, axis=1)  # C^T = [J; G_R]^T, (nv, m + |R|)
-        q = form.q
-        g = q[:n]
-        lo, up = form.l[m : m + n], form.u[m : m + n]
+        g = form.gradient_term
+        x = np.zeros(form.nz)
+        qdot = x[:n]
         # Cholesky (LAPACK dposv): C C^T is symmetric positive definite unless the rows are
-        # dependent; ~0.7 us against ~4 us for np.linalg.solve's wrapper.
+        # dependent. Passed transposed (Fortran order: no copy; lower=1 reads the same upper
+        # triangle) and overwritten (both are scratch): ~0.3 us, against ~0.7 us with the
+        # wrapper's copies and ~4 us for np.linalg.solve.
         if self._box:
-            fixed = self.upper | self.lower
+            up, lo = form.box_upper, form.box_lower
             b = np.where(self.upper, up, np.where(self.lower, lo, 0.0))
-            Cf = Ct * ~fixed[:, None]
-            _, lam, info = _posv(np.dot(Cf.T, Cf), r - b @ Ct + g @ Cf)
-            qdot = np.where(fixed, b, Ct @ lam - g)
+            Cf = Ct * self._free
+            _, lam, info = _posv(Cf.T.dot(Cf).T, r - b.dot(Ct) + g.dot(Cf), 1, 1, 1)
+            np.copyto(qdot, np.where(self._fixed, b, Ct.dot(lam) - g))
         else:
-            _, lam, info = _posv(np.dot(Ct.T, Ct), r + g @ Ct)
-            qdot = Ct @ lam - g
+            # The ndarray.dot method: half the call overhead of the @ operator on small arrays.
+            rhs = g.dot(Ct)
+            rhs += r
+            _, lam, info = _posv(Ct.T.dot(Ct).T, rhs, 1, 1, 1)
+            np.subtract(Ct.dot(lam), g, out=qdot)
         if info:  # rows and task dependent: leave it to OSQP
             self.rejected += 1
             return None
-        h = form._rows_upper
-        lam_t = lam[:m]
-        dual_tol = DUAL_TOL * (1.0 + float(q[n]))
-        ok = (
-            # The equalities (a near-singular C C^T shows up here).
-            float(np.abs(qdot @ Ct - r).max()) <= PRIMAL_TOL
-            # The box and every row in use.
-            and float(np.maximum(qdot - up, lo - qdot).max()) <= PRIMAL_TOL
-            and not np.count_nonzero(qdot @ form.row_block > h + PRIMAL_TOL)
+        # Primal. The equalities C qdot = r (the task, and the binding rows; a near-singular
+        # C C^T shows up here), then every other row of the full QP at [qdot; 0] at once,
+        # l - tol <= A z <= u + tol (the box, the slack rows and all general rows in use).
+        v = self._v
+        np.dot(qdot, form.column_block, out=v)
+        ok = max(map(abs, map(float.__sub__, v.take(self._cols).tolist(), r_list))) <= PRIMAL_TOL
+        if ok:
+            z, lo, up = self._tail
+            self._z_box[...] = qdot
+            self._z_rows[...] = self._v_rows
+            viol = self._viol
+            np.subtract(z, up, out=viol)
+            np.maximum(viol, np.subtract(lo, z, out=self._viol2), out=viol)
+            ok = float(viol.max()) <= PRIMAL_TOL
+        rho = float(form.q[n])
+        dual_tol = DUAL_TOL * (1.0 + rho)
+        if ok:
             # Binding rows push (G qdot <= h: lam <= 0), and a zero slack is optimal
-            # (rho - lam_t >= 0 for s+, rho + lam_t >= 0 for s-).
-            and float(lam[m:].max(initial=0.0)) <= dual_tol
-            and float(np.abs(lam_t).max()) <= float(q[n]) + dual_tol
-        )
+            # (rho - lam_t >= 0 for s+, rho + lam_t >= 0 for s-). Python floats: m + |R| values.
+            lam_l = lam.tolist()
+            ok = max(lam_l[m:], default=0.0) <= dual_tol and (
+                max(map(abs, lam_l[:m])) <= rho + dual_tol
+            )
         nu = None
         if ok and self._box:
             # Box multipliers: qdot + g - C^T lam is <= 0 at an upper side, >= 0 at a lower one.
-            nu = qdot + g - Ct @ lam
+            nu = qdot + g - Ct.dot(lam)
             ok = not (
                 np.count_nonzero(nu[self.upper] > dual_tol)
                 or np.count_nonzero(nu[self.lower] < -dual_tol)
@@ -167,8 +207,6 @@ class ActiveSetGuess:
             self.rejected += 1
             return None
         self.accepted += 1
-        x = np.zeros(form.nz)
-        x[:n] = qdot
         return x, (lam, nu)
 
     def duals(

@@ -25,11 +25,14 @@ from hrqp.kinematics import ChainState
 from hrqp.laws import NullSpaceLaw
 from hrqp.potentials import Potential
 from hrqp.qp.backends import BackendResult, QPBackend, SolveStatus, make_backend
-from hrqp.qp.formulation import SparseFormulation
+from hrqp.qp.formulation import INFINITY, SparseFormulation
 from hrqp.qp.limits import (
     BoxLimit,
     ClearanceLimit,
+    PositionLimit,
     RowLimit,
+    VelocityLimit,
+    clip_interval,
     combine_bounds,
     default_limits,
     split_limits,
@@ -239,6 +242,12 @@ class QPController(NullSpaceLaw):
         self.slack_tolerance = positive(slack_tolerance, "slack_tolerance")
         self.limits = list(default_limits(arm) if limits is None else limits)
         self._boxes, self._rows = split_limits(self.limits)
+        # The default pair (speed, then position; exact types, so no override can differ) is
+        # combined by clipping (see clip_interval): ~4 ufunc calls instead of ~10.
+        self._speed_position = len(self._boxes) == 2 and [type(b) for b in self._boxes] == [
+            VelocityLimit,
+            PositionLimit,
+        ]
         self._k = sum(r.n_rows for r in self._rows)
         self._clearance = [r for r in self._rows if isinstance(r, ClearanceLimit)]
         self.backend = make_backend(solver, solver_settings)
@@ -251,8 +260,19 @@ class QPController(NullSpaceLaw):
         self._free = np.full(arm.nv, np.inf)
         self._qdot_prev: FloatArray | None = None
         self.status: QPStatus | None = None
-        self.lower = -self._free
-        self.upper = self._free.copy()
+        # The last box: fresh arrays, or (default limits) the formulation's own box views.
+        self._lower = -self._free
+        self._upper = self._free.copy()
+
+    @property
+    def lower(self) -> FloatArray:
+        """Lower side of the joint-velocity box of the last step (rad/s; a copy)."""
+        return np.where(self._lower <= -INFINITY, -np.inf, self._lower)
+
+    @property
+    def upper(self) -> FloatArray:
+        """Upper side of the joint-velocity box of the last step (rad/s; a copy)."""
+        return np.where(self._upper >= INFINITY, np.inf, self._upper)
 
     @property
     def solver(self) -> str:
@@ -272,6 +292,9 @@ class QPController(NullSpaceLaw):
         """The combined joint-velocity box (rad/s) of all box limits at ``state``."""
         if not self._boxes:
             return -self._free, self._free
+        if self._speed_position:
+            speed, position = self._boxes
+            return clip_interval(position.stacked_bounds(state, dt), *speed._clip_bounds)
         prev = self._qdot_prev
         return combine_bounds([b.compute_bounds(state, dt, prev) for b in self._boxes])
 
@@ -279,9 +302,9 @@ class QPController(NullSpaceLaw):
         """All row limits stacked: ``(K, nv)`` and ``(K,)``, or ``(None, None)``."""
         if not self._rows:
             return None, None
+        if len(self._rows) == 1:
+            return self._rows[0].compute_qp_inequalities(state, dt)
         parts = [r.compute_qp_inequalities(state, dt) for r in self._rows]
-        if len(parts) == 1:
-            return parts[0]
         return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
     def command(self, state: ChainState, xdot: FloatArray, dt: float) -> FloatArray:
@@ -294,9 +317,17 @@ class QPController(NullSpaceLaw):
             # is the same explicit-Euler flow and goes unstable the same way).
             self.null_scale = self.control.scale(state, self.control.project(jac, grad), gain, dt)
             gain *= self.null_scale
-        lower, upper = self.bounds(state, dt)
-        G, h = self.rows(state, dt)
         form = self.formulation
+        if self._speed_position:
+            # bounds() written straight into the QP's box (within +-INFINITY already), which
+            # fill then leaves as it is.
+            speed, position = self._boxes
+            box = position.stacked_bounds(state, dt)
+            clip_interval(box, *speed._qp_clip_bounds, out=form.box)
+            lower, upper = form.box_lower, form.box_upper
+        else:
+            lower, upper = self.bounds(state, dt)
+        G, h = self.rows(state, dt)
         form.fill(
             jac, xdot, grad if gain == 1.0 else gain * grad, self.slack_l1, lower, upper, G, h
         )
@@ -307,7 +338,7 @@ class QPController(NullSpaceLaw):
         used = backend
         if res.x is None and self.fallback is not None:
             res, used = _finite(self.fallback.solve(form)), self.fallback
-        self.lower, self.upper = lower, upper
+        self._lower, self._upper = lower, upper
         x = res.x
         if x is None:
             # Safe command: no motion, except what the box itself demands (limit recovery).
@@ -322,7 +353,7 @@ class QPController(NullSpaceLaw):
             slack = x[n:]
             if res.status is SolveStatus.INACCURATE:
                 code = QPStatusCode.INACCURATE
-            elif math.sqrt(float(slack @ slack)) > self.slack_tolerance:
+            elif math.sqrt(float(slack.dot(slack))) > self.slack_tolerance:
                 code = QPStatusCode.TASK_RELAXED
             else:
                 code = QPStatusCode.OPTIMAL

@@ -31,6 +31,10 @@ __all__ = ["QPProblem", "SparseFormulation", "dense_problem"]
 INFINITY = 1e30
 """Bounds at or beyond this magnitude are infinite (OSQP's ``OSQP_INFTY``)."""
 
+PREFIX_COPY_MIN = 4096
+"""Size ``nv K`` of the general-row block from which :meth:`SparseFormulation.fill` copies only
+the rows up to the last one in use (below it, finding that row costs more than it saves)."""
+
 
 @dataclass
 class QPProblem:
@@ -169,12 +173,26 @@ class SparseFormulation:
         self.row_block = self.column_block[:, m + 1 :]  # G.T
         self.P_diag = np.concatenate([np.ones(n), np.full(2 * m, float(slack_weight))])
         self.q = np.zeros(self.nz)
-        self.l = np.empty(self.nc)
-        self.u = np.empty(self.nc)
+        # l and u are the rows of one (2, nc) array, so that the box (both sides) is one (2, nv)
+        # view, box, that a single ufunc call can write (QPController does).
+        self._lu = np.empty((2, self.nc))
+        self.l, self.u = self._lu
         self.l[self.slack_rows], self.u[self.slack_rows] = 0.0, INFINITY
         self.l[self.clearance_rows], self.u[self.clearance_rows] = -INFINITY, INFINITY
         self._rows_upper = self.u[self.clearance_rows]  # a view: h of the general rows
         self._base = m + n  # task and box rows: the rows before the slack rows
+        # Views that fill and the active-set guess use every tick (a slice costs ~0.2 us).
+        self.gradient_term = self.q[:n]
+        self.box = self._lu[:, m : m + n]
+        self.box_lower, self.box_upper = self.box
+        self._task = self._lu[:, :m]  # l and u of the task rows: both xdot
+        self._slack_cost = self.q[n:]
+        self._rho: float | None = None  # the rho in _slack_cost (fill is its only writer)
+        # Large blocks: fill copies only the rows up to the last one in use (the transposed copy
+        # into the strided block is most of fill's cost at N = 1000: ~15 us for 20 rows) and
+        # zeroes those it wrote before; rows from _written on are zero.
+        self._prefix_copy = n * k >= PREFIX_COPY_MIN
+        self._written = k
 
     def fill(
         self,
@@ -200,23 +218,44 @@ class SparseFormulation:
         rho
             L1 slack weight (rad^2/s^2 per m/s).
         lower, upper
-            ``(nv,)`` joint-velocity box (rad/s).
+            ``(nv,)`` joint-velocity box (rad/s); :attr:`box_lower` and :attr:`box_upper`
+            themselves when the box was written there already (within ``+-INFINITY``).
         rows, rows_upper
             ``(K, nv)`` and ``(K,)`` general rows ``G qdot <= h`` (or ``None`` when ``K = 0``).
+            A row with ``h = +inf`` is unused and zero (the RowLimit contract); past the last
+            used row a large block (``nv K >=`` :data:`PREFIX_COPY_MIN`) stores zeros for it
+            whatever ``rows`` holds (the same QP).
+
+        Notes
+        -----
+        ``fill`` owns the data: it skips writes of values it wrote last time and knows to be
+        unchanged (``rho``, the zero rows of a large block).
         """
-        m, n = self.m, self.nv
         self.jac_block[...] = jacobian.T
-        q = self.q
-        q[:n] = gradient_term
-        q[n:] = rho
-        lo, up = self.l, self.u
-        lo[:m] = xdot
-        up[:m] = xdot
-        np.maximum(lower, -INFINITY, out=lo[m : m + n])
-        np.minimum(upper, INFINITY, out=up[m : m + n])
+        self.gradient_term[...] = gradient_term
+        if rho != self._rho:  # constant in a controller: written once
+            self._slack_cost[...] = rho
+            self._rho = rho
+        self._task[...] = xdot
+        if lower is not self.box_lower:  # (the controller may have written the box itself)
+            np.maximum(lower, -INFINITY, out=self.box_lower)
+        if upper is not self.box_upper:
+            np.minimum(upper, INFINITY, out=self.box_upper)
         if self.k:
-            self.row_block[...] = rows.T
-            np.minimum(rows_upper, INFINITY, out=self._rows_upper)
+            h = self._rows_upper
+            np.minimum(rows_upper, INFINITY, out=h)
+            if self._prefix_copy:
+                # Rows with h = +inf constrain nothing, and are zero by the RowLimit contract:
+                # past the last used row, write zeros only where fill wrote values before.
+                used = (h < INFINITY).nonzero()[0]
+                end = int(used[-1]) + 1 if used.size else 0
+                if end:
+                    self.row_block[:, :end] = rows[:end].T
+                if self._written > end:
+                    self.row_block[:, end : self._written] = 0.0
+                self._written = end
+            else:
+                self.row_block[...] = rows.T
 
     def used_rows(self) -> IntArray:
         """Indices (within the ``K`` general rows) of the rows with a finite upper bound.

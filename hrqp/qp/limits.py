@@ -29,6 +29,7 @@ from hrqp.electric import link_distances
 from hrqp.errors import ParameterError, ShapeError
 from hrqp.kinematics import ChainState
 from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge
+from hrqp.qp.formulation import INFINITY
 
 FloatArray = NDArray[np.float64]
 
@@ -100,6 +101,11 @@ class VelocityLimit(BoxLimit):
             raise ParameterError("velocity limits must be > 0 (inf for none)")
         self.limit = v
         self._lower = -v
+        # Both rows -v_max, both v_max, (2, nv): the bounds of clip_interval; and the same
+        # within the QP's +-INFINITY, so that the result needs no clamping for the QP.
+        self._clip_bounds = (np.stack([self._lower, self._lower]), np.stack([v, v]))
+        lo, hi = np.maximum(self._lower, -INFINITY), np.minimum(v, INFINITY)
+        self._qp_clip_bounds = (np.stack([lo, lo]), np.stack([hi, hi]))
 
     def compute_bounds(
         self, state: ChainState, dt: float, qdot_prev: FloatArray | None
@@ -138,20 +144,45 @@ class PositionLimit(BoxLimit):
         if gain > 1.0:
             raise ParameterError(f"gain must be in (0, 1], got {gain}")
         self.gain = gain
-        self.lower = arm.position_lower if lower is None else np.asarray(lower, dtype=float)
-        self.upper = arm.position_upper if upper is None else np.asarray(upper, dtype=float)
-        if self.lower.shape != (arm.nv,) or self.upper.shape != (arm.nv,):
+        lo = arm.position_lower if lower is None else np.asarray(lower, dtype=float)
+        hi = arm.position_upper if upper is None else np.asarray(upper, dtype=float)
+        if lo.shape != (arm.nv,) or hi.shape != (arm.nv,):
             raise ShapeError(f"position limits must have shape ({arm.nv},)")
-        if (self.lower > self.upper).any():
+        if (lo > hi).any():
             raise ParameterError("position lower limit above upper limit")
+        # Both limits in one (2, nv) array: one subtraction gives both sides of the interval.
+        self.limits = np.stack([lo, hi])
+
+    @property
+    def lower(self) -> FloatArray:
+        """``(nv,)`` lower position limits (a view of :attr:`limits`)."""
+        return self.limits[0]
+
+    @lower.setter
+    def lower(self, value: ArrayLike) -> None:
+        self.limits[0] = value
+
+    @property
+    def upper(self) -> FloatArray:
+        """``(nv,)`` upper position limits (a view of :attr:`limits`)."""
+        return self.limits[1]
+
+    @upper.setter
+    def upper(self, value: ArrayLike) -> None:
+        self.limits[1] = value
 
     def compute_bounds(
         self, state: ChainState, dt: float, qdot_prev: FloatArray | None
     ) -> tuple[FloatArray, FloatArray]:
         """``gain (q_lo - theta)/dt`` and ``gain (q_hi - theta)/dt`` (rad/s)."""
-        scale = self.gain / dt
-        theta = state.theta
-        return scale * (self.lower - theta), scale * (self.upper - theta)
+        both = self.stacked_bounds(state, dt)
+        return both[0], both[1]
+
+    def stacked_bounds(self, state: ChainState, dt: float) -> FloatArray:
+        """:meth:`compute_bounds` as one fresh ``(2, nv)`` array (lower, upper)."""
+        both = np.subtract(self.limits, state.theta)
+        both *= self.gain / dt
+        return both
 
 
 class AccelerationLimit(BoxLimit):
@@ -304,10 +335,32 @@ class ClearanceLimit(RowLimit):
         if k == 0:
             return G, h
         link, obstacle = np.divmod(close, dist.shape[1])
-        grad = state.segment_gradients(link, *distances.pair_gradients(link, obstacle))
+        grad = distances.joint_gradient(state, link, obstacle)
         np.negative(grad, out=G[:k])  # G = -grad_q d
         np.multiply(flat[close] - d_s, self.gain / (d_i - d_s), out=h[:k])
         return G, h
+
+
+def clip_interval(
+    inner: FloatArray, lower: FloatArray, upper: FloatArray, out: FloatArray | None = None
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`combine_bounds` of ``[lower, upper]`` and the next interval ``inner`` ``(2, nv)``.
+
+    ``lower`` and ``upper`` are ``(2, nv)`` as well (each row the same): a broadcast ufunc call
+    costs twice a plain one.
+
+    For an interval ``[c, d]`` with ``c <= d`` (every built-in box limit's), the pinned
+    intersection with a higher-priority ``[a, b]`` is ``[clip(c, a, b), clip(d, a, b)]``: where
+    they overlap that is ``[max(a, c), min(b, d)]``; ``c > b`` clips both ends to ``b`` and
+    ``d < a`` both to ``a``, the pins of :func:`combine_bounds`. The result goes to ``out``
+    (``(2, nv)``, default ``inner``, which is overwritten in any case); two ufunc calls instead
+    of five.
+    """
+    np.maximum(inner, lower, out=inner)
+    if out is None:
+        out = inner
+    np.minimum(inner, upper, out=out)
+    return out[0], out[1]
 
 
 def default_limits(arm: Arm) -> list[BoxLimit | RowLimit]:
