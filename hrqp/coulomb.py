@@ -543,6 +543,27 @@ def _planar_point_coefficients(p: ComplexArray, qp: FloatArray) -> FloatArray:
     return out.reshape(2 * m, 4)
 
 
+def _rigid_energy(
+    phi: FloatArray, ra: FloatArray, rb: FloatArray, chain: RigidChain
+) -> float | None:
+    """Energy of the fused kernels from ``phi = 1 / |h|²`` (overwritten), or ``None``.
+
+    ``1/(2Δ) = r_a r_b / |h|²``, then ``E = sum k (Q/L) q log1p(2 L (S + L) / (2Δ))``.
+    ``None`` when a pair may be within the contact tolerance (``_PHI_CONTACT``; inf and nan
+    from an exact contact fail the same test).
+    """
+    phi *= ra  # (the callers silence the inf/nan of an exact contact)
+    phi *= rb  # 1 / (2Δ)
+    phi *= chain.two_length
+    s_plus_l = ra + rb
+    s_plus_l += chain.length
+    phi *= s_plus_l  # 2 L (S + L) / (2Δ)
+    if not phi.max() < _PHI_CONTACT:  # also false for nan
+        return None
+    np.log1p(phi, out=phi)
+    return float(np.vdot(phi, chain.energy_weights))
+
+
 def _ps_rigid_planar(
     z: ComplexArray,
     axes: ComplexArray,
@@ -584,17 +605,10 @@ def _ps_rigid_planar(
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         y = np.divide(1.0, h)
         phi = np.abs(y)
-        phi *= phi
-        phi *= ra
-        phi *= rb  # 1 / (2Δ)
-        phi *= chain.two_length
-        s_plus_l = ra + rb
-        s_plus_l += chain.length
-        phi *= s_plus_l  # 2 L (S + L) / (2Δ)
-    if not phi.max() < _PHI_CONTACT:  # also false for nan
+        phi *= phi  # 1 / |h|²
+        value = _rigid_energy(phi, ra, rb, chain)
+    if value is None:
         return None
-    np.log1p(phi, out=phi)
-    value = float(np.vdot(phi, chain.energy_weights))
     if not gradient:
         return value, None, rv
     sums = np.dot(y.view(np.float64), coefficients)  # (n, 4): [sum q p / h, sum q / h]
@@ -675,16 +689,9 @@ def _ps_rigid_spatial(
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         phi = np.divide(1.0, h2)  # |h|² = 0 only at exact contact: caught below
         h *= phi  # h / |h|²
-        phi *= ra
-        phi *= rb  # 1 / (2Δ)
-        phi *= chain.two_length
-        s_plus_l = ra + rb
-        s_plus_l += chain.length
-        phi *= s_plus_l  # 2 L (S + L) / (2Δ)
-    if not phi.max() < _PHI_CONTACT:  # also false for nan
+        value = _rigid_energy(phi, ra, rb, chain)
+    if value is None:
         return None
-    np.log1p(phi, out=phi)
-    value = float(np.vdot(phi, chain.energy_weights))
     if not gradient:
         return value, None, rv
     sums = np.matmul(h, coefficients).sum(axis=0)  # (n, 6): [sum q p x h/|h|², sum q h/|h|²]

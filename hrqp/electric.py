@@ -115,37 +115,35 @@ class LinkDistances:
         """``(n_links, M, d)`` gradients with respect to each link's end point."""
         return self._stack("grad_end")
 
-    def pair_gradients(
-        self, link: NDArray[np.intp], obstacle: NDArray[np.intp]
+    def _per_pair(
+        self, name: str, link: NDArray[np.intp], obstacle: NDArray[np.intp]
     ) -> tuple[FloatArray, FloatArray]:
-        """``(P, d)`` gradients of the pairs' distances with respect to link start and end."""
+        """Two ``(P, d)`` arrays of method ``name`` of the raw distances, pair by pair."""
         parts = self._parts
         if len(parts) == 1:
-            return parts[0][1].pair_gradients(link, obstacle)
+            return getattr(parts[0][1], name)(link, obstacle)
         p, d = link.shape[0], self._starts.shape[1]
-        gs, ge = np.empty((p, d)), np.empty((p, d))
+        first_out, second_out = np.empty((p, d)), np.empty((p, d))
         split = self.n_points
         for first, part in parts:
             sel = obstacle >= split if first else obstacle < split
             if sel.any():
-                gs[sel], ge[sel] = part.pair_gradients(link[sel], obstacle[sel] - first)
-        return gs, ge
+                first_out[sel], second_out[sel] = getattr(part, name)(
+                    link[sel], obstacle[sel] - first
+                )
+        return first_out, second_out
+
+    def pair_gradients(
+        self, link: NDArray[np.intp], obstacle: NDArray[np.intp]
+    ) -> tuple[FloatArray, FloatArray]:
+        """``(P, d)`` gradients of the pairs' distances with respect to link start and end."""
+        return self._per_pair("pair_gradients", link, obstacle)
 
     def pair_contacts(
         self, link: NDArray[np.intp], obstacle: NDArray[np.intp]
     ) -> tuple[FloatArray, FloatArray]:
         """``(P, d)`` closest points on the obstacles and unit separations (obstacle to link)."""
-        parts = self._parts
-        if len(parts) == 1:
-            return parts[0][1].pair_contacts(link, obstacle)
-        p, d = link.shape[0], self._starts.shape[1]
-        points, normals = np.empty((p, d)), np.empty((p, d))
-        split = self.n_points
-        for first, part in parts:
-            sel = obstacle >= split if first else obstacle < split
-            if sel.any():
-                points[sel], normals[sel] = part.pair_contacts(link[sel], obstacle[sel] - first)
-        return points, normals
+        return self._per_pair("pair_contacts", link, obstacle)
 
     def joint_gradient(
         self, state: ChainState, link: NDArray[np.intp], obstacle: NDArray[np.intp]
