@@ -67,6 +67,16 @@ _SIN_PARALLEL_GRAD = float(np.cbrt(4e-3 * _EPS_EXT / 2.0))
 # Smallest sine² used in divisions of the general form (the affected pairs are recomputed).
 _S2_FLOOR = 1e-60
 _TINY = 1e-300
+# Far from the link the general form is ill-conditioned as well: its gradient errs by about
+# 3.5 eps (R/L1)² (L1/min(L1, L2)) / sin²θ (R the distance, measured: up to 8e-5 at
+# sin θ = 1.4e-3, R = 600 L1), as the large terms σ_A (φ2(B) - φ2(A)) and τ_C (φ1(D) - φ1(C)),
+# each ~ R/sin θ times a far-field difference of potentials, cancel. Pairs whose estimate
+# exceeds _GRAD_TOL are re-evaluated: by Gauss-Legendre over the link of the obstacle's
+# cancellation-free potential and field (_ss_far) when at least 2 L1 apart, otherwise as the
+# nearly parallel pairs. Tiers: (distance / L1 at least, nodes), errors <= 6e-13 measured.
+_GRAD_TOL = 1e-6
+_FAR_K = _GRAD_TOL / (3.5 * float(np.finfo(np.float64).eps))
+_FAR_TIERS = ((100.0, 3), (25.0, 4), (4.0, 6), (2.0, 8))
 
 
 @dataclass(frozen=True)
@@ -1019,6 +1029,107 @@ def _ss_near_parallel(a0, b0, c0, d0, i, j, want_grad):
     return h.astype(np.float64), None, None
 
 
+def _gl_rule(n: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Gauss-Legendre nodes ``(n, 1)`` on [0, 1], weights and weights times (1 - node)."""
+    x, w = np.polynomial.legendre.leggauss(n)
+    u = 0.5 * (x + 1.0)
+    return u[:, None], 0.5 * w, 0.5 * w * (1.0 - u)
+
+
+_GL_RULES = {n: _gl_rule(n) for _, n in _FAR_TIERS}
+# distance/L1 + 1/2 limits, ascending, for searchsorted; _FAR_NODES[t] the nodes of tier t
+_FAR_LIMITS = np.array([lim + 0.5 for lim, _ in _FAR_TIERS[::-1]])
+_FAR_NODES = (0,) + tuple(n for _, n in _FAR_TIERS[::-1])
+
+
+def _refine_pairs(s2, r00, l1, l2) -> tuple[NDArray, NDArray]:
+    """Obstacle and link indices of the (M, S) pairs that :func:`_ss_refine` re-evaluates.
+
+    These are the nearly parallel pairs and those whose general-form gradient error estimate
+    ``3.5 eps R² / (L1 min(l1min, L2) sin²θ)`` exceeds _GRAD_TOL (``r00`` = |A - C| stands for
+    R and the shortest link stands for L1 in the minimum, so every kernel selects the same
+    pairs, and never fewer).
+    """
+    if s2.size == 0:
+        empty = np.zeros(0, dtype=np.intp)
+        return empty, empty
+    l1min = float(l1.min())
+    f = 1.0 / (_FAR_K * np.minimum(l2, l1min))
+    cap = max(float(r00.max()) ** 2 * float(f.max()) / l1min, _SIN_EXTENDED**2)
+    kn = np.flatnonzero(s2 < cap)  # a superset, a few per cent of the pairs
+    jm, js = np.divmod(kn, s2.shape[1])  # 2-D np.nonzero is slow
+    r = r00[jm, js]
+    keep = s2.ravel()[kn] < np.maximum(r * r * f[jm] / l1[js], _SIN_EXTENDED**2)
+    return jm[keep], js[keep]
+
+
+def _ss_far(a, b, c, d, n, want_grad):
+    """Mean inverse distance h and its gradients of well separated pairs, by Gauss-Legendre.
+
+    n-point Gauss-Legendre over the link of the obstacle's potential and field.
+
+    ``a, b, c, d`` are contiguous ``(d, K)`` end points. With φ2 the obstacle's potential
+    (:func:`_potential`), ``h = (1/L2) ∫_0^1 φ2(P(u)) du``,
+    ``dh/dA = ∫ (1-u) (ua + ub)/delta du``
+    and ``dh/dB = ∫ u (ua + ub)/delta du`` (ua, ub the unit vectors from P(u) to C and D:
+    ``∇φ2 = L2 (ua + ub)/delta``). Nothing cancels, at any distance or angle.
+    """
+    u, wq, wa = _GL_RULES[n]
+    p = a[:, None, :] + u * (b - a)[:, None, :]  # (d, n, K) link nodes
+    va = c[:, None, :] - p
+    vb = d[:, None, :] - p
+    ra = np.sqrt(np.einsum("dnk,dnk->nk", va, va))
+    rb = np.sqrt(np.einsum("dnk,dnk->nk", vb, vb))
+    va /= ra
+    vb /= rb
+    va += vb  # ua + ub
+    dl = np.einsum("dnk,dnk->nk", va, va)
+    dl *= 0.5 * ra * rb
+    cd = d - c
+    l2 = np.sqrt(np.einsum("dk,dk->k", cd, cd))
+    h = (wq @ _potential(ra, rb, dl, l2)) / l2
+    if not want_grad:
+        return h, None, None
+    va /= dl
+    ga = np.einsum("n,dnk->dk", wa, va)
+    return h, ga, np.einsum("n,dnk->dk", wq, va) - ga
+
+
+def _ss_refine(a0, b0, c0, d0, i, j, want_grad):
+    """Re-evaluate the pairs (link i[n], obstacle j[n]) selected by :func:`_refine_pairs`.
+
+    Pairs at least 2 L1 apart go to :func:`_ss_far` (nodes by _FAR_TIERS), the others to
+    :func:`_ss_near_parallel`. Returns ``h`` and, with ``want_grad``, ``(d, K)`` gradients.
+    """
+    a, b, c, d = (np.ascontiguousarray(x.T) for x in (a0[i], b0[i], c0[j], d0[j]))
+    # distance of the link midpoint to the obstacle over L1; minus 1/2, a lower bound of the
+    # pair's distance over L1 (the limits carry the 1/2)
+    ab, cd = b - a, d - c
+    mc = 0.5 * (a + b) - c
+    t = np.einsum("dk,dk->k", mc, cd) / np.einsum("dk,dk->k", cd, cd)
+    mc -= np.clip(t, 0.0, 1.0) * cd
+    ratio = np.sqrt(np.einsum("dk,dk->k", mc, mc) / np.einsum("dk,dk->k", ab, ab))
+    tier = np.searchsorted(_FAR_LIMITS, ratio, side="right")  # 0: not far; else _FAR_TIERS[-t]
+    lo, hi = int(tier.min()), int(tier.max())
+    if lo == hi and lo > 0:  # the common case: one tier, no scatter
+        return _ss_far(a, b, c, d, _FAR_NODES[lo], want_grad)
+    h = np.empty(ratio.shape)
+    ga = np.empty(a.shape) if want_grad else None
+    gb = np.empty(a.shape) if want_grad else None
+    for t in range(lo, hi + 1):
+        k = np.flatnonzero(tier == t)
+        if k.size == 0:
+            continue
+        if t == 0:
+            hk, gak, gbk = _ss_near_parallel(a0, b0, c0, d0, i[k], j[k], want_grad)
+        else:
+            hk, gak, gbk = _ss_far(a[:, k], b[:, k], c[:, k], d[:, k], _FAR_NODES[t], want_grad)
+        h[k] = hk
+        if want_grad:
+            ga[:, k], gb[:, k] = gak, gbk
+    return h, ga, gb
+
+
 def _ss_pairs(a0, b0, c0, d0, e1, l1, e2, l2, want_grad):
     """Mean inverse distances h as an (M, S) array and, optionally, gradient coefficients."""
     at, bt, e1t = (np.ascontiguousarray(x.T) for x in (a0, b0, e1.T))
@@ -1029,11 +1140,12 @@ def _ss_pairs(a0, b0, c0, d0, e1, l1, e2, l2, want_grad):
     )
     if want_grad:
         _raise_segment_contact(deltas, l1, l2c)
-    near = s2 < _SIN_EXTENDED**2
+    w0 = [x - y for x, y in zip(at, ct, strict=True)]
+    r00 = np.sqrt(_dot(w0, w0))  # |A - C|, the distance scale of _refine_pairs
+    jm, js = _refine_pairs(s2, r00, l1, l2)
     fix = None
-    if near.any():
-        jm, js = np.divmod(np.flatnonzero(near), near.shape[1])  # 2-D np.nonzero is slow
-        hf, gaf, gbf = _ss_near_parallel(a0, b0, c0, d0, js, jm, want_grad)
+    if jm.size:
+        hf, gaf, gbf = _ss_refine(a0, b0, c0, d0, js, jm, want_grad)
         h[jm, js] = hf
         if want_grad:
             for arr in (*coef[0], *coef[1]):
@@ -1226,10 +1338,11 @@ def _ss_nodes(xt, ia, ib, c0, d0, q1, q2, k, gradient):
     are computed once for the node's two links (:func:`_ss_general` has the formulas, which
     this evaluates term by term on ``(M, S)`` arrays). The ``1/(L1 L2)`` factors are folded
     into the charges and the sums over obstacles are matrix-vector products. Nearly parallel
-    pairs are recomputed by :func:`_ss_near_parallel`, as in :func:`_ss_energy`. Inputs must be
-    finite; zero-length segments raise :class:`ParameterError` and contact raises
-    :class:`ContactError`, as in the public API. Planar nodes (``d = 2``) go to
-    :func:`_ss_nodes_planar`; the code below is the spatial (3-D) kernel.
+    pairs (and far, ill-conditioned ones) are recomputed by :func:`_ss_refine`, as in
+    :func:`_ss_energy`. Inputs must be finite; zero-length segments raise
+    :class:`ParameterError` and contact raises :class:`ContactError`, as in the public API.
+    Planar nodes (``d = 2``) go to :func:`_ss_nodes_planar`; the code below is the spatial (3-D)
+    kernel.
 
     Returns ``(value, grad)``: the total energy and the ``(n, d)`` gradient with respect to the
     nodes (``None`` without ``gradient``).
@@ -1289,8 +1402,8 @@ def _ss_nodes(xt, ia, ib, c0, d0, q1, q2, k, gradient):
     e1v, e2v = tuple(e1), tuple(e2[:, :, None])
     nv = _cross(e1v, e2v)
     s2 = _dot(nv, nv)
-    near = s2 < _SIN_EXTENDED**2
-    any_near = bool(near.any())
+    jm, js = _refine_pairs(s2, r00, l1, l2)
+    any_near = jm.size > 0
     is2 = np.maximum(s2, _S2_FLOOR)
     np.divide(1.0, is2, out=is2)
     tau_c = _dot(r0, _cross(nv, e1v))
@@ -1319,10 +1432,9 @@ def _ss_nodes(xt, ia, ib, c0, d0, q1, q2, k, gradient):
     kk = kq1 / l1
     value_fix = 0.0
     if any_near:
-        jm, js = np.divmod(np.flatnonzero(near), near.shape[1])  # 2-D np.nonzero is slow
-        hf, gaf, gbf = _ss_near_parallel(xt[:, ia].T, xt[:, ib].T, c0, d0, js, jm, gradient)
+        hf, gaf, gbf = _ss_refine(xt[:, ia].T, xt[:, ib].T, c0, d0, js, jm, gradient)
         w_near = q2[jm] * kq1[js]
-        # replace the pairs' h = (yy + L1 φ2(B)) / (L1 L2) by the extended-precision value
+        # replace the pairs' h = (yy + L1 φ2(B)) / (L1 L2) by the re-evaluated value
         value_fix = float((hf - ph_b[jm, js] / l2[jm]) @ w_near)
         yy[jm, js] = 0.0
     value = float((qq @ yy) @ kk + (qq @ ph)[ib] @ kq1) + value_fix
@@ -1367,8 +1479,9 @@ def _ss_nodes(xt, ia, ib, c0, d0, q1, q2, k, gradient):
     ga *= kk[:, None]
     gb *= -kk[:, None]
     if any_near:
-        np.add.at(ga, js, (gaf * w_near).T)
-        np.add.at(gb, js, (gbf * w_near).T)
+        for g_, f_ in ((ga, gaf), (gb, gbf)):  # bincount: much faster than np.add.at
+            for x in range(g_.shape[1]):
+                g_[:, x] += np.bincount(js, f_[x] * w_near, l1.shape[0])
     grad = np.zeros((xt.shape[1], dim))
     grad[ia] += ga
     grad[ib] += gb
@@ -1435,7 +1548,7 @@ def _ss_nodes_planar(xt, ia, ib, c0, d0, q1, q2, k, gradient) -> tuple[float, Fl
     numbers (one multiplication gives (A - C)·e1 and e1 × (A - C)); the potentials use the cheap
     ``log1p(2L/(S-L))`` where it is exact to an ulp (:func:`_planar_log_potential`), and V1m is
     rewritten with ``Y2 - c Y1 = y2c - σ_A (X2 - c X1)`` (fewer passes, same accuracy). Nearly
-    parallel pairs go to :func:`_ss_near_parallel`, as in :func:`_ss_nodes`.
+    parallel and far ill-conditioned pairs go to :func:`_ss_refine`, as in :func:`_ss_nodes`.
     """
     n = xt.shape[1]
     ab = xt[:, ib] - xt[:, ia]  # (2, S)
@@ -1493,12 +1606,9 @@ def _ss_nodes_planar(xt, ia, ib, c0, d0, q1, q2, k, gradient) -> tuple[float, Fl
     nv = e2.T @ np.array((-e1[1], e1[0]))  # e1 × e2 (z) = sin θ
     tmp = np.empty_like(c)
     s2 = np.multiply(nv, nv, out=tmp)
-    cand = np.flatnonzero(s2.min(0) < _SIN_EXTENDED**2)  # links with nearly parallel pairs
-    any_near = cand.size > 0
+    jm, js = _refine_pairs(s2, rc[:, ia], l1, l2)
+    any_near = jm.size > 0
     if any_near:
-        kn = np.flatnonzero(s2[:, cand] < _SIN_EXTENDED**2)
-        jm, ks = np.divmod(kn, cand.size)
-        js = cand[ks]
         nv[jm, js] = 1.0  # no 1/0: these pairs are recomputed
     g = np.divide(1.0, nv, out=nv)  # n'/sin²θ
     w0 = np.multiply(zc[:, ia], e1[0] + 1j * e1[1])  # (A - C)·e1 + i (A - C) × e1
@@ -1515,9 +1625,9 @@ def _ss_nodes_planar(xt, ia, ib, c0, d0, q1, q2, k, gradient) -> tuple[float, Fl
     kk = kq1 / l1
     value_fix = 0.0
     if any_near:
-        hf, gaf, gbf = _ss_near_parallel(xt[:, ia].T, xt[:, ib].T, c0, d0, js, jm, gradient)
+        hf, gaf, gbf = _ss_refine(xt[:, ia].T, xt[:, ib].T, c0, d0, js, jm, gradient)
         w_near = q2[jm] * kq1[js]
-        # replace the pairs' h = (yy + L1 φ2(B)) / (L1 L2) by the extended-precision value
+        # replace the pairs' h = (yy + L1 φ2(B)) / (L1 L2) by the re-evaluated value
         value_fix = float((hf - ph_b[jm, js] / l2[jm]) @ w_near)
         yy[jm, js] = 0.0
     value = float((qq @ yy) @ kk + (qq @ ph)[ib] @ kq1) + value_fix
@@ -1551,8 +1661,9 @@ def _ss_nodes_planar(xt, ia, ib, c0, d0, q1, q2, k, gradient) -> tuple[float, Fl
     gb[:, 0] = qb * e1[1] - pb * e1[0]
     gb[:, 1] = -(pb * e1[1] + qb * e1[0])
     if any_near:
-        np.add.at(ga, js, (gaf * w_near).T)
-        np.add.at(gb, js, (gbf * w_near).T)
+        for g_, f_ in ((ga, gaf), (gb, gbf)):  # bincount: much faster than np.add.at
+            for x in range(g_.shape[1]):
+                g_[:, x] += np.bincount(js, f_[x] * w_near, s_links)
     grad = np.zeros((n, 2))
     grad[ia] += ga
     grad[ib] += gb

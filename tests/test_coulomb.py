@@ -213,6 +213,59 @@ def test_segment_segment_matches_dblquad():
     assert got[0, 0] == pytest.approx(ref, rel=RTOL_QUAD)
 
 
+def _mp_pair_gradient(a, b, c, d, dps=20):
+    """dh/dA, dh/dB of h = ∫∫ du dv / r (unit parameters) by mpmath Gauss-Legendre quadrature."""
+    mpmath = pytest.importorskip("mpmath")
+    mpmath.mp.dps = dps
+    a, b, c, d = ([mpmath.mpf(float(x)) for x in v] for v in (a, b, c, d))
+
+    def comp(k, weight):
+        def f(u, v):
+            w = [a[i] + u * (b[i] - a[i]) - c[i] - v * (d[i] - c[i]) for i in range(len(a))]
+            return -weight(u) * w[k] / mpmath.fsum(x * x for x in w) ** 1.5
+
+        return float(mpmath.quad(f, [0, 1], [0, 1], method="gauss-legendre"))
+
+    ks = range(len(a))
+    return np.array([comp(k, lambda u: 1 - u) for k in ks] + [comp(k, lambda u: u) for k in ks])
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_far_nearly_parallel_gradients_match_mpmath(dim):
+    """Short links far from a nearly parallel obstacle: per-pair gradient norms to 1e-9.
+
+    The general form lost ~3.5 eps (R/L1)² (L1/min(L1, L2)) / sin²θ here (8e-5 at sin θ = 1.4e-3,
+    just above the extended-precision crossover, R = 600 L1); such pairs are now integrated over
+    the link (_ss_far), in the public and in both chain kernels.
+    """
+    rng = np.random.default_rng(5 + dim)
+    starts, ends, cs, ds = [], [], [], []
+    for sin in (5e-4, 1.4e-3, 5e-3):
+        e1 = rng.normal(size=dim)
+        e1 /= np.linalg.norm(e1)
+        p = rng.normal(size=dim)
+        p -= (p @ e1) * e1
+        p /= np.linalg.norm(p)
+        e2 = np.sqrt(1.0 - sin * sin) * e1 + sin * p
+        u = rng.normal(size=dim)
+        a = rng.normal(size=dim)
+        c = a + 6.0 * u / np.linalg.norm(u)
+        starts.append(a)
+        ends.append(a + 0.01 * e1)
+        cs.append(c)
+        ds.append(c + e2)
+    for a, b, c, d in zip(starts, ends, cs, ds, strict=True):
+        ref = _mp_pair_gradient(a, b, c, d)
+        pub = cm.segment_segment_energy(a[None], b[None], [1.0], c[None], d[None], [1.0])
+        _, chain = cm._ss_nodes(
+            np.ascontiguousarray(np.array([a, b]).T), slice(0, 1), slice(1, 2), c[None], d[None],
+            np.ones(1), np.ones(1), 1.0, True,
+        )  # fmt: skip
+        for got in (np.r_[pub.grad_start[0], pub.grad_end[0]], chain.ravel()):
+            err = np.linalg.norm(got - ref) / np.linalg.norm(ref)
+            assert err <= RTOL_QUAD, err
+
+
 def test_many_pairs_match_single_pairs():
     rng = np.random.default_rng(3)
     a = rng.normal(size=(5, 3))

@@ -388,3 +388,29 @@ def test_fused_singular_distance_is_the_exact_link_point_distance(kind, rng):
         assert field.singular_distance(q, state) == pytest.approx(ref.distance.min(), rel=1e-12)
     field.obstacles.points[0] = state.points[3]  # moved in place onto a joint: distance 0
     assert field.singular_distance(q, state) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_link_distance_gradients_of_a_chain_with_a_prismatic_joint(rng):
+    """Links that stretch (a prismatic joint) take the two-end-point path; still exact."""
+    from conftest import PLANAR_MIXED_URDF
+
+    from hrqp.electric import link_distances
+
+    arm = Arm.from_urdf(PLANAR_MIXED_URDF, tip="tip")
+    scene = ObstacleSet([PointCharge([0.9, 0.9]), LineCharge([1.4, -0.2], [1.6, 1.0])])
+    q = arm.random_configuration(rng)
+    state = arm.kinematics(q)
+    assert not state.rigid_links
+    with pytest.raises(errors.ParameterError):
+        state.attached_point_gradients(np.array([0]), np.zeros((1, 2)), np.ones((1, 2)))
+    d = link_distances(state, scene)
+    link = np.repeat(np.arange(arm.n_links), 2)
+    obstacle = np.tile(np.arange(2), arm.n_links)
+    rows = d.joint_gradient(state, link, obstacle)
+    h = 1e-7
+    for j in range(arm.nv):
+        e = np.zeros(arm.nv)
+        e[j] = h
+        plus = link_distances(arm.kinematics(arm.integrate(q, e)), scene).distance.ravel()
+        minus = link_distances(arm.kinematics(arm.integrate(q, -e)), scene).distance.ravel()
+        np.testing.assert_allclose(rows[:, j], (plus - minus) / (2 * h), atol=1e-6)
