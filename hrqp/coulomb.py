@@ -1328,6 +1328,37 @@ def _log_potential(ra, rb, dl, length, floor, dl_min, floor_min) -> NDArray:
     return np.log1p(t, out=t)
 
 
+def _chain_energy(xt, ia, ib, c0, d0, near, q1, q2, k, l1, l2, ph, ph_b, yy, gradient):
+    """Total energy of the chain kernels, with the selected pairs re-evaluated.
+
+    ``near`` is ``(js, jm)`` from :func:`_refine_pairs` or ``None``. The re-evaluated pairs'
+    ``h = (yy + L1 φ2(B)) / (L1 L2)`` replaces the general form's, and their entries of ``yy``
+    are zeroed for the gradient sums. Returns ``(value, q2 / L2, k q1 / L1, refined)`` with
+    ``refined`` what :func:`_add_refined_gradients` needs (``None`` without ``near``).
+    """
+    qq = q2 / l2
+    kq1 = k * q1
+    kk = kq1 / l1
+    value_fix, refined = 0.0, None
+    if near is not None:
+        js, jm = near
+        hf, gaf, gbf = _ss_refine(xt[:, ia].T, xt[:, ib].T, c0, d0, js, jm, gradient)
+        w_near = q2[jm] * kq1[js]
+        value_fix = float((hf - ph_b[jm, js] / l2[jm]) @ w_near)
+        yy[jm, js] = 0.0
+        refined = (js, gaf, gbf, w_near)
+    value = float((qq @ yy) @ kk + (qq @ ph)[ib] @ kq1) + value_fix
+    return value, qq, kk, refined
+
+
+def _add_refined_gradients(ga, gb, refined, n_links: int) -> None:
+    """Add the re-evaluated pairs' gradients to the link-start and link-end gradients."""
+    js, gaf, gbf, w_near = refined
+    for g_, f_ in ((ga, gaf), (gb, gbf)):  # bincount: much faster than np.add.at
+        for x in range(g_.shape[1]):
+            g_[:, x] += np.bincount(js, f_[x] * w_near, n_links)
+
+
 def _ss_nodes(xt, ia, ib, c0, d0, q1, q2, k, gradient):
     """Segment-segment energy of links given by node indices: the lean kernel, no validation.
 
@@ -1427,17 +1458,10 @@ def _ss_nodes(xt, ia, ib, c0, d0, q1, q2, k, gradient):
     y2 = t * id_[:, ia]
     om = 2.0 * np.arctan2(y1 * x2 + y2 * x1, x1 * x2 - y1 * y2)
     yy -= tn * om * is2
-    qq = q2 / l2
-    kq1 = k * q1
-    kk = kq1 / l1
-    value_fix = 0.0
-    if any_near:
-        hf, gaf, gbf = _ss_refine(xt[:, ia].T, xt[:, ib].T, c0, d0, js, jm, gradient)
-        w_near = q2[jm] * kq1[js]
-        # replace the pairs' h = (yy + L1 φ2(B)) / (L1 L2) by the re-evaluated value
-        value_fix = float((hf - ph_b[jm, js] / l2[jm]) @ w_near)
-        yy[jm, js] = 0.0
-    value = float((qq @ yy) @ kk + (qq @ ph)[ib] @ kq1) + value_fix
+    value, qq, kk, refined = _chain_energy(
+        xt, ia, ib, c0, d0, (js, jm) if any_near else None, q1, q2, k, l1, l2, ph, ph_b, yy,
+        gradient,
+    )  # fmt: skip
     if not gradient:
         return value, None
     # V0 = X1 e1 + Vm m' + Vn n', V1 = Y1 e1 + V1m m' + V1n n', see _ss_general
@@ -1478,10 +1502,8 @@ def _ss_nodes(xt, ia, ib, c0, d0, q1, q2, k, gradient):
     gb += np.cross(e1t, v1nv)
     ga *= kk[:, None]
     gb *= -kk[:, None]
-    if any_near:
-        for g_, f_ in ((ga, gaf), (gb, gbf)):  # bincount: much faster than np.add.at
-            for x in range(g_.shape[1]):
-                g_[:, x] += np.bincount(js, f_[x] * w_near, l1.shape[0])
+    if refined is not None:
+        _add_refined_gradients(ga, gb, refined, l1.shape[0])
     grad = np.zeros((xt.shape[1], dim))
     grad[ia] += ga
     grad[ib] += gb
@@ -1620,17 +1642,10 @@ def _ss_nodes_planar(xt, ia, ib, c0, d0, q1, q2, k, gradient) -> tuple[float, Fl
     yy = np.multiply(l2c, ph_d, out=ph_d)  # W - L1 φ2(B) = L2 φ1(D) + τ_C dφ1 - σ_A X1
     yy += np.multiply(tau_c, dphi1, out=tmp)
     yy -= np.multiply(sig_a, xx, out=tmp)
-    qq = q2 / l2
-    kq1 = k * q1
-    kk = kq1 / l1
-    value_fix = 0.0
-    if any_near:
-        hf, gaf, gbf = _ss_refine(xt[:, ia].T, xt[:, ib].T, c0, d0, js, jm, gradient)
-        w_near = q2[jm] * kq1[js]
-        # replace the pairs' h = (yy + L1 φ2(B)) / (L1 L2) by the re-evaluated value
-        value_fix = float((hf - ph_b[jm, js] / l2[jm]) @ w_near)
-        yy[jm, js] = 0.0
-    value = float((qq @ yy) @ kk + (qq @ ph)[ib] @ kq1) + value_fix
+    value, qq, kk, refined = _chain_energy(
+        xt, ia, ib, c0, d0, (js, jm) if any_near else None, q1, q2, k, l1, l2, ph, ph_b, yy,
+        gradient,
+    )  # fmt: skip
     if not gradient:
         return value, None
     # Vm = (X2 - c X1)/sin²θ, V1m = (Y2 - c Y1)/sin²θ with Y2 - c Y1 = y2c - σ_A (X2 - c X1)
@@ -1660,10 +1675,8 @@ def _ss_nodes_planar(xt, ia, ib, c0, d0, q1, q2, k, gradient) -> tuple[float, Fl
     ga[:, 1] = pa * e1[1] + qa * e1[0]
     gb[:, 0] = qb * e1[1] - pb * e1[0]
     gb[:, 1] = -(pb * e1[1] + qb * e1[0])
-    if any_near:
-        for g_, f_ in ((ga, gaf), (gb, gbf)):  # bincount: much faster than np.add.at
-            for x in range(g_.shape[1]):
-                g_[:, x] += np.bincount(js, f_[x] * w_near, s_links)
+    if refined is not None:
+        _add_refined_gradients(ga, gb, refined, s_links)
     grad = np.zeros((n, 2))
     grad[ia] += ga
     grad[ib] += gb

@@ -403,19 +403,7 @@ class ElectricPotential(Potential):
             else:  # general chains, or a pair near contact (the kernel raises ContactError)
                 energy, grad, work = self._point_nodes(state, gradient)
         if obs.n_segments:
-            # likewise: per chain point work shared by the two links meeting there
-            n = state.points.shape[0]
-            value, g = coulomb._ss_nodes(
-                np.ascontiguousarray(state.points.T),
-                slice(0, n - 1),
-                slice(1, n),
-                obs.seg_starts,
-                obs.seg_ends,
-                self.link_charge,
-                obs.seg_charges,
-                self.k,
-                gradient,
-            )
+            value, g = self._segment_nodes(state, gradient)
             energy += value
             if gradient:
                 grad = g if grad is None else grad + g
@@ -447,31 +435,35 @@ class ElectricPotential(Potential):
             gradient,
         )
 
+    def _segment_nodes(self, state: ChainState, gradient: bool) -> tuple:
+        """The segment-segment chain kernel: per chain point work shared by its two links."""
+        obs = self.obstacles
+        n = state.points.shape[0]
+        return coulomb._ss_nodes(
+            np.ascontiguousarray(state.points.T),
+            slice(0, n - 1),
+            slice(1, n),
+            obs.seg_starts,
+            obs.seg_ends,
+            self.link_charge,
+            obs.seg_charges,
+            self.k,
+            gradient,
+        )
+
     def point_forces(self, state: ChainState) -> tuple[float, FloatArray]:
         """Energy (J) and its gradient with respect to the chain points ``(n + 1, task_dim)``.
 
         Computed with the general kernels (the control ticks need the joint gradient only).
         """
         obs = self.obstacles
-        pts = state.points
-        n = pts.shape[0]
-        energy, grad = 0.0, np.zeros_like(pts)
+        energy, grad = 0.0, np.zeros_like(state.points)
         if obs.n_points:
             value, g, _ = self._point_nodes(state, True)
             energy += value
             grad += g
         if obs.n_segments:
-            value, g = coulomb._ss_nodes(
-                np.ascontiguousarray(pts.T),
-                slice(0, n - 1),
-                slice(1, n),
-                obs.seg_starts,
-                obs.seg_ends,
-                self.link_charge,
-                obs.seg_charges,
-                self.k,
-                True,
-            )
+            value, g = self._segment_nodes(state, True)
             energy += value
             grad += g
         return float(energy), grad

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import PinocchioReference
+from conftest import PLANAR_MIXED_URDF, PinocchioReference
 
 from hrqp import (
     Arm,
@@ -264,21 +264,11 @@ def test_link_distances_are_computed_once_per_state_and_follow_moved_obstacles(m
 
 # --- the fused kernel of planar chains with rigid links (revolute joints only) ---------------
 
-PLANAR_FLIPPED_URDF = """<?xml version="1.0"?>
-<robot name="planar_flipped">
-  <link name="base"/><link name="a"/><link name="b"/><link name="c"/><link name="tip"/>
-  <joint name="j1" type="revolute"><parent link="base"/><child link="a"/>
-    <origin xyz="0.2 0.1 0.4" rpy="0 0 0.3"/><axis xyz="0 0 1"/>
-    <limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
-  <joint name="j2" type="revolute"><parent link="a"/><child link="b"/>
-    <origin xyz="0.5 0 0" rpy="3.141592653589793 0 0.4"/><axis xyz="0 0 1"/>
-    <limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
-  <joint name="j3" type="continuous"><parent link="b"/><child link="c"/>
-    <origin xyz="0.3 -0.1 0"/><axis xyz="0 0 -1"/></joint>
-  <joint name="tip_joint" type="fixed"><parent link="c"/><child link="tip"/>
-    <origin xyz="0.35 0.05 0"/></joint>
-</robot>
-"""
+# PLANAR_MIXED_URDF with its prismatic joint made revolute: flipped and continuous axes, all
+# links rigid.
+PLANAR_FLIPPED_URDF = PLANAR_MIXED_URDF.replace(
+    '<joint name="j2" type="prismatic">', '<joint name="j2" type="revolute">'
+).replace('<axis xyz="0.8 0.6 0"/>', '<axis xyz="0 0 1"/>')
 
 
 def _pair_kernel_oracle(arm, field, q):
@@ -392,8 +382,6 @@ def test_fused_singular_distance_is_the_exact_link_point_distance(kind, rng):
 
 def test_link_distance_gradients_of_a_chain_with_a_prismatic_joint(rng):
     """Links that stretch (a prismatic joint) take the two-end-point path; still exact."""
-    from conftest import PLANAR_MIXED_URDF
-
     from hrqp.electric import link_distances
 
     arm = Arm.from_urdf(PLANAR_MIXED_URDF, tip="tip")
