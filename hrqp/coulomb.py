@@ -1736,6 +1736,24 @@ def _ps_distances(a0: FloatArray, b0: FloatArray, p: FloatArray) -> Distances:
     return Distances(dist, sep, a0, ab, u, p)
 
 
+def _planar_chain_separations(z: ComplexArray, p: ComplexArray) -> tuple[FloatArray, ComplexArray]:
+    """Distances and separations between the links of a planar chain and points, in one pass.
+
+    ``z`` is the ``(n + 1,)`` complex chain nodes, ``p`` the ``(M,)`` complex points. Returns
+    the ``(n, M)`` distances and the ``(n, M)`` separations ``closest point on link - point``:
+    what the QP's clearance rows read, without :class:`Distances`' bookkeeping.
+    """
+    a = z[:-1, None] - p  # link start - point
+    ab = z[1:] - z[:-1]
+    scale = ab.conj()
+    scale /= np.maximum((ab * scale).real, _TINY)  # conj(ab) / |ab|² (a zero-length link: u = 0)
+    u = np.negative((a * scale[:, None]).real)
+    np.maximum(u, 0.0, out=u)
+    np.minimum(u, 1.0, out=u)
+    a += u * ab[:, None]
+    return np.abs(a), a
+
+
 def segment_segment_distances(
     starts: ArrayLike, ends: ArrayLike, src_starts: ArrayLike, src_ends: ArrayLike
 ) -> Distances:

@@ -7,7 +7,7 @@ import pytest
 import qpsolvers
 from scipy.optimize import minimize
 
-from hrqp import Arm, GradientProjection, StiffnessPotential, rollout
+from hrqp import Arm, GradientProjection, PointCharge, StiffnessPotential, rollout
 from hrqp.errors import NonFiniteError, ParameterError, SolverError
 from hrqp.qp import (
     AccelerationLimit,
@@ -828,3 +828,25 @@ def test_a_wrong_active_set_guess_is_rejected(rng):
     assert np.abs(relaxed.x[n:]).max() > 1e-3
     exact = _exact(form)
     np.testing.assert_allclose(relaxed.x, exact, rtol=0, atol=1e-9 * np.abs(exact).max())
+
+
+def test_planar_point_clearance_rows_equal_the_general_path(rng):
+    """The one-pass rows of planar rigid chains among points equal the LinkDistances path."""
+    arm = Arm.planar(12, 0.25)
+    points = [PointCharge(rng.uniform([0.2, -0.8], [3.0, 0.8]), radius=r) for r in (0, 0.05) * 4]
+    fast = ClearanceLimit(arm, points, influence_distance=0.6, link_radius=0.02, max_rows=5)
+    slow = ClearanceLimit(arm, points, influence_distance=0.6, link_radius=0.02, max_rows=5)
+    slow._planar_points = False
+    assert fast._planar_points
+    used = 0
+    for _ in range(20):
+        state = arm.kinematics(rng.uniform(-0.4, 0.4, arm.nq))
+        G1, h1 = fast.compute_qp_inequalities(state, 0.01)
+        G2, h2 = slow.compute_qp_inequalities(state, 0.01)
+        np.testing.assert_allclose(G1, G2, atol=1e-12)
+        np.testing.assert_allclose(h1, h2, rtol=1e-12, atol=1e-14)
+        assert fast.last_min_distance == pytest.approx(slow.last_min_distance, rel=1e-12)
+        used = max(used, fast.last_active)
+        fast.obstacles.points[0] += 0.05  # obstacles moved in place between ticks
+        slow.obstacles.points[:] = fast.obstacles.points
+    assert used == 5  # the closest-K selection was exercised

@@ -23,6 +23,7 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from hrqp import coulomb
 from hrqp._validation import as_vector, positive
 from hrqp.arm import Arm
 from hrqp.electric import link_distances
@@ -300,6 +301,15 @@ class ClearanceLimit(RowLimit):
         self._h = np.full(self.n_rows, np.inf)
         self.last_min_distance = np.inf
         self.last_active = 0
+        # A planar chain of rigid links among point obstacles: the distances and the rows of
+        # the close pairs in one pass (coulomb._planar_chain_separations), without the
+        # general LinkDistances bookkeeping.
+        self._planar_points = bool(
+            arm.is_planar
+            and arm.revolute.all()
+            and self.obstacles.n_points
+            and not self.obstacles.n_segments
+        )
 
     def compute_qp_inequalities(
         self, state: ChainState, dt: float
@@ -316,8 +326,16 @@ class ClearanceLimit(RowLimit):
         if self.n_rows == 0:
             self.last_min_distance = np.inf
             return G, h
-        distances = link_distances(state, self.obstacles, self.link_radius)
-        dist = distances.distance
+        obs = self.obstacles
+        if self._planar_points:
+            dist, sep = coulomb._planar_chain_separations(
+                state.points.view(np.complex128).ravel(), obs.points.view(np.complex128).ravel()
+            )
+            radius = obs.point_radii + self.link_radius
+            dist -= radius
+        else:
+            distances = link_distances(state, obs, self.link_radius)
+            dist = distances.distance
         flat = dist.ravel()
         self.last_min_distance = float(flat.min())
         close = (flat < d_i).nonzero()[0]
@@ -335,7 +353,15 @@ class ClearanceLimit(RowLimit):
         if k == 0:
             return G, h
         link, obstacle = np.divmod(close, dist.shape[1])
-        grad = distances.joint_gradient(state, link, obstacle)
+        if self._planar_points:
+            # the rows of attached_point_gradients: the obstacle point and the unit separation
+            normal = sep.ravel()[close]
+            normal /= np.maximum(flat[close] + radius[obstacle], 1e-300)  # zero stays zero
+            grad = state.attached_point_gradients(
+                link, obs.points[obstacle], normal.view(np.float64).reshape(-1, 2)
+            )
+        else:
+            grad = distances.joint_gradient(state, link, obstacle)
         np.negative(grad, out=G[:k])  # G = -grad_q d
         np.multiply(flat[close] - d_s, self.gain / (d_i - d_s), out=h[:k])
         return G, h
