@@ -322,6 +322,17 @@ def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
     return out
 
 
+def _zero_later_joints(
+    kernel: PlanarKernel | SpatialKernel, rows: FloatArray, index: NDArray[np.intp]
+) -> FloatArray:
+    """Zero ``rows[p, j]`` for the joints ``j > index[p]``, which do not move that point."""
+    ids = kernel.__dict__.get("_joint_ids")
+    if ids is None:  # built once: the joint numbers, against which index is compared
+        ids = kernel._joint_ids = np.arange(kernel._n)[None, :]
+    rows[ids > index[:, None]] = 0.0
+    return rows
+
+
 def _suffix_sum(values: NDArray[np.generic]) -> NDArray[np.generic]:
     """``out[j] = sum_{k >= j} values[k]`` along axis 0."""
     return np.cumsum(values[::-1], axis=0)[::-1]
@@ -457,11 +468,7 @@ class PlanarKernel:
                 self._revolute, state.axes * (z[:, None] - state.origins), state.axes[None, :]
             )
         rows = (np.conj(cols) * v[:, None]).real
-        ids = self.__dict__.get("_joint_ids")
-        if ids is None:  # built once: the joint numbers, against which index is compared
-            ids = self._joint_ids = np.arange(self._n)[None, :]
-        rows[ids > index[:, None]] = 0.0
-        return rows
+        return _zero_later_joints(self, rows, index)
 
     def segment_gradients(
         self, state: ChainState, link: NDArray[np.intp], g_start: FloatArray, g_end: FloatArray
@@ -612,11 +619,7 @@ class SpatialKernel:
         rows = np.einsum("nd,pnd->pn", state.axes, _cross(lever, vectors[:, None, :]))
         if not self._all_revolute:
             rows = np.where(self._revolute[None, :], rows, vectors @ state.axes.T)
-        ids = self.__dict__.get("_joint_ids")
-        if ids is None:  # built once: the joint numbers, against which index is compared
-            ids = self._joint_ids = np.arange(self._n)[None, :]
-        rows[ids > index[:, None]] = 0.0
-        return rows
+        return _zero_later_joints(self, rows, index)
 
     def segment_gradients(
         self, state: ChainState, link: NDArray[np.intp], g_start: FloatArray, g_end: FloatArray
@@ -631,8 +634,7 @@ class SpatialKernel:
         v = np.asarray(vectors, dtype=np.float64)
         rows = _cross(points, v) @ state.axes.T
         rows -= v @ _cross(state.axes, state.origins).T
-        rows[np.arange(self._n)[None, :] > link[:, None]] = 0.0
-        return rows
+        return _zero_later_joints(self, rows, link)
 
     def tip_hessian_contraction(self, state: ChainState, force: FloatArray) -> FloatArray:
         """``Gamma_jk = (lambda x omega_u) . J_D``, ``u = min(j, k)``, ``D = max(j, k)``."""
