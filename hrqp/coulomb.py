@@ -1714,16 +1714,11 @@ def _ps_distances(a0: FloatArray, b0: FloatArray, p: FloatArray) -> Distances:
     """:func:`point_segment_distances` on finite float arrays, without validation."""
     ab = b0 - a0
     if ab.shape[1] == 2:  # the plane: complex coordinates, a third of the array operations
-        z_ab = ab.view(np.complex128)  # (S, 1)
-        sep = a0.view(np.complex128) - p.view(np.complex128).T  # (S, M): link start - point
-        aa = np.abs(z_ab)
-        aa *= -aa
-        np.minimum(aa, -_TINY, out=aa)  # a zero-length link: u = 0
-        u = (sep * z_ab.conj()).real
-        u /= aa
-        np.minimum(np.maximum(u, 0.0, out=u), 1.0, out=u)
-        sep += u * z_ab
-        dist = np.abs(sep)
+        dist, sep, u = _planar_separations(
+            a0.view(np.complex128).ravel(),
+            b0.view(np.complex128).ravel(),
+            p.view(np.complex128).ravel(),
+        )
         sep = sep.view(np.float64).reshape(*dist.shape, 2)
     else:
         aa = np.einsum("ij,ij->i", ab, ab)
@@ -1736,22 +1731,25 @@ def _ps_distances(a0: FloatArray, b0: FloatArray, p: FloatArray) -> Distances:
     return Distances(dist, sep, a0, ab, u, p)
 
 
-def _planar_chain_separations(z: ComplexArray, p: ComplexArray) -> tuple[FloatArray, ComplexArray]:
-    """Distances and separations between the links of a planar chain and points, in one pass.
+def _planar_separations(
+    za: ComplexArray, zb: ComplexArray, p: ComplexArray
+) -> tuple[FloatArray, ComplexArray, FloatArray]:
+    """Distances between planar segments and points, in complex coordinates.
 
-    ``z`` is the ``(n + 1,)`` complex chain nodes, ``p`` the ``(M,)`` complex points. Returns
-    the ``(n, M)`` distances and the ``(n, M)`` separations ``closest point on link - point``:
-    what the QP's clearance rows read, without :class:`Distances`' bookkeeping.
+    ``za``, ``zb`` are the ``(S,)`` complex segment ends, ``p`` the ``(M,)`` complex points.
+    Returns the ``(S, M)`` distances, the ``(S, M)`` separations ``closest point on segment -
+    point`` and the segment parameters ``u`` of the closest points (0 for a zero-length
+    segment), in about ten array operations.
     """
-    a = z[:-1, None] - p  # link start - point
-    ab = z[1:] - z[:-1]
+    a = za[:, None] - p  # segment start - point
+    ab = zb - za
     scale = ab.conj()
-    scale /= np.maximum((ab * scale).real, _TINY)  # conj(ab) / |ab|² (a zero-length link: u = 0)
+    scale /= np.maximum((ab * scale).real, _TINY)  # conj(ab) / |ab|²
     u = np.negative((a * scale[:, None]).real)
     np.maximum(u, 0.0, out=u)
     np.minimum(u, 1.0, out=u)
     a += u * ab[:, None]
-    return np.abs(a), a
+    return np.abs(a), a, u
 
 
 def segment_segment_distances(

@@ -302,7 +302,7 @@ class ClearanceLimit(RowLimit):
         self.last_min_distance = np.inf
         self.last_active = 0
         # A planar chain of rigid links among point obstacles: the distances and the rows of
-        # the close pairs in one pass (coulomb._planar_chain_separations), without the
+        # the close pairs in one pass (coulomb._planar_separations), without the
         # general LinkDistances bookkeeping.
         self._planar_points = bool(
             arm.is_planar
@@ -328,8 +328,9 @@ class ClearanceLimit(RowLimit):
             return G, h
         obs = self.obstacles
         if self._planar_points:
-            dist, sep = coulomb._planar_chain_separations(
-                state.points.view(np.complex128).ravel(), obs.points.view(np.complex128).ravel()
+            z = state.points.view(np.complex128).ravel()
+            dist, sep, _ = coulomb._planar_separations(
+                z[:-1], z[1:], obs.points.view(np.complex128).ravel()
             )
             radius = obs.point_radii + self.link_radius
             dist -= radius
