@@ -33,7 +33,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from hrqp.errors import ParameterError
+from hrqp.errors import ParameterError, ShapeError
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
@@ -244,10 +244,20 @@ class ChainState:
         Raises
         ------
         ParameterError
-            The chain has a prismatic joint (its links are not rigid bodies of one joint).
+            The chain has a prismatic joint (its links are not rigid bodies of one joint), or a
+            link index is outside ``[0, n)``.
+        ShapeError
+            ``points`` and ``vectors`` are not both ``(P, task_dim)``.
         """
         if not self._kernel.all_revolute:
             raise ParameterError("attached-point gradients need a chain of revolute joints")
+        link = np.asarray(link, dtype=np.intp)
+        shape = (link.shape[0], self.points.shape[1])
+        if np.shape(points) != shape or np.shape(vectors) != shape:
+            raise ShapeError(f"points and vectors must both have shape {shape}")
+        # one comparison catches both ends: a negative index becomes huge as unsigned
+        if np.count_nonzero(link.view(np.uintp) >= self.axes.shape[0]):
+            raise ParameterError(f"link indices must be in [0, {self.axes.shape[0]})")
         return self._kernel.attached_point_gradients(self, link, points, vectors)
 
     def tip_hessian_contraction(self, force: FloatArray) -> FloatArray:

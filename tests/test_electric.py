@@ -391,6 +391,12 @@ def test_link_distance_gradients_of_a_chain_with_a_prismatic_joint(rng):
     assert not state.rigid_links
     with pytest.raises(errors.ParameterError):
         state.attached_point_gradients(np.array([0]), np.zeros((1, 2)), np.ones((1, 2)))
+    rigid = Arm.planar(4, 0.5).kinematics(np.zeros(4))
+    for bad in (np.array([4]), np.array([-1])):  # outside [0, n)
+        with pytest.raises(errors.ParameterError):
+            rigid.attached_point_gradients(bad, np.zeros((1, 2)), np.ones((1, 2)))
+    with pytest.raises(errors.ShapeError):  # P points for P links, task_dim coordinates
+        rigid.attached_point_gradients(np.array([0, 1]), np.zeros((1, 2)), np.ones((1, 2)))
     d = link_distances(state, scene)
     link = np.repeat(np.arange(arm.n_links), 2)
     obstacle = np.tile(np.arange(2), arm.n_links)
