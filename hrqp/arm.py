@@ -410,6 +410,15 @@ class Arm:
         """``(nv + 1, task_dim)`` chain points: joint origins, then the tip (m)."""
         return self.kinematics(q).points
 
+    def link_lengths(self, q: ArrayLike | None = None) -> FloatArray:
+        """``(n_links,)`` lengths of the segments between chain points at ``q`` (m).
+
+        ``q`` defaults to the neutral configuration; with revolute joints only the lengths do
+        not depend on it (the links are rigid).
+        """
+        points = self.kinematics(self.neutral() if q is None else q).points
+        return np.linalg.norm(np.diff(points, axis=0), axis=1)
+
     def tip_position(self, q: ArrayLike) -> FloatArray:
         """``(task_dim,)`` end-effector position ``x = f(q)`` (eq. 1), metres."""
         return self.kinematics(q).tip_position.copy()

@@ -1732,24 +1732,55 @@ def _ps_distances(a0: FloatArray, b0: FloatArray, p: FloatArray) -> Distances:
 
 
 def _planar_separations(
-    za: ComplexArray, zb: ComplexArray, p: ComplexArray
+    za: ComplexArray,
+    zb: ComplexArray,
+    p: ComplexArray,
+    neg_inv_sq: FloatArray | None = None,
+    work: PlanarWork | None = None,
 ) -> tuple[FloatArray, ComplexArray, FloatArray]:
     """Distances between planar segments and points, in complex coordinates.
 
     ``za``, ``zb`` are the ``(S,)`` complex segment ends, ``p`` the ``(M,)`` complex points.
+    ``neg_inv_sq``, when the segment lengths are known (rigid links), is ``-1/|zb - za|²``
+    (0 for a zero-length segment); it saves three of the operations. ``work``: arrays of a
+    :class:`PlanarWork` to compute in (and return), instead of new ones.
     Returns the ``(S, M)`` distances, the ``(S, M)`` separations ``closest point on segment -
     point`` and the segment parameters ``u`` of the closest points (0 for a zero-length
     segment), in about ten array operations.
     """
-    a = za[:, None] - p  # segment start - point
+    if work is None:
+        work = PlanarWork(za.shape[0], p.shape[0])
+    a, product, u, dist = work.separation, work.product, work.u, work.distance
+    np.subtract(za[:, None], p, out=a)  # segment start - point
     ab = zb - za
-    scale = ab.conj()
-    scale /= np.maximum((ab * scale).real, _TINY)  # conj(ab) / |ab|²
-    u = np.negative((a * scale[:, None]).real)
-    np.maximum(u, 0.0, out=u)
+    scale = ab.conj()  # becomes -conj(ab) / |ab|², so that u = Re(a scale)
+    if neg_inv_sq is None:
+        scale /= np.negative(np.maximum((ab * scale).real, _TINY))
+    else:
+        scale *= neg_inv_sq
+    np.multiply(a, scale[:, None], out=product)
+    np.maximum(product.real, 0.0, out=u)
     np.minimum(u, 1.0, out=u)
-    a += u * ab[:, None]
-    return np.abs(a), a, u
+    a += np.multiply(u, ab[:, None], out=product)
+    return np.abs(a, out=dist), a, u
+
+
+class PlanarWork:
+    """Arrays for :func:`_planar_separations` of ``S`` segments and ``M`` points, reusable.
+
+    A caller that measures the same pairs every control tick (the QP's clearance rows) keeps
+    one: the ``(S, M)`` arrays are above numpy's small-allocation cache (1 kB), and allocating
+    them anew each tick measured ~4 µs of a 60 µs tick at 20 x 8. Each call overwrites them.
+    """
+
+    __slots__ = ("distance", "product", "separation", "u")
+
+    def __init__(self, n_segments: int, n_points: int) -> None:
+        shape = (n_segments, n_points)
+        self.separation = np.empty(shape, dtype=np.complex128)
+        self.product = np.empty(shape, dtype=np.complex128)
+        self.u = np.empty(shape)
+        self.distance = np.empty(shape)
 
 
 def segment_segment_distances(

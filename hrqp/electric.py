@@ -304,8 +304,7 @@ class ElectricPotential(Potential):
         self._rigid = bool(arm.revolute.all())
         self._lengths: FloatArray | None = None
         if self._rigid:
-            nodes = arm.kinematics(arm.neutral()).points
-            self._lengths = np.linalg.norm(np.diff(nodes, axis=0), axis=1)
+            self._lengths = arm.link_lengths()
             self._rigid = bool((self._lengths > 0.0).all())
         self._plan: tuple | None = None
 

@@ -212,6 +212,15 @@ class ChainState:
         return self._kernel.segment_gradients(self, link, g_start, g_end)
 
     @property
+    def kernel(self) -> KinematicsKernel:
+        """The kinematics kernel that computed this state (planar or spatial).
+
+        Its kernel-specific routines take the state's own representation (complex numbers in
+        the plane), without the public methods' input checks.
+        """
+        return self._kernel
+
+    @property
     def rigid_links(self) -> bool:
         """Whether every joint is revolute, so that no joint changes a link's length."""
         return self._kernel.all_revolute
@@ -511,13 +520,28 @@ class PlanarKernel:
     def attached_point_gradients(
         self, state: ChainState, link: NDArray[np.intp], points: FloatArray, vectors: FloatArray
     ) -> FloatArray:
-        """``s_j (x_p - o_j) x v_p`` for ``j <= link[p]``: one ``(P, 2) @ (2, n)`` product."""
+        """``s_j (x_p - o_j) x v_p`` for ``j <= link[p]`` (see :meth:`attached_rows`)."""
         x = np.ascontiguousarray(points, dtype=np.float64).view(np.complex128).ravel()
-        v = np.ascontiguousarray(vectors, dtype=np.float64)
-        lever = (x.conj() * v.view(np.complex128).ravel()).imag  # x x v
-        rows = np.dot(v @ _PERP, state.points[: self._n].T)  # o_j x v
-        np.subtract(lever[:, None], rows, out=rows)
-        rows *= self._lower_mask(link)
+        v = np.ascontiguousarray(vectors, dtype=np.float64).view(np.complex128).ravel()
+        return self.attached_rows(state, link, x, v.conj())
+
+    def attached_rows(
+        self,
+        state: ChainState,
+        link: NDArray[np.intp],
+        x: ComplexArray,
+        w: ComplexArray,
+        out: FloatArray | None = None,
+    ) -> FloatArray:
+        """:meth:`attached_point_gradients` in complex coordinates, unchecked.
+
+        ``x`` are the ``(P,)`` points and ``w`` the *conjugates* of the ``(P,)`` vectors;
+        ``link`` must be valid indices of a revolute chain. With ``w = conj(v)``,
+        ``(x - o_j) x v = Im(conj(x - o_j) v) = Im(o_j w) - Im(x w)``: one ``(P, n)`` complex
+        outer product, written to ``out`` (C-contiguous ``(P, n)``) if given.
+        """
+        rows = np.subtract(np.multiply.outer(w, state.origins).imag, (x * w).imag[:, None], out=out)
+        np.multiply(rows, self._lower_mask(link), out=rows)
         if not self._unit_sense:
             rows *= self._sense
         return rows

@@ -266,6 +266,13 @@ class ClearanceLimit(RowLimit):
     max_rows
         Fixed number of rows ``K`` (default ``2 * (number of obstacles) + 4``, at most the number
         of pairs).
+
+    Attributes
+    ----------
+    last_active
+        Rows in use after the last call.
+    last_min_distance
+        Smallest link/obstacle surface distance at the last call (m; ``inf`` before the first).
     """
 
     def __init__(
@@ -310,6 +317,12 @@ class ClearanceLimit(RowLimit):
             and self.obstacles.n_points
             and not self.obstacles.n_segments
         )
+        if self._planar_points:  # rigid links: -1/L² once (0 for a zero-length link)
+            lengths_sq = arm.link_lengths() ** 2
+            self._neg_inv_sq = np.divide(
+                -1.0, lengths_sq, out=np.zeros_like(lengths_sq), where=lengths_sq > 0.0
+            )
+            self._work = coulomb.PlanarWork(arm.n_links, self.obstacles.n_points)
 
     def compute_qp_inequalities(
         self, state: ChainState, dt: float
@@ -329,17 +342,19 @@ class ClearanceLimit(RowLimit):
         obs = self.obstacles
         if self._planar_points:
             z = state.points.view(np.complex128).ravel()
+            points = obs.points.view(np.complex128).ravel()
             dist, sep, _ = coulomb._planar_separations(
-                z[:-1], z[1:], obs.points.view(np.complex128).ravel()
+                z[:-1], z[1:], points, self._neg_inv_sq, self._work
             )
-            radius = obs.point_radii + self.link_radius
-            dist -= radius
+            dist -= (
+                obs.point_radii if self.link_radius == 0.0 else obs.point_radii + self.link_radius
+            )
         else:
             distances = link_distances(state, obs, self.link_radius)
             dist = distances.distance
         flat = dist.ravel()
         self.last_min_distance = float(flat.min())
-        close = (flat < d_i).nonzero()[0]
+        close = np.less(flat, d_i).nonzero()[0]
         if close.size > self.n_rows:  # keep the closest K pairs
             close = close[np.argpartition(flat[close], self.n_rows - 1)[: self.n_rows]]
             # In pair order, so that a pair keeps its row (and its warm-started dual) from one
@@ -354,17 +369,17 @@ class ClearanceLimit(RowLimit):
         if k == 0:
             return G, h
         link, obstacle = np.divmod(close, dist.shape[1])
+        gap = flat[close]
         if self._planar_points:
-            # the rows of attached_point_gradients: the obstacle point and the unit separation
-            normal = sep.ravel()[close]
-            normal /= np.maximum(flat[close] + radius[obstacle], 1e-300)  # zero stays zero
-            grad = state.attached_point_gradients(
-                link, obs.points[obstacle], normal.view(np.float64).reshape(-1, 2)
-            )
+            # G = -grad_q d: the attached-point rows of the obstacle points and the reversed
+            # unit separations (obstacle minus link), conjugated, written straight into G.
+            sel = sep.ravel()[close]
+            w = sel.conj()
+            w /= np.negative(np.maximum(np.abs(sel), 1e-300))  # zero stays zero
+            state.kernel.attached_rows(state, link, points[obstacle], w, out=G[:k])
         else:
-            grad = distances.joint_gradient(state, link, obstacle)
-        np.negative(grad, out=G[:k])  # G = -grad_q d
-        np.multiply(flat[close] - d_s, self.gain / (d_i - d_s), out=h[:k])
+            np.negative(distances.joint_gradient(state, link, obstacle), out=G[:k])
+        np.multiply(gap - d_s, self.gain / (d_i - d_s), out=h[:k])
         return G, h
 
 
