@@ -1714,10 +1714,9 @@ def _ps_distances(a0: FloatArray, b0: FloatArray, p: FloatArray) -> Distances:
     """:func:`point_segment_distances` on finite float arrays, without validation."""
     ab = b0 - a0
     if ab.shape[1] == 2:  # the plane: complex coordinates, a third of the array operations
+        za = a0.view(np.complex128).ravel()
         dist, sep, u = _planar_separations(
-            a0.view(np.complex128).ravel(),
-            b0.view(np.complex128).ravel(),
-            p.view(np.complex128).ravel(),
+            za, b0.view(np.complex128).ravel() - za, p.view(np.complex128).ravel()
         )
         sep = sep.view(np.float64).reshape(*dist.shape, 2)
     else:
@@ -1733,16 +1732,18 @@ def _ps_distances(a0: FloatArray, b0: FloatArray, p: FloatArray) -> Distances:
 
 def _planar_separations(
     za: ComplexArray,
-    zb: ComplexArray,
+    ab: ComplexArray,
     p: ComplexArray,
-    neg_inv_sq: FloatArray | None = None,
     work: PlanarWork | None = None,
+    *,
+    nonzero_lengths: bool = False,
 ) -> tuple[FloatArray, ComplexArray, FloatArray]:
     """Distances between planar segments and points, in complex coordinates.
 
-    ``za``, ``zb`` are the ``(S,)`` complex segment ends, ``p`` the ``(M,)`` complex points.
-    ``neg_inv_sq``, when the segment lengths are known (rigid links), is ``-1/|zb - za|²``
-    (0 for a zero-length segment); it saves three of the operations. ``work``: arrays of a
+    ``za`` are the ``(S,)`` complex segment starts, ``ab`` the segment vectors (end - start),
+    ``p`` the ``(M,)`` complex points.
+    ``nonzero_lengths``: the caller knows that no segment has zero length (rigid links of
+    nonzero length), which saves three of the operations. ``work``: arrays of a
     :class:`PlanarWork` to compute in (and return), instead of new ones.
     Returns the ``(S, M)`` distances, the ``(S, M)`` separations ``closest point on segment -
     point`` and the segment parameters ``u`` of the closest points (0 for a zero-length
@@ -1750,19 +1751,19 @@ def _planar_separations(
     """
     if work is None:
         work = PlanarWork(za.shape[0], p.shape[0])
-    a, product, u, dist = work.separation, work.product, work.u, work.distance
-    np.subtract(za[:, None], p, out=a)  # segment start - point
-    ab = zb - za
-    scale = ab.conj()  # becomes -conj(ab) / |ab|², so that u = Re(a scale)
-    if neg_inv_sq is None:
-        scale /= np.negative(np.maximum((ab * scale).real, _TINY))
+    offset, sep, u, dist = work.offset, work.separation, work.u, work.distance
+    np.subtract(p, za[:, None], out=offset)  # point - segment start
+    if nonzero_lengths:
+        scale = np.reciprocal(ab)  # conj(ab) / |ab|², so that u = Re(offset scale)
     else:
-        scale *= neg_inv_sq
-    np.multiply(a, scale[:, None], out=product)
-    np.maximum(product.real, 0.0, out=u)
+        scale = ab.conj()
+        scale /= np.maximum((ab * scale).real, _TINY)
+    np.multiply(offset, scale[:, None], out=sep)
+    np.maximum(sep.real, 0.0, out=u)
     np.minimum(u, 1.0, out=u)
-    a += np.multiply(u, ab[:, None], out=product)
-    return np.abs(a, out=dist), a, u
+    np.multiply(u, ab[:, None], out=sep)
+    sep -= offset  # closest point - point
+    return np.abs(sep, out=dist), sep, u
 
 
 class PlanarWork:
@@ -1773,12 +1774,12 @@ class PlanarWork:
     them anew each tick measured ~4 µs of a 60 µs tick at 20 x 8. Each call overwrites them.
     """
 
-    __slots__ = ("distance", "product", "separation", "u")
+    __slots__ = ("distance", "offset", "separation", "u")
 
     def __init__(self, n_segments: int, n_points: int) -> None:
         shape = (n_segments, n_points)
+        self.offset = np.empty(shape, dtype=np.complex128)
         self.separation = np.empty(shape, dtype=np.complex128)
-        self.product = np.empty(shape, dtype=np.complex128)
         self.u = np.empty(shape)
         self.distance = np.empty(shape)
 

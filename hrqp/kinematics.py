@@ -110,9 +110,24 @@ class ChainState:
     points
         ``(n + 1, task_dim)`` chain points in task coordinates: the joint origins, then the tip.
         Link ``k`` is the segment ``points[k] -> points[k + 1]``.
+    axes, origins, tip, links
+        Kernel-specific (complex numbers in the plane, ``(., 3)`` arrays in space): the joint
+        motions, the ``(n,)`` joint origins, the tip, and the ``(n,)`` link vectors
+        ``points[k + 1] - points[k]`` (the increments that the kinematics summed, so equal to
+        those differences up to rounding).
     """
 
-    __slots__ = ("_jacobian", "_kernel", "axes", "memo", "origins", "points", "theta", "tip")
+    __slots__ = (
+        "_jacobian",
+        "_kernel",
+        "axes",
+        "links",
+        "memo",
+        "origins",
+        "points",
+        "theta",
+        "tip",
+    )
 
     def __init__(
         self,
@@ -122,13 +137,15 @@ class ChainState:
         axes: FloatArray | ComplexArray,
         origins: FloatArray | ComplexArray,
         tip: FloatArray | ComplexArray,
+        links: FloatArray | ComplexArray,
     ) -> None:
         self._kernel = kernel
         self.theta = theta
         self.points = points
-        self.axes = axes  # kernel-specific joint motion (complex in the plane, (n, 3) in space)
-        self.origins = origins  # kernel-specific joint origins
-        self.tip = tip  # kernel-specific tip position
+        self.axes = axes
+        self.origins = origins
+        self.tip = tip
+        self.links = links
         self._jacobian: FloatArray | None = None
         # Per-tick results that several consumers of this state need (e.g. link/obstacle
         # distances for the step control and the QP's clearance rows): computed once.
@@ -433,7 +450,7 @@ class PlanarKernel:
             axes = np.where(self._revolute, self._spin, slide)
         z = np.add.accumulate(increments)
         points = z.view(np.float64).reshape(n + 1, 2)
-        return ChainState(self, theta, points, axes, z[:n], z[n])
+        return ChainState(self, theta, points, axes, z[:n], z[n], increments[1:])
 
     def point_velocities(self, state: ChainState, qdot: FloatArray) -> FloatArray:
         """``v_k = p_k sum_{j<=k} w_j qdot_j - sum_{j<=k} w_j qdot_j o_j`` (+ slides)."""
@@ -608,7 +625,7 @@ class SpatialKernel:
         np.einsum("nij,nj->ni", rot, steps[1:], out=increments[1:])
         points = np.cumsum(increments, axis=0)
         axes = np.einsum("nij,nj->ni", rot, self._axis)
-        return ChainState(self, theta, points, axes, points[:n], points[n])
+        return ChainState(self, theta, points, axes, points[:n], points[n], increments[1:])
 
     def point_velocities(self, state: ChainState, qdot: FloatArray) -> FloatArray:
         """``v_k = (sum_{j<=k} omega_j qdot_j) x p_k - sum_{j<=k} omega_j qdot_j x o_j``."""

@@ -635,9 +635,17 @@ def test_clearance_rows_keep_the_closest_pairs_in_pair_order(rng):
     arm = Arm.planar(12, 0.4)
     q = np.full(12, 0.05)
     pts = arm.points(q)
+    # Shifted along the arm so that no two pairs tie (an obstacle right above a joint is as far
+    # from both of its links, and which of a tied pair is kept is then a matter of rounding).
     obstacles = ObstacleSet(
-        [PointCharge(p + [0.0, 0.12], 1.0, radius=0.02) for p in pts[2:10:2]]
-        + [PointCharge(p - [0.0, 0.15], 1.0, radius=0.02) for p in pts[3:11:2]]
+        [
+            PointCharge(p + [0.01 * i + 0.03, 0.12], 1.0, radius=0.02)
+            for i, p in enumerate(pts[2:10:2])
+        ]
+        + [
+            PointCharge(p - [0.01 * i + 0.05, 0.15], 1.0, radius=0.02)
+            for i, p in enumerate(pts[3:11:2])
+        ]
     )
     limit = ClearanceLimit(arm, obstacles, safety_distance=0.02, influence_distance=0.5, max_rows=6)
     state = arm.kinematics(q)
@@ -645,6 +653,8 @@ def test_clearance_rows_keep_the_closest_pairs_in_pair_order(rng):
     dist = link_distances(state, obstacles).distance
     flat = dist.ravel()
     assert (flat < 0.5).sum() > 6  # the selection has to choose
+    ranked = np.sort(flat)
+    assert ranked[6] - ranked[5] > 1e-3  # ... and the choice is unambiguous
     chosen = np.sort(np.argsort(flat)[:6])
     link, obstacle = np.divmod(chosen, dist.shape[1])
     np.testing.assert_allclose(h, 1.0 * (flat[chosen] - 0.02) / (0.5 - 0.02), rtol=1e-14)

@@ -317,11 +317,8 @@ class ClearanceLimit(RowLimit):
             and self.obstacles.n_points
             and not self.obstacles.n_segments
         )
-        if self._planar_points:  # rigid links: -1/L² once (0 for a zero-length link)
-            lengths_sq = arm.link_lengths() ** 2
-            self._neg_inv_sq = np.divide(
-                -1.0, lengths_sq, out=np.zeros_like(lengths_sq), where=lengths_sq > 0.0
-            )
+        if self._planar_points:
+            self._nonzero_lengths = bool((arm.link_lengths() > 0.0).all())  # rigid links
             self._work = coulomb.PlanarWork(arm.n_links, self.obstacles.n_points)
 
     def compute_qp_inequalities(
@@ -341,10 +338,13 @@ class ClearanceLimit(RowLimit):
             return G, h
         obs = self.obstacles
         if self._planar_points:
-            z = state.points.view(np.complex128).ravel()
             points = obs.points.view(np.complex128).ravel()
             dist, sep, _ = coulomb._planar_separations(
-                z[:-1], z[1:], points, self._neg_inv_sq, self._work
+                state.origins,
+                state.links,
+                points,
+                self._work,
+                nonzero_lengths=self._nonzero_lengths,
             )
             dist -= (
                 obs.point_radii if self.link_radius == 0.0 else obs.point_radii + self.link_radius
@@ -375,7 +375,8 @@ class ClearanceLimit(RowLimit):
             # unit separations (obstacle minus link), conjugated, written straight into G.
             sel = sep.ravel()[close]
             w = sel.conj()
-            w /= np.negative(np.maximum(np.abs(sel), 1e-300))  # zero stays zero
+            # -(|sel| + 1e-300) is -|sel| for any gap above 1e-284 m, and keeps zero at zero
+            w /= np.subtract(-1e-300, np.abs(sel))
             state.kernel.attached_rows(state, link, points[obstacle], w, out=G[:k])
         else:
             np.negative(distances.joint_gradient(state, link, obstacle), out=G[:k])
