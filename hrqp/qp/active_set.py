@@ -185,7 +185,7 @@ class ActiveSetGuess:
             viol = self._viol
             np.subtract(z, up, out=viol)
             np.maximum(viol, np.subtract(lo, z, out=self._viol2), out=viol)
-            ok = float(viol.max()) <= PRIMAL_TOL
+            ok = float(np.maximum.reduce(viol)) <= PRIMAL_TOL  # (no ndarray.max wrapper)
         rho = float(form.q[n])
         dual_tol = DUAL_TOL * (1.0 + rho)
         if ok:

@@ -353,7 +353,7 @@ class QPController(NullSpaceLaw):
             slack = x[n:]
             if res.status is SolveStatus.INACCURATE:
                 code = QPStatusCode.INACCURATE
-            elif math.sqrt(float(slack.dot(slack))) > self.slack_tolerance:
+            elif slack.dot(slack) > self.slack_tolerance * self.slack_tolerance:
                 code = QPStatusCode.TASK_RELAXED
             else:
                 code = QPStatusCode.OPTIMAL

@@ -353,7 +353,7 @@ class ClearanceLimit(RowLimit):
             distances = link_distances(state, obs, self.link_radius)
             dist = distances.distance
         flat = dist.ravel()
-        self.last_min_distance = float(flat.min())
+        self.last_min_distance = float(np.minimum.reduce(flat))  # (no ndarray.min wrapper)
         close = np.less(flat, d_i).nonzero()[0]
         if close.size > self.n_rows:  # keep the closest K pairs
             close = close[np.argpartition(flat[close], self.n_rows - 1)[: self.n_rows]]
