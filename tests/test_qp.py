@@ -336,6 +336,40 @@ def test_an_inaccurate_active_set_solve_is_rejected(rng, monkeypatch):
     assert backend.guess.solve(form) is not None
 
 
+def test_a_binding_row_that_no_longer_holds_with_equality_is_rejected(rng, monkeypatch):
+    # Fault injection on a binding row's multiplier alone. With the row orthogonal to the task
+    # rows, a smaller multiplier moves qdot along G_0 only: the task equalities, the other rows
+    # and the signs still hold, G_0 qdot drops below h_0, and only the binding rows' lower side
+    # (complementarity) catches it.
+    from hrqp.qp import OSQPBackend, active_set
+
+    n, k = 10, 3
+    backend = OSQPBackend()
+    form = SparseFormulation(n, 2, k, 10.0)
+    jac, xdot, grad, _, _, _, _ = _tick_data(rng, n=n, k=k)
+    rows = rng.normal(size=(k, n))
+    rows[0] -= np.linalg.lstsq(jac, jac @ rows[0], rcond=None)[0]  # orthogonal to J's rows
+    wide = np.full(n, 100.0)
+    form.fill(jac, xdot, grad, 100.0, -wide, wide, rows, np.full(k, 10.0))
+    free = backend.solve(form).x[:n]
+    h = np.array([rows[0] @ free - 0.05, 10.0, 10.0])  # row 0 must bind
+    form.fill(jac, xdot, grad, 100.0, -wide, wide, rows, h)
+    backend.solve(form)
+    np.testing.assert_array_equal(backend.guess.rows, [0])
+    found = backend.guess.solve(form)
+    assert found is not None
+    np.testing.assert_allclose(found[0], _exact(form), rtol=0, atol=1e-6)
+    exact = active_set._posv
+
+    def perturbed(a, b, *args):
+        c, x, info = exact(a, b, *args)
+        x[-1] -= 1e-6  # the binding row's multiplier (still <= 0: the sign check passes)
+        return c, x, info
+
+    monkeypatch.setattr(active_set, "_posv", perturbed)
+    assert backend.guess.solve(form) is None
+
+
 def test_large_row_block_copies_only_the_rows_in_use(rng):
     # Above PREFIX_COPY_MIN fill writes the rows up to the last used one and zeroes the rows it
     # wrote before; the dense formulation (with the unused rows zero, as RowLimit promises) is

@@ -54,19 +54,22 @@ class ActiveSetGuess:
     """
 
     __slots__ = (
+        "_binding",
         "_box",
         "_cols",
         "_fixed",
         "_form",
         "_free",
-        "_tail",
+        "_primal",
         "_urows",
         "_v",
         "_v_rows",
+        "_v_task",
         "_viol",
         "_viol2",
         "_z_box",
         "_z_rows",
+        "_z_task",
         "accepted",
         "lower",
         "rejected",
@@ -84,11 +87,13 @@ class ActiveSetGuess:
         self._urows: IntArray | None = None  # entries of u holding [xdot; h_R]
         self._fixed: BoolArray | None = None  # joints at a box side
         self._free: FloatArray | None = None  # (nv, 1): 1.0 for a free joint, 0.0 for a fixed one
+        self._binding: IntArray | None = None  # entries of v holding G_R qdot
         # Scratch of the primal check, per form: v = column_block^T qdot = [J qdot; 1^T qdot;
-        # G qdot], and the rows after the task rows of A [qdot; 0] (the slack rows stay 0).
+        # G qdot], and z = A [qdot; 0], all rows (the slack rows stay 0).
         self._v: FloatArray | None = None
-        self._v_rows = self._z_box = self._z_rows = self._viol = self._viol2 = self._v
-        self._tail: tuple[FloatArray, FloatArray, FloatArray] | None = None  # z, l, u after task
+        self._v_task = self._v_rows = self._v
+        self._z_task = self._z_box = self._z_rows = self._viol = self._viol2 = self._v
+        self._primal: tuple[FloatArray, FloatArray, FloatArray] | None = None  # z, l, u
         self.accepted = 0
         self.rejected = 0
 
@@ -121,14 +126,15 @@ class ActiveSetGuess:
         self.rows = R
         task = np.arange(m)
         # Column j of column_block is [J[:, j], 1, G[:, j]]; the task rows have l = u = xdot.
-        self._cols = np.concatenate([task, m + 1 + R])
+        self._binding = m + 1 + R
+        self._cols = np.concatenate([task, self._binding])
         self._urows = np.concatenate([task, n + 3 * m + R])
         if self._form is not form or self._v is None:
             self._v = np.empty(m + 1 + form.k)
-            self._v_rows = self._v[m + 1 :]
-            z = np.zeros(form.nc - m)
-            self._z_box, self._z_rows = z[:n], z[n + 2 * m :]
-            self._tail = (z, form.l[m:], form.u[m:])
+            self._v_task, self._v_rows = self._v[:m], self._v[m + 1 :]
+            z = np.zeros(form.nc)
+            self._z_task, self._z_box, self._z_rows = z[:m], z[m : m + n], z[n + 3 * m :]
+            self._primal = (z, form.l, form.u)
             self._viol, self._viol2 = np.empty(z.size), np.empty(z.size)
         self._form = form
 
@@ -172,20 +178,21 @@ class ActiveSetGuess:
         if info:  # rows and task dependent: leave it to OSQP
             self.rejected += 1
             return None
-        # Primal. The equalities C qdot = r (the task, and the binding rows; a near-singular
-        # C C^T shows up here), then every other row of the full QP at [qdot; 0] at once,
-        # l - tol <= A z <= u + tol (the box, the slack rows and all general rows in use).
+        # Primal: every row of the full QP at [qdot; 0] at once, l - tol <= A z <= u + tol (the
+        # task equalities, the box, the slack rows and all general rows in use; a near-singular
+        # C C^T shows up here), and the binding rows' lower side G_R qdot >= h_R - tol.
         v = self._v
         np.dot(qdot, form.column_block, out=v)
-        ok = max(map(abs, map(float.__sub__, v.take(self._cols).tolist(), r_list))) <= PRIMAL_TOL
-        if ok:
-            z, lo, up = self._tail
-            self._z_box[...] = qdot
-            self._z_rows[...] = self._v_rows
-            viol = self._viol
-            np.subtract(z, up, out=viol)
-            np.maximum(viol, np.subtract(lo, z, out=self._viol2), out=viol)
-            ok = float(np.maximum.reduce(viol)) <= PRIMAL_TOL  # (no ndarray.max wrapper)
+        z, lo, up = self._primal
+        self._z_task[...] = self._v_task
+        self._z_box[...] = qdot
+        self._z_rows[...] = self._v_rows
+        viol = self._viol
+        np.subtract(z, up, out=viol)
+        np.maximum(viol, np.subtract(lo, z, out=self._viol2), out=viol)
+        ok = float(np.maximum.reduce(viol)) <= PRIMAL_TOL  # (no ndarray.max wrapper)
+        if ok and R.size:  # h_R - G_R qdot, in Python floats (a few values)
+            ok = max(map(float.__sub__, r_list[m:], v.take(self._binding).tolist())) <= PRIMAL_TOL
         rho = float(form.q[n])
         dual_tol = DUAL_TOL * (1.0 + rho)
         if ok:
