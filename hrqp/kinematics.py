@@ -554,11 +554,12 @@ class PlanarKernel:
 
         ``x`` are the ``(P,)`` points and ``w`` the *conjugates* of the ``(P,)`` vectors;
         ``link`` must be valid indices of a revolute chain. With ``w = conj(v)``,
-        ``(x - o_j) x v = Im(conj(x - o_j) v) = Im(o_j w) - Im(x w)``: one ``(P, n)`` complex
-        outer product, written to ``out`` (C-contiguous ``(P, n)``) if given.
+        ``(x - o_j) x v = Im(conj(x - o_j) v) = Im((o_j - x) w)``: one ``(P, n)`` complex
+        product, masked into ``out`` (C-contiguous ``(P, n)``) if given.
         """
-        rows = np.subtract(np.multiply.outer(w, state.origins).imag, (x * w).imag[:, None], out=out)
-        np.multiply(rows, self._lower_mask(link), out=rows)
+        lever = state.origins - x[:, None]
+        lever *= w[:, None]
+        rows = np.multiply(lever.imag, self._lower_mask(link), out=out)
         if not self._unit_sense:
             rows *= self._sense
         return rows
