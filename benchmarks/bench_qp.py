@@ -5,7 +5,8 @@ Run: ``python benchmarks/bench_qp.py [--quick]`` (prints Markdown tables for doc
 Scene: planar arm of N links (total length 10 m), joint limits +-1 rad, 2 rad/s, 8 point
 obstacles of radius 0.05 m near the arm (hard clearance rows, d_s = 0.05 m, d_i = 0.3 m), tip
 tracking a circle. The timed tick is ``QPController.step``; the potential is the joint stiffness
-only, so the numbers are the QP controller's own cost.
+only, so the numbers are the QP controller's own cost. Each (solver, N) first runs ``WARMUP``
+untimed ticks on a second controller (steady state, not a fresh process's first calls).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from hrqp.obstacles import ObstacleSet, PointCharge
 from hrqp.qp import ClearanceLimit, OSQPBackend, PositionLimit, QPController, VelocityLimit
 
 SIZES = [20, 100, 300, 1000]
+WARMUP = {20: 3000, 100: 1000, 300: 100, 1000: 30}  # untimed ticks first (see tick_us)
 
 
 def scene(n: int, solver: str, settings: dict | None = None):
@@ -39,10 +41,22 @@ def scene(n: int, solver: str, settings: dict | None = None):
 
 
 def tick_us(
-    n: int, solver: str, steps: int, settings: dict | None = None
+    n: int, solver: str, steps: int, settings: dict | None = None, warmup: int = 0
 ) -> tuple[float, float, np.ndarray, float]:
     """Median tick (µs) over a closed-loop run, the fraction of ticks with rows in use, the
-    solver iterations of each tick, and the fraction answered by OSQP's active-set guess."""
+    solver iterations of each tick, and the fraction answered by OSQP's active-set guess.
+
+    ``warmup`` untimed ticks of a second, identical controller run first: a fresh process runs
+    its first ~10^4 numpy calls up to 1.5x slower (measured), and a controller in service has
+    long left that phase. The timed run itself starts from scratch (same states, same counts).
+    """
+    if warmup:
+        arm, _, ctrl = scene(n, solver, settings)
+        q = np.full(n, 0.02)
+        x0 = arm.tip_position(q)
+        for i in range(warmup):
+            target = x0 + 0.8 * np.array([np.cos(i * 0.01) - 1.0, np.sin(i * 0.01)])
+            q = q + 0.01 * ctrl.step(q, target, 0.01)
     arm, _, ctrl = scene(n, solver, settings)
     q = np.full(n, 0.02)
     x0 = arm.tip_position(q)
@@ -136,7 +150,7 @@ def main() -> None:
         times = []
         for n in SIZES:
             t, frac, its, guessed = tick_us(
-                n, solver, 200 if quick else (1000 if n <= 100 else 300)
+                n, solver, 200 if quick else (1000 if n <= 100 else 300), warmup=WARMUP[n]
             )
             times.append(t)
             mem = peak_mb(n, solver) if n == SIZES[-1] else float("nan")

@@ -549,15 +549,18 @@ class PlanarKernel:
         x: ComplexArray,
         w: ComplexArray,
         out: FloatArray | None = None,
+        *,
+        negate: bool = False,
     ) -> FloatArray:
         """:meth:`attached_point_gradients` in complex coordinates, unchecked.
 
         ``x`` are the ``(P,)`` points and ``w`` the *conjugates* of the ``(P,)`` vectors;
         ``link`` must be valid indices of a revolute chain. With ``w = conj(v)``,
         ``(x - o_j) x v = Im(conj(x - o_j) v) = Im((o_j - x) w)``: one ``(P, n)`` complex
-        product, masked into ``out`` (C-contiguous ``(P, n)``) if given.
+        product, masked into ``out`` (C-contiguous ``(P, n)``) if given. ``negate``: the rows
+        of ``-v`` instead (constraint rows ``-grad``), at no extra cost.
         """
-        lever = state.origins - x[:, None]
+        lever = np.subtract(x[:, None], state.origins) if negate else state.origins - x[:, None]
         lever *= w[:, None]
         rows = np.multiply(lever.imag, self._lower_mask(link), out=out)
         if not self._unit_sense:

@@ -371,13 +371,13 @@ class ClearanceLimit(RowLimit):
         link, obstacle = np.divmod(close, dist.shape[1])
         gap = flat[close]
         if self._planar_points:
-            # G = -grad_q d: the attached-point rows of the obstacle points and the reversed
-            # unit separations (obstacle minus link), conjugated, written straight into G.
-            sel = sep.ravel()[close]
-            w = sel.conj()
-            # -(|sel| + 1e-300) is -|sel| for any gap above 1e-284 m, and keeps zero at zero
-            w /= np.subtract(-1e-300, np.abs(sel))
-            state.kernel.attached_rows(state, link, points[obstacle], w, out=G[:k])
+            # G = -grad_q d: the attached-point rows of the obstacle points and the unit
+            # separations (np.sign of a complex number is z / |z|, and 0 at 0), negated and
+            # written straight into G.
+            unit = np.sign(sep.ravel()[close])
+            state.kernel.attached_rows(
+                state, link, points[obstacle], unit.conj(), out=G[:k], negate=True
+            )
         else:
             np.negative(distances.joint_gradient(state, link, obstacle), out=G[:k])
         np.multiply(gap - d_s, self.gain / (d_i - d_s), out=h[:k])
