@@ -374,6 +374,9 @@ def _suffix_sum(values: NDArray[np.generic]) -> NDArray[np.generic]:
     return np.cumsum(values[::-1], axis=0)[::-1]
 
 
+COMPLEX_ROWS_MAX = 2048
+"""Size (rows x joints) up to which :meth:`PlanarKernel.attached_rows` uses complex products."""
+
 _PERP = np.array([[0.0, -1.0], [1.0, 0.0]])
 """``v @ _PERP = (v_y, -v_x)``, so that ``a . (v @ _PERP) = a x v`` in the plane."""
 
@@ -559,10 +562,24 @@ class PlanarKernel:
         ``(x - o_j) x v = Im(conj(x - o_j) v) = Im((o_j - x) w)``: one ``(P, n)`` complex
         product, masked into ``out`` (C-contiguous ``(P, n)``) if given. ``negate``: the rows
         of ``-v`` instead (constraint rows ``-grad``), at no extra cost.
+
+        Above :data:`COMPLEX_ROWS_MAX` entries the same rows come from the real product
+        ``[Im w, Re w] @ o^T - Im(x w)`` (complex arithmetic costs more per entry; measured:
+        80 against 49 µs for 20 x 1000, 3.2 against 3.5 µs for 4 x 20).
         """
-        lever = np.subtract(x[:, None], state.origins) if negate else state.origins - x[:, None]
-        lever *= w[:, None]
-        rows = np.multiply(lever.imag, self._lower_mask(link), out=out)
+        if x.shape[0] * self._n <= COMPLEX_ROWS_MAX:
+            lever = np.subtract(x[:, None], state.origins) if negate else state.origins - x[:, None]
+            lever *= w[:, None]
+            rows = np.multiply(lever.imag, self._lower_mask(link), out=out)
+        else:
+            swapped = w.view(np.float64).reshape(-1, 2)[:, ::-1]  # [Im w, Re w]
+            rows = np.dot(swapped, state.points[: self._n].T, out=out)
+            offset = (x * w).imag[:, None]
+            if negate:
+                np.subtract(offset, rows, out=rows)
+            else:
+                rows -= offset
+            rows *= self._lower_mask(link)
         if not self._unit_sense:
             rows *= self._sense
         return rows

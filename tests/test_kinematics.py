@@ -174,3 +174,48 @@ def test_point_velocities_are_jacobian_times_qdot(name: str, rng: np.random.Gene
     qdot = rng.normal(size=arm.nv)
     jacs = _fd_jacobian(arm, q, arm.points)
     np.testing.assert_allclose(arm.kinematics(q).point_velocities(qdot), jacs @ qdot, atol=1e-7)
+
+
+def _attached_fd(arm: Arm, q: np.ndarray, link: np.ndarray, points: np.ndarray, h: float = 1e-6):
+    """Finite-difference Jacobians ``(P, 2, nv)`` of points fixed in the bodies of ``link``."""
+
+    def frame(qq):
+        z = arm.points(qq) @ np.array([1.0, 1j])
+        return z[link], (z[link + 1] - z[link]) / np.abs(z[link + 1] - z[link])
+
+    origin, axis = frame(q)
+    local = (points @ np.array([1.0, 1j]) - origin) / axis  # coordinates in the link frame
+    cols = []
+    for j in range(arm.nv):
+        e = np.zeros(arm.nv)
+        e[j] = h
+        (o1, a1), (o0, a0) = frame(q + e), frame(q - e)
+        d = (o1 + a1 * local - o0 - a0 * local) / (2 * h)
+        cols.append(np.stack([d.real, d.imag], axis=1))
+    return np.stack(cols, axis=2)
+
+
+@pytest.mark.parametrize("n", [12, 400])  # complex products; the real product (P n > 2048)
+def test_attached_point_rows_match_finite_differences(n: int, rng: np.random.Generator) -> None:
+    from hrqp.kinematics import COMPLEX_ROWS_MAX
+
+    arm = Arm.planar(n, 4.0 / n)
+    q = rng.uniform(-0.3, 0.3, n)
+    state = arm.kinematics(q)
+    p = 8
+    link = np.sort(rng.integers(0, n, p))
+    points = rng.normal(size=(p, 2))
+    vectors = rng.normal(size=(p, 2))
+    assert (p * n > COMPLEX_ROWS_MAX) == (n == 400)
+    ref = np.einsum("pd,pdj->pj", vectors, _attached_fd(arm, q, link, points))
+    rows = state.attached_point_gradients(link, points, vectors)
+    np.testing.assert_allclose(rows, ref, rtol=0, atol=1e-7 * np.abs(ref).max())
+    w = (vectors @ np.array([1.0, 1j])).conj()
+    out = np.empty((p, n))
+    got = state.kernel.attached_rows(state, link, points @ np.array([1.0, 1j]), w, out=out)
+    assert got is out
+    np.testing.assert_allclose(out, rows, rtol=0, atol=1e-15 * np.abs(rows).max())
+    neg = state.kernel.attached_rows(
+        state, link, points @ np.array([1.0, 1j]), w, out=np.empty((p, n)), negate=True
+    )
+    np.testing.assert_allclose(neg, -rows, rtol=0, atol=1e-15 * np.abs(rows).max())
