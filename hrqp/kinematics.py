@@ -557,15 +557,16 @@ class PlanarKernel:
     ) -> FloatArray:
         """:meth:`attached_point_gradients` in complex coordinates, unchecked.
 
-        ``x`` are the ``(P,)`` points and ``w`` the *conjugates* of the ``(P,)`` vectors;
-        ``link`` must be valid indices of a revolute chain. With ``w = conj(v)``,
+        ``x`` are the ``(P,)`` points and ``w`` the *conjugates* of the ``(P,)`` vectors (both
+        contiguous); ``link`` must be valid indices of a revolute chain. With ``w = conj(v)``,
         ``(x - o_j) x v = Im(conj(x - o_j) v) = Im((o_j - x) w)``: one ``(P, n)`` complex
         product, masked into ``out`` (C-contiguous ``(P, n)``) if given. ``negate``: the rows
         of ``-v`` instead (constraint rows ``-grad``), at no extra cost.
 
         Above :data:`COMPLEX_ROWS_MAX` entries the same rows come from the real product
-        ``[Im w, Re w] @ o^T - Im(x w)`` (complex arithmetic costs more per entry; measured:
-        80 against 49 µs for 20 x 1000, 3.2 against 3.5 µs for 4 x 20).
+        ``[Im w, Re w] @ o^T - Im(x w)``: complex arithmetic costs more per entry, the matrix
+        product more per call (measured, complex against real: 3.2 against 4.1 µs for 4 rows x
+        20 joints, 80 against 46 µs for 20 x 1000).
         """
         if x.shape[0] * self._n <= COMPLEX_ROWS_MAX:
             lever = np.subtract(x[:, None], state.origins) if negate else state.origins - x[:, None]

@@ -369,7 +369,6 @@ class ClearanceLimit(RowLimit):
         if k == 0:
             return G, h
         link, obstacle = np.divmod(close, dist.shape[1])
-        gap = flat[close]
         if self._planar_points:
             # G = -grad_q d: the attached-point rows of the obstacle points and the unit
             # separations (np.sign of a complex number is z / |z|, and 0 at 0), negated and
@@ -380,7 +379,7 @@ class ClearanceLimit(RowLimit):
             )
         else:
             np.negative(distances.joint_gradient(state, link, obstacle), out=G[:k])
-        np.multiply(gap - d_s, self.gain / (d_i - d_s), out=h[:k])
+        np.multiply(flat[close] - d_s, self.gain / (d_i - d_s), out=h[:k])
         return G, h
 
 
