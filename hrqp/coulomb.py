@@ -1771,7 +1771,7 @@ class PlanarWork:
 
     A caller that measures the same pairs every control tick (the QP's clearance rows) keeps
     one: the ``(S, M)`` arrays are above numpy's small-allocation cache (1 kB), and allocating
-    them anew each tick measured ~4 µs of a 60 µs tick at 20 x 8. Each call overwrites them.
+    them anew each tick measured 3 to 6 µs of a 60 µs tick at 20 x 8. Each call overwrites them.
     """
 
     __slots__ = ("distance", "offset", "separation", "u")
