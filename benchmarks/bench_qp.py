@@ -1,6 +1,7 @@
 """Benchmark: QPController tick (kinematics + stiffness + limits + 8 obstacles + QP) against N.
 
-Run: ``python benchmarks/bench_qp.py [--quick]`` (prints Markdown tables for docs/qp.md).
+Run: ``python benchmarks/bench_qp.py [--quick | --parts]`` (prints Markdown tables for docs/qp.md;
+``--parts``: where one N = 20 tick goes).
 
 Scene: planar arm of N links (total length 10 m), joint limits +-1 rad, 2 rad/s, 8 point
 obstacles of radius 0.05 m near the arm (hard clearance rows, d_s = 0.05 m, d_i = 0.3 m), tip
@@ -14,6 +15,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
+import timeit
 
 import numpy as np
 from _timing import loglog_slope, machine
@@ -138,9 +140,52 @@ def settings_cost(n: int = 20, trials: int = 200) -> None:
     )
 
 
+def parts(n: int = 20, ticks: int = 3000) -> None:
+    """Where one N = 20 tick goes: each stage of ``QPController.step`` timed alone (µs).
+
+    The controller runs ``ticks`` ticks of the benchmark's loop first; each stage is then timed
+    by ``timeit`` on that last state (best of 5), which counts each NumPy call at its lowest
+    cost. The running loop costs more than the sum (caches shared by all stages, new arrays).
+    """
+    arm, pot, ctrl = scene(n, "osqp")
+    q = np.full(n, 0.02)
+    x0 = arm.tip_position(q)
+    for i in range(ticks):
+        target = x0 + 0.8 * np.array([np.cos(i * 0.01) - 1.0, np.sin(i * 0.01)])
+        q = q + 0.01 * ctrl.step(q, target, 0.01)
+    state = arm.kinematics(q)
+    xdot = ctrl.task_velocity(state, target, None)
+    jac = state.tip_jacobian()
+    grad = pot.gradient(None, state)
+    form = ctrl.formulation
+    lower, upper = ctrl.bounds(state, 0.01)
+    G, h = ctrl.rows(state, 0.01)
+    stages = {
+        "kinematics (input check, forward pass)": lambda: arm.kinematics(q),
+        "task velocity": lambda: ctrl.task_velocity(state, target, None),
+        "tip Jacobian": lambda: arm.kinematics(q).tip_jacobian(),
+        "stiffness gradient": lambda: pot.gradient(None, state),
+        "joint-velocity box (speed and position limits)": lambda: ctrl.bounds(state, 0.01),
+        "clearance rows (160 pair distances, selection, rows)": lambda: ctrl.rows(state, 0.01),
+        "formulation fill": lambda: form.fill(jac, xdot, grad, 100.0, lower, upper, G, h),
+        "backend (active-set guess, KKT checks)": lambda: ctrl.backend.solve(form),
+        "whole step, same state": lambda: ctrl.step(q, target, 0.01),
+    }
+    in_use = ctrl.status.active_rows
+    print(f"\n| stage (N = {n}, {ctrl.formulation.k} rows, {in_use} in use) | µs |")
+    print("|---|---:|")
+    for label, fun in stages.items():
+        number = 2000
+        best = min(timeit.repeat(fun, number=number, repeat=5)) / number
+        print(f"| {label} | {best * 1e6:.1f} |")
+
+
 def main() -> None:
     quick = "--quick" in sys.argv
     print(f"machine: {machine()}\n")
+    if "--parts" in sys.argv:
+        parts()
+        return
     print(
         "| solver | N | tick median (µs) | ticks with clearance rows | iterations per tick "
         "(median / mean) | ticks answered by the active-set guess | peak RSS (MB) |"
