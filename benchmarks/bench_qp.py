@@ -158,12 +158,12 @@ def parts(n: int = 20, ticks: int = 3000) -> None:
     jac = state.tip_jacobian()
     grad = pot.gradient(None, state)
     form = ctrl.formulation
-    lower, upper = ctrl.bounds(state, 0.01)
+    lower, upper = form.box_lower, form.box_upper  # the step wrote the box there
     G, h = ctrl.rows(state, 0.01)
     stages = {
         "kinematics (input check, forward pass)": lambda: arm.kinematics(q),
         "task velocity": lambda: ctrl.task_velocity(state, target, None),
-        "tip Jacobian": lambda: arm.kinematics(q).tip_jacobian(),
+        "kinematics and tip Jacobian": lambda: arm.kinematics(q).tip_jacobian(),
         "stiffness gradient": lambda: pot.gradient(None, state),
         "joint-velocity box (speed and position limits)": lambda: ctrl.bounds(state, 0.01),
         "clearance rows (160 pair distances, selection, rows)": lambda: ctrl.rows(state, 0.01),
