@@ -1778,6 +1778,8 @@ class PlanarWork:
 
     def __init__(self, n_segments: int, n_points: int) -> None:
         shape = (n_segments, n_points)
+        if not all(isinstance(size, int | np.integer) and size >= 0 for size in shape):
+            raise ParameterError(f"PlanarWork needs integer sizes >= 0, got {shape}")
         self.offset = np.empty(shape, dtype=np.complex128)
         self.separation = np.empty(shape, dtype=np.complex128)
         self.u = np.empty(shape)
