@@ -42,6 +42,23 @@ def scene(n: int, solver: str, settings: dict | None = None):
     return arm, pot, ctrl
 
 
+def circle_target(x0: np.ndarray, i: int) -> np.ndarray:
+    """Tick ``i``'s target: the tip's start ``x0`` moved along a circle of 0.8 m."""
+    t = i * 0.01
+    return x0 + 0.8 * np.array([np.cos(t) - 1.0, np.sin(t)])
+
+
+def run_untimed(arm, ctrl, ticks: int) -> tuple[np.ndarray, np.ndarray]:
+    """``ticks`` ticks of the benchmark's loop from the start; the last ``q`` and target."""
+    q = np.full(arm.nv, 0.02)
+    x0 = arm.tip_position(q)
+    target = x0
+    for i in range(ticks):
+        target = circle_target(x0, i)
+        q = q + 0.01 * ctrl.step(q, target, 0.01)
+    return q, target
+
+
 def tick_us(
     n: int, solver: str, steps: int, settings: dict | None = None, warmup: int = 0
 ) -> tuple[float, float, np.ndarray, float]:
@@ -54,18 +71,13 @@ def tick_us(
     """
     if warmup:
         arm, _, ctrl = scene(n, solver, settings)
-        q = np.full(n, 0.02)
-        x0 = arm.tip_position(q)
-        for i in range(warmup):
-            target = x0 + 0.8 * np.array([np.cos(i * 0.01) - 1.0, np.sin(i * 0.01)])
-            q = q + 0.01 * ctrl.step(q, target, 0.01)
+        run_untimed(arm, ctrl, warmup)
     arm, _, ctrl = scene(n, solver, settings)
     q = np.full(n, 0.02)
     x0 = arm.tip_position(q)
     samples, active, iterations = np.empty(steps), 0, np.empty(steps)
     for i in range(steps):
-        t = i * 0.01
-        target = x0 + 0.8 * np.array([np.cos(t) - 1.0, np.sin(t)])
+        target = circle_target(x0, i)
         start = time.perf_counter()
         qdot = ctrl.step(q, target, 0.01)
         samples[i] = time.perf_counter() - start
@@ -111,13 +123,9 @@ def settings_cost(n: int = 20, trials: int = 200) -> None:
         "clarabel (defaults, tol 1e-8)": "clarabel",
     }
     guessed = QPController(arm, pot, "osqp")
-    print(f"\n| settings (N = {n}) | max rel. error vs eq. 11 | median solve (µs) | iterations |")
-    print("|---|---:|---:|---:|")
-    for label, st in variants.items():
-        # OSQP itself on every tick: with the active-set guess on, these independent ticks (no
-        # constraint binds) would all be answered by the guess, whatever the settings.
-        solver = "clarabel" if st == "clarabel" else OSQPBackend(st, active_set_guess=False)
-        ctrl = QPController(arm, pot, solver)
+
+    def accuracy(ctrl: QPController) -> tuple[float, float, float]:
+        """Largest relative error against eq. 11, median solve (s) and median iterations."""
         errs, secs, its = [], [], []
         for q, target in zip(qs, targets, strict=True):
             ref = gp.step(q, target, 0.01)
@@ -125,18 +133,21 @@ def settings_cost(n: int = 20, trials: int = 200) -> None:
             errs.append(np.linalg.norm(got - ref) / np.linalg.norm(ref))
             secs.append(ctrl.status.solve_seconds)
             its.append(ctrl.status.iterations)
-        print(f"| {label} | {max(errs):.1e} | {np.median(secs) * 1e6:.0f} | {np.median(its):.0f} |")
-    errs, secs, its = [], [], []
-    for q, target in zip(qs, targets, strict=True):
-        ref = gp.step(q, target, 0.01)
-        got = guessed.step(q, target, 0.01)
-        errs.append(np.linalg.norm(got - ref) / np.linalg.norm(ref))
-        secs.append(guessed.status.solve_seconds)
-        its.append(guessed.status.iterations)
+        return max(errs), float(np.median(secs)), float(np.median(its))
+
+    print(f"\n| settings (N = {n}) | max rel. error vs eq. 11 | median solve (µs) | iterations |")
+    print("|---|---:|---:|---:|")
+    for label, st in variants.items():
+        # OSQP itself on every tick: with the active-set guess on, these independent ticks (no
+        # constraint binds) would all be answered by the guess, whatever the settings.
+        solver = "clarabel" if st == "clarabel" else OSQPBackend(st, active_set_guess=False)
+        err, sec, its = accuracy(QPController(arm, pot, solver))
+        print(f"| {label} | {err:.1e} | {sec * 1e6:.0f} | {its:.0f} |")
+    err, sec, its = accuracy(guessed)
     share = guessed.backend.guess.accepted / trials
     print(
-        f"| shipped, with the active-set guess ({share:.0%} of ticks) | {max(errs):.1e} "
-        f"| {np.median(secs) * 1e6:.0f} | {np.median(its):.0f} |"
+        f"| shipped, with the active-set guess ({share:.0%} of ticks) | {err:.1e} "
+        f"| {sec * 1e6:.0f} | {its:.0f} |"
     )
 
 
@@ -148,11 +159,7 @@ def parts(n: int = 20, ticks: int = 3000) -> None:
     cost. The running loop costs more than the sum (caches shared by all stages, new arrays).
     """
     arm, pot, ctrl = scene(n, "osqp")
-    q = np.full(n, 0.02)
-    x0 = arm.tip_position(q)
-    for i in range(ticks):
-        target = x0 + 0.8 * np.array([np.cos(i * 0.01) - 1.0, np.sin(i * 0.01)])
-        q = q + 0.01 * ctrl.step(q, target, 0.01)
+    q, target = run_untimed(arm, ctrl, ticks)
     state = arm.kinematics(q)
     xdot = ctrl.task_velocity(state, target, None)
     jac = state.tip_jacobian()
