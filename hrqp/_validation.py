@@ -1,46 +1,115 @@
-"""Input checks shared by the public entry points (cheap enough for the hot path)."""
+"""Input checks shared by the public entry points (cheap enough for the hot path).
+
+Every check names the argument it rejects and raises a typed :mod:`hrqp.errors` error: text,
+complex numbers, booleans and objects are :class:`~hrqp.errors.InputTypeError`, wrong sizes
+:class:`~hrqp.errors.ShapeError`, NaN or inf :class:`~hrqp.errors.NonFiniteError` and values out
+of range :class:`~hrqp.errors.ParameterError`.
+"""
 
 from __future__ import annotations
 
 import math
+import numbers
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hrqp.errors import NonFiniteError, ParameterError, ShapeError
+from hrqp.errors import InputTypeError, NonFiniteError, ParameterError, ShapeError
+
+FloatArray = NDArray[np.float64]
+
+_F64 = np.dtype(np.float64)
+_REAL_KINDS = frozenset("iuf")
 
 
-def as_vector(value: ArrayLike, size: int, name: str) -> NDArray[np.float64]:
+def real_array(value: ArrayLike, name: str) -> FloatArray:
+    """``value`` as a float64 array (any shape), refusing anything that is not real numbers."""
+    if type(value) is np.ndarray and value.dtype is _F64:
+        return value
+    try:
+        arr = np.asarray(value)
+    except ValueError as exc:  # ragged nesting
+        raise ShapeError(f"{name} must be a rectangular array of numbers: {exc}") from exc
+    except TypeError as exc:
+        raise InputTypeError(f"{name} must be real numbers, got {value!r}") from exc
+    if arr.dtype.kind not in _REAL_KINDS:
+        raise InputTypeError(
+            f"{name} must be real numbers, got {arr.dtype.name} values ({_short(value)})"
+        )
+    return arr.astype(np.float64, copy=False)
+
+
+def all_finite(arr: FloatArray) -> bool:
+    """Whether every entry of a float array is finite, without overflow for huge values.
+
+    One dot product catches NaN and inf (``inf - inf`` and ``0 * inf`` are NaN); only when it
+    is not finite, which a finite array of entries above ~1e154 also gives, is the exact
+    elementwise test run.
+    """
+    if math.isfinite(arr.ravel().dot(arr.ravel())):
+        return True
+    return bool(np.isfinite(arr).all())
+
+
+def as_vector(value: ArrayLike, size: int, name: str) -> FloatArray:
     """Return ``value`` as a finite float vector of length ``size`` or raise a typed error."""
-    arr = np.asarray(value, dtype=np.float64)
+    arr = real_array(value, name)
     if arr.shape != (size,):
         raise ShapeError(f"{name} must have shape ({size},), got {arr.shape}")
-    # One dot product catches NaN and inf (inf - inf and 0 * inf are NaN).
-    # (ndarray.dot: half the overhead of the @ operator on a short vector.)
-    if not math.isfinite(arr.dot(arr)):
+    if not all_finite(arr):
         raise NonFiniteError(f"{name} holds NaN or inf: {arr}")
     return arr
 
 
-def as_array(value: ArrayLike, shape: tuple[int, ...], name: str) -> NDArray[np.float64]:
+def as_array(value: ArrayLike, shape: tuple[int, ...], name: str) -> FloatArray:
     """Return ``value`` as a finite float array of ``shape`` (``-1`` matches any size)."""
-    arr = np.asarray(value, dtype=np.float64)
+    arr = real_array(value, name)
     if arr.ndim != len(shape) or any(
         s not in (-1, a) for s, a in zip(shape, arr.shape, strict=True)
     ):
         raise ShapeError(f"{name} must have shape {shape}, got {arr.shape}")
-    if not np.isfinite(arr).all():
+    if not all_finite(arr):
         raise NonFiniteError(f"{name} holds NaN or inf")
     return arr
 
 
-def positive(value: float, name: str, *, allow_zero: bool = False) -> float:
-    """Return ``value`` as a finite float that is > 0 (or >= 0) or raise ParameterError."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ParameterError(f"{name} must be a number, got {value!r}") from exc
+def per_joint(value: ArrayLike, size: int, name: str, *, allow_inf: bool = False) -> FloatArray:
+    """A scalar or ``(size,)`` array as a fresh ``(size,)`` float vector (NaN refused).
+
+    ``allow_inf``: ``+-inf`` entries are kept (an absent limit); otherwise they are refused.
+    """
+    arr = real_array(value, name)
+    if arr.ndim == 0:
+        arr = np.full(size, float(arr))
+    elif arr.shape != (size,):
+        raise ShapeError(f"{name} must be a scalar or have shape ({size},), got {arr.shape}")
+    else:
+        arr = arr.copy()
+    bad = np.isnan(arr) if allow_inf else ~np.isfinite(arr)
+    if bad.any():
+        what = "NaN" if allow_inf else "NaN or inf"
+        raise NonFiniteError(f"{name} holds {what} at index {int(np.flatnonzero(bad)[0])}")
+    return arr
+
+
+def real_number(value: object, name: str) -> float:
+    """``value`` as a float; text, booleans, complex numbers and arrays are refused."""
+    if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in _REAL_KINDS:
+        return float(value)
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise InputTypeError(f"{name} must be a real number, got {_short(value)}")
+    return float(value)
+
+
+def positive(value: object, name: str, *, allow_zero: bool = False) -> float:
+    """Return ``value`` as a finite float that is > 0 (or >= 0), or raise a typed error."""
+    v = real_number(value, name)
     if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
         bound = ">= 0" if allow_zero else "> 0"
         raise ParameterError(f"{name} must be finite and {bound}, got {value!r}")
     return v
+
+
+def _short(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."

@@ -9,6 +9,7 @@ tip (its reduced model). The resulting chain's constant geometry is handed to a
 from __future__ import annotations
 
 import os
+import threading
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -40,6 +41,57 @@ def _read_source(source: str | os.PathLike[str]) -> str:
     return source
 
 
+_PARSER_STACK_PER_JOINT = 16 * 1024
+"""Stack bytes per joint for Pinocchio's URDF parser, which recurses once per joint of a chain
+(the default 8 MB thread stack overflows near 3500 joints)."""
+
+
+def _check_joints(root: ET.Element) -> None:
+    """Refuse what Pinocchio would read silently wrong: mimic joints, limits without bounds."""
+    names = {j.get("name") for j in root.iter("joint")}
+    for joint in root.iter("joint"):
+        name, kind = joint.get("name"), joint.get("type")
+        mimic = joint.find("mimic")
+        if mimic is not None:
+            master = mimic.get("joint")
+            known = "" if master in names else " (a joint the URDF does not contain)"
+            raise ModelError(
+                f"joint {name!r} mimics joint {master!r}{known}; hrqp does not support coupled "
+                "joints: make it fixed, or an independent joint without <mimic>"
+            )
+        limit = joint.find("limit")
+        bounded = kind in ("revolute", "prismatic") and limit is not None
+        if bounded and limit.get("lower") is None and limit.get("upper") is None:
+            raise ModelError(
+                f"joint {name!r} has a <limit> without lower and upper, which URDF reads "
+                "as [0, 0] (a frozen joint): give its position limits, or make it "
+                "continuous (unbounded) or fixed"
+            )
+
+
+def _parse_on_large_stack(text: str, n_joints: int) -> pin.Model:
+    """``pin.buildModelFromXML`` on a thread whose stack fits the parser's recursion."""
+    result: dict[str, object] = {}
+
+    def parse() -> None:
+        try:
+            result["model"] = pin.buildModelFromXML(text)
+        except (ValueError, RuntimeError) as exc:
+            result["error"] = exc
+
+    stack = max(threading.stack_size(), 32 * 2**20, n_joints * _PARSER_STACK_PER_JOINT)
+    previous = threading.stack_size(stack)
+    try:
+        worker = threading.Thread(target=parse, name="hrqp-urdf-parser")
+        worker.start()
+    finally:
+        threading.stack_size(previous)
+    worker.join()
+    if "error" in result:
+        raise URDFError(f"Pinocchio rejected the URDF: {result['error']}") from result["error"]
+    return result["model"]
+
+
 def _build_model(text: str) -> pin.Model:
     try:
         root = ET.fromstring(text)
@@ -47,10 +99,8 @@ def _build_model(text: str) -> pin.Model:
         raise URDFError(f"malformed URDF XML: {exc}") from exc
     if root.tag != "robot":
         raise URDFError(f"URDF root element must be <robot>, got <{root.tag}>")
-    try:
-        return pin.buildModelFromXML(text)
-    except (ValueError, RuntimeError) as exc:
-        raise URDFError(f"Pinocchio rejected the URDF: {exc}") from exc
+    _check_joints(root)
+    return _parse_on_large_stack(text, sum(1 for _ in root.iter("joint")))
 
 
 def _default_tip(model: pin.Model) -> int:
@@ -405,6 +455,14 @@ class Arm:
         """
         q = as_vector(q, self._nq, "q")
         return self._kernel.forward(self._theta(q))
+
+    def advance(self, state: ChainState, displacement: FloatArray) -> ChainState:
+        """The chain state after the tangent ``displacement`` ``(nv,)`` from ``state``.
+
+        The same configuration as :meth:`integrate` followed by :meth:`kinematics`, without the
+        input checks (the controllers' post-step checks call it with their own commands).
+        """
+        return self._kernel.forward(state.theta + displacement)
 
     def points(self, q: ArrayLike) -> FloatArray:
         """``(nv + 1, task_dim)`` chain points: joint origins, then the tip (m)."""

@@ -1731,59 +1731,22 @@ def _ps_distances(a0: FloatArray, b0: FloatArray, p: FloatArray) -> Distances:
 
 
 def _planar_separations(
-    za: ComplexArray,
-    ab: ComplexArray,
-    p: ComplexArray,
-    work: PlanarWork | None = None,
-    *,
-    nonzero_lengths: bool = False,
+    za: ComplexArray, ab: ComplexArray, p: ComplexArray
 ) -> tuple[FloatArray, ComplexArray, FloatArray]:
     """Distances between planar segments and points, in complex coordinates.
 
     ``za`` are the ``(S,)`` complex segment starts, ``ab`` the segment vectors (end - start),
-    ``p`` the ``(M,)`` complex points.
-    ``nonzero_lengths``: the caller knows that no segment has zero length (rigid links of
-    nonzero length), which saves three of the operations. ``work``: arrays of a
-    :class:`PlanarWork` to compute in (and return), instead of new ones.
-    Returns the ``(S, M)`` distances, the ``(S, M)`` separations ``closest point on segment -
-    point`` and the segment parameters ``u`` of the closest points (0 for a zero-length
-    segment), in about ten array operations.
+    ``p`` the ``(M,)`` complex points. Returns the ``(S, M)`` distances, the ``(S, M)``
+    separations ``closest point on segment - point`` and the segment parameters ``u`` of the
+    closest points (0 for a zero-length segment), in about ten array operations.
     """
-    if work is None:
-        work = PlanarWork(za.shape[0], p.shape[0])
-    offset, sep, u, dist = work.offset, work.separation, work.u, work.distance
-    np.subtract(p, za[:, None], out=offset)  # point - segment start
-    if nonzero_lengths:
-        scale = np.reciprocal(ab)  # conj(ab) / |ab|², so that u = Re(offset scale)
-    else:
-        scale = ab.conj()
-        scale /= np.maximum((ab * scale).real, _TINY)
-    np.multiply(offset, scale[:, None], out=sep)
-    np.maximum(sep.real, 0.0, out=u)
-    np.minimum(u, 1.0, out=u)
-    np.multiply(u, ab[:, None], out=sep)
+    offset = p - za[:, None]  # point - segment start
+    scale = ab.conj()
+    scale /= np.maximum((ab * scale).real, _TINY)
+    u = np.clip((offset * scale[:, None]).real, 0.0, 1.0)
+    sep = u * ab[:, None]
     sep -= offset  # closest point - point
-    return np.abs(sep, out=dist), sep, u
-
-
-class PlanarWork:
-    """Arrays for :func:`_planar_separations` of ``S`` segments and ``M`` points, reusable.
-
-    A caller that measures the same pairs every control tick (the QP's clearance rows) keeps
-    one: the ``(S, M)`` arrays are above numpy's small-allocation cache (1 kB), and allocating
-    them anew each tick measured 3 to 6 µs of a 60 µs tick at 20 x 8. Each call overwrites them.
-    """
-
-    __slots__ = ("distance", "offset", "separation", "u")
-
-    def __init__(self, n_segments: int, n_points: int) -> None:
-        shape = (n_segments, n_points)
-        if not all(isinstance(size, int | np.integer) and size >= 0 for size in shape):
-            raise ParameterError(f"PlanarWork needs integer sizes >= 0, got {shape}")
-        self.offset = np.empty(shape, dtype=np.complex128)
-        self.separation = np.empty(shape, dtype=np.complex128)
-        self.u = np.empty(shape)
-        self.distance = np.empty(shape)
+    return np.abs(sep), sep, u
 
 
 def segment_segment_distances(

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hrqp import coulomb
-from hrqp._validation import positive
+from hrqp._validation import per_joint, positive
 from hrqp.arm import Arm
 from hrqp.errors import ParameterError, ShapeError
 from hrqp.kinematics import ChainState
@@ -293,9 +293,9 @@ class ElectricPotential(Potential):
             raise ShapeError(
                 f"obstacles are {self.obstacles.dim}-D but the arm's task space is {arm.task_dim}-D"
             )
-        charge = np.broadcast_to(np.asarray(link_charge, dtype=float), (arm.n_links,)).copy()
-        if not (np.isfinite(charge).all() and (charge >= 0).all()):
-            raise ParameterError("link charges must be finite and >= 0")
+        charge = per_joint(link_charge, arm.n_links, "link_charge")
+        if not (charge >= 0).all():
+            raise ParameterError("link_charge must be >= 0")
         self.link_charge = charge
         self.k = positive(k, "k")
         self._cache: dict | None = None

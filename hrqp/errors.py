@@ -1,8 +1,8 @@
 """Typed exceptions raised by hrqp.
 
 Every error that hrqp raises for bad input derives from :class:`HrqpError`, so callers can catch
-the whole family at once, and from the matching built-in (``ValueError``, ``FileNotFoundError``)
-so generic handlers keep working.
+the whole family at once, and from the matching built-in (``ValueError``, ``TypeError``,
+``FileNotFoundError``) so generic handlers keep working. Messages name the offending argument.
 """
 
 from __future__ import annotations
@@ -27,12 +27,16 @@ class UnknownFrameError(ModelError, KeyError):
         return str(self.args[0]) if self.args else ""
 
 
+class InputTypeError(HrqpError, TypeError):
+    """An input of the wrong kind: text, a complex number or an object where reals are needed."""
+
+
 class ShapeError(HrqpError, ValueError):
     """An array with the wrong shape for the model it is used with."""
 
 
 class NonFiniteError(HrqpError, ValueError):
-    """An input that holds NaN or inf."""
+    """An input, or a result computed from the inputs, that holds NaN or inf."""
 
 
 class ParameterError(HrqpError, ValueError):
@@ -44,7 +48,7 @@ class ContactError(HrqpError, ValueError):
 
 
 class SolverError(HrqpError, RuntimeError):
-    """A QP backend that is unknown, not installed or unusable."""
+    """A QP backend that is unknown, not installed, unusable, or given settings it rejects."""
 
 
 class ScenarioError(HrqpError, ValueError):

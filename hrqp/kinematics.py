@@ -238,6 +238,11 @@ class ChainState:
         return self._kernel
 
     @property
+    def revolute(self) -> NDArray[np.bool_]:
+        """``(nv,)`` True for the revolute (and continuous) joints (the kernel's own array)."""
+        return self._kernel.revolute
+
+    @property
     def rigid_links(self) -> bool:
         """Whether every joint is revolute, so that no joint changes a link's length."""
         return self._kernel.all_revolute
@@ -307,6 +312,7 @@ class KinematicsKernel(Protocol):
 
     task_dim: int
     all_revolute: bool
+    revolute: BoolArray
 
     def forward(self, theta: FloatArray) -> ChainState:
         """Chain state at joint coordinates ``theta``."""
@@ -420,6 +426,7 @@ class PlanarKernel:
         steps = np.concatenate([chain.placement_translation, chain.tip_translation[None]])
         self._steps: ComplexArray = np.einsum("nij,nj->ni", prev_rot, steps) @ to_plane
         self._revolute: BoolArray = chain.revolute.copy()
+        self.revolute = self._revolute
         self._all_revolute = bool(chain.revolute.all())
         self.all_revolute = self._all_revolute
         self._sense: FloatArray = np.where(chain.revolute, np.sign(axes @ normal), 0.0)
@@ -624,6 +631,7 @@ class SpatialKernel:
         self._slide = np.where(chain.revolute[:, None], 0.0, np.einsum("nij,nj->ni", rp, a))
         self._axis = a
         self._revolute = chain.revolute.copy()
+        self.revolute = self._revolute
         self._all_revolute = bool(chain.revolute.all())
         self.all_revolute = self._all_revolute
         self._n = chain.n_joints

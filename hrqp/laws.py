@@ -21,15 +21,15 @@ from abc import ABC, abstractmethod
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hrqp._validation import as_vector, positive
+from hrqp._validation import all_finite, as_vector, positive, real_number
 from hrqp.arm import Arm
-from hrqp.errors import ParameterError, ShapeError
+from hrqp.errors import NonFiniteError, ParameterError, ShapeError
 from hrqp.kinematics import ChainState
 from hrqp.potentials import Potential
 
 FloatArray = NDArray[np.float64]
 
-_REAL = (int, float)  # a tuple: ``int | float`` would build a union object on every tick
+_REAL = (int, float)  # exact types: a bool or a string is refused by ``positive``
 
 __all__ = [
     "GradientProjection",
@@ -156,16 +156,26 @@ class ResolutionLaw(ABC):
 
         Raises
         ------
-        ShapeError, NonFiniteError
-            ``q``, ``target`` or ``target_velocity`` has the wrong shape or holds NaN/inf.
+        ShapeError, NonFiniteError, InputTypeError
+            ``q``, ``target`` or ``target_velocity`` has the wrong shape, holds NaN/inf or is
+            not real numbers.
         ParameterError
             ``dt`` is not a finite positive number.
+        NonFiniteError
+            The command itself overflowed (huge gains or stiffness): no NaN/inf command is
+            ever returned.
         """
-        if not (isinstance(dt, _REAL) and 0.0 < dt < math.inf):
+        if not (type(dt) in _REAL and 0.0 < dt < math.inf):
             dt = positive(dt, "dt")
         state = self.arm.kinematics(q)
         qdot = self.command(state, self.task_velocity(state, target, target_velocity), dt)
-        return self.limit_step(state, qdot, dt)
+        qdot = self.limit_step(state, qdot, dt)
+        if not all_finite(qdot):
+            raise NonFiniteError(
+                f"{type(self).__name__} computed a command that is not finite (a gain, the "
+                "stiffness or the field overflowed, or an obstacle state holds NaN/inf)"
+            )
+        return qdot
 
     def limit_step(self, state: ChainState, qdot: FloatArray, dt: float) -> FloatArray:
         """Scale ``qdot`` so that no chain point moves farther than allowed in one tick."""
@@ -303,14 +313,20 @@ def make_null_step_control(law: ResolutionLaw, limit: float | str | None) -> Nul
     while ``null_gain dt lambda_max(K) < 2``). A number enables it with that limit; ``None``
     gives the literal eq. 11.
     """
-    if limit == "auto":
+    if isinstance(limit, str):
+        if limit != "auto":
+            raise ParameterError(f"null_step_limit must be 'auto', None or a number, got {limit!r}")
         if not law.potential.stiff:
             return None
         limit = 1.5
     if limit is None:
         return None
     return NullStepControl(
-        law.arm, law.potential, float(limit), singular_eps=law.singular_eps, damping=law.damping
+        law.arm,
+        law.potential,
+        real_number(limit, "null_step_limit"),
+        singular_eps=law.singular_eps,
+        damping=law.damping,
     )
 
 
@@ -376,6 +392,11 @@ class NullSpaceLaw(ResolutionLaw):
 class GradientProjection(NullSpaceLaw):
     """Gradient projection, eq. 11: ``qdot = J+ xdot - null_gain (I - J+ J) grad V``.
 
+    This is the paper's *unconstrained* law, by design: it ignores the joint position, speed
+    and acceleration limits (on random scenes it overshoots position limits by radians) and has
+    no hard clearance; the electric field only repels. Use :class:`~hrqp.qp.QPController` for
+    limits and a guaranteed clearance; it equals this law whenever no limit is active.
+
     Parameters
     ----------
     arm
@@ -403,6 +424,15 @@ class GradientProjection(NullSpaceLaw):
     rate
         ``max |qdot|`` that eq. 11 itself (``alpha = 1``, no step control) commanded at the
         last tick (rad/s): zero exactly at an equilibrium whatever the step control does.
+
+    Raises
+    ------
+    ContactError
+        (from :meth:`step`) a link touches a point charge, where the Coulomb energy and its
+        gradient are infinite: the law has no command there. Line charges are no barrier
+        (their field diverges only logarithmically), so a link can also reach one; the step
+        control (``clearance_fraction``) keeps each tick's motion below a fraction of the
+        distance to the charges, and the QP's clearance rows make the clearance hard.
 
     Notes
     -----

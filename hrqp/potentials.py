@@ -13,7 +13,7 @@ from collections.abc import Iterable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hrqp._validation import as_vector
+from hrqp._validation import as_vector, real_array
 from hrqp.arm import Arm
 from hrqp.errors import ParameterError, ShapeError
 from hrqp.kinematics import ChainState
@@ -98,7 +98,7 @@ class StiffnessPotential(Potential):
             self._theta0 = arm.joint_coordinates(as_vector(q0, arm.nq, "q0"))
             self._wrap = arm.continuous
         else:
-            q0 = np.asarray(q0, dtype=float)
+            q0 = real_array(q0, "q0")
             if q0.ndim != 1:
                 raise ShapeError(f"q0 must be a vector, got shape {q0.shape}")
             self.nv = q0.shape[0]
@@ -109,7 +109,7 @@ class StiffnessPotential(Potential):
 
     @staticmethod
     def _parse_stiffness(K: ArrayLike, n: int) -> tuple[FloatArray | None, FloatArray | None]:
-        k = np.asarray(K, dtype=float)
+        k = real_array(K, "K")
         if not np.isfinite(k).all():
             raise ParameterError("K holds NaN or inf")
         if k.ndim == 0:

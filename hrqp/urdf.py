@@ -7,12 +7,14 @@ x axis, every joint sits at the end of the previous rod, and a fixed joint carri
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from hrqp._validation import per_joint, real_number
 from hrqp.errors import ParameterError
 
 __all__ = ["ChainSpec", "planar_urdf", "snake_urdf"]
@@ -47,6 +49,8 @@ class ChainSpec:
     link_mass: float = 0.1
 
     def __post_init__(self) -> None:
+        for name in ("lower", "upper", "velocity", "effort", "link_mass"):
+            object.__setattr__(self, name, real_number(getattr(self, name), name))
         if len(self.link_lengths) == 0:
             raise ParameterError("a chain needs at least one link")
         if len(self.axes) != len(self.link_lengths):
@@ -121,10 +125,10 @@ def chain_urdf(spec: ChainSpec, name: str) -> str:
 
 
 def _lengths(n_links: int, link_length: float | Sequence[float]) -> tuple[float, ...]:
-    if int(n_links) != n_links or n_links < 1:
+    if isinstance(n_links, bool) or not isinstance(n_links, numbers.Integral) or n_links < 1:
         raise ParameterError(f"n_links must be a positive integer, got {n_links!r}")
-    lengths = np.broadcast_to(np.asarray(link_length, dtype=float), (int(n_links),))
-    return tuple(float(v) for v in lengths)
+    lengths = per_joint(link_length, int(n_links), "link_length")
+    return tuple(lengths.tolist())
 
 
 def planar_urdf(

@@ -695,7 +695,9 @@ def test_field_cache_follows_state_and_obstacles():
     )
     assert field.singular_distance(q, state) == pytest.approx(expect, rel=1e-12)
     ob.position = [1.0, 0.8]  # moved in place: the cached result must not be reused
-    fresh = ElectricPotential(arm, [PointCharge([1.0, 0.8], 2.0), wall])
+    fresh = ElectricPotential(
+        arm, [PointCharge([1.0, 0.8], 2.0), LineCharge([-1.0, 1.5], [1.0, 1.6])]
+    )
     assert field.value(q, state) == pytest.approx(fresh.value(q, state), rel=1e-14)
     np.testing.assert_allclose(field.gradient(q, state), fresh.gradient(q, state), rtol=1e-13)
     assert field.singular_distance(q, state) == pytest.approx(
@@ -773,31 +775,3 @@ def test_segment_chain_kernel_keeps_safety_checks():
     c, d = np.array([[0.5, 0.0]]), np.array([[3.0, 0.0]])  # collinear overlap: infinite energy
     with pytest.raises(ContactError):
         cm._ss_nodes(xt, slice(0, 2), slice(1, 3), c, d, np.ones(2), np.ones(1), 1.0, False)
-
-
-def test_planar_separations_reuse_work_arrays_and_match_point_segment_distances(rng):
-    # The QP's clearance pass calls the planar routine with reusable arrays and the rigid-link
-    # shortcut (1 / ab); both must give point_segment_distances' results, call after call.
-    from hrqp.coulomb import PlanarWork, _planar_separations
-    from hrqp.errors import ParameterError
-
-    work = PlanarWork(7, 5)
-    for _ in range(3):
-        starts, ends = rng.normal(size=(7, 2)), rng.normal(size=(7, 2))
-        points = rng.normal(size=(5, 2))
-        ref = cm.point_segment_distances(starts, ends, points)
-        za = starts @ np.array([1.0, 1j])
-        dist, sep, u = _planar_separations(
-            za, ends @ np.array([1.0, 1j]) - za, points @ np.array([1.0, 1j]), work,
-            nonzero_lengths=True,
-        )  # fmt: skip
-        assert dist is work.distance
-        assert sep is work.separation
-        assert u is work.u
-        np.testing.assert_allclose(dist, ref.distance, rtol=1e-13, atol=1e-15)
-        closest = ref.closest_on_segment - points[None, :, :]  # closest point - point
-        np.testing.assert_allclose(sep.real, closest[..., 0], rtol=1e-12, atol=1e-14)
-        np.testing.assert_allclose(sep.imag, closest[..., 1], rtol=1e-12, atol=1e-14)
-    for bad in [(-1, 5), (2.5, 5)]:
-        with pytest.raises(ParameterError):
-            PlanarWork(*bad)

@@ -7,7 +7,7 @@ import pytest
 import qpsolvers
 from scipy.optimize import minimize
 
-from hrqp import Arm, GradientProjection, PointCharge, StiffnessPotential, rollout
+from hrqp import Arm, GradientProjection, StiffnessPotential, rollout
 from hrqp.errors import NonFiniteError, ParameterError, SolverError
 from hrqp.qp import (
     AccelerationLimit,
@@ -130,7 +130,11 @@ def test_acceleration_limits(rng):
     q0 = rng.uniform(-0.3, 0.3, 10)
     run = rollout(qp, q0, lambda t: (np.array([2.0, 3.0]), None), 0.01, 50)
     assert np.abs(np.diff(run.qdot, axis=0)).max() <= 20.0 * 0.01 + 1e-12
-    assert np.abs(run.qdot[0]).max() > 0.2  # first tick is unconstrained by acceleration
+    assert np.abs(run.qdot[0]).max() <= 20.0 * 0.01 + 1e-12  # the arm starts at rest
+    assert np.abs(run.qdot).max() > 1.0  # and speeds up within the limit
+    qp.reset(velocity=np.full(10, 0.5))  # a controller taking over a moving arm
+    first = qp.step(q0, np.array([2.0, 3.0]), 0.01)
+    assert np.abs(first - 0.5).max() <= 20.0 * 0.01 + 1e-12
 
 
 def test_continuous_joints_are_unbounded_in_position():
@@ -195,18 +199,83 @@ class _Contradiction(RowLimit):
         return self.G, self.h
 
 
+def _elastic_reference(qp: QPController, q: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """The elastic QP (row slacks sigma >= 0 at (1e4, 1e2)) built densely and solved by daqp."""
+    from hrqp.qp.controller import ROW_PENALTY
+
+    arm = qp.arm
+    state = arm.kinematics(q)
+    n, m = arm.nv, arm.task_dim
+    jac = state.tip_jacobian()
+    xdot = qp.task_velocity(state, target, None)
+    g = qp.potential.gradient(q)
+    G, h = qp.rows(state, 0.01)
+    k = G.shape[0]
+    lower, upper = qp.bounds(state, 0.01)
+    rho, w = qp.slack_l1, qp.slack_weight
+    rho_r, w_r = ROW_PENALTY
+    nz = n + 2 * m + k
+    P = np.diag(np.r_[np.ones(n), np.full(2 * m, w), np.full(k, w_r)])
+    c = np.r_[g, np.full(2 * m, rho), np.full(k, rho_r)]
+    A = np.hstack([jac, np.eye(m), -np.eye(m), np.zeros((m, k))])
+    Gi = np.hstack([G, np.zeros((k, 2 * m)), -np.eye(k)])
+    lb = np.r_[lower, np.zeros(2 * m + k)]
+    ub = np.r_[upper, np.full(2 * m + k, np.inf)]
+    x = qpsolvers.solve_qp(P, c, Gi, h, A, xdot, lb, ub, solver="daqp")
+    assert x is not None
+    assert x.shape == (nz,)
+    return x[:n]
+
+
 @pytest.mark.parametrize("solver", [*PERSISTENT, "daqp"])
-def test_infeasible_qp_returns_the_safe_command(solver):
+def test_infeasible_rows_give_the_least_violating_command(solver):
+    # Contradicting rows: the hard QP is infeasible, the elastic QP violates them least.
     arm = Arm.planar(6, 0.5, lower=-0.5, upper=0.5, velocity=1.0)
     pot = StiffnessPotential(1.0, np.zeros(6), arm)
     limits = [VelocityLimit(arm), PositionLimit(arm), _Contradiction(6)]
     qp = QPController(arm, pot, solver, limits)
     q = np.zeros(6)
-    q[3] = 0.6  # outside its limit: the safe command still drives it back
+    q[3] = 0.6  # outside its limit: the command still drives it back
+    target = arm.tip_position(q) + 0.1
+    qdot = qp.step(q, target, 0.01)
+    assert qp.status.code is QPStatusCode.CLEARANCE_RELAXED
+    assert "elastic" in qp.status.stages
+    assert qp.status.ok
+    assert qdot[3] == -1.0
+    np.testing.assert_allclose(qdot, _elastic_reference(qp, q, target), atol=1e-6)
+
+
+class _Failing:
+    """A backend whose every solve fails."""
+
+    name = "failing"
+    checks_finite = True
+
+    def solve(self, form):
+        from hrqp.qp import BackendResult
+
+        return BackendResult(None, SolveStatus.FAILED, 0, 0.0, "deliberate failure")
+
+    def reset(self):
+        pass
+
+    def set_time_limit(self, seconds):
+        pass
+
+
+def test_failed_solves_end_in_the_safe_stop():
+    from hrqp.qp import QPBackend
+
+    QPBackend.register(_Failing)
+    arm = Arm.planar(6, 0.5, lower=-0.5, upper=0.5, velocity=1.0)
+    pot = StiffnessPotential(1.0, np.zeros(6), arm)
+    qp = QPController(arm, pot, _Failing(), fallback=None)
+    q = np.zeros(6)
+    q[3] = 0.6  # outside its limit: the safe stop still drives it back
     qdot = qp.step(q, arm.tip_position(q) + 0.1, 0.01)
     assert qp.status.code is QPStatusCode.SAFE_STOP
     assert not qp.status.ok
-    assert qp.status.solve in (SolveStatus.INFEASIBLE, SolveStatus.FAILED)
+    assert qp.status.solve is SolveStatus.FAILED
     expected = np.zeros(6)
     expected[3] = -1.0
     np.testing.assert_array_equal(qdot, expected)
@@ -261,7 +330,7 @@ def test_speed_and_position_box_by_clipping_equals_combine_bounds(speed, rng):
         arm,
         StiffnessPotential(1.0, np.zeros(n), arm),
         "osqp",
-        [pos, vel, AccelerationLimit(arm, 1e9)],
+        [pos, vel, AccelerationLimit(arm, np.inf)],
     )
     for dt in (1e-3, 0.01, 0.5):
         theta = rng.uniform(-3.0, 3.0, n)
@@ -501,11 +570,18 @@ def test_pair_gradients_match_the_full_distance_arrays(kind, rng):
 
     dim = 2 if kind == "planar" else 3
     arm = Arm.planar(7, 0.4) if kind == "planar" else Arm.snake(7, 0.4)
-    pts = [PointCharge(rng.normal(size=dim), 1.0, radius=0.05) for _ in range(3)]
-    segs = [LineCharge(rng.normal(size=dim), rng.normal(size=dim), 1.0)]
+    centers = rng.normal(size=(3, dim))
+    ends = rng.normal(size=(2, dim))
+
+    def pts():
+        return [PointCharge(c, 1.0, radius=0.05) for c in centers]
+
+    def segs():
+        return [LineCharge(ends[0], ends[1], 1.0)]
+
     q = rng.uniform(-0.5, 0.5, arm.nq)
     state = arm.kinematics(q)
-    for scene in (pts, segs, pts + segs):
+    for scene in (pts(), segs(), pts() + segs()):
         d = link_distances(state, ObstacleSet(scene), link_radius=0.01)
         s, m = d.distance.shape
         link = rng.integers(0, s, 9)
@@ -541,7 +617,9 @@ def test_osqp_restarts_rho_after_an_adaptive_update():
     # OSQP on every tick (no active-set guess), so that its iterations are what is measured.
     osqp = OSQPBackend(active_set_guess=False)
     qp = QPController(arm, StiffnessPotential(1.0, np.zeros(20), arm), osqp, limits)
-    ref_qp = QPController(arm, StiffnessPotential(1.0, np.zeros(20), arm), "clarabel", limits)
+    # A limit carries state from tick to tick (velocities, shortfalls): one per controller.
+    ref_limits = [VelocityLimit(arm), PositionLimit(arm), ClearanceLimit(arm, obstacles)]
+    ref_qp = QPController(arm, StiffnessPotential(1.0, np.zeros(20), arm), "clarabel", ref_limits)
     q = np.full(20, 0.02)
     x0 = arm.tip_position(q)
     iterations, active = [], 0
@@ -752,13 +830,13 @@ def test_status_fields_are_the_returned_commands(rng):
     state = arm.kinematics(q)
     xdot = qp.task_velocity(state, target, None)
     expected = float(np.linalg.norm(state.tip_jacobian() @ qdot - xdot))
-    raw = qp.backend._x[:8]
+    raw = qp.status.data.raw
     expected_clip = float(np.abs(np.clip(raw, qp.lower, qp.upper) - raw).max())
     qdot *= 0.0
     assert qp.status.task_residual == pytest.approx(expected, rel=1e-12, abs=1e-15)
     assert expected > 1e-3  # the task is relaxed: a nonzero residual is being checked
     assert qp.status.clip == expected_clip
-    assert "task_residual=" in repr(qp.status)
+    assert "code=<QPStatusCode.TASK_RELAXED" in repr(qp.status)
 
 
 def _obstacle_scene(n=20):
@@ -874,23 +952,97 @@ def test_a_wrong_active_set_guess_is_rejected(rng):
     np.testing.assert_allclose(relaxed.x, exact, rtol=0, atol=1e-9 * np.abs(exact).max())
 
 
-def test_planar_point_clearance_rows_equal_the_general_path(rng):
-    """The one-pass rows of planar rigid chains among points equal the LinkDistances path."""
-    arm = Arm.planar(12, 0.25)
-    points = [PointCharge(rng.uniform([0.2, -0.8], [3.0, 0.8]), radius=r) for r in (0, 0.05) * 4]
-    fast = ClearanceLimit(arm, points, influence_distance=0.6, link_radius=0.02, max_rows=5)
-    slow = ClearanceLimit(arm, points, influence_distance=0.6, link_radius=0.02, max_rows=5)
-    slow._planar_points = False
-    assert fast._planar_points
+ZERO_LENGTH_URDF = """<robot name="zero"><link name="base"/><link name="a"/><link name="b"/>
+<link name="c"/><link name="d"/><link name="tip"/>
+<joint name="j1" type="revolute"><parent link="base"/><child link="a"/>
+  <axis xyz="0 0 1"/><limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
+<joint name="j2" type="revolute"><parent link="a"/><child link="b"/><origin xyz="0 0 0.4"/>
+  <axis xyz="0 1 0"/><limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
+<joint name="j3" type="revolute"><parent link="b"/><child link="c"/>
+  <axis xyz="1 0 0"/><limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
+<joint name="j4" type="revolute"><parent link="c"/><child link="d"/><origin xyz="0.3 0 0"/>
+  <axis xyz="0 1 0"/><limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
+<joint name="t" type="fixed"><parent link="d"/><child link="tip"/><origin xyz="0.25 0 0"/></joint>
+</robot>"""
+
+
+def _clearance_arm(kind: str) -> Arm:
+    from conftest import MIXED_URDF, PLANAR_MIXED_URDF
+
+    return {
+        "planar": lambda: Arm.planar(9, 0.3),
+        "snake": lambda: Arm.snake(9, 0.3),
+        "planar_prismatic": lambda: Arm.from_urdf(PLANAR_MIXED_URDF),
+        "spatial_prismatic": lambda: Arm.from_urdf(MIXED_URDF, tip="hand"),
+        "zero_length_links": lambda: Arm.from_urdf(ZERO_LENGTH_URDF),
+    }[kind]()
+
+
+@pytest.mark.parametrize(
+    "kind", ["planar", "snake", "planar_prismatic", "spatial_prismatic", "zero_length_links"]
+)
+def test_clearance_rows_match_the_numpy_distance_path(kind, rng):
+    """The compiled rows equal LinkDistances' (closest K in pair order, gradients, bounds).
+
+    Moving obstacles add ``-n . v`` (the rate at which the obstacle closes the gap) to ``h``;
+    the numpy path gives ``n`` and the closest points, the velocity is interpolated on a segment.
+    """
+    from hrqp.electric import link_distances
+    from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge
+
+    arm = _clearance_arm(kind)
+    dim = arm.task_dim
+    reach = float(np.linalg.norm(arm.points(arm.neutral()), axis=1).max())
+    pts = [
+        PointCharge(rng.uniform(-reach, reach, dim), radius=r, velocity=rng.normal(size=dim))
+        for r in (0.0, 0.05, 0.02)
+    ]
+    segs = [
+        LineCharge(
+            rng.uniform(-reach, reach, dim),
+            rng.uniform(-reach, reach, dim),
+            radius=0.01,
+            velocity=rng.normal(size=(2, dim)),
+        )
+        for _ in range(2)
+    ]
+    obstacles = ObstacleSet(pts + segs)
+    limit = ClearanceLimit(
+        arm, obstacles, safety_distance=0.02, influence_distance=0.8, link_radius=0.01, max_rows=4
+    )
     used = 0
-    for _ in range(20):
-        state = arm.kinematics(rng.uniform(-0.4, 0.4, arm.nq))
-        G1, h1 = fast.compute_qp_inequalities(state, 0.01)
-        G2, h2 = slow.compute_qp_inequalities(state, 0.01)
-        np.testing.assert_allclose(G1, G2, atol=1e-12)
-        np.testing.assert_allclose(h1, h2, rtol=1e-12, atol=1e-14)
-        assert fast.last_min_distance == pytest.approx(slow.last_min_distance, rel=1e-12)
-        used = max(used, fast.last_active)
-        fast.obstacles.points[0] += 0.05  # obstacles moved in place between ticks
-        slow.obstacles.points[:] = fast.obstacles.points
-    assert used == 5  # the closest-K selection was exercised
+    for _ in range(15):
+        state = arm.kinematics(arm.random_configuration(rng, margin=0.1))
+        G, h = limit.compute_qp_inequalities(state, 0.01)
+        ref = link_distances(state, obstacles, link_radius=0.01)
+        flat = ref.distance.ravel()
+        assert limit.last_min_distance == pytest.approx(flat.min(), abs=1e-12)
+        close = np.flatnonzero(flat < 0.8)
+        chosen = np.sort(close[np.argsort(flat[close], kind="stable")[:4]])
+        k = limit.last_active
+        assert k == chosen.size
+        link, obstacle = np.divmod(chosen, ref.distance.shape[1])
+        contact, normal = ref.pair_contacts(link, obstacle)
+        # A link crossing a segment obstacle has no separation direction: a zero row.
+        crossing = link_distances(state, obstacles).distance.ravel()[chosen] < 1e-12
+        normal[crossing] = 0.0
+        expected_rows = -ref.joint_gradient(state, link, obstacle)
+        expected_rows[crossing] = 0.0
+        np.testing.assert_allclose(G[:k], expected_rows, atol=1e-12)
+        velocity = np.empty((k, dim))
+        m = obstacles.n_points
+        for r, (o, c) in enumerate(zip(obstacle, contact, strict=True)):
+            if o < m:
+                velocity[r] = obstacles.point_velocities[o]
+            else:
+                a, b = obstacles.seg_starts[o - m], obstacles.seg_ends[o - m]
+                t = float((c - a) @ (b - a) / ((b - a) @ (b - a)))
+                va, vb = obstacles.seg_start_velocities[o - m], obstacles.seg_end_velocities[o - m]
+                velocity[r] = va + t * (vb - va)
+        approach = -np.einsum("pd,pd->p", normal, velocity)
+        expected = (flat[chosen] - 0.02) / (0.8 - 0.02) + approach
+        np.testing.assert_allclose(h[:k], expected, rtol=1e-9, atol=1e-12)
+        assert np.all(G[k:] == 0.0)
+        assert np.all(h[k:] == np.inf)
+        used = max(used, k)
+    assert used == 4  # the closest-K selection was exercised

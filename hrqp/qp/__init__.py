@@ -12,14 +12,15 @@ from hrqp.qp.backends import (
     SolveStatus,
     make_backend,
 )
+from hrqp.qp.clearance import ClearanceLimit
 from hrqp.qp.controller import QPController, QPStatus, QPStatusCode
 from hrqp.qp.formulation import QPProblem, SparseFormulation, dense_problem
 from hrqp.qp.limits import (
     AccelerationLimit,
     BoxLimit,
-    ClearanceLimit,
     PositionLimit,
     RowLimit,
+    StepCheck,
     VelocityLimit,
     combine_bounds,
 )
@@ -44,6 +45,7 @@ __all__ = [
     "RowLimit",
     "SolveStatus",
     "SparseFormulation",
+    "StepCheck",
     "VelocityLimit",
     "combine_bounds",
     "dense_problem",

@@ -110,9 +110,13 @@ class ActiveSetGuess:
         """
         n, m = form.nv, form.m
         q = form.q
-        if float(np.abs(x[n:]).max(initial=0.0)) > PRIMAL_TOL or (
-            # The solve assumes P_qq = I and one L1 weight rho for all slacks (as fill writes).
-            np.any(form.P_diag[:n] != 1.0) or np.any(q[n:] != q[n])
+        if (
+            form.elastic
+            or float(np.abs(x[n:]).max(initial=0.0)) > PRIMAL_TOL
+            or (
+                # The solve assumes P_qq = I and one L1 weight rho for all slacks (as fill writes).
+                np.any(form.P_diag[:n] != 1.0) or np.any(q[n:] != q[n])
+            )
         ):
             self.clear()
             return

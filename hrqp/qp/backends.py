@@ -41,6 +41,9 @@ __all__ = [
     "make_backend",
 ]
 
+OSQP_MAX_ITER = 4000
+"""Iterations one tick may spend in OSQP, the re-solve after a failed polish included."""
+
 OSQP_SETTINGS: dict[str, Any] = {
     "eps_abs": 1e-4,
     "eps_rel": 1e-4,
@@ -49,7 +52,7 @@ OSQP_SETTINGS: dict[str, Any] = {
     "warm_starting": True,
     "check_termination": 10,
     "scaling": 1,
-    "max_iter": 4000,
+    "max_iter": OSQP_MAX_ITER,
     "verbose": False,
 }
 """What :class:`OSQPBackend` ships with. Polishing solves the KKT system of the active set that
@@ -71,15 +74,13 @@ class SolveStatus(enum.Enum):
     SOLVED = "solved"
     INACCURATE = "solved_inaccurate"
     INFEASIBLE = "infeasible"
+    BUDGET = "budget_spent"
+    """The iteration or time budget ran out before a solution was found."""
     FAILED = "failed"
 
 
 class BackendResult(NamedTuple):
-    """Primal solution ``x`` (``None`` unless solved), status, iterations, seconds, message.
-
-    Immutable, like the frozen dataclass it was; a named tuple is built several times faster
-    (one per tick).
-    """
+    """Primal solution ``x`` (``None`` unless solved), status, iterations, seconds, message."""
 
     x: FloatArray | None
     status: SolveStatus
@@ -99,10 +100,22 @@ class QPBackend(ABC):
 
     @abstractmethod
     def solve(self, form: SparseFormulation) -> BackendResult:
-        """Solve the QP whose data ``form`` holds now."""
+        """Solve the QP whose data ``form`` holds now, within the backend's budget."""
 
     def reset(self) -> None:  # noqa: B027 - optional hook
         """Forget warm-start data and workspaces (the next solve sets up again)."""
+
+    def set_time_limit(self, seconds: float) -> None:  # noqa: B027 - optional hook
+        """Stop any one solve after ``seconds`` of wall time (backends that can)."""
+
+
+def _validate_osqp_settings(osqp: Any, settings: Mapping[str, Any]) -> None:
+    """Refuse unknown settings and values OSQP rejects, at construction (a one-variable QP)."""
+    try:
+        one = sp.csc_matrix(np.ones((1, 1)))
+        osqp.OSQP().setup(one, np.zeros(1), one, -np.ones(1), np.ones(1), **settings)
+    except Exception as exc:  # ValueError, TypeError, OSQP's own errors
+        raise SolverError(f"OSQP rejected solver_settings {dict(settings)}: {exc}") from exc
 
 
 class _OSQPWorkspace:
@@ -164,6 +177,7 @@ class OSQPBackend(QPBackend):
 
         self._osqp = osqp
         self.settings = {**OSQP_SETTINGS, **(settings or {})}
+        _validate_osqp_settings(osqp, self.settings)
         self.compact = bool(compact)
         self._spaces: dict[int, _OSQPWorkspace] = {}
         self._last: _OSQPWorkspace | None = None
@@ -181,19 +195,31 @@ class OSQPBackend(QPBackend):
         self._warm = bool(self.settings.get("warm_starting", True))
         self._rho = float(self.settings.get("rho", 0.1))
         self._reset_rho = bool(self.settings.get("adaptive_rho", True)) and reset_rho
-        self.refines = 0  # how many solves needed the fallback re-solve
-        self.last_iterations_extra = 0
+        self._max_iter = int(self.settings["max_iter"])
+        self._time_limit = float(self.settings.get("time_limit", 1e10))
         codes = osqp.SolverStatus
         self._codes = {
             int(codes.OSQP_SOLVED): SolveStatus.SOLVED,
             int(codes.OSQP_SOLVED_INACCURATE): SolveStatus.INACCURATE,
             int(codes.OSQP_PRIMAL_INFEASIBLE): SolveStatus.INFEASIBLE,
             int(codes.OSQP_PRIMAL_INFEASIBLE_INACCURATE): SolveStatus.INFEASIBLE,
+            int(codes.OSQP_MAX_ITER_REACHED): SolveStatus.BUDGET,
+            int(codes.OSQP_TIME_LIMIT_REACHED): SolveStatus.BUDGET,
         }
         self._usable = {int(codes.OSQP_SOLVED), int(codes.OSQP_SOLVED_INACCURATE)}
         self._solved = int(codes.OSQP_SOLVED)
         # Messages by (status, polish status): built once, not formatted every tick.
         self._messages: dict[tuple[int, int], str] = {}
+
+    def set_time_limit(self, seconds: float) -> None:
+        """OSQP's ``time_limit`` for every workspace (setup included in a first solve)."""
+        if seconds == self._time_limit:
+            return
+        self._time_limit = float(seconds)
+        self.settings["time_limit"] = self._time_limit
+        for space in self._spaces.values():
+            space.wrapper.settings.time_limit = self._time_limit
+            space.solver.update_settings(space.wrapper.settings)
 
     @property
     def workspaces(self) -> int:
@@ -263,7 +289,7 @@ class OSQPBackend(QPBackend):
                     time.perf_counter() - start,
                     "solved (last active set, KKT verified)",
                 )
-        rows = form.used_rows() if self.compact else np.arange(form.k)
+        rows = form.used_rows() if self.compact and not form.elastic else np.arange(form.k)
         k = rows.size
         space = self._spaces.get(k)
         if (
@@ -293,19 +319,16 @@ class OSQPBackend(QPBackend):
                 solver.warm_start(self._x, self._warm_duals(form, rows))
         self._y_guess = None
         self._last = space
-        solver.solve()
+        try:
+            solver.solve()
+        except Exception as exc:  # the C library's own error types
+            self._forget()
+            return BackendResult(None, SolveStatus.FAILED, 0, time.perf_counter() - start, str(exc))
         info = solver.info
         code, polish = int(info.status_val), int(info.status_polish)
+        iterations = int(info.iter)
         if self._refine and polish != 1 and code in self._usable:
-            # Polishing failed (or was skipped): finish the ADMM at a tight tolerance instead.
-            iters = info.iter
-            space.wrapper.update_settings(eps_abs=self._refine_eps, eps_rel=self._refine_eps)
-            solver.solve()
-            space.wrapper.update_settings(eps_abs=self._eps[0], eps_rel=self._eps[1])
-            info = solver.info
-            code, polish = int(info.status_val), int(info.status_polish)
-            self.refines += 1
-            self.last_iterations_extra = iters
+            info, code, polish, iterations = self._refine_solve(space, iterations)
         if self._reset_rho and info.rho_updates:
             # Adaptive rho tuned itself to this tick's active set; a value that sticks slows
             # the next ticks down (measured: median 50 iterations instead of 20), so restart.
@@ -324,10 +347,7 @@ class OSQPBackend(QPBackend):
             else:
                 x, status = None, SolveStatus.FAILED
         if x is None:
-            # The next solve warm-starts from nothing but the workspace's own iterates.
-            self._x = self._rows = self._last = None
-            if guess is not None:
-                guess.clear()
+            self._forget()
         message = self._messages.get((code, polish))
         if message is None:
             # status_polish: 1 polished (exact on the active set), 0 not run, -1 failed.
@@ -335,8 +355,41 @@ class OSQPBackend(QPBackend):
             message = self._messages[code, polish] = f"{text} (polish {polish})"
         if status is SolveStatus.FAILED and x is None and code in self._usable:
             message = "non-finite solution"
-        iterations = info.iter
         return BackendResult(x, status, iterations, time.perf_counter() - start, message)
+
+    def _forget(self) -> None:
+        """After a failed solve: the next one warm-starts from the workspace's own iterates."""
+        self._x = self._rows = self._last = None
+        if self.guess is not None:
+            self.guess.clear()
+
+    def _refine_solve(self, space: _OSQPWorkspace, spent: int) -> tuple[Any, int, int, int]:
+        """Finish a solve whose polish failed by the ADMM at a tight tolerance, in budget.
+
+        The re-solve gets the iterations the first solve left of ``max_iter`` (none left: the
+        unpolished solution stands, reported inaccurate by OSQP's status). Returns the info,
+        status and polish codes and the iterations of both solves together.
+        """
+        info = space.solver.info
+        left = self._max_iter - spent
+        if left <= 0:
+            return info, int(self._osqp.SolverStatus.OSQP_SOLVED_INACCURATE), -1, spent
+        settings = space.wrapper.settings
+        settings.eps_abs = settings.eps_rel = self._refine_eps
+        settings.max_iter = left
+        space.solver.update_settings(settings)
+        try:
+            space.solver.solve()
+        finally:
+            settings.eps_abs, settings.eps_rel = self._eps
+            settings.max_iter = self._max_iter
+            space.solver.update_settings(settings)
+        info = space.solver.info
+        code, polish = int(info.status_val), int(info.status_polish)
+        if code == int(self._osqp.SolverStatus.OSQP_MAX_ITER_REACHED):
+            # The budget ran out at the tight tolerance: the iterate still meets the loose one.
+            code = int(self._osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+        return info, code, polish, spent + int(info.iter)
 
     def _warm_duals(self, form: SparseFormulation, rows: NDArray[np.intp]) -> FloatArray:
         """Last solution's duals rearranged for this tick's ``rows`` (0 for a new row)."""
@@ -376,6 +429,7 @@ class ClarabelBackend(QPBackend):
 
         self._clarabel = clarabel
         self.settings = {**CLARABEL_SETTINGS, **(settings or {})}
+        self._validate()
         self._solver: Any = None
         self._mask_l: NDArray[np.bool_] | None = None
         self._mask_u: NDArray[np.bool_] | None = None
@@ -383,6 +437,28 @@ class ClarabelBackend(QPBackend):
     def reset(self) -> None:
         """Drop the workspace."""
         self._solver = None
+
+    def set_time_limit(self, seconds: float) -> None:
+        """Clarabel's ``time_limit`` (the workspace is set up again when it changes)."""
+        if self.settings.get("time_limit") != seconds:
+            self.settings["time_limit"] = float(seconds)
+            self._solver = None
+
+    def _settings(self) -> Any:
+        settings = self._clarabel.DefaultSettings()
+        for key, value in self.settings.items():
+            setattr(settings, key, value)
+        return settings
+
+    def _validate(self) -> None:
+        """Refuse unknown settings and values Clarabel rejects, at construction."""
+        try:
+            settings = self._settings()
+            cl = self._clarabel
+            one = sp.csc_matrix(np.ones((1, 1)))
+            cl.DefaultSolver(one, np.zeros(1), one, np.ones(1), [cl.NonnegativeConeT(1)], settings)
+        except Exception as exc:  # AttributeError, TypeError, its own errors
+            raise SolverError(f"Clarabel rejected solver_settings {self.settings}: {exc}") from exc
 
     def _setup(self, form: SparseFormulation) -> None:
         cl = self._clarabel
@@ -392,6 +468,7 @@ class ClarabelBackend(QPBackend):
         m, n = form.m, form.nv
         box = np.arange(m, m + n)
         # Signed selection of OSQP-form rows: +row for "row <= u", -row for "-row <= -l".
+        row_slacks = form.row_slack_rows.stop - form.row_slack_rows.start
         sel_rows = np.concatenate(
             [
                 np.arange(m),
@@ -399,6 +476,7 @@ class ClarabelBackend(QPBackend):
                 box[self._mask_l],
                 np.arange(form.slack_rows.start, form.slack_rows.stop),
                 np.arange(form.clearance_rows.start, form.clearance_rows.stop),
+                np.arange(form.row_slack_rows.start, form.row_slack_rows.stop),
             ]
         )
         signs = np.concatenate(
@@ -406,6 +484,7 @@ class ClarabelBackend(QPBackend):
                 np.ones(m + int(self._mask_u.sum())),
                 -np.ones(int(self._mask_l.sum()) + 2 * m),
                 np.ones(form.k),
+                -np.ones(row_slacks),
             ]
         )
         select = sp.csr_matrix(
@@ -424,9 +503,7 @@ class ClarabelBackend(QPBackend):
         self._pattern = (template.indices.copy(), template.indptr.copy())
         A = sp.csc_matrix((self._a_data(form), *self._pattern), shape=self._shape)
         P = sp.diags(form.P_diag, format="csc")
-        settings = cl.DefaultSettings()
-        for key, value in self.settings.items():
-            setattr(settings, key, value)
+        settings = self._settings()
         cones = [cl.ZeroConeT(m), cl.NonnegativeConeT(self._n_nonneg)]
         self._solver = cl.DefaultSolver(P, form.q, A, self._b(form), cones, settings)
 
@@ -445,6 +522,7 @@ class ClarabelBackend(QPBackend):
                 -form.l[form.box_rows][self._mask_l],
                 np.zeros(2 * m),
                 clear,
+                np.zeros(form.row_slack_rows.stop - form.row_slack_rows.start),
             ]
         )
 
@@ -463,7 +541,11 @@ class ClarabelBackend(QPBackend):
             b = self._b(form)
             np.clip(b, -INFINITY, 1e12, out=b)
             self._solver.update(q=form.q, A=self._a_data(form), b=b)
-        res = self._solver.solve()
+        try:
+            res = self._solver.solve()
+        except Exception as exc:  # the solver's own error types
+            self._solver = None
+            return BackendResult(None, SolveStatus.FAILED, 0, time.perf_counter() - start, str(exc))
         seconds = time.perf_counter() - start
         text = str(res.status)
         if text == "Solved":
@@ -472,6 +554,8 @@ class ClarabelBackend(QPBackend):
             status = SolveStatus.INFEASIBLE if "Infeasible" in text else SolveStatus.INACCURATE
         elif "Infeasible" in text:
             status = SolveStatus.INFEASIBLE
+        elif text in ("MaxIterations", "MaxTime"):
+            status = SolveStatus.BUDGET
         else:
             status = SolveStatus.FAILED
         x = np.asarray(res.x) if status in (SolveStatus.SOLVED, SolveStatus.INACCURATE) else None

@@ -7,30 +7,43 @@ Each tick solves (see :mod:`hrqp.qp.formulation` and docs/qp.md)
 
 so that the task has priority over the potential (exactly, while the task is feasible with a
 multiplier below ``rho``), and with no active inequality the command is eq. 11's.
+
+Around that solve, each tick makes its guarantees hold on the true step, not to first order:
+
+1. the command is checked on the state it leads to (:meth:`RowLimit.check_step`: the true
+   link/obstacle distances at ``q + dt qdot``); rows that fell short are tightened by the
+   measured shortfall and the QP is solved again (at most :data:`MAX_CORRECTIONS` times);
+2. a step that still misses the clearance is shortened towards the safe command;
+3. hard rows that cannot all be met (an obstacle that pushes in faster than the arm can
+   retreat) give way to the elastic QP, which violates them least (``CLEARANCE_RELAXED``);
+4. when nothing is solved within the tick's budget, the safe stop brakes
+   (:meth:`BoxLimit.compute_brake_bounds`) while keeping what clearance braking can keep.
 """
 
 from __future__ import annotations
 
 import enum
 import math
+import time
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-from hrqp._validation import positive
+from hrqp._validation import all_finite, as_vector, positive
 from hrqp.arm import Arm
+from hrqp.errors import NonFiniteError
 from hrqp.kinematics import ChainState
 from hrqp.laws import NullSpaceLaw
 from hrqp.potentials import Potential
-from hrqp.qp.backends import BackendResult, QPBackend, SolveStatus, make_backend
+from hrqp.qp.backends import BackendResult, ClarabelBackend, QPBackend, SolveStatus, make_backend
 from hrqp.qp.formulation import INFINITY, SparseFormulation
 from hrqp.qp.limits import (
     BoxLimit,
-    ClearanceLimit,
     PositionLimit,
     RowLimit,
+    StepCheck,
     VelocityLimit,
     clip_interval,
     combine_bounds,
@@ -40,135 +53,147 @@ from hrqp.qp.limits import (
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["QPController", "QPStatus", "QPStatusCode"]
+__all__ = ["MAX_CORRECTIONS", "QPController", "QPStatus", "QPStatusCode"]
+
+MAX_CORRECTIONS = 3
+"""Re-solves per tick after the post-step check tightened rows."""
+
+MAX_BRAKING_TICKS = 1000
+"""Longest braking trajectory a step's check follows (ticks)."""
+
+SHRINK_FACTORS = (0.5, 0.25, 0.125, 0.0625)
+"""Fractions of a step that missed the clearance tried, towards the safe command."""
+
+TASK_SPEED_CAP = 100.0
+"""Task speed (m/s) above which the commanded task velocity is scaled down (direction kept) to
+ten times the fastest tip speed the speed limits allow (at least this): beyond that the QP's
+data would only lose precision, the relaxed solution is the same."""
+
+ROW_PENALTY = (1e4, 1e2)
+"""``(rho_r, W_r)`` of the elastic QP's row slacks: far above the task's ``rho``, so that the
+rows' total violation is minimised first."""
 
 
 class QPStatusCode(enum.Enum):
     """What the last command is.
 
-    ``OPTIMAL``: the QP solution (clipped into the box). ``INACCURATE``: the backend reported an
-    inaccurate solution; it was used, clipped into the box. ``TASK_RELAXED``: solved, but the task
-    slack is nonzero (unreachable target, singular arm, or limits that forbid the task velocity).
-    ``SAFE_STOP``: the solve failed or the QP was infeasible; the command is the safe command
-    ``clip(0, lower, upper)`` (zero velocity, or the least motion that the box demands).
+    ``OPTIMAL``: the QP solution (clipped into the box), checked on the true step.
+    ``INACCURATE``: the backend reported an inaccurate solution; it was used, clipped and
+    checked. ``TASK_RELAXED``: solved, but the task slack is nonzero (unreachable target,
+    singular arm, limits that forbid the task velocity), or the step was shortened to keep the
+    clearance. ``CLEARANCE_RELAXED``: the clearance rows could not all be met (an obstacle
+    pushing in faster than the arm can retreat, or a start inside ``d_s``); the command violates
+    them least, retreating as fast as the limits allow. ``SAFE_STOP``: nothing was solved within
+    the tick's budget (or no solved command was safe); the command brakes (zero without an
+    acceleration limit).
     """
 
     OPTIMAL = "optimal"
     INACCURATE = "inaccurate"
     TASK_RELAXED = "task_relaxed"
+    CLEARANCE_RELAXED = "clearance_relaxed"
     SAFE_STOP = "safe_stop"
 
 
-class QPStatus:
+class StatusData(NamedTuple):
+    """The tick's own copies behind :attr:`QPStatus.task_residual` and :attr:`QPStatus.clip`."""
+
+    jacobian: FloatArray
+    xdot: FloatArray
+    qdot: FloatArray
+    raw: FloatArray | None
+
+
+class QPStatus(NamedTuple):
     """Status of the last :meth:`QPController.step`.
 
-    ``task_residual`` and ``clip`` are evaluated when first read (from the tick's own copies of
-    the data), so that a tick whose status is not inspected does not pay for them.
-
-    Attributes
-    ----------
-    code
-        :class:`QPStatusCode`.
-    solve
-        The backend's :class:`~hrqp.qp.backends.SolveStatus`.
-    solver
-        Backend name.
-    iterations
-        Solver iterations.
-    solve_seconds
-        Wall time of update + solve (s).
-    task_residual
-        ``||J qdot - xdot||`` of the returned command (m/s).
-    clip
-        Largest change made by clipping the solution into the box (rad/s).
-    active_rows
-        Clearance rows in use this tick.
-    min_clearance
-        Smallest link/obstacle surface distance this tick (m; ``inf`` without obstacles).
-    message
-        The backend's own status text.
+    ``task_residual`` and ``clip`` are computed when read (from :attr:`data`), so that a tick
+    whose status is not inspected does not pay for them.
     """
 
-    __slots__ = (
-        "_clip",
-        "_data",
-        "_residual",
-        "active_rows",
-        "code",
-        "iterations",
-        "message",
-        "min_clearance",
-        "solve",
-        "solve_seconds",
-        "solver",
-    )
-
-    def __init__(
-        self,
-        code: QPStatusCode,
-        solve: SolveStatus,
-        solver: str,
-        iterations: int,
-        solve_seconds: float,
-        task_residual: float | None,
-        clip: float | None,
-        active_rows: int,
-        min_clearance: float,
-        message: str,
-        data: tuple[FloatArray, FloatArray, FloatArray, FloatArray | None] | None = None,
-    ) -> None:
-        self.code = code
-        self.solve = solve
-        self.solver = solver
-        self.iterations = iterations
-        self.solve_seconds = solve_seconds
-        self.active_rows = active_rows
-        self.min_clearance = min_clearance
-        self.message = message
-        self._residual = task_residual
-        self._clip = clip
-        # (jacobian, xdot, qdot, raw solution or None): private copies, for the lazy fields.
-        self._data = data
+    code: QPStatusCode
+    """What the command is (:class:`QPStatusCode`)."""
+    solve: SolveStatus
+    """The last backend solve's outcome."""
+    solver: str
+    """Name of the backend that answered (``"brake"`` for a safe stop without a solve)."""
+    iterations: int
+    """Solver iterations of the tick, all solves together."""
+    solve_seconds: float
+    """Wall time of the tick's solves and checks (s)."""
+    active_rows: int
+    """Clearance rows in use this tick."""
+    min_clearance: float
+    """Smallest link/obstacle surface distance at the tick's state (m; ``inf`` if none)."""
+    step_clearance: float
+    """Smallest surface distance at the end of the step (m; a lower bound, exact near ``d_s``)."""
+    resolves: int
+    """Solves after the first (post-step corrections, fallback, elastic QP, brake)."""
+    stages: tuple[str, ...]
+    """What the tick went through, in order (``"osqp"``, ``"corrected"``, ``"clarabel"``, ...)."""
+    budget_spent: bool
+    """Whether a solve stopped on the iteration or time budget."""
+    message: str
+    """What happened, in words."""
+    data: StatusData | None = None
+    """The arrays behind the lazy fields."""
 
     @property
     def task_residual(self) -> float:
         """``||J qdot - xdot||`` of the returned command (m/s)."""
-        if self._residual is None:
-            jac, xdot, qdot, _ = self._data
-            r = jac @ qdot - xdot
-            self._residual = math.sqrt(float(r @ r))
-        return self._residual
+        jac, xdot, qdot, _ = self.data
+        r = jac @ qdot - xdot
+        return math.sqrt(float(r @ r))
 
     @property
     def clip(self) -> float:
         """Largest change made by clipping the solution into the box (rad/s)."""
-        if self._clip is None:
-            _, _, qdot, raw = self._data
-            self._clip = 0.0 if raw is None else float(np.abs(qdot - raw).max())
-        return self._clip
+        _, _, qdot, raw = self.data
+        return 0.0 if raw is None else float(np.abs(qdot - raw).max())
 
     @property
     def ok(self) -> bool:
         """Whether the command came from a solution (not the safe stop)."""
         return self.code is not QPStatusCode.SAFE_STOP
 
-    def __repr__(self) -> str:
-        fields = ", ".join(f"{name}={getattr(self, name)!r}" for name in _STATUS_FIELDS)
-        return f"QPStatus({fields})"
+
+class _Outcome(NamedTuple):
+    """One stage's answer: the command, how it was found, and its post-step check."""
+
+    qdot: FloatArray | None
+    raw: FloatArray | None
+    result: BackendResult
+    solver: str
+    check: StepCheck
 
 
-_STATUS_FIELDS = (
-    "code",
-    "solve",
-    "solver",
-    "iterations",
-    "solve_seconds",
-    "task_residual",
-    "clip",
-    "active_rows",
-    "min_clearance",
-    "message",
-)
+_NO_CHECK = StepCheck(True, False, math.inf, 0)
+
+
+class _Tick:
+    """Bookkeeping of one tick: deadline, stages, iterations and solves."""
+
+    __slots__ = ("budget_spent", "deadline", "iterations", "solves", "stages", "start", "task")
+
+    def __init__(self, budget: float, task: tuple[FloatArray, FloatArray, FloatArray]) -> None:
+        self.task = task  # the tick's Jacobian, task velocity and gradient term
+        self.start = time.perf_counter()
+        self.deadline = self.start + budget
+        self.stages: list[str] = []
+        self.iterations = 0
+        self.solves = 0
+        self.budget_spent = False
+
+    def record(self, result: BackendResult, name: str) -> None:
+        self.stages.append(name if result.x is not None else f"{name}:{result.status.value}")
+        self.iterations += result.iterations
+        self.solves += 1
+        self.budget_spent |= result.status is SolveStatus.BUDGET
+
+    def late(self) -> bool:
+        late = time.perf_counter() >= self.deadline
+        self.budget_spent |= late
+        return late
 
 
 class QPController(NullSpaceLaw):
@@ -187,7 +212,7 @@ class QPController(NullSpaceLaw):
     limits
         Box and row limits (:mod:`hrqp.qp.limits`); default: the URDF's position and velocity
         limits. Add :class:`~hrqp.qp.limits.AccelerationLimit` and
-        :class:`~hrqp.qp.limits.ClearanceLimit` as needed.
+        :class:`~hrqp.qp.ClearanceLimit` as needed.
     null_gain
         Gain on ``grad V`` (rad/s per N m), as in :class:`~hrqp.laws.GradientProjection`.
     slack_l1
@@ -198,15 +223,20 @@ class QPController(NullSpaceLaw):
         least-squares fit when the task is infeasible.
     solver_settings
         Backend settings overriding the shipped ones (:data:`~hrqp.qp.backends.OSQP_SETTINGS`,
-        :data:`~hrqp.qp.backends.CLARABEL_SETTINGS`).
+        :data:`~hrqp.qp.backends.CLARABEL_SETTINGS`); checked here (``SolverError``).
     slack_tolerance
         Slack norm (m/s) above which the status is ``TASK_RELAXED``.
     null_step_limit
         Null-space step control, as in :class:`~hrqp.laws.GradientProjection` (``"auto"``: on
         for electric fields; ``None``: off).
     fallback
-        Backend that re-solves a tick whose solve failed, before the safe command is used
-        (default Clarabel; ``None`` for none). :attr:`status` names the backend that answered.
+        Backend that re-solves a tick whose solve failed, before the elastic QP and the safe
+        stop (default Clarabel; ``None`` for none). :attr:`status` names the backend that
+        answered.
+    time_budget
+        Wall time (s) one tick may spend solving (all solves and checks together); no new
+        solve starts after it, and the backends stop inside a solve at it. Default: ``dt``.
+        OSQP's iteration budget is its ``max_iter`` setting (the re-solve included).
     **kwargs
         ``task_gain`` (1/s) of :class:`~hrqp.laws.ResolutionLaw`.
 
@@ -232,6 +262,7 @@ class QPController(NullSpaceLaw):
         slack_tolerance: float = 1e-6,
         fallback: str | QPBackend | None = "clarabel",
         null_step_limit: float | str | None = "auto",
+        time_budget: float | None = None,
         **kwargs: float,
     ) -> None:
         super().__init__(
@@ -240,6 +271,7 @@ class QPController(NullSpaceLaw):
         self.slack_l1 = positive(slack_l1, "slack_l1")
         self.slack_weight = positive(slack_weight, "slack_weight")
         self.slack_tolerance = positive(slack_tolerance, "slack_tolerance")
+        self.time_budget = None if time_budget is None else positive(time_budget, "time_budget")
         self.limits = list(default_limits(arm) if limits is None else limits)
         self._boxes, self._rows = split_limits(self.limits)
         # The default pair (speed, then position; exact types, so no override can differ) is
@@ -249,7 +281,9 @@ class QPController(NullSpaceLaw):
             PositionLimit,
         ]
         self._k = sum(r.n_rows for r in self._rows)
-        self._clearance = [r for r in self._rows if isinstance(r, ClearanceLimit)]
+        self._checking = [r for r in self._rows if r.checks_steps]
+        self._brakes = any(b.limits_deceleration for b in self._boxes)
+        self._row_arrays: list[tuple[FloatArray, FloatArray]] = []
         self.backend = make_backend(solver, solver_settings)
         # A second, independent backend for the rare tick where the first fails (OSQP's ADMM
         # can stall at its iteration cap when many clearance rows are active).
@@ -257,13 +291,21 @@ class QPController(NullSpaceLaw):
             None if fallback is None or fallback == self.backend.name else make_backend(fallback)
         )
         self.formulation = SparseFormulation(arm.nv, arm.task_dim, self._k, self.slack_weight)
+        self._elastic: SparseFormulation | None = None  # built on first need
+        self._rescue: ClarabelBackend | None = None
+        self._brake_form: SparseFormulation | None = None
+        self._brake_backend: ClarabelBackend | None = None
+        self._budget: float | None = None
         self._free = np.full(arm.nv, np.inf)
-        self._qdot_prev: FloatArray | None = None
+        self._zero_task = np.zeros(arm.task_dim)
+        self._rest = np.zeros(arm.nv)  # the arm starts at rest
+        self._qdot_prev: FloatArray = self._rest
         self.status: QPStatus | None = None
         # The last box: fresh arrays, or (default limits) the formulation's own box views.
         self._lower = -self._free
         self._upper = self._free.copy()
 
+    # ------------------------------------------------------------------------ properties
     @property
     def lower(self) -> FloatArray:
         """Lower side of the joint-velocity box of the last step (rad/s; a copy)."""
@@ -279,15 +321,30 @@ class QPController(NullSpaceLaw):
         """Backend name."""
         return self.backend.name
 
-    def reset(self) -> None:
-        """Forget the previous command (acceleration limits) and the solver's warm start."""
-        self._qdot_prev = None
-        self.backend.reset()
-        if self.fallback is not None:
-            self.fallback.reset()
+    def reset(self, velocity: ArrayLike | None = None) -> None:
+        """Forget the previous command, the solvers' warm starts and the limits' memory.
+
+        Parameters
+        ----------
+        velocity
+            The arm's joint velocity now (rad/s), the "previous command" that acceleration
+            limits start from; default: at rest.
+        """
+        self._qdot_prev = (
+            self._rest if velocity is None else as_vector(velocity, self.arm.nv, "velocity").copy()
+        )
+        for backend in self._backends():
+            backend.reset()
+        for limit in self._rows:
+            limit.reset()
         super().reset()
         self.status = None
 
+    def _backends(self) -> list[QPBackend]:
+        found = (self.backend, self.fallback, self._rescue, self._brake_backend)
+        return [b for b in found if b is not None]
+
+    # ------------------------------------------------------------------------ the QP data
     def bounds(self, state: ChainState, dt: float) -> tuple[FloatArray, FloatArray]:
         """The combined joint-velocity box (rad/s) of all box limits at ``state``."""
         if not self._boxes:
@@ -298,25 +355,74 @@ class QPController(NullSpaceLaw):
         prev = self._qdot_prev
         return combine_bounds([b.compute_bounds(state, dt, prev) for b in self._boxes])
 
+    def brake_bounds(self, state: ChainState, dt: float) -> tuple[FloatArray, FloatArray]:
+        """The box of the safe stop: every limit's braking interval, in priority order."""
+        if not self._boxes:
+            return np.zeros(self.arm.nv), np.zeros(self.arm.nv)
+        prev = self._qdot_prev
+        return combine_bounds([b.compute_brake_bounds(state, dt, prev) for b in self._boxes])
+
     def rows(self, state: ChainState, dt: float) -> tuple[FloatArray | None, FloatArray | None]:
         """All row limits stacked: ``(K, nv)`` and ``(K,)``, or ``(None, None)``."""
-        if not self._rows:
+        self._row_arrays = [r.compute_qp_inequalities(state, dt) for r in self._rows]
+        return self._current_rows()
+
+    def _current_rows(self) -> tuple[FloatArray | None, FloatArray | None]:
+        """The row limits' arrays of this tick as they are now (after a correction), stacked."""
+        parts = self._row_arrays
+        if not parts:
             return None, None
-        if len(self._rows) == 1:
-            return self._rows[0].compute_qp_inequalities(state, dt)
-        parts = [r.compute_qp_inequalities(state, dt) for r in self._rows]
+        if len(parts) == 1:
+            return parts[0]
         return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
-    def command(self, state: ChainState, xdot: FloatArray, dt: float) -> FloatArray:
-        """Solve the tick's QP at ``state`` for the task velocity ``xdot`` (m/s)."""
-        jac = state.tip_jacobian()
+    def limit_step(self, state: ChainState, qdot: FloatArray, dt: float) -> FloatArray:
+        """The laws' per-tick travel cap, unless a row limit checks the true step.
+
+        The cap (``max_point_step``, ``clearance_fraction``) keeps an unconstrained tick from
+        tunnelling through an obstacle; a clearance that checks each step makes it redundant,
+        and scaling a checked command afterwards could undo its check (a link that must retreat
+        from a moving obstacle would retreat too slowly).
+        """
+        if self._checking:
+            return qdot
+        return super().limit_step(state, qdot, dt)
+
+    def _null_gradient(self, state: ChainState, jac: FloatArray, dt: float) -> FloatArray:
+        """``null_gain alpha grad V``: the QP's linear cost, with the null-space step control."""
         grad = self.potential.gradient(None, state)
+        if not all_finite(grad):
+            raise NonFiniteError(
+                "the potential's gradient is not finite (K, the charges or an obstacle state "
+                "overflowed or holds NaN/inf)"
+            )
         gain = self.null_gain
         if self.control is not None and gain > 0.0:
             # The same null-space step control as GradientProjection (the QP's null-space term
             # is the same explicit-Euler flow and goes unstable the same way).
             self.null_scale = self.control.scale(state, self.control.project(jac, grad), gain, dt)
             gain *= self.null_scale
+        return grad if gain == 1.0 else gain * grad
+
+    def _task_velocity(self, jac: FloatArray, xdot: FloatArray) -> FloatArray:
+        """``xdot``, scaled down (direction kept) when beyond any speed the tip can reach."""
+        speed = math.sqrt(float(xdot @ xdot))
+        if not math.isfinite(speed):
+            raise NonFiniteError(
+                "the task velocity is not finite: task_gain times the tip error overflowed"
+            )
+        if speed <= TASK_SPEED_CAP:
+            return xdot
+        reach = float(np.linalg.norm(jac, axis=0) @ np.minimum(self.arm.velocity_limit, 1e12))
+        cap = max(TASK_SPEED_CAP, 10.0 * reach)
+        return xdot * (cap / speed) if speed > cap else xdot
+
+    # ------------------------------------------------------------------------ the tick
+    def command(self, state: ChainState, xdot: FloatArray, dt: float) -> FloatArray:
+        """Solve the tick's QP at ``state`` for the task velocity ``xdot`` (m/s)."""
+        jac = state.tip_jacobian()
+        gradient_term = self._null_gradient(state, jac, dt)
+        xdot = self._task_velocity(jac, xdot)
         form = self.formulation
         if self._speed_position:
             # bounds() written straight into the QP's box (within +-INFINITY already), which
@@ -328,63 +434,245 @@ class QPController(NullSpaceLaw):
         else:
             lower, upper = self.bounds(state, dt)
         G, h = self.rows(state, dt)
-        form.fill(
-            jac, xdot, grad if gain == 1.0 else gain * grad, self.slack_l1, lower, upper, G, h
-        )
-        backend = self.backend
-        res = backend.solve(form)
-        if not backend.checks_finite:
-            res = _finite(res)
-        used = backend
-        if res.x is None and self.fallback is not None:
-            res, used = _finite(self.fallback.solve(form)), self.fallback
+        form.fill(jac, xdot, gradient_term, self.slack_l1, lower, upper, G, h)
         self._lower, self._upper = lower, upper
-        x = res.x
-        if x is None:
-            # Safe command: no motion, except what the box itself demands (limit recovery).
-            qdot = np.clip(0.0, lower, upper)
-            code = QPStatusCode.SAFE_STOP
-            raw = None
-        else:
-            n = self.arm.nv
-            raw = x[:n]
-            # Clipping is exact for box bounds: solver tolerance can never exceed a limit.
-            qdot = np.minimum(np.maximum(raw, lower), upper)
-            slack = x[n:]
-            if res.status is SolveStatus.INACCURATE:
-                code = QPStatusCode.INACCURATE
-            elif slack.dot(slack) > self.slack_tolerance * self.slack_tolerance:
-                code = QPStatusCode.TASK_RELAXED
-            else:
-                code = QPStatusCode.OPTIMAL
-        clearance = self._clearance
-        if len(clearance) == 1:
-            active, min_clear = clearance[0].last_active, clearance[0].last_min_distance
-        elif clearance:
-            active = sum(r.last_active for r in clearance)
-            min_clear = min(r.last_min_distance for r in clearance)
-        else:
-            active, min_clear = 0, math.inf
-        self.status = QPStatus(
-            code,
-            res.status,
-            used.name,
-            res.iterations,
-            res.seconds,
-            None,
-            None if raw is not None else 0.0,
-            active,
-            min_clear,
-            res.message,
-            # The caller owns qdot (and may change it in place): the status keeps its own.
-            (jac, xdot, qdot.copy(), raw),
-        )
+        budget = dt if self.time_budget is None else self.time_budget
+        if budget != self._budget:
+            self._budget = budget
+            for backend in self._backends():
+                backend.set_time_limit(budget)
+        tick = _Tick(budget, (jac, xdot, gradient_term))
+        outcome, code = self._solve_tick(state, dt, tick)
+        qdot = outcome.qdot
         self._qdot_prev = qdot
+        self.status = self._status(tick, outcome, code, (jac, xdot, qdot.copy(), outcome.raw))
         return qdot
+
+    def _solve_tick(self, state: ChainState, dt: float, tick: _Tick) -> tuple[_Outcome, Any]:
+        """The tick's stages (module docstring), until one gives a safe command.
+
+        When none is safe (an obstacle pushing in faster than the arm can retreat), the
+        candidate that keeps the most clearance is taken.
+        """
+        found = self._solve_checked(state, dt, tick)
+        if found.qdot is not None and found.check.safe:
+            return found, self._solved_code(found)
+        unsafe: list[tuple[_Outcome, QPStatusCode]] = []
+        if found.qdot is not None:
+            shrunk = self._shrink(state, found, dt)
+            if shrunk is not None:
+                tick.stages.append("shortened")
+                return shrunk, QPStatusCode.TASK_RELAXED
+            unsafe.append((found, QPStatusCode.CLEARANCE_RELAXED))
+        elif found.result.status is SolveStatus.INFEASIBLE and not tick.late():
+            relaxed = self._solve_elastic(state, dt, tick)
+            if relaxed is not None and relaxed.check.safe:
+                return relaxed, self._relaxed_code(relaxed)
+            if relaxed is not None:
+                unsafe.append((relaxed, QPStatusCode.CLEARANCE_RELAXED))
+        stop = self._brake(state, dt, tick)
+        unsafe.append((stop, QPStatusCode.SAFE_STOP))
+        if stop.check.safe:
+            return stop, QPStatusCode.SAFE_STOP
+        return max(unsafe, key=lambda pair: pair[0].check.min_distance)
+
+    def _relaxed_code(self, relaxed: _Outcome) -> QPStatusCode:
+        sigma = relaxed.result.x[self.formulation.nz :]
+        if sigma.size and float(sigma.max()) > self.slack_tolerance:
+            return QPStatusCode.CLEARANCE_RELAXED
+        return self._solved_code(relaxed)
+
+    def _solve_once(self, form: SparseFormulation, tick: _Tick) -> tuple[BackendResult, str]:
+        """The backend, then the fallback, on ``form``'s current data."""
+        res = self.backend.solve(form)
+        if not self.backend.checks_finite:
+            res = _finite(res)
+        tick.record(res, self.backend.name)
+        if res.x is None and self.fallback is not None and not tick.late():
+            res = _finite(self.fallback.solve(form))
+            tick.record(res, self.fallback.name)
+            return res, self.fallback.name
+        return res, self.backend.name
+
+    def _solve_checked(self, state: ChainState, dt: float, tick: _Tick) -> _Outcome:
+        """Solve, check the step, and solve again while the check tightens rows."""
+        form = self.formulation
+        for attempt in range(MAX_CORRECTIONS + 1):
+            res, used = self._solve_once(form, tick)
+            if res.x is None:
+                return _Outcome(None, None, res, used, _NO_CHECK)
+            raw = res.x[: self.arm.nv]
+            # Clipping is exact for box bounds: solver tolerance can never exceed a limit.
+            qdot = np.minimum(np.maximum(raw, self._lower), self._upper)
+            check = self._check(state, qdot, dt)
+            if not check.corrected or attempt == MAX_CORRECTIONS or tick.late():
+                return _Outcome(qdot, raw, res, used, check)
+            tick.stages.append("corrected")
+            form.write_rows(*self._current_rows())
+        raise AssertionError("unreachable")
+
+    def _check(self, state: ChainState, qdot: FloatArray, dt: float) -> StepCheck:
+        """Every checking row limit's verdict on the step ``qdot``, merged.
+
+        Under a limit on deceleration the step is safe only if braking from it is, too: the
+        arm cannot stop at once, so a step is accepted only when the braking that would follow
+        it keeps the clearance (and braking from an accepted step is then always safe).
+        """
+        if not self._checking:
+            return _NO_CHECK
+        after = self.arm.advance(state, dt * qdot)
+        checks = [limit.check_step(state, after, qdot, dt) for limit in self._checking]
+        check = checks[0]
+        if len(checks) > 1:
+            check = StepCheck(
+                all(c.safe for c in checks),
+                any(c.corrected for c in checks),
+                min(c.min_distance for c in checks),
+                sum(c.violations for c in checks),
+            )
+        if check.safe and self._brakes and not self._braking_clear(after, qdot, dt):
+            check = check._replace(safe=False)
+        return check
+
+    def _braking_clear(self, after: ChainState, qdot: FloatArray, dt: float) -> bool:
+        """Whether braking from ``after`` (moving at ``qdot``) keeps every checked guarantee."""
+        states, velocity, state = [after], qdot, after
+        for _ in range(MAX_BRAKING_TICKS):
+            lower, upper = combine_bounds(
+                [b.compute_brake_bounds(state, dt, velocity) for b in self._boxes]
+            )
+            velocity = np.clip(0.0, lower, upper)
+            if not velocity.any():
+                break
+            state = self.arm.advance(state, dt * velocity)
+            states.append(state)
+        if len(states) == 1:
+            return True
+        # The obstacles as they will be at the end of this tick: braking is the backup against
+        # the scene the arm moves into; an obstacle that keeps moving is the next ticks' rows'
+        # (retreating from it, not stopping, is what keeps clear of it).
+        times = np.full(len(states), dt)
+        return all(limit.check_path(states, times) for limit in self._checking)
+
+    def _solved_code(self, found: _Outcome) -> QPStatusCode:
+        if found.result.status is SolveStatus.INACCURATE:
+            return QPStatusCode.INACCURATE
+        n, m = self.arm.nv, self.arm.task_dim
+        slack = found.result.x[n : n + 2 * m]
+        if slack.dot(slack) > self.slack_tolerance * self.slack_tolerance:
+            return QPStatusCode.TASK_RELAXED
+        return QPStatusCode.OPTIMAL
+
+    def _safe_command(self, lower: FloatArray, upper: FloatArray) -> FloatArray:
+        """The box's point nearest zero: no motion, or the least the box demands."""
+        return np.clip(0.0, lower, upper)
+
+    def _shrink(self, state: ChainState, found: _Outcome, dt: float) -> _Outcome | None:
+        """A fraction of an unsafe step, towards the safe command, that passes the check."""
+        base = self._safe_command(self._lower, self._upper)
+        for alpha in SHRINK_FACTORS:
+            qdot = base + alpha * (found.qdot - base)
+            check = self._check(state, qdot, dt)
+            if check.safe:
+                return found._replace(qdot=qdot, check=check)
+        return None
+
+    def _solve_elastic(self, state: ChainState, dt: float, tick: _Tick) -> _Outcome | None:
+        """The tick's QP with elastic rows (least total violation), on a robust backend."""
+        if not self._rows:
+            return None
+        form = self.formulation
+        if self._elastic is None:
+            nv, m = self.arm.nv, self.arm.task_dim
+            self._elastic = SparseFormulation(nv, m, self._k, self.slack_weight, ROW_PENALTY)
+            self._rescue = ClarabelBackend()
+            self._rescue.set_time_limit(self._budget)
+        elastic = self._elastic
+        G, h = self._current_rows()
+        jac, xdot, gradient_term = tick.task
+        elastic.fill(jac, xdot, gradient_term, self.slack_l1, form.box_lower, form.box_upper, G, h)
+        res = self._rescue.solve(elastic)
+        tick.record(res, "elastic")
+        if res.x is None:
+            return None
+        raw = res.x[: self.arm.nv]
+        qdot = np.minimum(np.maximum(raw, self._lower), self._upper)
+        return _Outcome(qdot, raw, res, "clarabel", self._check(state, qdot, dt))
+
+    def _brake(self, state: ChainState, dt: float, tick: _Tick) -> _Outcome:
+        """The safe stop: brake as fast as allowed, keeping what clearance braking can keep.
+
+        The fastest braking (each joint towards zero by its deceleration limit; zero without
+        one) continues the braking trajectory that the last accepted step was checked against,
+        so it keeps the clearance unless an obstacle moved. A braking command that also meets
+        the clearance rows (the elastic brake QP) is preferred where it is safe.
+        """
+        lower, upper = self.brake_bounds(state, dt)
+        target = self._safe_command(lower, upper)
+        tick.stages.append("brake")
+        self._lower, self._upper = lower, upper
+        nothing = BackendResult(None, SolveStatus.FAILED, 0, 0.0, "safe stop: braking")
+        fastest = _Outcome(target, None, nothing, "brake", self._check(state, target, dt))
+        if fastest.check.safe or not self._rows or not target.any() or tick.late():
+            return fastest
+        res = self._brake_solve(target, lower, upper, tick)
+        if res is None:
+            return fastest
+        raw = res.x[: self.arm.nv]
+        qdot = np.minimum(np.maximum(raw, lower), upper)
+        kept = _Outcome(qdot, raw, res, "brake:clarabel", self._check(state, qdot, dt))
+        better = kept.check.safe or kept.check.min_distance > fastest.check.min_distance
+        return kept if better else fastest
+
+    def _brake_solve(
+        self, target: FloatArray, lower: FloatArray, upper: FloatArray, tick: _Tick
+    ) -> BackendResult | None:
+        """``min ||qdot - target||`` in the braking box under the elastic clearance rows."""
+        if self._brake_form is None:
+            nv, m = self.arm.nv, self.arm.task_dim
+            self._brake_form = SparseFormulation(nv, m, self._k, self.slack_weight, ROW_PENALTY)
+            self._brake_backend = ClarabelBackend()
+            self._brake_backend.set_time_limit(self._budget)
+        form = self._brake_form
+        G, h = self._current_rows()
+        jac = np.zeros((self.arm.task_dim, self.arm.nv))
+        form.fill(jac, self._zero_task, -target, self.slack_l1, lower, upper, G, h)
+        res = self._brake_backend.solve(form)
+        tick.record(res, "brake")
+        return res if res.x is not None else None
+
+    def _status(self, tick: _Tick, found: _Outcome, code: QPStatusCode, data: tuple) -> QPStatus:
+        rows = self._rows
+        if len(rows) == 1:
+            active, min_clear = rows[0].last_active, rows[0].last_min_distance
+        else:
+            active = sum(r.last_active for r in rows)
+            min_clear = min((r.last_min_distance for r in rows), default=math.inf)
+        res = found.result
+        message = res.message
+        if len(tick.stages) > 1:
+            message = f"{message} [{' > '.join(tick.stages)}]"
+        if not found.check.safe:
+            message += f"; clearance not kept: {found.check.min_distance:.4g} m after the step"
+        return QPStatus(
+            code=code,
+            solve=res.status,
+            solver=found.solver,
+            iterations=tick.iterations,
+            solve_seconds=time.perf_counter() - tick.start,
+            active_rows=active,
+            min_clearance=min_clear,
+            step_clearance=found.check.min_distance,
+            resolves=max(0, tick.solves - 1),
+            stages=tuple(tick.stages),
+            budget_spent=tick.budget_spent,
+            message=message,
+            data=StatusData(*data),
+        )
 
 
 def _finite(res: BackendResult) -> BackendResult:
     """A solution holding NaN or inf is a failed solve (so it can never become a command)."""
-    if res.x is None or np.isfinite(res.x).all():
+    if res.x is None or all_finite(res.x):
         return res
     return BackendResult(None, SolveStatus.FAILED, res.iterations, res.seconds, "non-finite")

@@ -133,24 +133,40 @@ class SparseFormulation:
         infinite upper bound, so the sparsity pattern never changes.
     slack_weight
         ``W`` of the quadratic slack term ((rad/s)^2 per (m/s)^2).
+    row_penalty
+        ``(rho_r, W_r)``: give every general row a slack ``sigma >= 0``
+        (``G qdot - sigma <= h``) with the cost ``rho_r sigma + W_r / 2 sigma^2``: the elastic
+        form, feasible whatever ``h`` is, and equal to the hard rows whenever they can be met
+        with multipliers below ``rho_r``. ``None``: hard rows.
 
     Notes
     -----
     Column ``j < nv`` of ``A`` holds rows ``0..m-1`` (``J[:, j]``), ``m + j`` (box, 1) and the
     ``K`` clearance rows; its values are the row ``j`` of the ``(nv, m + 1 + K)`` array
     :attr:`column_block`, a view into :attr:`A_data`, so writing ``J.T`` and ``G.T`` into that
-    block updates the matrix in place.
+    block updates the matrix in place. The elastic form appends the ``K`` row slacks to ``z``
+    (each in its row, ``-1``, and in its own bound row ``sigma >= 0``, ``+1``).
     """
 
-    def __init__(self, nv: int, task_dim: int, n_rows: int, slack_weight: float) -> None:
+    def __init__(
+        self,
+        nv: int,
+        task_dim: int,
+        n_rows: int,
+        slack_weight: float,
+        row_penalty: tuple[float, float] | None = None,
+    ) -> None:
         n, m, k = int(nv), int(task_dim), int(n_rows)
         self.nv, self.m, self.k = n, m, k
-        self.nz = n + 2 * m
-        self.nc = m + n + 2 * m + k
+        self.elastic = row_penalty is not None
+        e = k if self.elastic else 0  # row slacks
+        self.nz = n + 2 * m + e
+        self.nc = m + n + 2 * m + k + e
         self.task_rows = slice(0, m)
         self.box_rows = slice(m, m + n)
         self.slack_rows = slice(m + n, m + n + 2 * m)
-        self.clearance_rows = slice(m + n + 2 * m, self.nc)
+        self.clearance_rows = slice(m + n + 2 * m, m + n + 2 * m + k)
+        self.row_slack_rows = slice(m + n + 2 * m + k, self.nc)
         per_col = m + 1 + k
         qdot_rows = np.empty((n, per_col), dtype=np.int64)
         qdot_rows[:, :m] = np.arange(m)
@@ -159,26 +175,37 @@ class SparseFormulation:
         # Slack columns: s+_i in rows (i, m+n+i) with (+1, +1); s-_i in (i, m+n+m+i), (-1, +1).
         sp_rows = np.column_stack([np.arange(m), m + n + np.arange(m)])
         sn_rows = np.column_stack([np.arange(m), m + n + m + np.arange(m)])
-        self.indices = np.concatenate([qdot_rows.ravel(), sp_rows.ravel(), sn_rows.ravel()])
+        # Row slacks: sigma_r in rows (general row r, its bound row) with (-1, +1).
+        first = m + n + 2 * m
+        sr_rows = np.column_stack([first + np.arange(e), first + k + np.arange(e)])
+        self.indices = np.concatenate(
+            [qdot_rows.ravel(), sp_rows.ravel(), sn_rows.ravel(), sr_rows.ravel()]
+        )
         self.indptr = np.concatenate(
-            [np.arange(n + 1) * per_col, n * per_col + 2 * np.arange(1, 2 * m + 1)]
+            [np.arange(n + 1) * per_col, n * per_col + 2 * np.arange(1, 2 * m + e + 1)]
         ).astype(np.int64)
         self.A_data = np.zeros(self.indices.size)
         self.column_block = self.A_data[: n * per_col].reshape(n, per_col)
         self.column_block[:, m] = 1.0
-        tail = self.A_data[n * per_col :].reshape(2 * m, 2)
+        tail = self.A_data[n * per_col :].reshape(2 * m + e, 2)
         tail[:m] = [1.0, 1.0]
-        tail[m:] = [-1.0, 1.0]
+        tail[m : 2 * m] = [-1.0, 1.0]
+        tail[2 * m :] = [-1.0, 1.0]
         self.jac_block = self.column_block[:, :m]  # J.T
         self.row_block = self.column_block[:, m + 1 :]  # G.T
-        self.P_diag = np.concatenate([np.ones(n), np.full(2 * m, float(slack_weight))])
+        rho_r, w_r = row_penalty if self.elastic else (0.0, 0.0)
+        self.P_diag = np.concatenate(
+            [np.ones(n), np.full(2 * m, float(slack_weight)), np.full(e, float(w_r))]
+        )
         self.q = np.zeros(self.nz)
+        self.q[n + 2 * m :] = rho_r
         # l and u are the rows of one (2, nc) array, so that the box (both sides) is one (2, nv)
         # view, box, that a single ufunc call can write (QPController does).
         self._lu = np.empty((2, self.nc))
         self.l, self.u = self._lu
         self.l[self.slack_rows], self.u[self.slack_rows] = 0.0, INFINITY
         self.l[self.clearance_rows], self.u[self.clearance_rows] = -INFINITY, INFINITY
+        self.l[self.row_slack_rows], self.u[self.row_slack_rows] = 0.0, INFINITY
         self._rows_upper = self.u[self.clearance_rows]  # a view: h of the general rows
         self._base = m + n  # task and box rows: the rows before the slack rows
         # Views that fill and the active-set guess use every tick (a slice costs ~0.2 us).
@@ -186,7 +213,7 @@ class SparseFormulation:
         self.box = self._lu[:, m : m + n]
         self.box_lower, self.box_upper = self.box
         self._task = self._lu[:, :m]  # l and u of the task rows: both xdot
-        self._slack_cost = self.q[n:]
+        self._slack_cost = self.q[n : n + 2 * m]
         self._rho: float | None = None  # the rho in _slack_cost (fill is its only writer)
         # Large blocks: fill copies only the rows up to the last one in use (the transposed copy
         # into the strided block is most of fill's cost at N = 1000: ~15 us for 20 rows) and
@@ -242,20 +269,28 @@ class SparseFormulation:
         if upper is not self.box_upper:
             np.minimum(upper, INFINITY, out=self.box_upper)
         if self.k:
-            h = self._rows_upper
-            np.minimum(rows_upper, INFINITY, out=h)
-            if self._prefix_copy:
-                # Rows with h = +inf constrain nothing, and are zero by the RowLimit contract:
-                # past the last used row, write zeros only where fill wrote values before.
-                used = (h < INFINITY).nonzero()[0]
-                end = int(used[-1]) + 1 if used.size else 0
-                if end:
-                    self.row_block[:, :end] = rows[:end].T
-                if self._written > end:
-                    self.row_block[:, end : self._written] = 0.0
-                self._written = end
-            else:
-                self.row_block[...] = rows.T
+            self.write_rows(rows, rows_upper)
+
+    def write_rows(self, rows: FloatArray, rows_upper: FloatArray) -> None:
+        """Write the general rows ``G qdot <= h`` alone (after a post-step correction).
+
+        A row with ``h = +inf`` is unused and zero (the RowLimit contract); past the last used
+        row a large block (``nv K >=`` :data:`PREFIX_COPY_MIN`) stores zeros for it whatever
+        ``rows`` holds (the same QP).
+        """
+        h = self._rows_upper
+        np.minimum(rows_upper, INFINITY, out=h)
+        if self._prefix_copy:
+            # Past the last used row, write zeros only where fill wrote values before.
+            used = (h < INFINITY).nonzero()[0]
+            end = int(used[-1]) + 1 if used.size else 0
+            if end:
+                self.row_block[:, :end] = rows[:end].T
+            if self._written > end:
+                self.row_block[:, end : self._written] = 0.0
+            self._written = end
+        else:
+            self.row_block[...] = rows.T
 
     def used_rows(self) -> IntArray:
         """Indices (within the ``K`` general rows) of the rows with a finite upper bound.

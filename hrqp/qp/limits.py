@@ -19,17 +19,15 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Iterable, Sequence
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hrqp import coulomb
-from hrqp._validation import as_vector, positive
+from hrqp._validation import per_joint, positive
 from hrqp.arm import Arm
-from hrqp.electric import link_distances
-from hrqp.errors import ParameterError, ShapeError
+from hrqp.errors import ParameterError
 from hrqp.kinematics import ChainState
-from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge
 from hrqp.qp.formulation import INFINITY
 
 FloatArray = NDArray[np.float64]
@@ -37,9 +35,9 @@ FloatArray = NDArray[np.float64]
 __all__ = [
     "AccelerationLimit",
     "BoxLimit",
-    "ClearanceLimit",
     "PositionLimit",
     "RowLimit",
+    "StepCheck",
     "VelocityLimit",
     "combine_bounds",
 ]
@@ -49,6 +47,9 @@ class BoxLimit(ABC):
     """A per-joint interval on ``qdot``; lower ``priority`` wins when intervals conflict."""
 
     priority: int = 10
+    limits_deceleration: bool = False
+    """Whether the limit keeps the arm from stopping at once (its braking interval is not all
+    of :meth:`compute_bounds`): a controller then checks that braking stays safe."""
 
     @abstractmethod
     def compute_bounds(
@@ -66,17 +67,67 @@ class BoxLimit(ABC):
             The previous tick's command, ``None`` on the first tick.
         """
 
+    def compute_brake_bounds(
+        self, state: ChainState, dt: float, qdot_prev: FloatArray | None
+    ) -> tuple[FloatArray, FloatArray]:
+        """The interval of a safe stop (:class:`~hrqp.qp.QPController`'s ``SAFE_STOP``).
+
+        By default the same as :meth:`compute_bounds`; a limit on how fast the command may
+        change (:class:`AccelerationLimit`) narrows it to commands that slow every joint down.
+        """
+        return self.compute_bounds(state, dt, qdot_prev)
+
+
+class StepCheck(NamedTuple):
+    """What a row limit found on the true step of a command (:meth:`RowLimit.check_step`)."""
+
+    safe: bool
+    """Whether the step keeps the limit's guarantee."""
+    corrected: bool
+    """Whether the limit changed its rows (tightened or added): the caller should solve again."""
+    min_distance: float
+    """The limit's measure at the end of the step (a clearance in m; ``inf`` if none)."""
+    violations: int
+    """How many of the limit's constraints the step missed (before any correction)."""
+
 
 class RowLimit(ABC):
-    """``n_rows`` general linear inequalities ``G qdot <= h`` of fixed count."""
+    """``n_rows`` general linear inequalities ``G qdot <= h`` of fixed count.
+
+    A row limit whose rows are a linearisation (a clearance) declares ``checks_steps = True``
+    and implements :meth:`check_step`: the controller calls it with each solved command and
+    solves again while it corrects its rows.
+    """
 
     n_rows: int
+    checks_steps: bool = False
+    last_active: int = 0
+    """Rows in use after the last call."""
+    last_min_distance: float = float("inf")
+    """The limit's measure at the last call (a clearance in m; ``inf`` if none)."""
 
     @abstractmethod
     def compute_qp_inequalities(
         self, state: ChainState, dt: float
     ) -> tuple[FloatArray, FloatArray]:
-        """``(n_rows, nv)`` matrix ``G`` and ``(n_rows,)`` vector ``h`` of ``G qdot <= h``."""
+        """``(n_rows, nv)`` matrix ``G`` and ``(n_rows,)`` vector ``h`` of ``G qdot <= h``.
+
+        The arrays belong to the limit and stay valid until its next call; :meth:`check_step`
+        may tighten them in place.
+        """
+
+    def check_step(
+        self, state: ChainState, after: ChainState, qdot: FloatArray, dt: float
+    ) -> StepCheck:
+        """Check the command ``qdot`` on the state ``after`` it leads to; may correct the rows."""
+        return StepCheck(True, False, float("inf"), 0)
+
+    def check_path(self, states: list[ChainState], times: FloatArray) -> bool:
+        """Whether the limit's guarantee holds along ``states`` (at ``times`` s from now)."""
+        return True
+
+    def reset(self) -> None:  # noqa: B027 - optional hook
+        """Forget what the limit carried from tick to tick."""
 
 
 class VelocityLimit(BoxLimit):
@@ -96,9 +147,9 @@ class VelocityLimit(BoxLimit):
         v = (
             arm.velocity_limit
             if limit is None
-            else np.broadcast_to(np.asarray(limit, dtype=float), (arm.nv,)).copy()
+            else per_joint(limit, arm.nv, "limit", allow_inf=True)
         )
-        if np.isnan(v).any() or (v <= 0).any():
+        if (v <= 0).any():
             raise ParameterError("velocity limits must be > 0 (inf for none)")
         self.limit = v
         self._lower = -v
@@ -145,12 +196,18 @@ class PositionLimit(BoxLimit):
         if gain > 1.0:
             raise ParameterError(f"gain must be in (0, 1], got {gain}")
         self.gain = gain
-        lo = arm.position_lower if lower is None else np.asarray(lower, dtype=float)
-        hi = arm.position_upper if upper is None else np.asarray(upper, dtype=float)
-        if lo.shape != (arm.nv,) or hi.shape != (arm.nv,):
-            raise ShapeError(f"position limits must have shape ({arm.nv},)")
-        if (lo > hi).any():
-            raise ParameterError("position lower limit above upper limit")
+        lo = (
+            arm.position_lower
+            if lower is None
+            else per_joint(lower, arm.nv, "lower", allow_inf=True)
+        )
+        hi = (
+            arm.position_upper
+            if upper is None
+            else per_joint(upper, arm.nv, "upper", allow_inf=True)
+        )
+        if (lo > hi).any() or (lo == np.inf).any() or (hi == -np.inf).any():
+            raise ParameterError("position limits need lower <= upper (lower < inf, upper > -inf)")
         # Both limits in one (2, nv) array: one subtraction gives both sides of the interval.
         self.limits = np.stack([lo, hi])
 
@@ -189,6 +246,9 @@ class PositionLimit(BoxLimit):
 class AccelerationLimit(BoxLimit):
     """``|qdot - qdot_prev| <= a_max dt`` (the lowest priority: yields to position limits).
 
+    A controller starts from rest (``qdot_prev = 0``) unless told the arm's velocity
+    (:meth:`QPController.reset`).
+
     Parameters
     ----------
     arm
@@ -198,22 +258,38 @@ class AccelerationLimit(BoxLimit):
     """
 
     priority = 2
+    limits_deceleration = True
 
     def __init__(self, arm: Arm, limit: float | ArrayLike) -> None:
-        a = np.broadcast_to(np.asarray(limit, dtype=float), (arm.nv,)).copy()
-        if np.isnan(a).any() or (a <= 0).any():
-            raise ParameterError("acceleration limits must be > 0")
+        a = per_joint(limit, arm.nv, "limit", allow_inf=True)
+        if (a <= 0).any():
+            raise ParameterError("acceleration limits must be > 0 (inf for none)")
         self.limit = a
-        self._inf = np.full(arm.nv, np.inf)
 
     def compute_bounds(
         self, state: ChainState, dt: float, qdot_prev: FloatArray | None
     ) -> tuple[FloatArray, FloatArray]:
-        """``qdot_prev -+ a_max dt``; unbounded on the first tick."""
+        """``qdot_prev -+ a_max dt`` (from rest when ``qdot_prev`` is ``None``)."""
         if qdot_prev is None:
-            return -self._inf, self._inf
+            qdot_prev = np.zeros_like(self.limit)
         step = self.limit * dt
         return qdot_prev - step, qdot_prev + step
+
+    def compute_brake_bounds(
+        self, state: ChainState, dt: float, qdot_prev: FloatArray | None
+    ) -> tuple[FloatArray, FloatArray]:
+        """Braking: each joint keeps its direction and slows by at most ``a_max dt``.
+
+        ``[max(p - a dt, 0), p]`` for a joint moving at ``p > 0`` (mirrored for ``p < 0``,
+        ``[0, 0]`` at rest): never faster, never reversed; its end nearest zero is the fastest
+        allowed deceleration.
+        """
+        if qdot_prev is None:
+            qdot_prev = np.zeros_like(self.limit)
+        step = self.limit * dt
+        lower = np.maximum(qdot_prev - step, np.minimum(qdot_prev, 0.0))
+        upper = np.minimum(qdot_prev + step, np.maximum(qdot_prev, 0.0))
+        return lower, upper
 
 
 def combine_bounds(
@@ -237,150 +313,6 @@ def combine_bounds(
             new_hi = np.where(empty, pin, new_hi)
         lower, upper = new_lo, new_hi
     return lower, upper
-
-
-class ClearanceLimit(RowLimit):
-    """Velocity damper on each close link/obstacle pair: ``d_dot >= -xi (d - d_s)/(d_i - d_s)``.
-
-    ``d`` is the surface distance of link ``k`` (segment ``points[k] -> points[k + 1]``) from an
-    obstacle (point or segment, minus the obstacle's and the link's radius). Pairs with
-    ``d < d_i`` get one row ``-grad_q d . qdot <= xi (d - d_s)/(d_i - d_s)``; at most ``max_rows``
-    of them, the closest first, the rest of the rows zero with ``h = +inf``.
-
-    Parameters
-    ----------
-    arm
-        The arm.
-    obstacles
-        The obstacles (an :class:`ObstacleSet` is read live each tick).
-    safety_distance
-        ``d_s`` (m): the distance never to go below.
-    influence_distance
-        ``d_i > d_s`` (m): pairs farther than this are not constrained.
-    gain
-        ``xi`` (m/s): the largest approach speed allowed at ``d_i``. Under explicit Euler
-        integration with tick ``dt`` the gap ``d - d_s`` shrinks per tick by at most the factor
-        ``1 - xi dt / (d_i - d_s)``, which needs ``xi dt < d_i - d_s`` (checked per tick).
-    link_radius
-        Half thickness of the links (m).
-    max_rows
-        Fixed number of rows ``K`` (default ``2 * (number of obstacles) + 4``, at most the number
-        of pairs).
-
-    Attributes
-    ----------
-    last_active
-        Rows in use after the last call.
-    last_min_distance
-        Smallest link/obstacle surface distance at the last call (m; ``inf`` before the first).
-    """
-
-    def __init__(
-        self,
-        arm: Arm,
-        obstacles: ObstacleSet | Iterable[PointCharge | LineCharge],
-        *,
-        safety_distance: float = 0.05,
-        influence_distance: float = 0.3,
-        gain: float = 1.0,
-        link_radius: float = 0.0,
-        max_rows: int | None = None,
-    ) -> None:
-        self.obstacles = ObstacleSet.of(obstacles)
-        if self.obstacles.dim not in (None, arm.task_dim):
-            raise ShapeError(
-                f"obstacles are {self.obstacles.dim}-D, the arm's task space is {arm.task_dim}-D"
-            )
-        self.safety_distance = positive(safety_distance, "safety_distance", allow_zero=True)
-        self.influence_distance = positive(influence_distance, "influence_distance")
-        if self.influence_distance <= self.safety_distance:
-            raise ParameterError("influence_distance must exceed safety_distance")
-        self.gain = positive(gain, "gain")
-        self.link_radius = positive(link_radius, "link_radius", allow_zero=True)
-        self.nv = arm.nv
-        n_obs = self.obstacles.n_points + self.obstacles.n_segments
-        pairs = arm.n_links * n_obs
-        default = 2 * n_obs + 4
-        self.n_rows = int(min(pairs, default if max_rows is None else max_rows))
-        if self.n_rows < 0:
-            raise ParameterError("max_rows must be >= 0")
-        self._G = np.zeros((self.n_rows, arm.nv))
-        self._h = np.full(self.n_rows, np.inf)
-        self.last_min_distance = np.inf
-        self.last_active = 0
-        # A planar chain of rigid links among point obstacles: the distances and the rows of
-        # the close pairs in one pass (coulomb._planar_separations), without the
-        # general LinkDistances bookkeeping.
-        self._planar_points = bool(
-            arm.is_planar
-            and arm.revolute.all()
-            and self.obstacles.n_points
-            and not self.obstacles.n_segments
-        )
-        if self._planar_points:
-            self._nonzero_lengths = bool((arm.link_lengths() > 0.0).all())  # rigid links
-            self._work = coulomb.PlanarWork(arm.n_links, self.obstacles.n_points)
-
-    def compute_qp_inequalities(
-        self, state: ChainState, dt: float
-    ) -> tuple[FloatArray, FloatArray]:
-        """Rows of the closest pairs within ``d_i``; ``(n_rows, nv)`` and ``(n_rows,)``."""
-        G, h = self._G, self._h
-        d_s, d_i = self.safety_distance, self.influence_distance
-        if self.gain * dt >= d_i - d_s:
-            raise ParameterError(
-                f"clearance gain * dt = {self.gain * dt:g} m must be below d_i - d_s = "
-                f"{d_i - d_s:g} m, or the damper overshoots d_s between ticks"
-            )
-        used = self.last_active  # rows beyond it are still zero with h = inf
-        if self.n_rows == 0:
-            self.last_min_distance = np.inf
-            return G, h
-        obs = self.obstacles
-        if self._planar_points:
-            points = obs.points.view(np.complex128).ravel()
-            dist, sep, _ = coulomb._planar_separations(
-                state.origins,
-                state.links,
-                points,
-                self._work,
-                nonzero_lengths=self._nonzero_lengths,
-            )
-            dist -= (
-                obs.point_radii if self.link_radius == 0.0 else obs.point_radii + self.link_radius
-            )
-        else:
-            distances = link_distances(state, obs, self.link_radius)
-            dist = distances.distance
-        flat = dist.ravel()
-        self.last_min_distance = float(np.minimum.reduce(flat))  # (no ndarray.min wrapper)
-        close = np.less(flat, d_i).nonzero()[0]
-        if close.size > self.n_rows:  # keep the closest K pairs
-            close = close[np.argpartition(flat[close], self.n_rows - 1)[: self.n_rows]]
-            # In pair order, so that a pair keeps its row (and its warm-started dual) from one
-            # tick to the next as long as the set of pairs does not change.
-            close.sort()
-        k = close.size
-        if used > k:  # rows this tick leaves unused: back to zero with h = inf
-            G[k:used] = 0.0
-            h[k:used] = np.inf
-        # Rows 0..k-1 are rewritten below; should that raise, the next call still clears them.
-        self.last_active = k
-        if k == 0:
-            return G, h
-        link, obstacle = np.divmod(close, dist.shape[1])
-        if self._planar_points:
-            # G = -grad_q d: the attached-point rows of the obstacle points and the unit
-            # separations (np.sign of a complex number is z / |z|, and 0 at 0), negated and
-            # written straight into G.
-            unit = np.sign(sep.ravel()[close])
-            state.kernel.attached_rows(
-                state, link, points[obstacle], unit.conj(), out=G[:k], negate=True
-            )
-        else:
-            np.negative(distances.joint_gradient(state, link, obstacle), out=G[:k])
-        np.multiply(flat[close] - d_s, self.gain / (d_i - d_s), out=h[:k])
-        return G, h
 
 
 def clip_interval(
@@ -420,8 +352,3 @@ def split_limits(
     if other:
         raise ParameterError(f"not a limit: {other[0]!r}")
     return boxes, rows
-
-
-def check_velocity(qdot: ArrayLike, nv: int) -> FloatArray:
-    """A finite ``(nv,)`` velocity (for ``qdot_prev`` supplied by the caller)."""
-    return as_vector(qdot, nv, "qdot_prev")

@@ -1,0 +1,631 @@
+"""Hard link/obstacle clearance: velocity-damper rows, and a check of the true step.
+
+:class:`ClearanceLimit` gives the QP one row per close link/obstacle pair (the velocity damper of
+NEO, with the obstacle's own velocity) and, after the solve, checks the *true* distances at the
+end of the step (:meth:`ClearanceLimit.check_step`): first-order rows alone let a link sink into
+an obstacle by the curvature of the distance along the step (about 1 mm per tick at 2 rad/s). A
+pair whose true distance falls short of what its row promised gets its row tightened by the
+measured shortfall (or a row, if it had none), and the controller solves again; the shortfall of
+the last tick pre-tightens the next tick's row of the same pair, so that a pair sliding along
+``d_s`` rarely needs the second solve. The guarantee and its proof are in docs/qp.md.
+
+The per-pair work (distances of all pairs, the closest ``K``, their joint rows, the post-step
+distances) runs in compiled kernels: at 20 links and 8 obstacles a chain of NumPy calls would
+cost several times the arithmetic.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from typing import NamedTuple
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from hrqp._validation import positive
+from hrqp.arm import Arm
+from hrqp.distance import point_segment, segment_segment
+from hrqp.errors import ParameterError, ShapeError
+from hrqp.kinematics import ChainState
+from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge, VelocityEstimator
+from hrqp.qp.limits import RowLimit, StepCheck
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+__all__ = ["CORRECTION_TOL", "GUARANTEE_TOL", "ClearanceLimit"]
+
+GUARANTEE_TOL = 1e-6
+"""Largest shortfall (m) below ``d_s`` that a checked step may leave (the stated guarantee)."""
+
+CORRECTION_TOL = 1e-7
+"""Shortfall (m) below a pair's required distance from which its row is corrected."""
+
+CONTACT_SEPARATION = 1e-12
+"""Centre-line separation (m) below which a pair has no direction (its row is zero)."""
+
+MEMORY_FACTOR = 1.25
+"""The last tick's shortfall of a pair, times this, pre-tightens the pair's next row."""
+
+
+# ---------------------------------------------------------------------------------- kernels
+@numba.njit(cache=True)
+def _surface_distances(starts, ends, points, seg_a, seg_b, radii, link_radius, out) -> float:
+    """``(n, M)`` surface distances of every link/obstacle pair into ``out``; their minimum."""
+    n, m = starts.shape[0], points.shape[0]
+    low = math.inf
+    for k in range(n):
+        for o in range(out.shape[1]):
+            if o < m:
+                d = point_segment(starts[k], ends[k], points[o])[0]
+            else:
+                d = segment_segment(starts[k], ends[k], seg_a[o - m], seg_b[o - m])[0]
+            d -= radii[o] + link_radius
+            out[k, o] = d
+            low = min(low, d)
+    return low
+
+
+@numba.njit(cache=True)
+def _closest(starts, ends, points, seg_a, seg_b, vp, va, vb, k, o, x, c, v) -> float:
+    """Closest points ``x`` (link ``k``) and ``c`` (obstacle ``o``), ``c``'s velocity ``v``.
+
+    Returns the link parameter of ``x``.
+    """
+    m, dim = points.shape[0], starts.shape[1]
+    if o < m:
+        u = point_segment(starts[k], ends[k], points[o])[1]
+        for i in range(dim):
+            c[i] = points[o, i]
+            v[i] = vp[o, i]
+    else:
+        j = o - m
+        _, u, t = segment_segment(starts[k], ends[k], seg_a[j], seg_b[j])
+        for i in range(dim):
+            c[i] = seg_a[j, i] + t * (seg_b[j, i] - seg_a[j, i])
+            v[i] = va[j, i] + t * (vb[j, i] - va[j, i])
+    for i in range(dim):
+        x[i] = starts[k, i] + u * (ends[k, i] - starts[k, i])
+    return u
+
+
+@numba.njit(cache=True, inline="always")
+def _required(d: float, d_s: float, d_i: float, rate_dt: float) -> float:
+    """The distance a pair must keep after the step: the damper's promise, ``d_s`` beyond ``d_i``.
+
+    Below ``d_s`` this is the recovery ``d + rate dt (d_s - d)``.
+    """
+    return d_s if d > d_i else d - rate_dt * (d - d_s)
+
+
+@numba.njit(cache=True)
+def _select_pairs(dist, d_i, n_rows, out) -> int:
+    """The closest ``n_rows`` pairs with ``d < d_i``, in pair order, into ``out``; their count."""
+    flat = dist.ravel()
+    close = np.flatnonzero(flat < d_i)
+    if close.size > n_rows:
+        order = np.argsort(flat[close], kind="mergesort")[:n_rows]
+        close = np.sort(close[order])
+    out[: close.size] = close
+    return close.size
+
+
+@numba.njit(cache=True)
+def _joint_row(axes, revolute, points, k, u, x, normal, planar, row) -> None:
+    """``row = grad_q d`` of a pair: the closest point ``x`` on link ``k`` moving along ``n``.
+
+    Joints ``j <= k`` move link ``k`` rigidly (a revolute joint ``k`` turns it about its start,
+    a prismatic one slides its own origin with it), so joint ``j`` moves ``x`` by
+    ``omega_j x (x - o_j)`` or by its axis. A prismatic joint ``k + 1`` slides the link's end
+    alone (the link stretches): ``u`` times its axis, ``u`` the link parameter of ``x``.
+    """
+    row[:] = 0.0
+    n = row.shape[0]
+    for j in range(min(k + 2, n)):
+        if not revolute[j]:
+            s = 0.0
+            for i in range(x.shape[0]):
+                s += axes[j, i] * normal[i]
+            row[j] = s if j <= k else u * s
+        elif j <= k:
+            r0 = x[0] - points[j, 0]
+            r1 = x[1] - points[j, 1]
+            if planar:  # the plane: omega x r = (a_x r_x - a_y r_y, a_x r_y + a_y r_x)
+                g0 = axes[j, 0] * r0 - axes[j, 1] * r1
+                g1 = axes[j, 0] * r1 + axes[j, 1] * r0
+                row[j] = g0 * normal[0] + g1 * normal[1]
+            else:
+                r2 = x[2] - points[j, 2]
+                w0, w1, w2 = axes[j, 0], axes[j, 1], axes[j, 2]
+                row[j] = (
+                    (w1 * r2 - w2 * r1) * normal[0]
+                    + (w2 * r0 - w0 * r2) * normal[1]
+                    + (w0 * r1 - w1 * r0) * normal[2]
+                )
+
+
+@numba.njit(cache=True)
+def _fill_rows(chain, obs, vel, dist, limits, dt, memory, pairs, first, count, G, h, base) -> None:
+    """Rows ``-grad_q d . qdot <= (d - required) / dt + d_dot_obstacle`` of ``pairs[first:count]``.
+
+    ``chain`` = (points, axes, revolute, planar), ``obs`` = (points, segment starts, segment
+    ends), ``vel`` their velocities, ``limits`` = (d_s, d_i, rate). ``base`` gets each row's
+    bound before the pre-tightening by ``memory`` (the pairs' last shortfalls).
+    """
+    points, axes, revolute, planar = chain
+    d_s, d_i, rate = limits
+    n_obs = dist.shape[1]
+    starts, ends = points[:-1], points[1:]
+    dim = points.shape[1]
+    x, c, v, normal = np.empty(dim), np.empty(dim), np.empty(dim), np.empty(dim)
+    for r in range(first, count):
+        p = pairs[r]
+        k, o = p // n_obs, p % n_obs
+        u = _closest(starts, ends, obs[0], obs[1], obs[2], vel[0], vel[1], vel[2], k, o, x, c, v)
+        norm = 0.0
+        for i in range(dim):
+            normal[i] = x[i] - c[i]
+            norm += normal[i] * normal[i]
+        norm = math.sqrt(norm)
+        approach = 0.0
+        for i in range(dim):
+            # Crossing centre lines (a link through a segment obstacle) have no direction.
+            normal[i] = normal[i] / norm if norm > CONTACT_SEPARATION else 0.0
+            approach -= normal[i] * v[i]  # d_dot of the obstacle's own motion
+        _joint_row(axes, revolute, points, k, u, x, normal, planar, G[r])
+        for j in range(G.shape[1]):
+            G[r, j] = -G[r, j]
+        d = dist[k, o]
+        base[r] = (d - _required(d, d_s, d_i, rate * dt)) / dt + approach
+        h[r] = base[r] - MEMORY_FACTOR * memory[p] / dt
+
+
+@numba.njit(cache=True)
+def _build_rows(chain, obs, vel, dist, limits, dt, memory, used, pairs, row_index, G, h, base):
+    """Select the closest pairs within ``d_i`` and write their rows; the number of rows.
+
+    Rows from the count to ``used`` (the last tick's count) go back to zero with ``h = inf``;
+    ``row_index`` maps each pair to its row (``-1`` for none).
+    """
+    for r in range(used):
+        row_index[pairs[r]] = -1
+    count = _select_pairs(dist, limits[1], pairs.shape[0], pairs)
+    for r in range(count, used):
+        G[r, :] = 0.0
+        h[r] = math.inf
+    for r in range(count):
+        row_index[pairs[r]] = r
+    _fill_rows(chain, obs, vel, dist, limits, dt, memory, pairs, 0, count, G, h, base)
+    return count
+
+
+@numba.njit(cache=True)
+def _obstacle_moves(obs, vel, dt, out) -> None:
+    """How far each obstacle point may move in ``dt`` (its fastest end, for a segment)."""
+    m = obs[0].shape[0]
+    for o in range(out.shape[0]):
+        if o < m:
+            out[o] = dt * math.sqrt(np.sum(vel[0][o] ** 2))
+        else:
+            va, vb = np.sum(vel[1][o - m] ** 2), np.sum(vel[2][o - m] ** 2)
+            out[o] = dt * math.sqrt(max(va, vb))
+
+
+@numba.njit(cache=True)
+def _exact_after(after, obs, vel, k, o, dt, c0, c1) -> float:
+    """Center-line distance of pair ``(k, o)`` with the links ``after`` and the obstacles moved."""
+    m = obs[0].shape[0]
+    dim = after.shape[1]
+    if o < m:
+        for i in range(dim):
+            c0[i] = obs[0][o, i] + dt * vel[0][o, i]
+        return point_segment(after[k], after[k + 1], c0)[0]
+    for i in range(dim):
+        c0[i] = obs[1][o - m, i] + dt * vel[1][o - m, i]
+        c1[i] = obs[2][o - m, i] + dt * vel[2][o - m, i]
+    return segment_segment(after[k], after[k + 1], c0, c1)[0]
+
+
+@numba.njit(cache=True)
+def _check_step(before, after, dist, obs, vel, sizes, limits, dt, qdot, rows, memory, out):
+    """The step check on every pair; tightens the rows of the pairs that fell short.
+
+    A link point moves at most as far as the farther of the link's ends (the segment maps onto
+    the moved segment), and an obstacle point at most ``dt`` times its fastest end, so a pair
+    whose distance exceeds its requirement by more than both moves together is safe without an
+    exact distance. ``sizes`` = (obstacle radii, link radius); ``rows`` = (G, h, base, pairs,
+    count, row_index). A short pair without a row goes to ``out`` (pair, distance after,
+    requirement) for the caller to give one.
+
+    Returns
+    -------
+    n_out, short, corrected, safe, low
+        Entries in ``out``; pairs short of their requirement; whether a row was tightened;
+        whether every pair that started at ``>= d_s`` ends at ``>= d_s - GUARANTEE_TOL``; and a
+        lower bound of the smallest distance after the step (exact near ``d_s``).
+    """
+    radii, link_radius = sizes
+    d_s, d_i, rate = limits
+    G, h, base, pairs, count, row_index = rows
+    n, n_obs = dist.shape
+    dim = before.shape[1]
+    c0, c1 = np.empty(dim), np.empty(dim)
+    move_obs = np.empty(n_obs)
+    _obstacle_moves(obs, vel, dt, move_obs)
+    for r in range(count):
+        memory[pairs[r]] = 0.0
+    n_out = short = 0
+    corrected, safe, low = False, True, math.inf
+    for k in range(n):
+        m0 = math.sqrt(np.sum((after[k] - before[k]) ** 2))
+        m1 = math.sqrt(np.sum((after[k + 1] - before[k + 1]) ** 2))
+        for o in range(n_obs):
+            d = dist[k, o]
+            need = _required(d, d_s, d_i, rate * dt)
+            bound = d - max(m0, m1) - move_obs[o]
+            if bound >= need + CORRECTION_TOL:
+                low = min(low, bound)
+                continue
+            end = _exact_after(after, obs, vel, k, o, dt, c0, c1) - radii[o] - link_radius
+            low = min(low, end)
+            floor = d_s if d >= d_s else d
+            if d >= d_s and end < d_s - GUARANTEE_TOL:
+                safe = False
+            p = k * n_obs + o
+            r = row_index[p]
+            predicted = end
+            if r >= 0:
+                grad_dot = 0.0
+                for j in range(G.shape[1]):
+                    grad_dot -= G[r, j] * qdot[j]
+                approach = base[r] - (d - need) / dt
+                predicted = d + dt * (grad_dot + approach)
+                memory[p] = max(0.0, predicted - end)
+            if end >= need - max(CORRECTION_TOL, 0.5 * (need - floor)):
+                continue
+            short += 1
+            if r < 0:
+                if n_out < out.shape[0]:
+                    out[n_out, 0], out[n_out, 1], out[n_out, 2] = p, end, need
+                    n_out += 1
+                continue
+            tight = base[r] - (memory[p] + CORRECTION_TOL + max(0.0, need - predicted)) / dt
+            if tight < h[r]:
+                h[r] = tight
+                corrected = True
+    return n_out, short, corrected, safe, low
+
+
+@numba.njit(cache=True)
+def _path_clear(paths, times, obs, vel, radii, link_radius, d_s) -> tuple[bool, float]:
+    """Whether every pair at ``>= d_s`` on ``paths[0]`` stays there along the whole path.
+
+    ``paths`` is ``(R, n + 1, d)``: the chain points at times ``times`` from now (the obstacles
+    at ``x + t v``). A pair whose distance on ``paths[0]`` exceeds ``d_s`` by more than all its
+    link's and its obstacle's motion along the path is skipped. Returns the verdict and the
+    smallest distance found (exact where computed).
+    """
+    n_steps, n_points, dim = paths.shape
+    n_obs = radii.shape[0]
+    move_obs = np.empty(n_obs)
+    _obstacle_moves(obs, vel, times[-1], move_obs)
+    moved = np.zeros(n_points)
+    for r in range(1, n_steps):
+        for i in range(n_points):
+            moved[i] += math.sqrt(np.sum((paths[r, i] - paths[r - 1, i]) ** 2))
+    c0, c1 = np.empty(dim), np.empty(dim)
+    low = math.inf
+    for k in range(n_points - 1):
+        reach = max(moved[k], moved[k + 1])
+        for o in range(n_obs):
+            start = _exact_after(paths[0], obs, vel, k, o, times[0], c0, c1)
+            start -= radii[o] + link_radius
+            low = min(low, start)
+            if start < d_s or start - reach - move_obs[o] >= d_s:
+                continue
+            for r in range(1, n_steps):
+                d = _exact_after(paths[r], obs, vel, k, o, times[r], c0, c1)
+                d -= radii[o] + link_radius
+                low = min(low, d)
+                if d < d_s - GUARANTEE_TOL:
+                    return False, low
+    return True, low
+
+
+# ---------------------------------------------------------------------------------- the limit
+class _Tick(NamedTuple):
+    """What :meth:`ClearanceLimit.compute_qp_inequalities` measured, for the step check."""
+
+    state: ChainState
+    dt: float
+    velocities: tuple[FloatArray, FloatArray, FloatArray]
+
+
+class ClearanceLimit(RowLimit):
+    """Velocity damper on each close link/obstacle pair, checked on the true step.
+
+    ``d`` is the surface distance of link ``k`` (segment ``points[k] -> points[k + 1]``, a point
+    when the two coincide) from an obstacle (point or segment, minus the obstacle's and the
+    link's radius). Each pair with ``d < d_i`` gets one row (at most ``max_rows``, the closest
+    first, in pair order; the rest zero with ``h = +inf``)::
+
+        -grad_q d . qdot <= xi (d - d_s) / (d_i - d_s) + d_dot_obstacle
+
+    where ``d_dot_obstacle = -n . v`` is the rate at which the obstacle's own velocity ``v``
+    closes the gap (``n`` the unit separation, obstacle to link). After the solve,
+    :meth:`check_step` measures the true distances at ``q + dt qdot`` with the obstacles at
+    ``x + dt v`` and tightens the rows of pairs that fell short (docs/qp.md).
+
+    Parameters
+    ----------
+    arm
+        The arm.
+    obstacles
+        The obstacles (an :class:`ObstacleSet` is read live each tick; a list of the
+        obstacles of an existing set gives that set).
+    safety_distance
+        ``d_s`` (m): the distance never to go below.
+    influence_distance
+        ``d_i > d_s`` (m): pairs farther than this get no row.
+    gain
+        ``xi`` (m/s): the largest approach speed allowed at ``d_i``; the gap ``d - d_s``
+        shrinks per tick by at most the factor ``1 - xi dt / (d_i - d_s)``, which must stay
+        positive (checked per tick).
+    link_radius
+        Half thickness of the links (m): a real arm's links are modelled as capsules of this
+        radius around the segments between joint origins.
+    max_rows
+        Fixed number of rows ``K`` (default ``2 * (number of obstacles) + 4``, at most the
+        number of pairs).
+    check_steps
+        Check each solved step on the true distances (:meth:`check_step`); ``False`` gives the
+        first-order rows only.
+
+    Attributes
+    ----------
+    last_active
+        Rows in use after the last call.
+    last_min_distance
+        Smallest link/obstacle surface distance at the last call (m; ``inf`` before the first).
+    """
+
+    checks_steps = True
+
+    def __init__(
+        self,
+        arm: Arm,
+        obstacles: ObstacleSet | Iterable[PointCharge | LineCharge],
+        *,
+        safety_distance: float = 0.05,
+        influence_distance: float = 0.3,
+        gain: float = 1.0,
+        link_radius: float = 0.0,
+        max_rows: int | None = None,
+        check_steps: bool = True,
+    ) -> None:
+        self.obstacles = ObstacleSet.of(obstacles)
+        if self.obstacles.dim not in (None, arm.task_dim):
+            raise ShapeError(
+                f"obstacles are {self.obstacles.dim}-D, the arm's task space is {arm.task_dim}-D"
+            )
+        self.safety_distance = positive(safety_distance, "safety_distance", allow_zero=True)
+        self.influence_distance = positive(influence_distance, "influence_distance")
+        if self.influence_distance <= self.safety_distance:
+            raise ParameterError("influence_distance must exceed safety_distance")
+        self.gain = positive(gain, "gain")
+        self.link_radius = positive(link_radius, "link_radius", allow_zero=True)
+        self.checks_steps = bool(check_steps)
+        self.nv = arm.nv
+        self._planar = arm.is_planar
+        n_obs = self.obstacles.n_points + self.obstacles.n_segments
+        pairs = arm.n_links * n_obs
+        if max_rows is not None and (
+            isinstance(max_rows, bool) or not isinstance(max_rows, int | np.integer) or max_rows < 0
+        ):
+            raise ParameterError(f"max_rows must be an integer >= 0, got {max_rows!r}")
+        self.n_rows = int(min(pairs, 2 * n_obs + 4 if max_rows is None else max_rows))
+        self._G = np.zeros((self.n_rows, arm.nv))
+        self._h = np.full(self.n_rows, np.inf)
+        self._base = np.zeros(self.n_rows)
+        self._pairs = np.zeros(self.n_rows, dtype=np.int64)
+        self._row_index = np.full(pairs, -1, dtype=np.int64)
+        self._distance = np.empty((arm.n_links, n_obs))
+        self._memory = np.zeros(pairs)
+        self._short = np.empty((max(pairs, 1), 3))
+        self._estimator = VelocityEstimator(self.obstacles)
+        self._tick: _Tick | None = None
+        self.last_min_distance = np.inf
+        self.last_active = 0
+
+    def reset(self) -> None:
+        """Forget the obstacles' last positions and the pairs' last shortfalls."""
+        self._estimator.reset()
+        self._memory[:] = 0.0
+        self._tick = None
+
+    @property
+    def rate(self) -> float:
+        """``xi / (d_i - d_s)`` (1/s): the damper's rate of approach per metre of gap."""
+        return self.gain / (self.influence_distance - self.safety_distance)
+
+    def _limits(self) -> tuple[float, float, float]:
+        return self.safety_distance, self.influence_distance, self.rate
+
+    def _chain(self, state: ChainState) -> tuple:
+        """Chain points, joint axes and joint kinds as the kernels take them."""
+        axes = state.axes.view(np.float64).reshape(self.nv, 2) if self._planar else state.axes
+        points = np.ascontiguousarray(state.points)
+        return points, np.ascontiguousarray(axes), state.revolute, self._planar
+
+    def _obstacle_arrays(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        obs = self.obstacles
+        return obs.points, obs.seg_starts, obs.seg_ends
+
+    def compute_qp_inequalities(
+        self, state: ChainState, dt: float
+    ) -> tuple[FloatArray, FloatArray]:
+        """Rows of the closest pairs within ``d_i``; ``(n_rows, nv)`` and ``(n_rows,)``.
+
+        Raises
+        ------
+        ParameterError
+            ``xi dt >= d_i - d_s`` (the damper would overshoot ``d_s`` between ticks), or an
+            obstacle charge or radius was made negative in place.
+        NonFiniteError
+            An obstacle state holds NaN or inf (an edit in place).
+        """
+        d_s, d_i = self.safety_distance, self.influence_distance
+        if self.gain * dt >= d_i - d_s:
+            raise ParameterError(
+                f"clearance gain * dt = {self.gain * dt:g} m must be below d_i - d_s = "
+                f"{d_i - d_s:g} m, or the damper overshoots d_s between ticks"
+            )
+        self.obstacles.check()
+        velocities = self._estimator.estimate(dt)
+        self._tick = _Tick(state, dt, velocities)
+        self.last_min_distance = self._measure(state)
+        if self.n_rows:
+            self.last_active = _build_rows(
+                self._chain(state),
+                self._obstacle_arrays(),
+                velocities,
+                self._distance,
+                self._limits(),
+                dt,
+                self._memory,
+                self.last_active,
+                self._pairs,
+                self._row_index,
+                self._G,
+                self._h,
+                self._base,
+            )
+        return self._G, self._h
+
+    def _measure(self, state: ChainState) -> float:
+        """Surface distances of every pair at ``state`` into the limit's array; the minimum."""
+        if self._distance.size == 0:
+            return math.inf
+        obs = self.obstacles
+        points = np.ascontiguousarray(state.points)
+        return _surface_distances(
+            points[:-1],
+            points[1:],
+            obs.points,
+            obs.seg_starts,
+            obs.seg_ends,
+            obs.radii,
+            self.link_radius,
+            self._distance,
+        )
+
+    def check_step(
+        self, state: ChainState, after: ChainState, qdot: FloatArray, dt: float
+    ) -> StepCheck:
+        """Check the step ``qdot`` on the true distances at its end; tighten rows that fell short.
+
+        Every pair is checked: those within reach of their requirement exactly (the links at
+        ``after``, the obstacles at ``x + dt v``), the others by a bound on how far they can
+        move. A pair's requirement is its damper's promise,
+        ``d - dt xi (d - d_s) / (d_i - d_s)`` (the recovery below ``d_s``), and ``d_s`` beyond
+        ``d_i``; a pair that misses it by more than half its margin over ``d_s`` (over ``d``
+        below ``d_s``), or by more than :data:`CORRECTION_TOL` at ``d_s``, gets its row
+        tightened by the measured shortfall, or a row if it had none.
+
+        Parameters
+        ----------
+        state
+            The tick's state (the one :meth:`compute_qp_inequalities` saw).
+        after
+            The state at ``q + dt qdot``.
+        qdot
+            The candidate command (rad/s).
+        dt
+            Tick length (s).
+        """
+        tick = self._tick
+        if tick is None or tick.state is not state or self._distance.size == 0:
+            return StepCheck(True, False, math.inf, 0)
+        obs = self.obstacles
+        n_out, short, corrected, safe, low = _check_step(
+            np.ascontiguousarray(state.points),
+            np.ascontiguousarray(after.points),
+            self._distance,
+            self._obstacle_arrays(),
+            tick.velocities,
+            (obs.radii, self.link_radius),
+            self._limits(),
+            dt,
+            qdot,
+            (self._G, self._h, self._base, self._pairs, self.last_active, self._row_index),
+            self._memory,
+            self._short,
+        )
+        for p, end, need in self._short[:n_out].tolist():
+            corrected |= self._add_row(int(p), end, need, qdot, tick)
+        return StepCheck(bool(safe), bool(corrected), float(low), int(short))
+
+    def _add_row(self, pair: int, end: float, need: float, qdot: FloatArray, tick: _Tick) -> bool:
+        """Give a short pair that had no row one (in place of the row with the most room)."""
+        used = self.last_active
+        if self.n_rows == 0:
+            return False
+        if used < self.n_rows:
+            r = used
+            self.last_active = used + 1
+        else:
+            k_all, o_all = np.divmod(self._pairs[:used], self._distance.shape[1])
+            r = int(np.argmax(self._distance[k_all, o_all]))
+            self._row_index[self._pairs[r]] = -1
+        self._pairs[r] = pair
+        self._row_index[pair] = r
+        _fill_rows(
+            self._chain(tick.state),
+            self._obstacle_arrays(),
+            tick.velocities,
+            self._distance,
+            self._limits(),
+            tick.dt,
+            self._memory,
+            self._pairs,
+            r,
+            r + 1,
+            self._G,
+            self._h,
+            self._base,
+        )
+        k, o = divmod(pair, self._distance.shape[1])
+        d = self._distance[k, o]
+        approach = self._base[r] - (d - need) / tick.dt
+        predicted = d + tick.dt * (approach - float(self._G[r] @ qdot))
+        shortfall = max(0.0, predicted - end)
+        self._memory[pair] = shortfall
+        self._h[r] = (
+            self._base[r] - (shortfall + CORRECTION_TOL + max(0.0, need - predicted)) / tick.dt
+        )
+        return True
+
+    def check_path(self, states: list[ChainState], times: FloatArray) -> bool:
+        """Whether the clearance holds along ``states`` (at ``times`` s from now).
+
+        Every pair that starts the path at ``>= d_s`` must stay at ``>= d_s - GUARANTEE_TOL``,
+        the obstacles moving at this tick's velocities. The controller checks a braking
+        trajectory with it.
+        """
+        tick = self._tick
+        if tick is None or self._distance.size == 0:
+            return True
+        obs = self.obstacles
+        paths = np.stack([s.points for s in states])
+        clear, _ = _path_clear(
+            paths,
+            np.ascontiguousarray(times, dtype=np.float64),
+            self._obstacle_arrays(),
+            tick.velocities,
+            obs.radii,
+            self.link_radius,
+            self.safety_distance,
+        )
+        return bool(clear)
