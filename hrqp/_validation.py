@@ -46,7 +46,8 @@ def all_finite(arr: FloatArray) -> bool:
     is not finite, which a finite array of entries above ~1e154 also gives, is the exact
     elementwise test run.
     """
-    if math.isfinite(arr.ravel().dot(arr.ravel())):
+    flat = arr if arr.ndim == 1 else arr.ravel()
+    if math.isfinite(flat.dot(flat)):
         return True
     return bool(np.isfinite(arr).all())
 

@@ -464,6 +464,13 @@ class Arm:
         """
         return self._kernel.forward(state.theta + displacement)
 
+    def advanced_points(self, state: ChainState, displacement: FloatArray) -> FloatArray:
+        """``(nv + 1, task_dim)`` chain points after the tangent ``displacement`` from ``state``.
+
+        :meth:`advance`'s points alone (what a post-step check of distances needs).
+        """
+        return self._kernel.points_at(state.theta + displacement)
+
     def points(self, q: ArrayLike) -> FloatArray:
         """``(nv + 1, task_dim)`` chain points: joint origins, then the tip (m)."""
         return self.kinematics(q).points

@@ -2,9 +2,10 @@
 
 Compiled kernels (numba, cached on disk) for the per-pair work that the clearance rows and their
 post-step check do: a Python call per pair, or a chain of NumPy calls on a few pairs, would cost
-more than the arithmetic. Every kernel takes coordinates as ``(k, d)`` float arrays with
-``d = 2`` (plane) or ``d = 3`` and handles degenerate segments (zero length: a point), so the
-links of real arms whose consecutive joints share an origin are points of the chain here.
+more than the arithmetic. The kernels read coordinates by index from ``(k, d)`` float arrays
+(``d = 2`` in the plane, ``3`` in space), so that the inner loops make no array views, and handle
+degenerate segments (zero length: a point), so the links of real arms whose consecutive joints
+share an origin are points of the chain here.
 
 The segment-segment closest points follow the clamped-parameter method (both parameters in
 ``[0, 1]``, the degenerate and parallel cases first); the tests check every kernel against
@@ -24,65 +25,55 @@ IntArray = NDArray[np.int64]
 
 __all__ = ["pair_distances", "point_segment", "segment_segment"]
 
-_PARALLEL = 1e-14
+PARALLEL = 1e-14
 """Relative size of ``|u x v|^2`` below which two segments are treated as parallel."""
 
 
 @numba.njit(cache=True, inline="always")
-def _dot(x: FloatArray, i: int, y: FloatArray, j: int) -> float:
-    s = 0.0
-    for c in range(x.shape[1]):
-        s += x[i, c] * y[j, c]
-    return s
+def _clamp01(x: float) -> float:
+    return min(max(x, 0.0), 1.0)
 
 
-@numba.njit(cache=True)
-def point_segment(a: FloatArray, b: FloatArray, p: FloatArray) -> tuple[float, float]:
-    """Distance from point ``p`` to segment ``a -> b`` and the closest point's parameter ``t``.
-
-    Parameters
-    ----------
-    a, b, p
-        ``(d,)`` coordinates (m).
+@numba.njit(cache=True, inline="always")
+def point_segment(
+    a: FloatArray, i: int, b: FloatArray, j: int, p: FloatArray, m: int
+) -> tuple[float, float]:
+    """Distance from point ``p[m]`` to segment ``a[i] -> b[j]``; the closest point's parameter.
 
     Returns
     -------
     distance, t
         ``|p - (a + t (b - a))|`` with ``t`` in ``[0, 1]`` (``0`` for a point segment).
     """
-    uu = 0.0
-    up = 0.0
-    for c in range(a.shape[0]):
-        u = b[c] - a[c]
+    uu = up = 0.0
+    for c in range(a.shape[1]):
+        u = b[j, c] - a[i, c]
         uu += u * u
-        up += u * (p[c] - a[c])
-    t = 0.0
-    if uu > 0.0:
-        t = min(max(up / uu, 0.0), 1.0)
+        up += u * (p[m, c] - a[i, c])
+    t = _clamp01(up / uu) if uu > 0.0 else 0.0
     s = 0.0
-    for c in range(a.shape[0]):
-        r = p[c] - (a[c] + t * (b[c] - a[c]))
+    for c in range(a.shape[1]):
+        r = p[m, c] - (a[i, c] + t * (b[j, c] - a[i, c]))
         s += r * r
     return math.sqrt(s), t
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def segment_segment(
-    a: FloatArray, b: FloatArray, c: FloatArray, d: FloatArray
+    a: FloatArray, i: int, b: FloatArray, j: int, c: FloatArray, k: int, d: FloatArray, m: int
 ) -> tuple[float, float, float]:
-    """Distance between segments ``a -> b`` and ``c -> d``, and the closest points' parameters.
+    """Distance between segments ``a[i] -> b[j]`` and ``c[k] -> d[m]``; the closest parameters.
 
     Returns
     -------
     distance, s, t
         The closest points are ``a + s (b - a)`` and ``c + t (d - c)``, ``s, t`` in ``[0, 1]``.
     """
-    dim = a.shape[0]
     uu = uv = vv = ur = vr = 0.0
-    for k in range(dim):
-        u = b[k] - a[k]
-        v = d[k] - c[k]
-        r = a[k] - c[k]
+    for e in range(a.shape[1]):
+        u = b[j, e] - a[i, e]
+        v = d[m, e] - c[k, e]
+        r = a[i, e] - c[k, e]
         uu += u * u
         uv += u * v
         vv += v * v
@@ -92,25 +83,23 @@ def segment_segment(
         s = t = 0.0
     elif uu <= 0.0:
         s = 0.0
-        t = min(max(vr / vv, 0.0), 1.0)
+        t = _clamp01(vr / vv)
     elif vv <= 0.0:
         t = 0.0
-        s = min(max(-ur / uu, 0.0), 1.0)
+        s = _clamp01(-ur / uu)
     else:
         denom = uu * vv - uv * uv
-        s = 0.0
-        if denom > _PARALLEL * uu * vv:
-            s = min(max((uv * vr - vv * ur) / denom, 0.0), 1.0)
+        s = _clamp01((uv * vr - vv * ur) / denom) if denom > PARALLEL * uu * vv else 0.0
         t = (uv * s + vr) / vv
         if t < 0.0:
             t = 0.0
-            s = min(max(-ur / uu, 0.0), 1.0)
+            s = _clamp01(-ur / uu)
         elif t > 1.0:
             t = 1.0
-            s = min(max((uv - ur) / uu, 0.0), 1.0)
+            s = _clamp01((uv - ur) / uu)
     q = 0.0
-    for k in range(dim):
-        r = (a[k] + s * (b[k] - a[k])) - (c[k] + t * (d[k] - c[k]))
+    for e in range(a.shape[1]):
+        r = (a[i, e] + s * (b[j, e] - a[i, e])) - (c[k, e] + t * (d[m, e] - c[k, e]))
         q += r * r
     return math.sqrt(q), s, t
 
@@ -126,7 +115,7 @@ def pair_distances(
     obstacle: IntArray,
     out: FloatArray,
 ) -> None:
-    """Center-line distances of chosen (link, obstacle) pairs, written into ``out``.
+    """Centre-line distances of chosen (link, obstacle) pairs, written into ``out``.
 
     Parameters
     ----------
@@ -145,7 +134,6 @@ def pair_distances(
     for p in range(link.shape[0]):
         k, o = link[p], obstacle[p]
         if o < m:
-            out[p] = point_segment(starts[k], ends[k], points[o])[0]
+            out[p] = point_segment(starts, k, ends, k, points, o)[0]
         else:
-            j = o - m
-            out[p] = segment_segment(starts[k], ends[k], seg_starts[j], seg_ends[j])[0]
+            out[p] = segment_segment(starts, k, ends, k, seg_starts, o - m, seg_ends, o - m)[0]

@@ -27,9 +27,11 @@ an end-effector force (the Gamma of eq. 7) follow in closed form.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -318,6 +320,10 @@ class KinematicsKernel(Protocol):
         """Chain state at joint coordinates ``theta``."""
         ...
 
+    def points_at(self, theta: FloatArray) -> FloatArray:
+        """``(n + 1, task_dim)`` chain points alone at ``theta`` (a fresh array)."""
+        ...
+
     def tip_jacobian(self, state: ChainState) -> FloatArray:
         """``(task_dim, nv)`` tip Jacobian."""
         ...
@@ -402,6 +408,65 @@ def _two_point_gradients(
     return rows[:p] + rows[p:]
 
 
+@numba.njit(cache=True)
+def _planar_forward(theta, sense, steps, slide, z, increments, slid) -> None:
+    """Planar chain points ``z_k = sum_{i<=k} e^{i c_{i-1}} (step_i + slide_i theta_i)``.
+
+    ``c_{i-1} = sum_{j<i} s_j theta_j`` is the rotation of the frame before joint ``i``. Writes
+    the ``(n + 1,)`` complex chain points ``z``, the increments between them, and the ``(n,)``
+    rotated slide axes ``slid`` (zero for revolute joints).
+    """
+    n = theta.shape[0]
+    phase = 0.0
+    total = 0.0 + 0.0j
+    for i in range(n + 1):
+        rot = complex(math.cos(phase), math.sin(phase))
+        step = rot * steps[i]
+        if i < n:
+            slid[i] = rot * slide[i]
+            step += slid[i] * theta[i]
+            phase += sense[i] * theta[i]
+        total += step
+        increments[i] = step
+        z[i] = total
+
+
+@numba.njit(cache=True)
+def _spatial_forward(
+    theta, rot_const, rot_sin, rot_vers, steps, slide, axis, points, increments, axes
+) -> None:
+    """Chain points of a spatial chain by the running product ``W_i = W_{i-1} R_P_i R(theta_i)``.
+
+    Writes the ``(n + 1, 3)`` chain points, the increments between them and the ``(n, 3)``
+    world joint axes.
+    """
+    n = theta.shape[0]
+    w = np.eye(3)
+    r = np.empty((3, 3))
+    nxt = np.empty((3, 3))
+    step = np.empty(3)
+    for c in range(3):
+        step[c] = steps[0, c] + slide[0, c] * theta[0] if n else steps[0, c]
+    for c in range(3):
+        increments[0, c] = step[c]
+        points[0, c] = step[c]
+    for i in range(n):
+        sn, vr = math.sin(theta[i]), 1.0 - math.cos(theta[i])
+        for a in range(3):
+            for b in range(3):
+                r[a, b] = rot_const[i, a, b] + sn * rot_sin[i, a, b] + vr * rot_vers[i, a, b]
+        for a in range(3):
+            for b in range(3):
+                nxt[a, b] = w[a, 0] * r[0, b] + w[a, 1] * r[1, b] + w[a, 2] * r[2, b]
+        w[:, :] = nxt
+        for c in range(3):
+            step[c] = steps[i + 1, c] + (slide[i + 1, c] * theta[i + 1] if i + 1 < n else 0.0)
+        for a in range(3):
+            increments[i + 1, a] = w[a, 0] * step[0] + w[a, 1] * step[1] + w[a, 2] * step[2]
+            points[i + 1, a] = points[i, a] + increments[i + 1, a]
+            axes[i, a] = w[a, 0] * axis[i, 0] + w[a, 1] * axis[i, 1] + w[a, 2] * axis[i, 2]
+
+
 class PlanarKernel:
     """Exact kinematics of a planar chain in complex plane coordinates.
 
@@ -437,6 +502,8 @@ class PlanarKernel:
         self._unit_sense = bool(np.all(self._sense == 1.0))
         self._offset = float(origins[1] @ normal)  # plane offset along the normal, metres
         self._n = n
+        # Increments and slides that points_at computes and drops.
+        self._scratch = (np.empty(n + 1, dtype=np.complex128), np.empty(n, dtype=np.complex128))
 
     @property
     def plane_offset(self) -> float:
@@ -444,23 +511,20 @@ class PlanarKernel:
         return self._offset
 
     def forward(self, theta: FloatArray) -> ChainState:
-        """Chain state at ``theta``: one cumulative sum of rotated increments."""
+        """Chain state at ``theta``: one pass of rotated increments and their running sum."""
         n = self._n
-        phase = np.empty(n + 1)  # phase[i] = c_{i-1}, the rotation of the frame before joint i
-        phase[0] = 0.0
-        # np.add.accumulate is np.cumsum without its Python wrapper (~1 us a call at small N).
-        np.add.accumulate(theta if self._unit_sense else self._sense * theta, out=phase[1:])
-        rot = np.exp(1j * phase)
-        increments = rot * self._steps
-        if self._all_revolute:
-            axes = self._spin
-        else:
-            slide = rot[:n] * self._slide
-            increments[:n] += slide * theta
-            axes = np.where(self._revolute, self._spin, slide)
-        z = np.add.accumulate(increments)
+        out = np.empty(3 * n + 2, dtype=np.complex128)  # one allocation for the three results
+        z, increments, slide = out[: n + 1], out[n + 1 : 2 * n + 2], out[2 * n + 2 :]
+        _planar_forward(theta, self._sense, self._steps, self._slide, z, increments, slide)
+        axes = self._spin if self._all_revolute else np.where(self._revolute, self._spin, slide)
         points = z.view(np.float64).reshape(n + 1, 2)
         return ChainState(self, theta, points, axes, z[:n], z[n], increments[1:])
+
+    def points_at(self, theta: FloatArray) -> FloatArray:
+        """``(n + 1, 2)`` chain points at ``theta``, without the rest of a state."""
+        z = np.empty(self._n + 1, dtype=np.complex128)
+        _planar_forward(theta, self._sense, self._steps, self._slide, z, *self._scratch)
+        return z.view(np.float64).reshape(self._n + 1, 2)
 
     def point_velocities(self, state: ChainState, qdot: FloatArray) -> FloatArray:
         """``v_k = p_k sum_{j<=k} w_j qdot_j - sum_{j<=k} w_j qdot_j o_j`` (+ slides)."""
@@ -635,27 +699,28 @@ class SpatialKernel:
         self._all_revolute = bool(chain.revolute.all())
         self.all_revolute = self._all_revolute
         self._n = chain.n_joints
+        # Increments and axes that points_at computes and drops.
+        self._scratch = (np.empty((self._n + 1, 3)), np.empty((self._n, 3)))
 
     def forward(self, theta: FloatArray) -> ChainState:
-        """Chain state at ``theta``."""
+        """Chain state at ``theta``: one pass of the joint rotations' running product."""
         n = self._n
-        s = np.sin(theta)[:, None, None]
-        v = (1.0 - np.cos(theta))[:, None, None]
-        rot = self._rot_const + s * self._rot_sin + v * self._rot_vers
-        shift = 1
-        while shift < n:  # ceil(log2 n) batched products: W_i = R_0 R_1 ... R_i
-            rot[shift:] = rot[:-shift] @ rot[shift:]
-            shift *= 2
-        steps = self._steps
-        if not self._all_revolute:
-            steps = steps.copy()
-            steps[:n] += self._slide * theta[:, None]
-        increments = np.empty((n + 1, 3))
-        increments[0] = steps[0]
-        np.einsum("nij,nj->ni", rot, steps[1:], out=increments[1:])
-        points = np.cumsum(increments, axis=0)
-        axes = np.einsum("nij,nj->ni", rot, self._axis)
+        out = np.empty((3 * n + 2, 3))  # one allocation for the three results
+        points, increments, axes = out[: n + 1], out[n + 1 : 2 * n + 2], out[2 * n + 2 :]
+        _spatial_forward(
+            theta, self._rot_const, self._rot_sin, self._rot_vers, self._steps, self._slide,
+            self._axis, points, increments, axes,
+        )  # fmt: skip
         return ChainState(self, theta, points, axes, points[:n], points[n], increments[1:])
+
+    def points_at(self, theta: FloatArray) -> FloatArray:
+        """``(n + 1, 3)`` chain points at ``theta``, without the rest of a state."""
+        points = np.empty((self._n + 1, 3))
+        _spatial_forward(
+            theta, self._rot_const, self._rot_sin, self._rot_vers, self._steps, self._slide,
+            self._axis, points, *self._scratch,
+        )  # fmt: skip
+        return points
 
     def point_velocities(self, state: ChainState, qdot: FloatArray) -> FloatArray:
         """``v_k = (sum_{j<=k} omega_j qdot_j) x p_k - sum_{j<=k} omega_j qdot_j x o_j``."""

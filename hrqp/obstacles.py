@@ -20,13 +20,15 @@ the others the consumer estimates it from the positions it saw at its previous t
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable, Iterator
 from typing import NamedTuple
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hrqp._validation import all_finite, as_array, positive
+from hrqp._validation import as_array, positive
 from hrqp.errors import NonFiniteError, ParameterError, ShapeError
 
 FloatArray = NDArray[np.float64]
@@ -285,6 +287,32 @@ def box(
     return [wall(corners[a], corners[b], density, radius) for a, b in edges]
 
 
+@numba.njit(cache=True)
+def _first_invalid(buffer: FloatArray, nonnegative_from: int) -> int:
+    """Index of the first NaN/inf entry, or negative one from ``nonnegative_from``; -1 if none."""
+    for i in range(buffer.shape[0]):
+        x = buffer[i]
+        if not math.isfinite(x) or (i >= nonnegative_from and x < 0.0):
+            return i
+    return -1
+
+
+@numba.njit(cache=True)
+def _estimate(positions, velocities, previous, given, dt, first, out) -> None:
+    """Velocities into ``out``: the given ones, else ``(x - x_prev) / dt`` (0 the first time).
+
+    ``previous`` becomes ``positions``.
+    """
+    for i in range(positions.shape[0]):
+        if given[i]:
+            out[i] = velocities[i]
+        elif first:
+            out[i] = 0.0
+        else:
+            out[i] = (positions[i] - previous[i]) / dt
+        previous[i] = positions[i]
+
+
 class ObstacleVelocities(NamedTuple):
     """Velocities (m/s) of a set's obstacles at one tick, in the set's packed order."""
 
@@ -327,6 +355,9 @@ class ObstacleSet:
     positions, velocities
         The points, segment starts and segment ends (and their velocities) as one flat
         ``((M + 2 L) d,)`` view each, in that order.
+    position_rows
+        :attr:`positions` as ``(M + 2 L, d)`` rows: point ``o`` is row ``o``, segment ``j``
+        runs from row ``M + j`` to row ``M + L + j``.
     radii
         ``(M + L,)`` the point radii, then the segment radii (one view).
     """
@@ -369,6 +400,7 @@ class ObstacleSet:
         positions_end = (m + ends) * d
         self.positions = self._buffer[:positions_end]
         self.velocities = self._buffer[positions_end : 2 * positions_end]
+        self.position_rows = self.positions.reshape(-1, d)
         self._nonnegative = self._buffer[2 * positions_end :]
         self.radii = self._buffer[self._buffer.size - m - n_l :]
         for i, o in enumerate(self._points):
@@ -465,16 +497,14 @@ class ObstacleSet:
         ParameterError
             A charge or radius is negative.
         """
-        if not all_finite(self._buffer):
-            raise NonFiniteError(self._describe(~np.isfinite(self._buffer), "holds NaN or inf"))
-        if self._nonnegative.size and float(np.minimum.reduce(self._nonnegative)) < 0.0:
-            bad = np.zeros(self._buffer.size, dtype=bool)
-            bad[self._buffer.size - self._nonnegative.size :] = self._nonnegative < 0.0
-            raise ParameterError(self._describe(bad, "is negative"))
+        index = _first_invalid(self._buffer, self._buffer.size - self._nonnegative.size)
+        if index >= 0:
+            what = "is negative" if np.isfinite(self._buffer[index]) else "holds NaN or inf"
+            error = ParameterError if what == "is negative" else NonFiniteError
+            raise error(self._describe(index, what))
 
-    def _describe(self, bad: NDArray[np.bool_], what: str) -> str:
-        """Name the first obstacle attribute flagged in ``bad`` (entries of the packed array)."""
-        index = int(np.flatnonzero(bad)[0])
+    def _describe(self, index: int, what: str) -> str:
+        """Name the obstacle attribute of entry ``index`` of the packed array."""
         for name, start, view in self._layout:
             if start <= index < start + view.size:
                 row = (index - start) // (view.size // view.shape[0])
@@ -530,26 +560,29 @@ class VelocityEstimator:
         self._out = np.empty_like(obstacles.velocities)
         n, d = obstacles.n_points, obstacles.dim or 2
         split = [n * d, (n + obstacles.n_segments) * d]
+        self._rows = self._out.reshape(-1, d)
         self._views = ObstacleVelocities(*(p.reshape(-1, d) for p in np.split(self._out, split)))
 
     def reset(self) -> None:
         """Forget the previous positions (the next tick takes unknown velocities as zero)."""
         self._previous = None
 
-    def estimate(self, dt: float) -> ObstacleVelocities:
-        """Velocities for this tick (views of one array that the next call overwrites)."""
+    @property
+    def velocities(self) -> ObstacleVelocities:
+        """The last estimate by obstacle kind (views of the rows :meth:`estimate` returned)."""
+        return self._views
+
+    def estimate(self, dt: float) -> FloatArray:
+        """Velocities for this tick as ``(M + 2 L, d)`` rows.
+
+        Laid out as :attr:`ObstacleSet.position_rows`; one array that the next call overwrites.
+        """
         obs = self.obstacles
         if self._version != obs.flags_version:
             self._given = obs.velocity_given_mask()
             self._version = obs.flags_version
-        given = self._given
-        out = self._out
-        if self._previous is None:
+        first = self._previous is None
+        if first:
             self._previous = obs.positions.copy()
-            np.copyto(out, np.where(given, obs.velocities, 0.0))
-            return self._views
-        np.subtract(obs.positions, self._previous, out=out)
-        out /= dt
-        np.copyto(out, obs.velocities, where=given)
-        self._previous[...] = obs.positions
-        return self._views
+        _estimate(obs.positions, obs.velocities, self._previous, self._given, dt, first, self._out)
+        return self._rows

@@ -51,44 +51,10 @@ MEMORY_FACTOR = 1.25
 
 
 # ---------------------------------------------------------------------------------- kernels
-@numba.njit(cache=True)
-def _surface_distances(starts, ends, points, seg_a, seg_b, radii, link_radius, out) -> float:
-    """``(n, M)`` surface distances of every link/obstacle pair into ``out``; their minimum."""
-    n, m = starts.shape[0], points.shape[0]
-    low = math.inf
-    for k in range(n):
-        for o in range(out.shape[1]):
-            if o < m:
-                d = point_segment(starts[k], ends[k], points[o])[0]
-            else:
-                d = segment_segment(starts[k], ends[k], seg_a[o - m], seg_b[o - m])[0]
-            d -= radii[o] + link_radius
-            out[k, o] = d
-            low = min(low, d)
-    return low
-
-
-@numba.njit(cache=True)
-def _closest(starts, ends, points, seg_a, seg_b, vp, va, vb, k, o, x, c, v) -> float:
-    """Closest points ``x`` (link ``k``) and ``c`` (obstacle ``o``), ``c``'s velocity ``v``.
-
-    Returns the link parameter of ``x``.
-    """
-    m, dim = points.shape[0], starts.shape[1]
-    if o < m:
-        u = point_segment(starts[k], ends[k], points[o])[1]
-        for i in range(dim):
-            c[i] = points[o, i]
-            v[i] = vp[o, i]
-    else:
-        j = o - m
-        _, u, t = segment_segment(starts[k], ends[k], seg_a[j], seg_b[j])
-        for i in range(dim):
-            c[i] = seg_a[j, i] + t * (seg_b[j, i] - seg_a[j, i])
-            v[i] = va[j, i] + t * (vb[j, i] - va[j, i])
-    for i in range(dim):
-        x[i] = starts[k, i] + u * (ends[k, i] - starts[k, i])
-    return u
+# Obstacles travel as one (M + 2 L, d) array of rows (ObstacleSet.position_rows: the M points,
+# the L segment starts, the L segment ends), their velocities alike; obstacle o < M is point o,
+# o >= M is segment j = o - M from row M + j to row M + L + j. Link k runs from chain point k to
+# k + 1. The kernels take arrays one by one: a tuple argument costs numba more to unbox.
 
 
 @numba.njit(cache=True, inline="always")
@@ -98,6 +64,59 @@ def _required(d: float, d_s: float, d_i: float, rate_dt: float) -> float:
     Below ``d_s`` this is the recovery ``d + rate dt (d_s - d)``.
     """
     return d_s if d > d_i else d - rate_dt * (d - d_s)
+
+
+@numba.njit(cache=True, inline="always")
+def _split(obs, n_obs) -> tuple[int, int]:
+    """``(M, L)``: the numbers of point and segment obstacles in the rows ``obs``."""
+    segments = obs.shape[0] - n_obs
+    return n_obs - segments, segments
+
+
+@numba.njit(cache=True, inline="always")
+def _pair_distance(points, k, obs, n_obs, o) -> float:
+    """Centre-line distance of link ``k`` of ``points`` and obstacle ``o`` of the rows ``obs``."""
+    m, segments = _split(obs, n_obs)
+    if o < m:
+        return point_segment(points, k, points, k + 1, obs, o)[0]
+    return segment_segment(points, k, points, k + 1, obs, o, obs, o + segments)[0]
+
+
+@numba.njit(cache=True)
+def _surface_distances(points, obs, radii, link_radius, out) -> float:
+    """``(n, M)`` surface distances of every link/obstacle pair into ``out``; their minimum."""
+    low = math.inf
+    n_obs = out.shape[1]
+    for k in range(out.shape[0]):
+        for o in range(n_obs):
+            d = _pair_distance(points, k, obs, n_obs, o) - radii[o] - link_radius
+            out[k, o] = d
+            low = min(low, d)
+    return low
+
+
+@numba.njit(cache=True, inline="always")
+def _closest(points, obs, vel, n_obs, k, o, x, c, v) -> float:
+    """Closest points ``x`` (link ``k``) and ``c`` (obstacle ``o``), ``c``'s velocity ``v``.
+
+    Returns the link parameter of ``x``.
+    """
+    m, segments = _split(obs, n_obs)
+    dim = points.shape[1]
+    if o < m:
+        u = point_segment(points, k, points, k + 1, obs, o)[1]
+        for i in range(dim):
+            c[i] = obs[o, i]
+            v[i] = vel[o, i]
+    else:
+        e = o + segments  # the segment runs from row o to row e
+        _, u, t = segment_segment(points, k, points, k + 1, obs, o, obs, e)
+        for i in range(dim):
+            c[i] = obs[o, i] + t * (obs[e, i] - obs[o, i])
+            v[i] = vel[o, i] + t * (vel[e, i] - vel[o, i])
+    for i in range(dim):
+        x[i] = points[k, i] + u * (points[k + 1, i] - points[k, i])
+    return u
 
 
 @numba.njit(cache=True)
@@ -122,8 +141,7 @@ def _joint_row(axes, revolute, points, k, u, x, normal, planar, row) -> None:
     alone (the link stretches): ``u`` times its axis, ``u`` the link parameter of ``x``.
     """
     row[:] = 0.0
-    n = row.shape[0]
-    for j in range(min(k + 2, n)):
+    for j in range(min(k + 2, row.shape[0])):
         if not revolute[j]:
             s = 0.0
             for i in range(x.shape[0]):
@@ -147,23 +165,23 @@ def _joint_row(axes, revolute, points, k, u, x, normal, planar, row) -> None:
 
 
 @numba.njit(cache=True)
-def _fill_rows(chain, obs, vel, dist, limits, dt, memory, pairs, first, count, G, h, base) -> None:
+def _fill_rows(
+    points, axes, revolute, planar, obs, vel, dist, limits, dt, memory, pairs, first, count, G, h,
+    base,
+) -> None:  # fmt: skip
     """Rows ``-grad_q d . qdot <= (d - required) / dt + d_dot_obstacle`` of ``pairs[first:count]``.
 
-    ``chain`` = (points, axes, revolute, planar), ``obs`` = (points, segment starts, segment
-    ends), ``vel`` their velocities, ``limits`` = (d_s, d_i, rate). ``base`` gets each row's
-    bound before the pre-tightening by ``memory`` (the pairs' last shortfalls).
+    ``limits`` = (d_s, d_i, rate). ``base`` gets each row's bound before the pre-tightening by
+    ``memory`` (the pairs' last shortfalls).
     """
-    points, axes, revolute, planar = chain
     d_s, d_i, rate = limits
     n_obs = dist.shape[1]
-    starts, ends = points[:-1], points[1:]
     dim = points.shape[1]
     x, c, v, normal = np.empty(dim), np.empty(dim), np.empty(dim), np.empty(dim)
     for r in range(first, count):
         p = pairs[r]
         k, o = p // n_obs, p % n_obs
-        u = _closest(starts, ends, obs[0], obs[1], obs[2], vel[0], vel[1], vel[2], k, o, x, c, v)
+        u = _closest(points, obs, vel, n_obs, k, o, x, c, v)
         norm = 0.0
         for i in range(dim):
             normal[i] = x[i] - c[i]
@@ -183,7 +201,10 @@ def _fill_rows(chain, obs, vel, dist, limits, dt, memory, pairs, first, count, G
 
 
 @numba.njit(cache=True)
-def _build_rows(chain, obs, vel, dist, limits, dt, memory, used, pairs, row_index, G, h, base):
+def _build_rows(
+    points, axes, revolute, planar, obs, vel, dist, limits, dt, memory, used, pairs, row_index, G,
+    h, base,
+):  # fmt: skip
     """Select the closest pairs within ``d_i`` and write their rows; the number of rows.
 
     Rows from the count to ``used`` (the last tick's count) go back to zero with ``h = inf``;
@@ -197,46 +218,39 @@ def _build_rows(chain, obs, vel, dist, limits, dt, memory, used, pairs, row_inde
         h[r] = math.inf
     for r in range(count):
         row_index[pairs[r]] = r
-    _fill_rows(chain, obs, vel, dist, limits, dt, memory, pairs, 0, count, G, h, base)
+    _fill_rows(
+        points, axes, revolute, planar, obs, vel, dist, limits, dt, memory, pairs, 0, count, G, h,
+        base,
+    )  # fmt: skip
     return count
 
 
 @numba.njit(cache=True)
-def _obstacle_moves(obs, vel, dt, out) -> None:
-    """How far each obstacle point may move in ``dt`` (its fastest end, for a segment)."""
-    m = obs[0].shape[0]
-    for o in range(out.shape[0]):
-        if o < m:
-            out[o] = dt * math.sqrt(np.sum(vel[0][o] ** 2))
-        else:
-            va, vb = np.sum(vel[1][o - m] ** 2), np.sum(vel[2][o - m] ** 2)
-            out[o] = dt * math.sqrt(max(va, vb))
+def _moves(vel, n_obs, dt, out) -> None:
+    """How far each obstacle may move in ``dt`` (a segment: its faster end), into ``out``."""
+    m, segments = _split(vel, n_obs)
+    for o in range(n_obs):
+        fast = 0.0
+        for row in (o, o + segments) if o >= m else (o, o):
+            s = 0.0
+            for c in range(vel.shape[1]):
+                s += vel[row, c] ** 2
+            fast = max(fast, s)
+        out[o] = dt * math.sqrt(fast)
 
 
 @numba.njit(cache=True)
-def _exact_after(after, obs, vel, k, o, dt, c0, c1) -> float:
-    """Center-line distance of pair ``(k, o)`` with the links ``after`` and the obstacles moved."""
-    m = obs[0].shape[0]
-    dim = after.shape[1]
-    if o < m:
-        for i in range(dim):
-            c0[i] = obs[0][o, i] + dt * vel[0][o, i]
-        return point_segment(after[k], after[k + 1], c0)[0]
-    for i in range(dim):
-        c0[i] = obs[1][o - m, i] + dt * vel[1][o - m, i]
-        c1[i] = obs[2][o - m, i] + dt * vel[2][o - m, i]
-    return segment_segment(after[k], after[k + 1], c0, c1)[0]
-
-
-@numba.njit(cache=True)
-def _check_step(before, after, dist, obs, vel, sizes, limits, dt, qdot, rows, memory, out):
+def _check_step(
+    before, after, dist, obs, vel, radii, link_radius, limits, dt, qdot, G, h, base, pairs,
+    row_index, count, memory, out,
+):  # fmt: skip
     """The step check on every pair; tightens the rows of the pairs that fell short.
 
     A link point moves at most as far as the farther of the link's ends (the segment maps onto
     the moved segment), and an obstacle point at most ``dt`` times its fastest end, so a pair
     whose distance exceeds its requirement by more than both moves together is safe without an
-    exact distance. ``sizes`` = (obstacle radii, link radius); ``rows`` = (G, h, base, pairs,
-    count, row_index). A short pair without a row goes to ``out`` (pair, distance after,
+    exact distance. ``count`` rows of ``G``, ``h``, ``base`` are in use, ``row_index`` maps a
+    pair to its row. A short pair without a row goes to ``out`` (pair, distance after,
     requirement) for the caller to give one.
 
     Returns
@@ -246,31 +260,30 @@ def _check_step(before, after, dist, obs, vel, sizes, limits, dt, qdot, rows, me
         whether every pair that started at ``>= d_s`` ends at ``>= d_s - GUARANTEE_TOL``; and a
         lower bound of the smallest distance after the step (exact near ``d_s``).
     """
-    radii, link_radius = sizes
     d_s, d_i, rate = limits
-    G, h, base, pairs, count, row_index = rows
     n, n_obs = dist.shape
-    dim = before.shape[1]
-    c0, c1 = np.empty(dim), np.empty(dim)
+    moved = obs + dt * vel
     move_obs = np.empty(n_obs)
-    _obstacle_moves(obs, vel, dt, move_obs)
+    _moves(vel, n_obs, dt, move_obs)
     for r in range(count):
         memory[pairs[r]] = 0.0
     n_out = short = 0
     corrected, safe, low = False, True, math.inf
     for k in range(n):
-        m0 = math.sqrt(np.sum((after[k] - before[k]) ** 2))
-        m1 = math.sqrt(np.sum((after[k + 1] - before[k + 1]) ** 2))
+        m0 = m1 = 0.0
+        for c in range(before.shape[1]):
+            m0 += (after[k, c] - before[k, c]) ** 2
+            m1 += (after[k + 1, c] - before[k + 1, c]) ** 2
+        move_link = math.sqrt(max(m0, m1))
         for o in range(n_obs):
             d = dist[k, o]
             need = _required(d, d_s, d_i, rate * dt)
-            bound = d - max(m0, m1) - move_obs[o]
+            bound = d - move_link - move_obs[o]
             if bound >= need + CORRECTION_TOL:
                 low = min(low, bound)
                 continue
-            end = _exact_after(after, obs, vel, k, o, dt, c0, c1) - radii[o] - link_radius
+            end = _pair_distance(after, k, moved, n_obs, o) - radii[o] - link_radius
             low = min(low, end)
-            floor = d_s if d >= d_s else d
             if d >= d_s and end < d_s - GUARANTEE_TOL:
                 safe = False
             p = k * n_obs + o
@@ -283,6 +296,7 @@ def _check_step(before, after, dist, obs, vel, sizes, limits, dt, qdot, rows, me
                 approach = base[r] - (d - need) / dt
                 predicted = d + dt * (grad_dot + approach)
                 memory[p] = max(0.0, predicted - end)
+            floor = d_s if d >= d_s else d
             if end >= need - max(CORRECTION_TOL, 0.5 * (need - floor)):
                 continue
             short += 1
@@ -299,35 +313,35 @@ def _check_step(before, after, dist, obs, vel, sizes, limits, dt, qdot, rows, me
 
 
 @numba.njit(cache=True)
-def _path_clear(paths, times, obs, vel, radii, link_radius, d_s) -> tuple[bool, float]:
+def _path_clear(paths, time, obs, vel, radii, link_radius, d_s) -> tuple[bool, float]:
     """Whether every pair at ``>= d_s`` on ``paths[0]`` stays there along the whole path.
 
-    ``paths`` is ``(R, n + 1, d)``: the chain points at times ``times`` from now (the obstacles
-    at ``x + t v``). A pair whose distance on ``paths[0]`` exceeds ``d_s`` by more than all its
-    link's and its obstacle's motion along the path is skipped. Returns the verdict and the
-    smallest distance found (exact where computed).
+    ``paths`` is ``(R, n + 1, d)``: the chain points of the path; the obstacles are where they
+    will be ``time`` from now. A pair whose distance on ``paths[0]`` exceeds ``d_s`` by more
+    than its link moves along the path is skipped. Returns the verdict and the smallest
+    distance found (exact where computed).
     """
     n_steps, n_points, dim = paths.shape
     n_obs = radii.shape[0]
-    move_obs = np.empty(n_obs)
-    _obstacle_moves(obs, vel, times[-1], move_obs)
-    moved = np.zeros(n_points)
+    moved = obs + time * vel
+    travel = np.zeros(n_points)
     for r in range(1, n_steps):
         for i in range(n_points):
-            moved[i] += math.sqrt(np.sum((paths[r, i] - paths[r - 1, i]) ** 2))
-    c0, c1 = np.empty(dim), np.empty(dim)
+            s = 0.0
+            for c in range(dim):
+                s += (paths[r, i, c] - paths[r - 1, i, c]) ** 2
+            travel[i] += math.sqrt(s)
     low = math.inf
     for k in range(n_points - 1):
-        reach = max(moved[k], moved[k + 1])
+        reach = max(travel[k], travel[k + 1])
         for o in range(n_obs):
-            start = _exact_after(paths[0], obs, vel, k, o, times[0], c0, c1)
-            start -= radii[o] + link_radius
+            size = radii[o] + link_radius
+            start = _pair_distance(paths[0], k, moved, n_obs, o) - size
             low = min(low, start)
-            if start < d_s or start - reach - move_obs[o] >= d_s:
+            if start < d_s or start - reach >= d_s:
                 continue
             for r in range(1, n_steps):
-                d = _exact_after(paths[r], obs, vel, k, o, times[r], c0, c1)
-                d -= radii[o] + link_radius
+                d = _pair_distance(paths[r], k, moved, n_obs, o) - size
                 low = min(low, d)
                 if d < d_s - GUARANTEE_TOL:
                     return False, low
@@ -340,7 +354,7 @@ class _Tick(NamedTuple):
 
     state: ChainState
     dt: float
-    velocities: tuple[FloatArray, FloatArray, FloatArray]
+    velocities: FloatArray  # (M + 2 L, d) rows, as the obstacles' position rows
 
 
 class ClearanceLimit(RowLimit):
@@ -435,6 +449,8 @@ class ClearanceLimit(RowLimit):
         self._memory = np.zeros(pairs)
         self._short = np.empty((max(pairs, 1), 3))
         self._estimator = VelocityEstimator(self.obstacles)
+        self._axes_source: FloatArray | None = None
+        self._axes_view: FloatArray | None = None
         self._tick: _Tick | None = None
         self.last_min_distance = np.inf
         self.last_active = 0
@@ -453,15 +469,14 @@ class ClearanceLimit(RowLimit):
     def _limits(self) -> tuple[float, float, float]:
         return self.safety_distance, self.influence_distance, self.rate
 
-    def _chain(self, state: ChainState) -> tuple:
-        """Chain points, joint axes and joint kinds as the kernels take them."""
-        axes = state.axes.view(np.float64).reshape(self.nv, 2) if self._planar else state.axes
-        points = np.ascontiguousarray(state.points)
-        return points, np.ascontiguousarray(axes), state.revolute, self._planar
-
-    def _obstacle_arrays(self) -> tuple[FloatArray, FloatArray, FloatArray]:
-        obs = self.obstacles
-        return obs.points, obs.seg_starts, obs.seg_ends
+    def _axes(self, state: ChainState) -> FloatArray:
+        """The joint axes as the kernels take them (``(n, 2)`` reals in the plane)."""
+        if not self._planar:
+            return state.axes
+        if state.axes is not self._axes_source:  # a revolute chain's axes are one constant
+            self._axes_source = state.axes
+            self._axes_view = state.axes.view(np.float64).reshape(self.nv, 2)
+        return self._axes_view
 
     def compute_qp_inequalities(
         self, state: ChainState, dt: float
@@ -482,47 +497,26 @@ class ClearanceLimit(RowLimit):
                 f"clearance gain * dt = {self.gain * dt:g} m must be below d_i - d_s = "
                 f"{d_i - d_s:g} m, or the damper overshoots d_s between ticks"
             )
-        self.obstacles.check()
+        obs = self.obstacles
+        obs.check()
         velocities = self._estimator.estimate(dt)
         self._tick = _Tick(state, dt, velocities)
-        self.last_min_distance = self._measure(state)
+        if self._distance.size == 0:
+            self.last_min_distance = math.inf
+            return self._G, self._h
+        self.last_min_distance = _surface_distances(
+            state.points, obs.position_rows, obs.radii, self.link_radius, self._distance
+        )
         if self.n_rows:
             self.last_active = _build_rows(
-                self._chain(state),
-                self._obstacle_arrays(),
-                velocities,
-                self._distance,
-                self._limits(),
-                dt,
-                self._memory,
-                self.last_active,
-                self._pairs,
-                self._row_index,
-                self._G,
-                self._h,
-                self._base,
-            )
+                state.points, self._axes(state), state.revolute, self._planar,
+                obs.position_rows, velocities, self._distance, self._limits(), dt, self._memory,
+                self.last_active, self._pairs, self._row_index, self._G, self._h, self._base,
+            )  # fmt: skip
         return self._G, self._h
 
-    def _measure(self, state: ChainState) -> float:
-        """Surface distances of every pair at ``state`` into the limit's array; the minimum."""
-        if self._distance.size == 0:
-            return math.inf
-        obs = self.obstacles
-        points = np.ascontiguousarray(state.points)
-        return _surface_distances(
-            points[:-1],
-            points[1:],
-            obs.points,
-            obs.seg_starts,
-            obs.seg_ends,
-            obs.radii,
-            self.link_radius,
-            self._distance,
-        )
-
     def check_step(
-        self, state: ChainState, after: ChainState, qdot: FloatArray, dt: float
+        self, state: ChainState, after: FloatArray, qdot: FloatArray, dt: float
     ) -> StepCheck:
         """Check the step ``qdot`` on the true distances at its end; tighten rows that fell short.
 
@@ -539,7 +533,7 @@ class ClearanceLimit(RowLimit):
         state
             The tick's state (the one :meth:`compute_qp_inequalities` saw).
         after
-            The state at ``q + dt qdot``.
+            ``(nv + 1, task_dim)`` chain points at ``q + dt qdot``.
         qdot
             The candidate command (rad/s).
         dt
@@ -548,24 +542,15 @@ class ClearanceLimit(RowLimit):
         tick = self._tick
         if tick is None or tick.state is not state or self._distance.size == 0:
             return StepCheck(True, False, math.inf, 0)
-        obs = self.obstacles
         n_out, short, corrected, safe, low = _check_step(
-            np.ascontiguousarray(state.points),
-            np.ascontiguousarray(after.points),
-            self._distance,
-            self._obstacle_arrays(),
-            tick.velocities,
-            (obs.radii, self.link_radius),
-            self._limits(),
-            dt,
-            qdot,
-            (self._G, self._h, self._base, self._pairs, self.last_active, self._row_index),
-            self._memory,
-            self._short,
-        )
+            state.points, after, self._distance, self.obstacles.position_rows,
+            tick.velocities, self.obstacles.radii, self.link_radius, self._limits(), dt, qdot,
+            self._G, self._h, self._base, self._pairs, self._row_index, self.last_active,
+            self._memory, self._short,
+        )  # fmt: skip
         for p, end, need in self._short[:n_out].tolist():
             corrected |= self._add_row(int(p), end, need, qdot, tick)
-        return StepCheck(bool(safe), bool(corrected), float(low), int(short))
+        return StepCheck(safe, corrected, low, short)
 
     def _add_row(self, pair: int, end: float, need: float, qdot: FloatArray, tick: _Tick) -> bool:
         """Give a short pair that had no row one (in place of the row with the most room)."""
@@ -581,21 +566,12 @@ class ClearanceLimit(RowLimit):
             self._row_index[self._pairs[r]] = -1
         self._pairs[r] = pair
         self._row_index[pair] = r
+        state = tick.state
         _fill_rows(
-            self._chain(tick.state),
-            self._obstacle_arrays(),
-            tick.velocities,
-            self._distance,
-            self._limits(),
-            tick.dt,
-            self._memory,
-            self._pairs,
-            r,
-            r + 1,
-            self._G,
-            self._h,
-            self._base,
-        )
+            state.points, self._axes(state), state.revolute, self._planar,
+            self.obstacles.position_rows, tick.velocities, self._distance, self._limits(),
+            tick.dt, self._memory, self._pairs, r, r + 1, self._G, self._h, self._base,
+        )  # fmt: skip
         k, o = divmod(pair, self._distance.shape[1])
         d = self._distance[k, o]
         approach = self._base[r] - (d - need) / tick.dt
@@ -607,24 +583,22 @@ class ClearanceLimit(RowLimit):
         )
         return True
 
-    def check_path(self, states: list[ChainState], times: FloatArray) -> bool:
-        """Whether the clearance holds along ``states`` (at ``times`` s from now).
+    def check_path(self, states: list[ChainState], time: float) -> bool:
+        """Whether the clearance holds along the path ``states``.
 
         Every pair that starts the path at ``>= d_s`` must stay at ``>= d_s - GUARANTEE_TOL``,
-        the obstacles moving at this tick's velocities. The controller checks a braking
-        trajectory with it.
+        against the obstacles where this tick's velocities take them ``time`` s from now. The
+        controller checks a braking trajectory with it.
         """
         tick = self._tick
         if tick is None or self._distance.size == 0:
             return True
-        obs = self.obstacles
-        paths = np.stack([s.points for s in states])
         clear, _ = _path_clear(
-            paths,
-            np.ascontiguousarray(times, dtype=np.float64),
-            self._obstacle_arrays(),
+            np.stack([s.points for s in states]),
+            float(time),
+            self.obstacles.position_rows,
             tick.velocities,
-            obs.radii,
+            self.obstacles.radii,
             self.link_radius,
             self.safety_distance,
         )

@@ -406,13 +406,14 @@ class QPController(NullSpaceLaw):
 
     def _task_velocity(self, jac: FloatArray, xdot: FloatArray) -> FloatArray:
         """``xdot``, scaled down (direction kept) when beyond any speed the tip can reach."""
-        speed = math.sqrt(float(xdot @ xdot))
+        square = xdot.dot(xdot)
+        if square <= TASK_SPEED_CAP * TASK_SPEED_CAP:
+            return xdot
+        speed = math.sqrt(float(square))
         if not math.isfinite(speed):
             raise NonFiniteError(
                 "the task velocity is not finite: task_gain times the tip error overflowed"
             )
-        if speed <= TASK_SPEED_CAP:
-            return xdot
         reach = float(np.linalg.norm(jac, axis=0) @ np.minimum(self.arm.velocity_limit, 1e12))
         cap = max(TASK_SPEED_CAP, 10.0 * reach)
         return xdot * (cap / speed) if speed > cap else xdot
@@ -518,20 +519,25 @@ class QPController(NullSpaceLaw):
         arm cannot stop at once, so a step is accepted only when the braking that would follow
         it keeps the clearance (and braking from an accepted step is then always safe).
         """
-        if not self._checking:
+        checking = self._checking
+        if not checking:
             return _NO_CHECK
-        after = self.arm.advance(state, dt * qdot)
-        checks = [limit.check_step(state, after, qdot, dt) for limit in self._checking]
-        check = checks[0]
-        if len(checks) > 1:
+        displacement = dt * qdot
+        after = self.arm.advanced_points(state, displacement)
+        if len(checking) == 1:
+            check = checking[0].check_step(state, after, qdot, dt)
+        else:
+            checks = [limit.check_step(state, after, qdot, dt) for limit in checking]
             check = StepCheck(
                 all(c.safe for c in checks),
                 any(c.corrected for c in checks),
                 min(c.min_distance for c in checks),
                 sum(c.violations for c in checks),
             )
-        if check.safe and self._brakes and not self._braking_clear(after, qdot, dt):
-            check = check._replace(safe=False)
+        if check.safe and self._brakes:
+            after_state = self.arm.advance(state, displacement)
+            if not self._braking_clear(after_state, qdot, dt):
+                check = check._replace(safe=False)
         return check
 
     def _braking_clear(self, after: ChainState, qdot: FloatArray, dt: float) -> bool:
@@ -551,8 +557,7 @@ class QPController(NullSpaceLaw):
         # The obstacles as they will be at the end of this tick: braking is the backup against
         # the scene the arm moves into; an obstacle that keeps moving is the next ticks' rows'
         # (retreating from it, not stopping, is what keeps clear of it).
-        times = np.full(len(states), dt)
-        return all(limit.check_path(states, times) for limit in self._checking)
+        return all(limit.check_path(states, dt) for limit in self._checking)
 
     def _solved_code(self, found: _Outcome) -> QPStatusCode:
         if found.result.status is SolveStatus.INACCURATE:

@@ -117,13 +117,20 @@ class RowLimit(ABC):
         """
 
     def check_step(
-        self, state: ChainState, after: ChainState, qdot: FloatArray, dt: float
+        self, state: ChainState, after: FloatArray, qdot: FloatArray, dt: float
     ) -> StepCheck:
-        """Check the command ``qdot`` on the state ``after`` it leads to; may correct the rows."""
+        """Check the command ``qdot`` on the chain points ``after`` it leads to.
+
+        ``after`` is ``(nv + 1, task_dim)``, the points at ``q + dt qdot``; the limit may
+        correct its rows (then :attr:`StepCheck.corrected`).
+        """
         return StepCheck(True, False, float("inf"), 0)
 
-    def check_path(self, states: list[ChainState], times: FloatArray) -> bool:
-        """Whether the limit's guarantee holds along ``states`` (at ``times`` s from now)."""
+    def check_path(self, states: list[ChainState], time: float) -> bool:
+        """Whether the limit's guarantee holds along the path ``states``.
+
+        ``time``: when (s from now) the scene is taken, for limits on moving things.
+        """
         return True
 
     def reset(self) -> None:  # noqa: B027 - optional hook
