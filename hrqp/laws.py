@@ -179,16 +179,25 @@ class ResolutionLaw(ABC):
 
     def limit_step(self, state: ChainState, qdot: FloatArray, dt: float) -> FloatArray:
         """Scale ``qdot`` so that no chain point moves farther than allowed in one tick."""
+        scale = self.step_scale(state, qdot, dt)
+        return qdot if scale == 1.0 else qdot * scale
+
+    def step_scale(self, state: ChainState, qdot: FloatArray, dt: float) -> float:
+        """The factor in ``(0, 1]`` that keeps every chain point's travel in one tick allowed.
+
+        The travel allowed is ``max_point_step`` and ``clearance_fraction`` times the distance
+        from the links to the potential's singular set (the obstacles' charges).
+        """
         allowed = self.max_point_step
         if self.clearance_fraction is not None and self.potential is not None:
             distance = self.potential.singular_distance(None, state)
             if distance < math.inf:
                 allowed = min(allowed, self.clearance_fraction * distance)
         if allowed == math.inf:
-            return qdot
+            return 1.0
         v = state.point_velocities(qdot)
         travel = math.sqrt(float(np.max(np.einsum("kd,kd->k", v, v)))) * dt
-        return qdot * (allowed / travel) if travel > allowed else qdot
+        return allowed / travel if travel > allowed else 1.0
 
     @abstractmethod
     def command(self, state: ChainState, xdot: FloatArray, dt: float) -> FloatArray:

@@ -67,6 +67,7 @@ def rollout(
     steps: int,
     *,
     before_tick: Callable[[float], None] | None = None,
+    after_tick: Callable[[float, FloatArray, FloatArray], None] | None = None,
 ) -> Rollout:
     """Integrate ``q <- q (+) dt * qdot`` for ``steps`` ticks (explicit Euler on the manifold).
 
@@ -84,6 +85,9 @@ def rollout(
         Number of ticks.
     before_tick
         Called with ``t`` before each tick (to move obstacles, for instance).
+    after_tick
+        Called with ``t``, the command and the configuration it led to, after each tick (to
+        record what the controller reported, for instance).
     """
     arm = controller.arm
     dt = positive(dt, "dt")
@@ -106,4 +110,6 @@ def rollout(
         ticks[i] = time.perf_counter() - start
         qdots[i] = qdot
         q = arm.integrate(q, dt * qdot)
+        if after_tick is not None:
+            after_tick(t, qdot, q)
     return Rollout(np.arange(steps + 1) * dt, qs, qdots, tips, targets, ticks)

@@ -377,68 +377,6 @@ def test_sparse_and_dense_formulations_agree(rng):
     np.testing.assert_allclose(x_sparse, x_dense, atol=1e-6)
 
 
-def test_an_inaccurate_active_set_solve_is_rejected(rng, monkeypatch):
-    # Fault injection: the equality check (C qdot = r to 1e-9) is the one KKT test that catches
-    # an inaccurate small solve on its own (nothing else binds here: a wide box, rows far away).
-    from hrqp.qp import OSQPBackend, active_set
-
-    n, k = 10, 3
-    backend = OSQPBackend()
-    form = SparseFormulation(n, 2, k, 10.0)
-    jac, xdot, grad, _, _, _, _ = _tick_data(rng, n=n, k=k)
-    wide = np.full(n, 100.0)
-    form.fill(jac, xdot, grad, 100.0, -wide, wide, rng.normal(size=(k, n)), np.full(k, 10.0))
-    backend.solve(form)
-    assert backend.guess.solve(form) is not None
-    exact = active_set._posv
-
-    def perturbed(error):
-        def posv(a, b, *args):
-            c, x, info = exact(a, b, *args)
-            return c, x + error, info
-
-        return posv
-
-    monkeypatch.setattr(active_set, "_posv", perturbed(1e-6))
-    assert backend.guess.solve(form) is None
-    monkeypatch.setattr(active_set, "_posv", perturbed(1e-14))  # rounding-sized: still exact
-    assert backend.guess.solve(form) is not None
-
-
-def test_a_binding_row_that_no_longer_holds_with_equality_is_rejected(rng, monkeypatch):
-    # Fault injection on a binding row's multiplier alone. With the row orthogonal to the task
-    # rows, a smaller multiplier moves qdot along G_0 only: the task equalities, the other rows
-    # and the signs still hold, G_0 qdot drops below h_0, and only the binding rows' lower side
-    # (complementarity) catches it.
-    from hrqp.qp import OSQPBackend, active_set
-
-    n, k = 10, 3
-    backend = OSQPBackend()
-    form = SparseFormulation(n, 2, k, 10.0)
-    jac, xdot, grad, _, _, _, _ = _tick_data(rng, n=n, k=k)
-    rows = rng.normal(size=(k, n))
-    rows[0] -= np.linalg.lstsq(jac, jac @ rows[0], rcond=None)[0]  # orthogonal to J's rows
-    wide = np.full(n, 100.0)
-    form.fill(jac, xdot, grad, 100.0, -wide, wide, rows, np.full(k, 10.0))
-    free = backend.solve(form).x[:n]
-    h = np.array([rows[0] @ free - 0.05, 10.0, 10.0])  # row 0 must bind
-    form.fill(jac, xdot, grad, 100.0, -wide, wide, rows, h)
-    backend.solve(form)
-    np.testing.assert_array_equal(backend.guess.rows, [0])
-    found = backend.guess.solve(form)
-    assert found is not None
-    np.testing.assert_allclose(found[0], _exact(form), rtol=0, atol=1e-6)
-    exact = active_set._posv
-
-    def perturbed(a, b, *args):
-        c, x, info = exact(a, b, *args)
-        x[-1] -= 1e-6  # the binding row's multiplier (still <= 0: the sign check passes)
-        return c, x, info
-
-    monkeypatch.setattr(active_set, "_posv", perturbed)
-    assert backend.guess.solve(form) is None
-
-
 def test_large_row_block_copies_only_the_rows_in_use(rng):
     # Above PREFIX_COPY_MIN fill writes the rows up to the last used one and zeroes the rows it
     # wrote before; the dense formulation (with the unused rows zero, as RowLimit promises) is
@@ -615,7 +553,7 @@ def test_osqp_restarts_rho_after_an_adaptive_update():
     from hrqp.qp import OSQPBackend
 
     # OSQP on every tick (no active-set guess), so that its iterations are what is measured.
-    osqp = OSQPBackend(active_set_guess=False)
+    osqp = OSQPBackend(active_set=False)
     qp = QPController(arm, StiffnessPotential(1.0, np.zeros(20), arm), osqp, limits)
     # A limit carries state from tick to tick (velocities, shortfalls): one per controller.
     ref_limits = [VelocityLimit(arm), PositionLimit(arm), ClearanceLimit(arm, obstacles)]
@@ -640,8 +578,8 @@ def test_osqp_solves_with_the_used_rows_only(rng):
     from hrqp.qp import ClarabelBackend, OSQPBackend
 
     n, k = 12, 5
-    compact = OSQPBackend(active_set_guess=False)  # OSQP every time: its workspaces count
-    full, clarabel = OSQPBackend(compact=False, active_set_guess=False), ClarabelBackend()
+    compact = OSQPBackend(active_set=False)  # OSQP every time: its workspaces count
+    full, clarabel = OSQPBackend(compact=False, active_set=False), ClarabelBackend()
     form = SparseFormulation(n, 2, k, 1e4)
     counts = set()
     for used in [0, 2, 5, 2, 1, 0, 3, 2]:
@@ -800,7 +738,7 @@ def test_osqp_prefix_and_gathered_rows_agree(rng):
     from hrqp.qp import OSQPBackend
 
     n, k = 10, 4
-    compact = OSQPBackend(active_set_guess=False)  # OSQP every time: its workspaces count
+    compact = OSQPBackend(active_set=False)  # OSQP every time: its workspaces count
     form = SparseFormulation(n, 2, k, 10.0)
     solved = 0
     for which in [[0, 1], [1, 3], [0, 1], [2, 3], [0, 1, 2], [0, 2, 3], [], [0]]:
@@ -855,7 +793,7 @@ def _obstacle_scene(n=20):
 
 
 @pytest.mark.parametrize("scene", ["obstacles", "limits"])
-def test_active_set_guess_is_the_exact_optimum(scene):
+def test_active_set_answers_are_the_exact_optimum(scene):
     # Each tick first solves on the last tick's binding set and keeps that point only if it
     # passes every KKT test. Compare each tick with Clarabel (interior point, tight) and with
     # daqp (exact active set) on the same data; both accepted and rejected guesses must occur.
@@ -890,66 +828,17 @@ def test_active_set_guess_is_the_exact_optimum(scene):
         np.testing.assert_allclose(qdot, np.clip(ref, qp.lower, qp.upper), rtol=0, atol=1e-6)
         exact = np.clip(_exact(form)[:n], qp.lower, qp.upper)
         np.testing.assert_allclose(qdot, exact, rtol=0, atol=1e-6)
-        guess = qp.backend.guess
-        if qp.status.message.startswith("solved (last active set"):  # answered by the guess
-            assert qp.status.iterations == 1
+        solver = qp.backend.active_set
+        if qp.status.message.startswith("solved (active set"):  # answered by the active set
             # Exactly feasible (no ADMM tolerance):
             G, h = form.row_block.T, form.u[form.clearance_rows]
             assert np.all(G @ qdot <= h + 1e-9)
             assert np.all(qdot <= qp.upper + 1e-9)
             assert np.all(qdot >= qp.lower - 1e-9)
-            bound += bool(guess.rows.size) or bool(guess.upper.any() or guess.lower.any())
+            bound += bool(solver.rows.size) or bool(solver.upper.any() or solver.lower.any())
         q = q + 0.01 * qdot
-    assert guess.accepted > ticks // 2
-    assert guess.rejected > 0
+    assert solver.accepted > ticks // 2
     assert bound > 10  # accepted points with binding rows or box sides, not only free ones
-
-
-def test_a_wrong_active_set_guess_is_rejected(rng):
-    # Learn the binding set of one QP, then change the data so that another set binds: the
-    # guess must refuse the new QP (KKT fails), and the backend then answers with OSQP.
-    from hrqp.qp import OSQPBackend
-
-    n, k = 10, 3
-    backend = OSQPBackend()
-    form = SparseFormulation(n, 2, k, 10.0)
-    jac, xdot, grad, _, _, _, _ = _tick_data(rng, n=n, k=k)
-    rows = rng.normal(size=(k, n))
-    wide = np.full(n, 100.0)
-    form.fill(jac, xdot, grad, 100.0, -wide, wide, rows, np.full(k, 10.0))
-    first = backend.solve(form)  # nothing binds: the guess is "no active constraint"
-    assert first.iterations > 1
-    assert backend.guess.rows.size == 0
-    assert not backend.guess.upper.any()
-    assert not backend.guess.lower.any()
-    # Now a row must bind: at the unconstrained optimum it reads G_0 qdot = a, so ask for less.
-    a = rows[0] @ first.x[:n]
-    form.fill(jac, xdot, grad, 100.0, -wide, wide, rows, np.array([a - 0.05, 10.0, 10.0]))
-    assert backend.guess.solve(form) is None
-    got = backend.solve(form)
-    assert got.iterations > 1  # OSQP answered
-    ref = _exact(form)
-    np.testing.assert_allclose(got.x, ref, rtol=0, atol=1e-6)
-    assert rows[0] @ got.x[:n] == pytest.approx(a - 0.05, abs=1e-9)
-    # The binding set was learnt: the same QP again is answered by the guess, exactly.
-    again = backend.solve(form)
-    assert again.iterations == 1
-    assert again.message.startswith("solved (last active set")
-    np.testing.assert_array_equal(backend.guess.rows, [0])
-    np.testing.assert_allclose(again.x, ref, rtol=0, atol=1e-6)
-    # A task velocity whose multiplier exceeds rho (and nothing else binds): a zero slack is no
-    # longer optimal, so the guess (learnt with s = 0) must refuse it and the slack opens.
-    backend, huge = OSQPBackend(), np.full(n, 1e6)
-    form.fill(jac, xdot, grad, 100.0, -huge, huge, rows, np.full(k, 1e6))
-    assert backend.solve(form).iterations > 1
-    assert backend.guess.solve(form) is not None  # the same QP: the guess holds
-    fast = 1e5 * xdot / np.linalg.norm(xdot)  # |lam| >= 1e5 / sigma_max(J)^2 >> rho = 100
-    form.fill(jac, fast, grad, 100.0, -huge, huge, rows, np.full(k, 1e6))
-    assert backend.guess.solve(form) is None
-    relaxed = backend.solve(form)
-    assert np.abs(relaxed.x[n:]).max() > 1e-3
-    exact = _exact(form)
-    np.testing.assert_allclose(relaxed.x, exact, rtol=0, atol=1e-9 * np.abs(exact).max())
 
 
 ZERO_LENGTH_URDF = """<robot name="zero"><link name="base"/><link name="a"/><link name="b"/>

@@ -137,7 +137,7 @@ def test_failures_are_recorded_not_raised(small: Path):
         assert ok.limit_violations == 0
         assert ok.min_clearance > 0
         assert ok.tick_us_median <= ok.tick_us_p95 <= ok.tick_us_p99
-        assert ok.iterations_median > 0
+        assert ok.iterations_max > 0  # (a tick on the last active set takes no step)
         missing = by["no_such_solver", n]
         assert missing.status == "missing"
         assert not missing.success

@@ -1,6 +1,6 @@
 """QP control of hyper-redundant arms: formulation, limits, backends and the controller."""
 
-from hrqp.qp.active_set import ActiveSetGuess
+from hrqp.qp.active_set import ActiveSetSolver
 from hrqp.qp.backends import (
     CLARABEL_SETTINGS,
     OSQP_SETTINGS,
@@ -29,7 +29,7 @@ __all__ = [
     "CLARABEL_SETTINGS",
     "OSQP_SETTINGS",
     "AccelerationLimit",
-    "ActiveSetGuess",
+    "ActiveSetSolver",
     "BackendResult",
     "BoxLimit",
     "ClarabelBackend",

@@ -1,247 +1,464 @@
-"""Exact solve of a tick's QP on the previous tick's active set, accepted only if KKT holds.
+"""The tick's QP by a dual active-set method (Goldfarb-Idnani), warm-started from the last tick.
 
-Between two control ticks the arm moves a little, so the set of binding constraints (clearance
-rows, box sides) rarely changes. With that set and a zero task slack the QP of
-:class:`~hrqp.qp.formulation.SparseFormulation` is an equality-constrained least-squares
-problem in ``qdot`` (the Hessian of ``qdot`` is the identity):
+The QP of :class:`~hrqp.qp.formulation.SparseFormulation` in the variables
+``z = [qdot, s+, s-]`` is
 
-    min 1/2 ||qdot + g||^2  s.t.  C qdot = r,  qdot_B = b_B,    C = [J; G_R],  r = [xdot; h_R],
+    min 1/2 z^T H z + c^T z,   H = diag(1, ..., 1, W, ..., W),  c = [g, rho, ..., rho],
+    s.t. J qdot + s+ - s- = xdot  (E),   G qdot <= h  (rows),   bounds on z  (box, s+- >= 0).
 
-whose solution is ``qdot_F = -g_F + C_F^T lam`` with ``(C_F C_F^T) lam = r - C_B b_B + C_F g_F``
-(``F`` the free joints, ``B`` those at a box side, ``R`` the binding rows): one small
-``(m + |R|)`` system instead of an ADMM run and a polish. The result is returned only if it
-satisfies every KKT condition of the full QP to ``1e-9``: all box sides and rows (primal), the
-signs of the row and box multipliers, and ``|lam_task| <= rho`` (then a zero slack is optimal,
-see docs/qp.md). The QP is strictly convex, so such a point *is* its unique solution, the one
-OSQP's polished answer approximates; any failed check leaves the tick to OSQP.
+Goldfarb and Idnani's dual method keeps a point that is optimal for the constraints in its
+*active set* (the task equalities, some rows, some bounds) with nonnegative multipliers, and adds
+the most violated constraint one at a time. Each addition moves the primal point and the
+multipliers together along the direction that keeps the active constraints and stationarity;
+when a multiplier would turn negative first (a *partial step*) that constraint leaves the set
+and the addition goes on. A violated constraint that depends on the active ones (a pair counted
+from both of its links, obstacles clustered around a joint: common in clutter) is handled by
+such partial steps, so degenerate rows need no special case, and the method ends in finitely
+many steps at the QP's unique solution, exact: every step solves the KKT system of the active
+set, with no tolerance of its own.
+
+The active bounds fix their variables, so each step factors only the Gram matrix
+``N_F H_F^-1 N_F^T`` of the task and the active rows over the free variables, ``(m + |R|)``
+square. Between ticks the active set rarely changes: each tick starts from the last one (after
+dropping any constraint whose multiplier the new data makes negative), so most ticks take zero
+to two steps. A tick that needs more than :data:`MAX_STEPS`, or whose rows cannot be met (no
+step reduces a violation), is left to OSQP.
 """
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg.lapack import dposv as _posv
 
 from hrqp.qp.formulation import INFINITY, SparseFormulation
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
-BoolArray = NDArray[np.bool_]
 
-__all__ = ["ActiveSetGuess"]
+__all__ = ["ACTIVE_TOL", "MAX_STEPS", "PRIMAL_TOL", "ActiveSetSolver"]
 
 PRIMAL_TOL = 1e-9
-"""Largest violation of a box side, a row or the equalities (rad/s, m/s) of an accepted point."""
-
-DUAL_TOL = 1e-9
-"""Largest wrong-signed multiplier, relative to ``1 + rho``, of an accepted point."""
+"""Largest violation of a row or a bound (rad/s, m/s) at an accepted point."""
 
 ACTIVE_TOL = 1e-7
-"""A constraint whose OSQP multiplier exceeds this (in magnitude) is taken as binding."""
+"""A constraint whose OSQP multiplier exceeds this is taken as binding when OSQP answered."""
+
+MAX_STEPS = 60
+"""Additions and removals one tick may make before it is handed to OSQP."""
+
+DEPENDENT = 1e-12
+"""Relative size of ``n . dz`` below which an added constraint depends on the active ones."""
+
+CONVERGED, OVER_BUDGET, INFEASIBLE, SINGULAR = 0, 1, 2, 3
+FREE, LOWER, UPPER = 0, -1, 1
 
 
-class ActiveSetGuess:
-    """The binding set of the last solution, and the exact solve of a new tick on it.
+@numba.njit(cache=True)
+def _cholesky_solve(a: FloatArray, b: FloatArray) -> bool:
+    """Solve ``a x = b`` in place (``b`` becomes ``x``), ``a`` symmetric positive definite."""
+    p = a.shape[0]
+    for j in range(p):
+        s = a[j, j]
+        for k in range(j):
+            s -= a[j, k] * a[j, k]
+        if not s > 1e-300:
+            return False
+        d = math.sqrt(s)
+        a[j, j] = d
+        for i in range(j + 1, p):
+            t = a[i, j]
+            for k in range(j):
+                t -= a[i, k] * a[j, k]
+            a[i, j] = t / d
+    for i in range(p):
+        t = b[i]
+        for k in range(i):
+            t -= a[i, k] * b[k]
+        b[i] = t / a[i, i]
+    for i in range(p - 1, -1, -1):
+        t = b[i]
+        for k in range(i + 1, p):
+            t -= a[k, i] * b[k]
+        b[i] = t / a[i, i]
+    return True
+
+
+@numba.njit(cache=True, inline="always")
+def _normal(cols, n, m, c, j) -> float:
+    """Entry ``j`` of the normal of general constraint ``c`` (``c < m`` task, else row ``c - m``).
+
+    Task row ``a``: ``[J[a], e_a, -e_a]``; row ``r``: ``[G[r], 0, 0]``.
+    """
+    if j < n:
+        return cols[j, c] if c < m else cols[j, c + 1]
+    if c < m:
+        if j == n + c:
+            return 1.0
+        if j == n + m + c:
+            return -1.0
+    return 0.0
+
+
+@numba.njit(cache=True)
+def _gram(cols, n, m, active, bound, hinv, out) -> bool:
+    """Factor ``N_F H_F^-1 N_F^T`` of the active general constraints into ``out`` (Cholesky)."""
+    p = active.shape[0]
+    for a in range(p):
+        for b in range(a + 1):
+            out[a, b] = 0.0
+    for j in range(hinv.shape[0]):
+        if bound[j] != FREE:
+            continue
+        for a in range(p):
+            na = _normal(cols, n, m, active[a], j)
+            if na == 0.0:
+                continue
+            na *= hinv[j]
+            for b in range(a + 1):
+                out[a, b] += na * _normal(cols, n, m, active[b], j)
+    for a in range(p):
+        for b in range(a):
+            out[b, a] = out[a, b]
+    return True
+
+
+@numba.njit(cache=True)
+def _factor_solve(gram_work, gram, rhs) -> bool:
+    """``gram^-1 rhs`` into ``rhs`` (a copy of ``gram`` is factored)."""
+    p = rhs.shape[0]
+    for a in range(p):
+        for b in range(p):
+            gram_work[a, b] = gram[a, b]
+    return _cholesky_solve(gram_work[:p, :p], rhs)
+
+
+@numba.njit(cache=True)
+def _direction(cols, n, m, active, bound, hinv, gram, work, normal, dz, dw, du):
+    """The step of adding the constraint with ``normal``; returns ``normal . dz``.
+
+    ``dz`` (primal), ``dw`` (active general multipliers) and ``du`` (bound multipliers of the
+    fixed variables) per unit of the new multiplier. Keeps the active constraints
+    (``N dz = 0``, ``dz_B = 0``) and stationarity with the new constraint's multiplier growing
+    at rate one.
+    """
+    p = active.shape[0]
+    nz = hinv.shape[0]
+    for a in range(p):  # N_F H_F^-1 n_F
+        s = 0.0
+        for j in range(nz):
+            if bound[j] == FREE and normal[j] != 0.0:
+                s += _normal(cols, n, m, active[a], j) * hinv[j] * normal[j]
+        dw[a] = -s
+    if p and not _factor_solve(work, gram, dw[:p]):
+        return math.nan
+    along = 0.0
+    for j in range(nz):
+        t = normal[j]
+        for a in range(p):
+            t += _normal(cols, n, m, active[a], j) * dw[a]
+        if bound[j] == FREE:
+            dz[j] = -hinv[j] * t
+            du[j] = 0.0
+            along += normal[j] * dz[j]
+        else:
+            dz[j] = 0.0
+            du[j] = -bound[j] * t  # a fixed variable's bound multiplier takes what is left
+    return along
+
+
+@numba.njit(cache=True)
+def _equality_point(cols, n, m, active, bound, hinv, c, lo, up, rhs_all, gram, work, z, w, u):
+    """The optimum of the QP with the active set held with equality; its multipliers.
+
+    ``rhs_all`` holds the task's ``xdot`` then the rows' ``h``.
+    """
+    p = active.shape[0]
+    nz = hinv.shape[0]
+    for j in range(nz):
+        if bound[j] == LOWER:
+            z[j] = lo[j]
+        elif bound[j] == UPPER:
+            z[j] = up[j]
+    for a in range(p):  # N_F H_F^-1 N_F^T w = -b + N_B z_B - N_F H_F^-1 c_F
+        s = -rhs_all[active[a]]
+        for j in range(nz):
+            na = _normal(cols, n, m, active[a], j)
+            if na != 0.0:
+                s += na * (z[j] if bound[j] != FREE else -hinv[j] * c[j])
+        w[a] = s
+    if p and not _factor_solve(work, gram, w[:p]):
+        return False
+    for j in range(nz):
+        t = c[j]
+        for a in range(p):
+            t += _normal(cols, n, m, active[a], j) * w[a]
+        if bound[j] == FREE:
+            z[j] = -hinv[j] * t
+            u[j] = 0.0
+        else:  # stationarity H z + c + N^T w + u (side) e_j = 0 at the fixed value
+            u[j] = -bound[j] * (z[j] / hinv[j] + t)
+    return True
+
+
+@numba.njit(cache=True)
+def _most_violated(cols, n, m, k, h, lo, up, z, in_rows, bound, normal) -> tuple[int, float]:
+    """The most violated constraint and its violation (``-1`` when none).
+
+    Row ``r`` comes back as ``r``, a bound of variable ``j`` as ``k + j``; its normal (in the
+    ``n . z <= b`` sense) goes to ``normal``.
+    """
+    best, worst = -1, PRIMAL_TOL
+    for r in range(k):
+        if in_rows[r] or h[r] >= INFINITY:
+            continue
+        s = -h[r]
+        for j in range(n):
+            s += cols[j, m + 1 + r] * z[j]
+        if s > worst:
+            best, worst = r, s
+    for j in range(z.shape[0]):
+        if bound[j] == FREE:
+            if z[j] - up[j] > worst:
+                best, worst = k + j, z[j] - up[j]
+            elif lo[j] - z[j] > worst:
+                best, worst = k + j, lo[j] - z[j]
+    normal[:] = 0.0
+    if best >= k:
+        j = best - k
+        normal[j] = 1.0 if z[j] > up[j] else -1.0
+    elif best >= 0:
+        for j in range(n):
+            normal[j] = cols[j, m + 1 + best]
+    return best, worst
+
+
+@numba.njit(cache=True)
+def _dual_active_set(cols, xdot, h, g, lo_q, up_q, rho, w_slack, in_rows, bound, max_steps, z):
+    """Goldfarb-Idnani from the active set ``(in_rows, bound)`` (updated in place).
+
+    Returns (status, steps, multipliers): ``z`` is the solution when status is
+    :data:`CONVERGED`; the multipliers are the task's, then the active rows' (in ``in_rows``
+    order), then the bounds', for a warm start of another solver.
+    """
+    n, m, k = g.shape[0], xdot.shape[0], h.shape[0]
+    nz = n + 2 * m
+    hinv, c = np.empty(nz), np.empty(nz)
+    lo, up = np.empty(nz), np.empty(nz)
+    for j in range(nz):
+        hinv[j] = 1.0 if j < n else 1.0 / w_slack
+        c[j] = g[j] if j < n else rho
+        lo[j] = lo_q[j] if j < n else 0.0
+        up[j] = up_q[j] if j < n else INFINITY
+    rhs_all = np.concatenate((xdot, h))
+    for r in range(k):
+        if h[r] >= INFINITY:
+            in_rows[r] = False
+    active_list = [a for a in range(m)]
+    for r in range(k):
+        if in_rows[r]:
+            active_list.append(m + r)
+    cap = m + k
+    gram, work = np.empty((cap, cap)), np.empty((cap, cap))
+    w, u = np.zeros(cap), np.zeros(nz)
+    normal, dz, dw, du = np.zeros(nz), np.zeros(nz), np.zeros(cap), np.zeros(nz)
+    steps = 0
+    # Warm start: the equality optimum of the last active set, minus its wrong-signed
+    # constraints.
+    while True:
+        active = np.array(active_list, dtype=np.int64)
+        p = active.shape[0]
+        _gram(cols, n, m, active, bound, hinv, gram)
+        if not _equality_point(
+            cols, n, m, active, bound, hinv, c, lo, up, rhs_all, gram, work, z, w, u
+        ):
+            if len(active_list) == m and not np.any(bound != FREE):
+                return SINGULAR, steps, w
+            # The last active set has dependent rows: start from the task alone.
+            active_list = [a for a in range(m)]
+            in_rows[:] = False
+            bound[:] = FREE
+            continue
+        worst, which = 0.0, -1
+        for a in range(m, p):
+            if w[a] < worst:
+                worst, which = w[a], a
+        for j in range(nz):
+            if bound[j] != FREE and u[j] < worst:
+                worst, which = u[j], p + j
+        if which < 0:
+            break
+        steps += 1
+        if steps > max_steps:
+            return OVER_BUDGET, steps, w
+        if which < p:
+            in_rows[active[which] - m] = False
+            active_list.pop(which)
+        else:
+            bound[which - p] = FREE
+    # Additions, each by full or partial steps.
+    while True:
+        added, violation = _most_violated(cols, n, m, k, h, lo, up, z, in_rows, bound, normal)
+        if added < 0:
+            return CONVERGED, steps, w
+        grown = 0.0  # the new constraint's multiplier
+        while True:
+            steps += 1
+            if steps > max_steps:
+                return OVER_BUDGET, steps, w
+            active = np.array(active_list, dtype=np.int64)
+            p = active.shape[0]
+            _gram(cols, n, m, active, bound, hinv, gram)
+            along = _direction(cols, n, m, active, bound, hinv, gram, work, normal, dz, dw, du)
+            if math.isnan(along):
+                return SINGULAR, steps, w
+            scale = 0.0
+            for j in range(nz):
+                scale = max(scale, abs(normal[j]) * math.sqrt(hinv[j]))
+            full = violation / -along if along < -DEPENDENT * scale * scale else math.inf
+            partial, drop = math.inf, -1
+            for a in range(m, p):
+                if dw[a] < 0.0 and -w[a] / dw[a] < partial:
+                    partial, drop = -w[a] / dw[a], a
+            for j in range(nz):
+                if bound[j] != FREE and du[j] < 0.0 and -u[j] / du[j] < partial:
+                    partial, drop = -u[j] / du[j], p + j
+            step = min(full, partial)
+            if step == math.inf:
+                return INFEASIBLE, steps, w
+            for j in range(nz):
+                z[j] += step * dz[j]
+                u[j] += step * du[j]
+            for a in range(p):
+                w[a] += step * dw[a]
+            grown += step
+            violation += step * along
+            if full <= partial:  # the constraint is met: it joins the active set
+                if added < k:
+                    in_rows[added] = True
+                    active_list.append(m + added)
+                    w[p] = grown
+                else:
+                    j = added - k
+                    bound[j] = UPPER if normal[j] > 0.0 else LOWER
+                    z[j] = up[j] if normal[j] > 0.0 else lo[j]
+                    u[j] = grown
+                break
+            if drop < p:  # a row's multiplier reached zero: it leaves, the addition goes on
+                in_rows[active[drop] - m] = False
+                active_list.pop(drop)
+                for a in range(drop, p - 1):
+                    w[a] = w[a + 1]
+            else:
+                bound[drop - p] = FREE
+                u[drop - p] = 0.0
+
+
+class ActiveSetSolver:
+    """The tick's QP by Goldfarb-Idnani steps from the last tick's active set.
+
+    Parameters
+    ----------
+    max_steps
+        Additions and removals one solve may make (the iteration budget) before :meth:`solve`
+        gives up.
 
     Attributes
     ----------
-    rows
-        Indices (within the ``K`` general rows) of the binding rows, sorted.
-    upper, lower
-        ``(nv,)`` masks of the joints at their upper and lower box side.
+    iterations
+        Steps the last :meth:`solve` took.
+    status
+        Outcome code of the last :meth:`solve` (0 converged, 1 over budget, 2 infeasible rows,
+        3 singular).
     accepted, rejected
         How many :meth:`solve` calls returned a solution, and how many handed the tick back.
     """
 
-    __slots__ = (
-        "_binding",
-        "_box",
-        "_cols",
-        "_fixed",
-        "_form",
-        "_free",
-        "_primal",
-        "_urows",
-        "_v",
-        "_v_rows",
-        "_v_task",
-        "_viol",
-        "_viol2",
-        "_z_box",
-        "_z_rows",
-        "_z_task",
-        "accepted",
-        "lower",
-        "rejected",
-        "rows",
-        "upper",
-    )
-
-    def __init__(self) -> None:
-        self.rows: IntArray | None = None  # None: no guess (first tick, or a slack in use)
-        self.upper: BoolArray | None = None
-        self.lower: BoolArray | None = None
-        self._box = False
-        self._form: SparseFormulation | None = None  # the form the guess was learnt on
-        self._cols: IntArray | None = None  # columns of column_block holding [J; G_R]^T
-        self._urows: IntArray | None = None  # entries of u holding [xdot; h_R]
-        self._fixed: BoolArray | None = None  # joints at a box side
-        self._free: FloatArray | None = None  # (nv, 1): 1.0 for a free joint, 0.0 for a fixed one
-        self._binding: IntArray | None = None  # entries of v holding G_R qdot
-        # Scratch of the primal check, per form: v = column_block^T qdot = [J qdot; 1^T qdot;
-        # G qdot], and z = A [qdot; 0], all rows (the slack rows stay 0).
-        self._v: FloatArray | None = None
-        self._v_task = self._v_rows = self._v
-        self._z_task = self._z_box = self._z_rows = self._viol = self._viol2 = self._v
-        self._primal: tuple[FloatArray, FloatArray, FloatArray] | None = None  # z, l, u
+    def __init__(self, max_steps: int = MAX_STEPS) -> None:
+        self.max_steps = int(max_steps)
+        self._form: SparseFormulation | None = None
+        self._rows = np.zeros(0, dtype=np.bool_)
+        self._bound = np.zeros(0, dtype=np.int8)
+        self.iterations = 0
+        self.status = CONVERGED
         self.accepted = 0
         self.rejected = 0
 
+    @property
+    def rows(self) -> IntArray:
+        """Binding rows of the current active set."""
+        return np.flatnonzero(self._rows)
+
+    @property
+    def upper(self) -> NDArray[np.bool_]:
+        """Joints at their upper box side."""
+        return self._bound[: self._form.nv] == UPPER if self._form is not None else self._bound
+
+    @property
+    def lower(self) -> NDArray[np.bool_]:
+        """Joints at their lower box side."""
+        return self._bound[: self._form.nv] == LOWER if self._form is not None else self._bound
+
     def clear(self) -> None:
-        """Forget the guess."""
-        self.rows = self.upper = self.lower = self._form = None
+        """Forget the active set (the next solve starts from the task equality alone)."""
+        self._form = None
+
+    def _bind(self, form: SparseFormulation) -> None:
+        if self._form is not form:
+            self._form = form
+            self._rows = np.zeros(form.k, dtype=np.bool_)
+            self._bound = np.zeros(form.nv + 2 * form.m, dtype=np.int8)
 
     def learn(self, form: SparseFormulation, rows: IntArray, x: FloatArray, y: FloatArray) -> None:
-        """Take the binding set of a solution ``x``, ``y`` (OSQP's signs) of ``form``.
+        """Take the active set of an OSQP solution ``x``, ``y`` (OSQP's signs) of ``form``.
 
         ``y`` holds the task, box, slack and then the general ``rows`` (the rows that the
-        solved QP kept, as indices into ``K``). A solution with a nonzero slack gives no guess,
-        and neither does a form whose ``qdot`` Hessian is not the identity.
+        solved QP kept, as indices into ``K``).
         """
-        n, m = form.nv, form.m
-        q = form.q
-        if (
-            form.elastic
-            or float(np.abs(x[n:]).max(initial=0.0)) > PRIMAL_TOL
-            or (
-                # The solve assumes P_qq = I and one L1 weight rho for all slacks (as fill writes).
-                np.any(form.P_diag[:n] != 1.0) or np.any(q[n:] != q[n])
-            )
-        ):
+        if form.elastic:
             self.clear()
             return
-        y_box = y[m : m + n]
-        self.upper = y_box > ACTIVE_TOL
-        self.lower = y_box < -ACTIVE_TOL
-        self._fixed = self.upper | self.lower
-        self._box = bool(np.count_nonzero(self._fixed))
-        self._free = (~self._fixed).astype(float)[:, None]
-        R = rows[y[n + 3 * m :] > ACTIVE_TOL]
-        self.rows = R
-        task = np.arange(m)
-        # Column j of column_block is [J[:, j], 1, G[:, j]]; the task rows have l = u = xdot.
-        self._binding = m + 1 + R
-        self._cols = np.concatenate([task, self._binding])
-        self._urows = np.concatenate([task, n + 3 * m + R])
-        if self._form is not form or self._v is None:
-            self._v = np.empty(m + 1 + form.k)
-            self._v_task, self._v_rows = self._v[:m], self._v[m + 1 :]
-            z = np.zeros(form.nc)
-            self._z_task, self._z_box, self._z_rows = z[:m], z[m : m + n], z[n + 3 * m :]
-            self._primal = (z, form.l, form.u)
-            self._viol, self._viol2 = np.empty(z.size), np.empty(z.size)
-        self._form = form
-
-    def solve(
-        self, form: SparseFormulation
-    ) -> tuple[FloatArray, tuple[FloatArray, FloatArray | None]] | None:
-        """The solution ``x`` of ``form``'s QP on the guessed binding set, or ``None``.
-
-        ``None`` when a KKT condition fails (or the guess cannot be solved); otherwise ``x``
-        and the multipliers for :meth:`duals` (built only if OSQP needs a warm start).
-        """
-        if form is not self._form:  # no guess, or one for another problem
-            return None
+        self._bind(form)
         n, m = form.nv, form.m
-        R = self.rows
-        r = form.u.take(self._urows)  # [xdot; h_R]
-        r_list = r.tolist()  # (Python floats: a few entries)
-        if R.size and max(r_list[m:]) >= INFINITY:  # a binding row went out of use
-            self.rejected += 1
+        y_box = y[m : m + n]
+        side = np.where(y_box < -ACTIVE_TOL, LOWER, FREE)
+        self._bound[:n] = np.where(y_box > ACTIVE_TOL, UPPER, side)
+        self._bound[n:] = np.where(x[n : n + 2 * m] <= PRIMAL_TOL, LOWER, FREE)
+        self._rows[:] = False
+        self._rows[rows[y[n + 3 * m :] > ACTIVE_TOL]] = True
+
+    def solve(self, form: SparseFormulation) -> FloatArray | None:
+        """The solution ``z = [qdot, s+, s-]`` of ``form``'s QP, or ``None`` (give it to OSQP).
+
+        Starts from the last active set learnt or found on ``form`` (the task alone otherwise).
+        """
+        if form.elastic or np.any(form.P_diag[: form.nv] != 1.0):
             return None
-        Ct = form.column_block.take(self._cols, axis=1)  # C^T = [J; G_R]^T, (nv, m + |R|)
-        g = form.gradient_term
-        x = np.zeros(form.nz)
-        qdot = x[:n]
-        # Cholesky (LAPACK dposv): C C^T is symmetric positive definite unless the rows are
-        # dependent. Passed transposed (Fortran order: no copy; lower=1 reads the same upper
-        # triangle) and overwritten (both are scratch): ~0.3 us, against ~0.7 us with the
-        # wrapper's copies and ~4 us for np.linalg.solve.
-        if self._box:
-            up, lo = form.box_upper, form.box_lower
-            b = np.where(self.upper, up, np.where(self.lower, lo, 0.0))
-            Cf = Ct * self._free
-            _, lam, info = _posv(Cf.T.dot(Cf).T, r - b.dot(Ct) + g.dot(Cf), 1, 1, 1)
-            np.copyto(qdot, np.where(self._fixed, b, Ct.dot(lam) - g))
-        else:
-            # The ndarray.dot method: half the call overhead of the @ operator on small arrays.
-            rhs = g.dot(Ct)
-            rhs += r
-            _, lam, info = _posv(Ct.T.dot(Ct).T, rhs, 1, 1, 1)
-            np.subtract(Ct.dot(lam), g, out=qdot)
-        if info:  # rows and task dependent: leave it to OSQP
+        self._bind(form)
+        n, m = form.nv, form.m
+        z = np.zeros(form.nz)
+        self.status, self.iterations, _ = _dual_active_set(
+            form.column_block, form.u[:m], form.u[form.clearance_rows], form.gradient_term,
+            form.box_lower, form.box_upper, float(form.q[n]), float(form.P_diag[n]),
+            self._rows, self._bound, self.max_steps, z,
+        )  # fmt: skip
+        if self.status == CONVERGED and not self._task_met(form, z):
+            self.status = SINGULAR  # an ill-conditioned factorisation: not an exact point
+        if self.status != CONVERGED:
             self.rejected += 1
-            return None
-        # Primal: every row of the full QP at [qdot; 0] at once, l - tol <= A z <= u + tol (the
-        # task equalities, the box, the slack rows and all general rows in use; a near-singular
-        # C C^T shows up here), and the binding rows' lower side G_R qdot >= h_R - tol.
-        v = self._v
-        np.dot(qdot, form.column_block, out=v)
-        z, lo, up = self._primal
-        self._z_task[...] = self._v_task
-        self._z_box[...] = qdot
-        self._z_rows[...] = self._v_rows
-        viol = self._viol
-        np.subtract(z, up, out=viol)
-        np.maximum(viol, np.subtract(lo, z, out=self._viol2), out=viol)
-        ok = float(np.maximum.reduce(viol)) <= PRIMAL_TOL  # (no ndarray.max wrapper)
-        if ok and R.size:  # h_R - G_R qdot, in Python floats (a few values)
-            ok = max(map(float.__sub__, r_list[m:], v.take(self._binding).tolist())) <= PRIMAL_TOL
-        rho = float(form.q[n])
-        dual_tol = DUAL_TOL * (1.0 + rho)
-        if ok:
-            # Binding rows push (G qdot <= h: lam <= 0), and a zero slack is optimal
-            # (rho - lam_t >= 0 for s+, rho + lam_t >= 0 for s-). Python floats: m + |R| values.
-            lam_l = lam.tolist()
-            ok = max(lam_l[m:], default=0.0) <= dual_tol and (
-                max(map(abs, lam_l[:m])) <= rho + dual_tol
-            )
-        nu = None
-        if ok and self._box:
-            # Box multipliers: qdot + g - C^T lam is <= 0 at an upper side, >= 0 at a lower one.
-            nu = qdot + g - Ct.dot(lam)
-            ok = not (
-                np.count_nonzero(nu[self.upper] > dual_tol)
-                or np.count_nonzero(nu[self.lower] < -dual_tol)
-            )
-        if not ok:
-            self.rejected += 1
+            self.clear()
             return None
         self.accepted += 1
-        return x, (lam, nu)
+        return z
 
-    def duals(
-        self, form: SparseFormulation, found: tuple[FloatArray, FloatArray | None]
-    ) -> FloatArray:
-        """OSQP's multipliers ``y`` (all ``K`` general rows) of a point :meth:`solve` accepted.
+    @staticmethod
+    def _task_met(form: SparseFormulation, z: FloatArray) -> bool:
+        """Whether ``J qdot + s+ - s- = xdot`` holds to :data:`PRIMAL_TOL`.
 
-        ``found`` is the second item that :meth:`solve` returned, for the same ``form`` data
-        and guess. OSQP's convention is ``P x + q + A^T y = 0``: the task rows take ``-lam``,
-        the slack rows ``-(rho -+ lam)`` (their lower sides bind), the box ``-nu`` and the
-        binding rows ``-lam``.
+        It is the one equality that the steps keep only through their factorisations.
         """
-        lam, nu = found
         n, m = form.nv, form.m
-        q = form.q
-        lam_t = lam[:m]
-        y = np.zeros(form.nc)
-        y[:m] = -lam_t
-        if nu is not None:
-            y[m : m + n] = np.where(self.upper | self.lower, -nu, 0.0)
-        s = n + m
-        y[s : s + m] = lam_t - q[n : n + m]
-        y[s + m : s + 2 * m] = -lam_t - q[n + m :]
-        R = self.rows
-        if R.size:
-            y[n + 3 * m + R] = -lam[m:]
-        return y
+        residual = z[:n] @ form.jac_block + z[n : n + m] - z[n + m : n + 2 * m] - form.u[:m]
+        return bool(np.abs(residual).max() <= PRIMAL_TOL * (1.0 + np.abs(form.u[:m]).max()))

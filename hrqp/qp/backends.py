@@ -5,8 +5,8 @@ pattern of :class:`~hrqp.qp.formulation.SparseFormulation`; later ticks only wri
 (OSQP's ``update(q, l, u, Ax)``, Clarabel's ``update(q, A, b)``), so the symbolic factorisation
 and the ~0.5 ms setup of ``qpsolvers.solve_qp`` stay out of the hot path. OSQP keeps one such
 workspace per number of general rows in use (the unused ones, ``h = +inf``, are left out), and is
-called only when the exact solve on the last tick's binding set
-(:class:`~hrqp.qp.active_set.ActiveSetGuess`) fails its KKT check.
+called only when the exact active-set steps from the last tick's binding set
+(:class:`~hrqp.qp.active_set.ActiveSetSolver`) do not settle within their iteration budget.
 """
 
 from __future__ import annotations
@@ -23,7 +23,8 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from hrqp.errors import SolverError
-from hrqp.qp.active_set import ActiveSetGuess
+from hrqp.qp.active_set import INFEASIBLE as INFEASIBLE_ROWS
+from hrqp.qp.active_set import ActiveSetSolver
 from hrqp.qp.formulation import INFINITY, SparseFormulation
 
 FloatArray = NDArray[np.float64]
@@ -150,15 +151,15 @@ class OSQPBackend(QPBackend):
         next tick's active set is usually the one rho started from; see docs/qp.md).
     compact
         Solve with the used general rows only (default); ``False``: one workspace with all ``K``.
-    active_set_guess
-        First solve each tick exactly on the last solution's binding set
-        (:class:`~hrqp.qp.active_set.ActiveSetGuess`), and call OSQP only if that point fails
-        the KKT conditions (default); ``False``: OSQP every tick.
+    active_set
+        First solve each tick by exact primal-dual active-set steps from the last solution's
+        binding set (:class:`~hrqp.qp.active_set.ActiveSetSolver`), and call OSQP only if they
+        do not settle within their budget (default); ``False``: OSQP every tick.
 
     Attributes
     ----------
-    guess
-        The :class:`~hrqp.qp.active_set.ActiveSetGuess` (``None`` when off); its ``accepted``
+    active_set
+        The :class:`~hrqp.qp.active_set.ActiveSetSolver` (``None`` when off); its ``accepted``
         and ``rejected`` count the ticks it answered and those it left to OSQP.
     """
 
@@ -171,7 +172,7 @@ class OSQPBackend(QPBackend):
         refine_eps: float = OSQP_REFINE_EPS,
         reset_rho: bool = True,
         compact: bool = True,
-        active_set_guess: bool = True,
+        active_set: bool = True,
     ) -> None:
         import osqp
 
@@ -185,10 +186,8 @@ class OSQPBackend(QPBackend):
         # read from the last workspace only then (they stay there until it solves again).
         self._x: FloatArray | None = None
         self._rows: NDArray[np.intp] | None = None
-        self.guess = ActiveSetGuess() if active_set_guess else None
-        # Multipliers of a tick that the guess answered, and its form: OSQP's next warm start.
-        self._y_guess: tuple[FloatArray, FloatArray | None] | None = None
-        self._guess_form: SparseFormulation | None = None
+        self.active_set = ActiveSetSolver() if active_set else None
+        self._active_answered = False  # whether the active-set steps answered the last tick
         self._eps = (self.settings["eps_abs"], self.settings["eps_rel"])
         self._refine_eps = float(refine_eps)
         self._refine = bool(self.settings.get("polishing")) and self._refine_eps < min(self._eps)
@@ -230,9 +229,10 @@ class OSQPBackend(QPBackend):
         """Drop the workspaces."""
         self._spaces.clear()
         self._last = None
-        self._x = self._rows = self._y_guess = None
-        if self.guess is not None:
-            self.guess.clear()
+        self._x = self._rows = None
+        self._active_answered = False
+        if self.active_set is not None:
+            self.active_set.clear()
 
     def _workspace(
         self, form: SparseFormulation, rows: NDArray[np.intp]
@@ -274,20 +274,30 @@ class OSQPBackend(QPBackend):
         space.solver.update_data_mat(P_x=None, P_i=None, A_x=sub.A_data, A_i=None)
 
     def solve(self, form: SparseFormulation) -> BackendResult:
-        """Update the workspace with ``form``'s values and solve (setup on first use)."""
+        """Solve ``form``'s QP: active-set steps first, OSQP (set up on first use) if need be."""
         start = time.perf_counter()
-        guess = self.guess
-        if guess is not None and guess.rows is not None:
-            found = guess.solve(form)
-            if found is not None:
-                self._x, self._y_guess = found[0], found[1]
-                self._guess_form = form
+        active = self.active_set
+        if active is not None:
+            x = active.solve(form)
+            if x is None and active.status == INFEASIBLE_ROWS:
+                # A certificate: no step could meet a violated row (OSQP would take its whole
+                # budget to say the same).
                 return BackendResult(
-                    found[0],
-                    SolveStatus.SOLVED,
-                    1,  # one active-set iteration: the equality-constrained solve
+                    None,
+                    SolveStatus.INFEASIBLE,
+                    active.iterations,
                     time.perf_counter() - start,
-                    "solved (last active set, KKT verified)",
+                    "infeasible (active set: a row no step can meet)",
+                )
+            if x is not None:
+                self._x = x
+                self._active_answered = True
+                return BackendResult(
+                    x,
+                    SolveStatus.SOLVED,
+                    active.iterations,
+                    time.perf_counter() - start,
+                    "solved (active set, KKT verified)",
                 )
         rows = form.used_rows() if self.compact and not form.elastic else np.arange(form.k)
         k = rows.size
@@ -306,18 +316,15 @@ class OSQPBackend(QPBackend):
                 space.solver.update_data_vec(q=data.q, l=data.l, u=data.u)
                 space.solver.update_data_mat(P_x=None, P_i=None, A_x=data.A_data, A_i=None)
         solver = space.solver
-        if self._warm and self._x is not None:
-            if self._y_guess is not None:
-                if self._guess_form is form:
-                    # The guess answered last tick: start from its exact solution.
-                    y = guess.duals(form, self._y_guess)
-                    base = form.nc - form.k
-                    solver.warm_start(self._x, np.concatenate([y[:base], y[base:][rows]]))
+        if self._warm and self._x is not None and self._x.shape[0] == form.nz:
+            if self._active_answered:
+                # The active-set steps answered last tick: start from that exact solution.
+                space.wrapper.warm_start(x=self._x)
             elif space is not self._last:
                 # Another workspace answered last tick: start from its solution (the duals of
                 # rows present in both; a new row starts at 0).
                 solver.warm_start(self._x, self._warm_duals(form, rows))
-        self._y_guess = None
+        self._active_answered = False
         self._last = space
         try:
             solver.solve()
@@ -342,8 +349,8 @@ class OSQPBackend(QPBackend):
             # One dot product catches NaN and inf (inf - inf and 0 * inf are NaN).
             if math.isfinite(x @ x):
                 self._x, self._rows = x, rows
-                if guess is not None:
-                    guess.learn(form, rows, x, solver.solution.y)
+                if active is not None:
+                    active.learn(form, rows, x, solver.solution.y)
             else:
                 x, status = None, SolveStatus.FAILED
         if x is None:
@@ -360,8 +367,9 @@ class OSQPBackend(QPBackend):
     def _forget(self) -> None:
         """After a failed solve: the next one warm-starts from the workspace's own iterates."""
         self._x = self._rows = self._last = None
-        if self.guess is not None:
-            self.guess.clear()
+        self._active_answered = False
+        if self.active_set is not None:
+            self.active_set.clear()
 
     def _refine_solve(self, space: _OSQPWorkspace, spent: int) -> tuple[Any, int, int, int]:
         """Finish a solve whose polish failed by the ADMM at a tight tolerance, in budget.

@@ -46,6 +46,10 @@ CORRECTION_TOL = 1e-7
 CONTACT_SEPARATION = 1e-12
 """Centre-line separation (m) below which a pair has no direction (its row is zero)."""
 
+SLACK = 0.25
+"""Fraction of a pair's damper rate (approach allowed, or recovery) by which its true distance
+may miss the damper's promise before its row is corrected."""
+
 MEMORY_FACTOR = 1.25
 """The last tick's shortfall of a pair, times this, pre-tightens the pair's next row."""
 
@@ -117,6 +121,18 @@ def _closest(points, obs, vel, n_obs, k, o, x, c, v) -> float:
     for i in range(dim):
         x[i] = points[k, i] + u * (points[k + 1, i] - points[k, i])
     return u
+
+
+@numba.njit(cache=True, inline="always")
+def _tightened(base: float, by: float) -> float:
+    """A row's bound ``base`` tightened ``by`` a measured shortfall rate.
+
+    A row that allows some approach (``base >= 0``) is tightened no further than standing still
+    (``0``): standing still keeps such a pair where it is, so the row can always be met; one
+    that demands a retreat (recovery below ``d_s``, an obstacle closing in) is tightened in
+    full, or the curvature of the retreat would eat the recovery.
+    """
+    return base - by if base < 0.0 else max(base - by, 0.0)
 
 
 @numba.njit(cache=True)
@@ -197,7 +213,7 @@ def _fill_rows(
             G[r, j] = -G[r, j]
         d = dist[k, o]
         base[r] = (d - _required(d, d_s, d_i, rate * dt)) / dt + approach
-        h[r] = base[r] - MEMORY_FACTOR * memory[p] / dt
+        h[r] = _tightened(base[r], MEMORY_FACTOR * memory[p] / dt)
 
 
 @numba.njit(cache=True)
@@ -296,8 +312,7 @@ def _check_step(
                 approach = base[r] - (d - need) / dt
                 predicted = d + dt * (grad_dot + approach)
                 memory[p] = max(0.0, predicted - end)
-            floor = d_s if d >= d_s else d
-            if end >= need - max(CORRECTION_TOL, 0.5 * (need - floor)):
+            if end >= need - max(CORRECTION_TOL, SLACK * rate * dt * abs(d - d_s)):
                 continue
             short += 1
             if r < 0:
@@ -305,7 +320,7 @@ def _check_step(
                     out[n_out, 0], out[n_out, 1], out[n_out, 2] = p, end, need
                     n_out += 1
                 continue
-            tight = base[r] - (memory[p] + CORRECTION_TOL + max(0.0, need - predicted)) / dt
+            tight = _tightened(base[r], (memory[p] + CORRECTION_TOL) / dt)
             if tight < h[r]:
                 h[r] = tight
                 corrected = True
@@ -524,9 +539,9 @@ class ClearanceLimit(RowLimit):
         ``after``, the obstacles at ``x + dt v``), the others by a bound on how far they can
         move. A pair's requirement is its damper's promise,
         ``d - dt xi (d - d_s) / (d_i - d_s)`` (the recovery below ``d_s``), and ``d_s`` beyond
-        ``d_i``; a pair that misses it by more than half its margin over ``d_s`` (over ``d``
-        below ``d_s``), or by more than :data:`CORRECTION_TOL` at ``d_s``, gets its row
-        tightened by the measured shortfall, or a row if it had none.
+        ``d_i``; a pair that misses it by more than :data:`SLACK` of its damper rate (and
+        :data:`CORRECTION_TOL`) gets its row tightened by the measured shortfall, or a row if
+        it had none.
 
         Parameters
         ----------
@@ -578,9 +593,7 @@ class ClearanceLimit(RowLimit):
         predicted = d + tick.dt * (approach - float(self._G[r] @ qdot))
         shortfall = max(0.0, predicted - end)
         self._memory[pair] = shortfall
-        self._h[r] = (
-            self._base[r] - (shortfall + CORRECTION_TOL + max(0.0, need - predicted)) / tick.dt
-        )
+        self._h[r] = _tightened(self._base[r], (shortfall + CORRECTION_TOL) / tick.dt)
         return True
 
     def check_path(self, states: list[ChainState], time: float) -> bool:

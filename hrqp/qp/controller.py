@@ -377,16 +377,37 @@ class QPController(NullSpaceLaw):
         return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
     def limit_step(self, state: ChainState, qdot: FloatArray, dt: float) -> FloatArray:
-        """The laws' per-tick travel cap, unless a row limit checks the true step.
+        """The command as it is: :meth:`command` already applied the travel cap, in the QP."""
+        return qdot
 
-        The cap (``max_point_step``, ``clearance_fraction``) keeps an unconstrained tick from
-        tunnelling through an obstacle; a clearance that checks each step makes it redundant,
-        and scaling a checked command afterwards could undo its check (a link that must retreat
-        from a moving obstacle would retreat too slowly).
+    def _capped_solve(
+        self, state: ChainState, solved: _Outcome, dt: float, tick: _Tick
+    ) -> _Outcome:
+        """The laws' per-tick travel cap (``max_point_step``, ``clearance_fraction``), in the QP.
+
+        When the solution's fastest chain point would travel farther than allowed, the QP is
+        solved again in its box shrunk by that factor towards the box's point nearest zero:
+        the rows still hold (a scaled command would retreat too slowly from an obstacle that
+        closes in), and the step stays small enough for the rows' first order. When the shrunk
+        QP has no solution, the uncapped one stands.
         """
-        if self._checking:
-            return qdot
-        return super().limit_step(state, qdot, dt)
+        scale = self.step_scale(state, solved.qdot, dt)
+        if scale == 1.0 or tick.late():
+            return solved
+        form = self.formulation
+        box = form.box
+        full = box.copy()
+        base = self._safe_command(full[0], full[1])
+        np.add(base, scale * (full - base), out=box)
+        res, used = self._solve_once(form, tick)
+        qdot = (
+            None if res.x is None else np.minimum(np.maximum(res.x[: self.arm.nv], box[0]), box[1])
+        )
+        box[...] = full
+        if qdot is None:
+            return solved
+        tick.stages.append("capped")
+        return _Outcome(qdot, res.x[: self.arm.nv], res, used, solved.check)
 
     def _null_gradient(self, state: ChainState, jac: FloatArray, dt: float) -> FloatArray:
         """``null_gain alpha grad V``: the QP's linear cost, with the null-space step control."""
@@ -489,25 +510,36 @@ class QPController(NullSpaceLaw):
         if not self.backend.checks_finite:
             res = _finite(res)
         tick.record(res, self.backend.name)
-        if res.x is None and self.fallback is not None and not tick.late():
+        failed = res.x is None and res.status is not SolveStatus.INFEASIBLE
+        if failed and self.fallback is not None and not tick.late():
             res = _finite(self.fallback.solve(form))
             tick.record(res, self.fallback.name)
             return res, self.fallback.name
         return res, self.backend.name
 
     def _solve_checked(self, state: ChainState, dt: float, tick: _Tick) -> _Outcome:
-        """Solve, check the step, and solve again while the check tightens rows."""
+        """Solve, check the step, and solve again while the check tightens rows.
+
+        A correction that leaves the step worse (its smallest distance lower) shows that the
+        step is beyond the rows' first order (a far joint swinging far in one tick): the better
+        step is kept, and shortening it is left to :meth:`_shrink`.
+        """
         form = self.formulation
+        best: _Outcome | None = None
         for attempt in range(MAX_CORRECTIONS + 1):
             res, used = self._solve_once(form, tick)
             if res.x is None:
-                return _Outcome(None, None, res, used, _NO_CHECK)
+                return best or _Outcome(None, None, res, used, _NO_CHECK)
             raw = res.x[: self.arm.nv]
             # Clipping is exact for box bounds: solver tolerance can never exceed a limit.
             qdot = np.minimum(np.maximum(raw, self._lower), self._upper)
-            check = self._check(state, qdot, dt)
-            if not check.corrected or attempt == MAX_CORRECTIONS or tick.late():
-                return _Outcome(qdot, raw, res, used, check)
+            found = self._capped_solve(state, _Outcome(qdot, raw, res, used, _NO_CHECK), dt, tick)
+            found = found._replace(check=self._check(state, found.qdot, dt))
+            if best is not None and found.check.min_distance < best.check.min_distance:
+                return best
+            best = found
+            if not found.check.corrected or attempt == MAX_CORRECTIONS or tick.late():
+                return found
             tick.stages.append("corrected")
             form.write_rows(*self._current_rows())
         raise AssertionError("unreachable")
