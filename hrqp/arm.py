@@ -46,11 +46,17 @@ _PARSER_STACK_PER_JOINT = 16 * 1024
 (the default 8 MB thread stack overflows near 3500 joints)."""
 
 
-def _check_joints(root: ET.Element) -> None:
-    """Refuse what Pinocchio would read silently wrong: mimic joints, limits without bounds."""
+def _check_joints(root: ET.Element, chain: set[str]) -> None:
+    """Refuse what Pinocchio would read silently wrong on the ``chain`` joints.
+
+    A mimic joint or a ``<limit>`` without lower and upper is an error on the path to the tip;
+    off it the joint is locked at its neutral value anyway (a gripper's mimicking finger).
+    """
     names = {j.get("name") for j in root.iter("joint")}
     for joint in root.iter("joint"):
         name, kind = joint.get("name"), joint.get("type")
+        if name not in chain:
+            continue
         mimic = joint.find("mimic")
         if mimic is not None:
             master = mimic.get("joint")
@@ -92,15 +98,14 @@ def _parse_on_large_stack(text: str, n_joints: int) -> pin.Model:
     return result["model"]
 
 
-def _build_model(text: str) -> pin.Model:
+def _build_model(text: str) -> tuple[pin.Model, ET.Element]:
     try:
         root = ET.fromstring(text)
     except ET.ParseError as exc:
         raise URDFError(f"malformed URDF XML: {exc}") from exc
     if root.tag != "robot":
         raise URDFError(f"URDF root element must be <robot>, got <{root.tag}>")
-    _check_joints(root)
-    return _parse_on_large_stack(text, sum(1 for _ in root.iter("joint")))
+    return _parse_on_large_stack(text, sum(1 for _ in root.iter("joint"))), root
 
 
 def _default_tip(model: pin.Model) -> int:
@@ -248,7 +253,7 @@ class Arm:
             joint between the root and the tip.
         """
         text = _read_source(source)
-        model = _build_model(text)
+        model, root = _build_model(text)
         if tip is not None:
             if not model.existFrame(tip):
                 raise UnknownFrameError(f"no link or frame named {tip!r} in the URDF")
@@ -266,6 +271,7 @@ class Arm:
                     "floating bases and multi-dof joints are not supported"
                 )
         path = set(int(j) for j in model.supports[parent])
+        _check_joints(root, {str(model.names[j]) for j in path})
         locked = [j for j in range(1, model.njoints) if j not in path]
         if locked:
             model = pin.buildReducedModel(model, locked, pin.neutral(model))

@@ -27,6 +27,9 @@ FloatArray = NDArray[np.float64]
 
 __all__ = ["ClearanceReport", "ElectricPotential", "LinkDistances", "clearances", "link_distances"]
 
+ZERO_LENGTH = 1e-12
+"""Relative link length (of the longest) below which a link is a point and carries no charge."""
+
 
 @dataclass(frozen=True)
 class ClearanceReport:
@@ -299,13 +302,19 @@ class ElectricPotential(Potential):
         self.link_charge = charge
         self.k = positive(k, "k")
         self._cache: dict | None = None
+        # A link of zero length (consecutive joints sharing an origin, as on most 7-DoF arms) is
+        # a point of the chain: it carries no line charge (the limit of one is a point charge,
+        # which the links beside it already account for), so the kernels see only the others.
+        lengths = arm.link_lengths()
+        self.charged = np.flatnonzero(lengths > ZERO_LENGTH * max(1.0, float(lengths.max())))
+        """Indices of the links that carry charge (those of nonzero length)."""
+        n = arm.n_links
+        every = self.charged.size == n
+        self._ends = (slice(0, n), slice(1, n + 1)) if every else (self.charged, self.charged + 1)
         # Chains with revolute joints only have rigid links: the fused point-charge kernels
-        # apply (links of zero length, which the general kernel rejects, keep the general path).
-        self._rigid = bool(arm.revolute.all())
-        self._lengths: FloatArray | None = None
-        if self._rigid:
-            self._lengths = arm.link_lengths()
-            self._rigid = bool((self._lengths > 0.0).all())
+        # apply when every link has a charge.
+        self._rigid = bool(arm.revolute.all()) and every
+        self._lengths: FloatArray | None = lengths if self._rigid else None
         self._plan: tuple | None = None
 
     def _state(self, q: ArrayLike, state: ChainState | None) -> ChainState:
@@ -357,8 +366,10 @@ class ElectricPotential(Potential):
 
         The control laws ask for the gradient, the value and the singular distance of the
         same state in one tick; the last evaluation is kept and reused while the chain points,
-        the obstacles and the charges are unchanged.
+        the obstacles and the charges are unchanged. The obstacles' state is checked first:
+        an edit in place (``obstacle.position[0] = nan``) raises here, at its first use.
         """
+        self.obstacles.check()
         key = self._key(state)
         cache = self._cache
         if (
@@ -422,14 +433,14 @@ class ElectricPotential(Potential):
     def _point_nodes(self, state: ChainState, gradient: bool) -> tuple:
         """The general point-charge kernel on the chain's nodes (any chain, exact contact test)."""
         obs = self.obstacles
-        n = state.points.shape[0]
+        if not self.charged.size:
+            return 0.0, np.zeros_like(state.points) if gradient else None, None
         return coulomb._ps_nodes(
             np.ascontiguousarray(state.points.T),
-            slice(0, n - 1),
-            slice(1, n),
+            *self._ends,
             obs.points,
             obs.point_charges,
-            self.link_charge,
+            self.link_charge[self.charged],
             self.k,
             gradient,
         )
@@ -437,14 +448,14 @@ class ElectricPotential(Potential):
     def _segment_nodes(self, state: ChainState, gradient: bool) -> tuple:
         """The segment-segment chain kernel: per chain point work shared by its two links."""
         obs = self.obstacles
-        n = state.points.shape[0]
+        if not self.charged.size:
+            return 0.0, np.zeros_like(state.points) if gradient else None
         return coulomb._ss_nodes(
             np.ascontiguousarray(state.points.T),
-            slice(0, n - 1),
-            slice(1, n),
+            *self._ends,
             obs.seg_starts,
             obs.seg_ends,
-            self.link_charge,
+            self.link_charge[self.charged],
             obs.seg_charges,
             self.k,
             gradient,
@@ -483,9 +494,9 @@ class ElectricPotential(Potential):
         return cache["value"], cache["joint"].copy()
 
     def singular_distance(self, q: ArrayLike, state: ChainState | None = None) -> float:
-        """Smallest distance from a link to an obstacle's charge (radii not subtracted), m."""
+        """Smallest distance from a charged link to an obstacle's charge (radii not subtracted)."""
         state = self._state(q, state)
-        obs, starts = self.obstacles, state.points[:-1]
+        obs = self.obstacles
         distance = float("inf")
         if obs.n_points:
             cache = self._cache
@@ -501,12 +512,13 @@ class ElectricPotential(Potential):
                     xt = np.ascontiguousarray(state.points.T)
                     d = coulomb._ps_spatial_min_distance(xt, fused[1], length)
             elif fresh and cache["work"] is not None:
-                d = coulomb._ps_min_distance(cache["work"], slice(0, starts.shape[0]))
+                d = coulomb._ps_min_distance(cache["work"], self._ends[0])
             else:
-                d = float(_ps_raw(state, obs).distance.min())
+                d = float(_ps_raw(state, obs).distance[self._ends[0]].min(initial=np.inf))
             distance = min(distance, d)
         if obs.n_segments:
-            distance = min(distance, float(_ss_raw(state, obs).distance.min()))
+            d = float(_ss_raw(state, obs).distance[self._ends[0]].min(initial=np.inf))
+            distance = min(distance, d)
         return distance
 
     def clearances(self, q: ArrayLike, state: ChainState | None = None) -> ClearanceReport:
