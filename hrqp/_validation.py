@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import numbers
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -39,17 +40,17 @@ def real_array(value: ArrayLike, name: str) -> FloatArray:
     return arr.astype(np.float64, copy=False)
 
 
+@numba.njit(cache=True)
 def all_finite(arr: FloatArray) -> bool:
-    """Whether every entry of a float array is finite, without overflow for huge values.
+    """Whether every entry of a float array is finite.
 
-    One dot product catches NaN and inf (``inf - inf`` and ``0 * inf`` are NaN); only when it
-    is not finite, which a finite array of entries above ~1e154 also gives, is the exact
-    elementwise test run.
+    A compiled loop that stops at the first NaN or inf: exact for entries of any size (no
+    overflow), silent (no floating-point warnings), and cheaper than one NumPy call.
     """
-    flat = arr if arr.ndim == 1 else arr.ravel()
-    if math.isfinite(flat.dot(flat)):
-        return True
-    return bool(np.isfinite(arr).all())
+    for x in arr.flat:  # noqa: SIM110 - numba compiles the loop, not a generator in all()
+        if not math.isfinite(x):
+            return False
+    return True
 
 
 def as_vector(value: ArrayLike, size: int, name: str) -> FloatArray:

@@ -9,9 +9,11 @@ kernels), what the controller promises never to do:
 
 * a NaN or inf command;
 * a joint past its position or speed limit (by more than ``1e-9``);
-* a tick that takes a link/obstacle distance from ``>= d_s`` to below ``d_s - 1e-6``, and of
-  those the *unflagged* ones, after which the controller's status claimed the clearance
-  (not ``CLEARANCE_RELAXED`` or ``SAFE_STOP``, and a predicted ``step_clearance >= d_s``).
+* a tick after which the arm's clearance (its smallest link/obstacle surface distance) is
+  below ``min(before, d_s) - 1e-6``: one that loses ``d_s``, or, already below it, loses more;
+  and of those the *unflagged* ones, after which the controller's status claimed the clearance
+  (not ``CLEARANCE_RELAXED`` or ``SAFE_STOP``, and a predicted ``step_clearance`` that keeps
+  it).
 
 The audit sits on top of the core (it builds controllers and scenes); nothing imports it.
 """
@@ -36,6 +38,7 @@ from hrqp.qp import (
     AccelerationLimit,
     ClearanceLimit,
     PositionLimit,
+    QPBackend,
     QPController,
     QPStatusCode,
     VelocityLimit,
@@ -223,7 +226,7 @@ class AuditResult:
     speed_excess: float
     """Largest excess over a speed limit (rad/s)."""
     violations: int
-    """Ticks that took a distance from ``>= d_s`` to below ``d_s - 1e-6`` (m)."""
+    """Ticks that left the clearance below ``min(before, d_s) - 1e-6`` (m)."""
     unflagged: int
     """Of those, the ones after which the status claimed the clearance."""
     min_clearance: float
@@ -234,19 +237,35 @@ class AuditResult:
     """An exception that ended the run (``None`` if it ran to the end)."""
 
 
-def _controller(scene: AuditScene, obstacles: ObstacleSet, solver: str, d_s, d_i) -> QPController:
+def scene_controller(
+    scene: AuditScene,
+    obstacles: ObstacleSet,
+    solver: str | QPBackend = "osqp",
+    *,
+    safety_distance: float = 0.05,
+    influence_distance: float = 0.3,
+    fallback: str | QPBackend | None = "clarabel",
+) -> QPController:
+    """The audited controller for ``scene``.
+
+    Stiffness plus field in the null space; speed, position and clearance limits (gain 1); the
+    scene's acceleration limit if it has one.
+    """
     arm = scene.arm
     potential = StiffnessPotential(1.0, scene.q0, arm) + ElectricPotential(
         arm, obstacles, link_charge=4.0 / arm.n_links, k=0.05
     )
-    limits = [
-        VelocityLimit(arm),
-        PositionLimit(arm),
-        ClearanceLimit(arm, obstacles, safety_distance=d_s, influence_distance=d_i, gain=1.0),
-    ]
+    clearance = ClearanceLimit(
+        arm,
+        obstacles,
+        safety_distance=safety_distance,
+        influence_distance=influence_distance,
+        gain=1.0,
+    )
+    limits = [VelocityLimit(arm), PositionLimit(arm), clearance]
     if scene.acceleration is not None:
         limits.append(AccelerationLimit(arm, scene.acceleration))
-    return QPController(arm, potential, solver, limits)
+    return QPController(arm, potential, solver, limits, fallback=fallback)
 
 
 def audit(
@@ -259,10 +278,16 @@ def audit(
     """Run the QP controller on ``scene`` in closed loop and count what it must never do."""
     arm, d_s = scene.arm, safety_distance
     obstacles = scene.build_obstacles()
-    controller = _controller(scene, obstacles, solver, d_s, influence_distance)
+    controller = scene_controller(
+        scene,
+        obstacles,
+        solver,
+        safety_distance=d_s,
+        influence_distance=influence_distance,
+    )
     codes: Counter[str] = Counter()
     zero = np.zeros_like(scene.velocities)
-    record = {"clearance": _clearance_after(arm, scene.q0, obstacles, zero), "low": math.inf}
+    record = {"clearance": clearance_after(arm, scene.q0, obstacles, zero), "low": math.inf}
     counts = {"violations": 0, "unflagged": 0, "nan": 0}
 
     def move(t: float) -> None:
@@ -281,13 +306,14 @@ def audit(
         codes[status.code.value] += 1
         counts["nan"] += not np.isfinite(qdot).all()
         before = record["clearance"]
-        after = _clearance_after(arm, q_next, obstacles, scene.dt * scene.velocities)
+        after = clearance_after(arm, q_next, obstacles, scene.dt * scene.velocities)
         record["clearance"] = after
         record["low"] = min(record["low"], after)
-        if before >= d_s and after < d_s - GUARANTEE_TOL:
+        if after < min(before, d_s) - GUARANTEE_TOL:
             counts["violations"] += 1
             claimed = status.code not in (QPStatusCode.CLEARANCE_RELAXED, QPStatusCode.SAFE_STOP)
-            counts["unflagged"] += claimed and status.step_clearance >= d_s - GUARANTEE_TOL
+            kept = status.step_clearance >= min(before, d_s) - GUARANTEE_TOL
+            counts["unflagged"] += claimed and kept
 
     error = None
     try:
@@ -322,7 +348,7 @@ def audit(
     )
 
 
-def _clearance_after(
+def clearance_after(
     arm: Arm, q_next: FloatArray, obstacles: ObstacleSet, step: FloatArray
 ) -> float:
     """The clearance a tick led to: the arm at ``q_next``, the obstacles moved by ``step``.

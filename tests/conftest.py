@@ -1,6 +1,8 @@
-"""Shared fixtures: URDFs that exercise every joint kind, and a Pinocchio reference."""
+"""Shared fixtures: URDFs that exercise every joint kind, real arms, a Pinocchio reference."""
 
 from __future__ import annotations
+
+import importlib.metadata
 
 import numpy as np
 import pinocchio as pin
@@ -102,3 +104,27 @@ class PinocchioReference:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(20261213)
+
+
+REAL_ARMS = {
+    # name: (URDF under example-robot-data's robots/, tip, a working configuration)
+    "panda": ("panda_description/urdf/panda.urdf", "panda_hand", [0, -0.3, 0, -2.2, 0, 2.0, 0.785]),
+    "xarm7": ("xarm_description/urdf/xarm7.urdf", None, [0, -0.3, 0, 0.8, 0, 1.1, 0]),
+    "pr2": (
+        "pr2_description/urdf/pr2.urdf",
+        "r_gripper_palm_link",
+        [0.1, -0.3, 0.2, -1.0, -1.2, 0.0, -0.5, 0.0],
+    ),
+}
+"""7-DoF arms (the PR2's right arm with its torso lift: 8) whose consecutive joints share
+origins, so some of their links have zero length."""
+
+
+def real_arm(name: str) -> tuple[Arm, np.ndarray]:
+    """One of :data:`REAL_ARMS` from example-robot-data, and its configuration."""
+    path, tip, theta = REAL_ARMS[name]
+    robots = importlib.metadata.distribution("example-robot-data").locate_file(
+        "cmeel.prefix/share/example-robot-data/robots"
+    )
+    arm = Arm.from_urdf(robots / path, tip=tip)
+    return arm, arm.configuration(theta)

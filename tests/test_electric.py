@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import PLANAR_MIXED_URDF, PinocchioReference
+from conftest import PLANAR_MIXED_URDF, PinocchioReference, real_arm
 
 from hrqp import (
     Arm,
@@ -19,6 +19,7 @@ from hrqp import (
     box,
     errors,
     polygon,
+    rollout,
     wall,
 )
 from hrqp.electric import clearances
@@ -408,3 +409,28 @@ def test_link_distance_gradients_of_a_chain_with_a_prismatic_joint(rng):
         plus = link_distances(arm.kinematics(arm.integrate(q, e)), scene).distance.ravel()
         minus = link_distances(arm.kinematics(arm.integrate(q, -e)), scene).distance.ravel()
         np.testing.assert_allclose(rows[:, j], (plus - minus) / (2 * h), atol=1e-6)
+
+
+# ------------------------------------------------------------------------------- real arms
+@pytest.mark.parametrize("name", ["panda", "xarm7", "pr2"])
+def test_the_field_on_real_arms_with_coincident_joint_origins(name, rng):
+    """Zero-length links are points of the chain, not charges: the field, its gradient
+    (finite differences) and the step-controlled law work on the Panda, xArm7 and PR2."""
+    arm, q0 = real_arm(name)
+    assert (arm.link_lengths(q0) < 1e-12).sum() >= 2  # the coincident origins
+    tip = arm.tip_position(q0)
+    obstacles = [
+        PointCharge(tip + [0.1, 0.15, 0.05], 0.3, radius=0.02),
+        LineCharge(tip + [-0.2, -0.2, -0.1], tip + [0.1, -0.25, 0.2], 0.4),
+    ]
+    field = ElectricPotential(arm, obstacles, link_charge=0.5, k=0.1)
+    for _ in range(4):
+        q = arm.integrate(q0, rng.uniform(-0.2, 0.2, arm.nv))
+        assert np.isfinite(field.value(q))
+        np.testing.assert_allclose(
+            field.gradient(q), _fd_gradient(field, arm, q), rtol=1e-6, atol=1e-8
+        )
+    law = GradientProjection(arm, StiffnessPotential(1.0, q0, arm) + field, task_gain=2.0)
+    run = rollout(law, q0, lambda t: (tip + [0.0, 0.1, 0.0], None), 0.01, 50)
+    assert np.isfinite(run.q).all()
+    assert np.linalg.norm(run.tip[-1] - (tip + [0.0, 0.1, 0.0])) < 0.05

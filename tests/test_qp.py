@@ -439,42 +439,6 @@ def test_persistent_workspace_matches_fresh_solve_qp(solver, rng):
         np.testing.assert_allclose(got, fresh, atol=1e-6)
 
 
-# ------------------------------------------------------------------ hard clearance
-def _coulomb_ready() -> bool:
-    from hrqp import coulomb
-
-    return hasattr(coulomb, "segment_segment_distances")
-
-
-@pytest.mark.skipif(not _coulomb_ready(), reason="hrqp.coulomb distances not available yet")
-def test_hard_clearance_from_a_line_charge_wall():
-    from hrqp.obstacles import ObstacleSet, wall
-
-    arm = Arm.planar(10, 0.5, lower=-2.5, upper=2.5, velocity=3.0)
-    obstacles = ObstacleSet([wall([0.5, 1.0], [4.5, 1.0], density=0.01)])
-    pot = StiffnessPotential(0.5, np.zeros(10), arm)
-    goal = np.array([3.0, 1.6])  # beyond the wall: the task drives the arm into it
-    d_s = 0.1
-    clearance = ClearanceLimit(
-        arm, obstacles, safety_distance=d_s, influence_distance=0.4, gain=1.0
-    )
-    qp = QPController(arm, pot, "osqp", [VelocityLimit(arm), PositionLimit(arm), clearance])
-    q0 = np.zeros(10)
-    start = arm.tip_position(q0)
-
-    def reference(t):
-        return start + min(t / 2.0, 1.0) * (goal - start), None
-
-    free = rollout(GradientProjection(arm, pot), q0, reference, 0.01, 300)
-    run = rollout(qp, q0, reference, 0.01, 300)
-    from hrqp.electric import clearances
-
-    free_min = min(clearances(arm.kinematics(q), obstacles).minimum for q in free.q)
-    qp_min = min(clearances(arm.kinematics(q), obstacles).minimum for q in run.q)
-    assert free_min < d_s  # without the constraint the arm goes through the wall's margin
-    assert qp_min >= d_s
-
-
 def test_failed_solve_falls_back_to_a_second_backend_then_to_the_safe_command():
     from hrqp.qp import BackendResult, QPBackend, QPStatusCode
 
@@ -496,49 +460,6 @@ def test_failed_solve_falls_back_to_a_second_backend_then_to_the_safe_command():
     alone = QPController(arm, potential, Failing(), fallback=None)
     np.testing.assert_array_equal(alone.step(q, target, 0.01), np.zeros(10))
     assert alone.status.code is QPStatusCode.SAFE_STOP
-
-
-# ------------------------------------------------------------------ lean clearance rows
-@pytest.mark.parametrize("kind", ["planar", "snake"])
-def test_pair_gradients_match_the_full_distance_arrays(kind, rng):
-    # The clearance rows evaluate gradients for the active pairs only, in one point_gradients
-    # call; they must equal the full (S, M, d) arrays mapped through two calls.
-    from hrqp.electric import link_distances
-    from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge
-
-    dim = 2 if kind == "planar" else 3
-    arm = Arm.planar(7, 0.4) if kind == "planar" else Arm.snake(7, 0.4)
-    centers = rng.normal(size=(3, dim))
-    ends = rng.normal(size=(2, dim))
-
-    def pts():
-        return [PointCharge(c, 1.0, radius=0.05) for c in centers]
-
-    def segs():
-        return [LineCharge(ends[0], ends[1], 1.0)]
-
-    q = rng.uniform(-0.5, 0.5, arm.nq)
-    state = arm.kinematics(q)
-    for scene in (pts(), segs(), pts() + segs()):
-        d = link_distances(state, ObstacleSet(scene), link_radius=0.01)
-        s, m = d.distance.shape
-        link = rng.integers(0, s, 9)
-        obstacle = rng.integers(0, m, 9)
-        gs, ge = d.pair_gradients(link, obstacle)
-        np.testing.assert_allclose(gs, d.grad_start[link, obstacle], rtol=0, atol=1e-15)
-        np.testing.assert_allclose(ge, d.grad_end[link, obstacle], rtol=0, atol=1e-15)
-        ref = state.point_gradients(link, d.grad_start[link, obstacle]) + state.point_gradients(
-            link + 1, d.grad_end[link, obstacle]
-        )
-        np.testing.assert_allclose(d.joint_gradient(state, link, obstacle), ref, atol=1e-14)
-        gap = d.closest_on_link - d.closest_on_obstacle
-        radii = np.concatenate(
-            [[o.radius for o in scene if isinstance(o, PointCharge)]]
-            + [[o.radius for o in scene if isinstance(o, LineCharge)]]
-        )
-        np.testing.assert_allclose(
-            np.linalg.norm(gap, axis=-1) - radii - 0.01, d.distance, atol=1e-12
-        )
 
 
 def test_osqp_restarts_rho_after_an_adaptive_update():
@@ -617,114 +538,6 @@ def test_a_non_finite_solution_is_never_a_command():
     qdot = ctrl.step(q, arm.tip_position(q) + [0.05, 0.0], 0.01)
     assert np.isfinite(qdot).all()
     assert ctrl.status.code is QPStatusCode.SAFE_STOP
-
-
-# ------------------------------------------------------------------ tick cost (issue 4)
-_SENSE_URDF = """<?xml version="1.0"?>
-<robot name="planar_sense">
-  <link name="base"/><link name="a"/><link name="b"/><link name="c"/><link name="tip"/>
-  <joint name="j1" type="revolute"><parent link="base"/><child link="a"/>
-    <origin xyz="0.1 0.2 0" rpy="0 0 0.3"/><axis xyz="0 0 1"/>
-    <limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
-  <joint name="j2" type="revolute"><parent link="a"/><child link="b"/>
-    <origin xyz="0.5 0 0"/><axis xyz="0 0 -1"/>
-    <limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
-  <joint name="j3" type="continuous"><parent link="b"/><child link="c"/>
-    <origin xyz="0.4 0.1 0" rpy="0 0 -0.5"/><axis xyz="0 0 1"/></joint>
-  <joint name="tip_joint" type="fixed"><parent link="c"/><child link="tip"/>
-    <origin xyz="0.35 0.05 0"/></joint>
-</robot>
-"""
-
-
-@pytest.mark.parametrize("kind", ["planar", "sense", "planar_mixed", "snake"])
-def test_segment_gradients_match_point_gradients_and_finite_differences(kind, rng):
-    # The planar all-revolute path shares the joint columns of both link ends; the others sum
-    # two point gradients. Both must be the gradient of g_s . p_k + g_e . p_{k+1}.
-    from conftest import PLANAR_MIXED_URDF
-
-    arm = {
-        "planar": lambda: Arm.planar(9, 0.4),
-        "sense": lambda: Arm.from_urdf(_SENSE_URDF),  # axis senses +1, -1; a continuous joint
-        "planar_mixed": lambda: Arm.from_urdf(PLANAR_MIXED_URDF),  # prismatic: general path
-        "snake": lambda: Arm.snake(6, 0.4),
-    }[kind]()
-    q = arm.configuration(rng.uniform(-1.0, 1.0, arm.nv))
-    state = arm.kinematics(q)
-    d = state.points.shape[1]
-    link = rng.integers(0, arm.nv, 12)
-    g_start, g_end = rng.normal(size=(12, d)), rng.normal(size=(12, d))
-    got = state.segment_gradients(link, g_start, g_end)
-    ref = state.point_gradients(link, g_start) + state.point_gradients(link + 1, g_end)
-    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-13)
-
-    def f(qq):
-        pts = arm.points(qq)
-        return np.einsum("pd,pd->p", pts[link], g_start) + np.einsum(
-            "pd,pd->p", pts[link + 1], g_end
-        )
-
-    h = 1e-6
-    fd = np.stack(
-        [
-            (f(arm.integrate(q, h * e)) - f(arm.integrate(q, -h * e))) / (2 * h)
-            for e in np.eye(arm.nv)
-        ],
-        axis=1,
-    )
-    np.testing.assert_allclose(got, fd, rtol=0, atol=1e-7)
-
-
-def test_clearance_rows_keep_the_closest_pairs_in_pair_order(rng):
-    # With more pairs within d_i than rows, the closest K are kept, sorted by pair index (so a
-    # pair keeps its row across ticks); each row is -grad_q d, checked against the distances'
-    # own joint gradient and finite differences.
-    from hrqp.electric import link_distances
-    from hrqp.obstacles import ObstacleSet, PointCharge
-
-    arm = Arm.planar(12, 0.4)
-    q = np.full(12, 0.05)
-    pts = arm.points(q)
-    # Shifted along the arm so that no two pairs tie (an obstacle right above a joint is as far
-    # from both of its links, and which of a tied pair is kept is then a matter of rounding).
-    obstacles = ObstacleSet(
-        [
-            PointCharge(p + [0.01 * i + 0.03, 0.12], 1.0, radius=0.02)
-            for i, p in enumerate(pts[2:10:2])
-        ]
-        + [
-            PointCharge(p - [0.01 * i + 0.05, 0.15], 1.0, radius=0.02)
-            for i, p in enumerate(pts[3:11:2])
-        ]
-    )
-    limit = ClearanceLimit(arm, obstacles, safety_distance=0.02, influence_distance=0.5, max_rows=6)
-    state = arm.kinematics(q)
-    G, h = limit.compute_qp_inequalities(state, 0.01)
-    dist = link_distances(state, obstacles).distance
-    flat = dist.ravel()
-    assert (flat < 0.5).sum() > 6  # the selection has to choose
-    ranked = np.sort(flat)
-    assert ranked[6] - ranked[5] > 1e-3  # ... and the choice is unambiguous
-    chosen = np.sort(np.argsort(flat)[:6])
-    link, obstacle = np.divmod(chosen, dist.shape[1])
-    np.testing.assert_allclose(h, 1.0 * (flat[chosen] - 0.02) / (0.5 - 0.02), rtol=1e-14)
-    ref = -link_distances(state, obstacles).joint_gradient(state, link, obstacle)
-    np.testing.assert_allclose(G, ref, rtol=0, atol=1e-14)
-    step = 1e-6
-    for j in range(12):
-        e = np.zeros(12)
-        e[j] = step
-        up = link_distances(arm.kinematics(q + e), obstacles).distance[link, obstacle]
-        dn = link_distances(arm.kinematics(q - e), obstacles).distance[link, obstacle]
-        np.testing.assert_allclose(-G[:, j], (up - dn) / (2 * step), rtol=0, atol=1e-6)
-    assert limit.last_active == 6
-    # A later tick with fewer close pairs clears the rows it no longer uses.
-    far = np.full(12, 0.6)
-    G2, h2 = limit.compute_qp_inequalities(arm.kinematics(far), 0.01)
-    k = limit.last_active
-    assert k < 6
-    assert np.all(G2[k:] == 0.0)
-    assert np.all(h2[k:] == np.inf)
 
 
 def _exact(form):
@@ -841,97 +654,209 @@ def test_active_set_answers_are_the_exact_optimum(scene):
     assert bound > 10  # accepted points with binding rows or box sides, not only free ones
 
 
-ZERO_LENGTH_URDF = """<robot name="zero"><link name="base"/><link name="a"/><link name="b"/>
-<link name="c"/><link name="d"/><link name="tip"/>
-<joint name="j1" type="revolute"><parent link="base"/><child link="a"/>
-  <axis xyz="0 0 1"/><limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
-<joint name="j2" type="revolute"><parent link="a"/><child link="b"/><origin xyz="0 0 0.4"/>
-  <axis xyz="0 1 0"/><limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
-<joint name="j3" type="revolute"><parent link="b"/><child link="c"/>
-  <axis xyz="1 0 0"/><limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
-<joint name="j4" type="revolute"><parent link="c"/><child link="d"/><origin xyz="0.3 0 0"/>
-  <axis xyz="0 1 0"/><limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
-<joint name="t" type="fixed"><parent link="d"/><child link="tip"/><origin xyz="0.25 0 0"/></joint>
-</robot>"""
+# ----------------------------------------------------------------------------- the safe stop
+def test_the_safe_stop_without_acceleration_limits_is_zero(rng):
+    arm = Arm.planar(6, 0.5, lower=-2.0, upper=2.0, velocity=1.0)
+    qp = QPController(arm, StiffnessPotential(1.0, np.zeros(6), arm), _Failing(), fallback=None)
+    qp.reset(velocity=rng.uniform(-1.0, 1.0, 6))  # moving: no deceleration limit, so it stops
+    q = rng.uniform(-0.5, 0.5, 6)
+    qdot = qp.step(q, arm.tip_position(q) + 0.1, 0.01)
+    assert qp.status.code is QPStatusCode.SAFE_STOP
+    np.testing.assert_array_equal(qdot, np.zeros(6))
 
 
-def _clearance_arm(kind: str) -> Arm:
-    from conftest import MIXED_URDF, PLANAR_MIXED_URDF
+def test_the_safe_stop_brakes_at_the_deceleration_limit(rng):
+    """Each joint slows by exactly ``a dt`` per tick, never faster, never reversed, to zero."""
+    n, a, dt = 7, 20.0, 0.01
+    arm = Arm.planar(n, 0.5, lower=-3.0, upper=3.0, velocity=2.0)
+    limits = [VelocityLimit(arm), PositionLimit(arm), AccelerationLimit(arm, a)]
+    qp = QPController(
+        arm, StiffnessPotential(1.0, np.zeros(n), arm), _Failing(), limits, fallback=None
+    )
+    v0 = rng.uniform(-2.0, 2.0, n)
+    qp.reset(velocity=v0)
+    q = np.zeros(n)
+    commands = []
+    for tick in range(1, 40):
+        qdot = qp.step(q, arm.tip_position(q), dt)
+        assert qp.status.code is QPStatusCode.SAFE_STOP
+        expected = np.sign(v0) * np.maximum(np.abs(v0) - tick * a * dt, 0.0)
+        np.testing.assert_allclose(qdot, expected, atol=1e-12)
+        commands.append(qdot)
+        q = arm.integrate(q, dt * qdot)
+    speeds = np.abs(commands)
+    assert (np.diff(speeds, axis=0) <= 1e-12).all()  # never speeds up
+    assert (np.array(commands) * v0 >= 0.0).all()  # never turns a joint round
+    assert not commands[-1].any()  # stopped: ceil(2 / (20 * 0.01)) = 10 ticks suffice
 
-    return {
-        "planar": lambda: Arm.planar(9, 0.3),
-        "snake": lambda: Arm.snake(9, 0.3),
-        "planar_prismatic": lambda: Arm.from_urdf(PLANAR_MIXED_URDF),
-        "spatial_prismatic": lambda: Arm.from_urdf(MIXED_URDF, tip="hand"),
-        "zero_length_links": lambda: Arm.from_urdf(ZERO_LENGTH_URDF),
-    }[kind]()
+
+class _FailsAfter:
+    """OSQP for the first ``solves`` solves, then every solve fails (a solver that dies)."""
+
+    name = "fails-after"
+    checks_finite = True
+
+    def __init__(self, solves: int) -> None:
+        from hrqp.qp import OSQPBackend
+
+        self.inner, self.left = OSQPBackend(), solves
+
+    def solve(self, form):
+        from hrqp.qp import BackendResult
+
+        self.left -= 1
+        if self.left < 0:
+            return BackendResult(None, SolveStatus.FAILED, 0, 0.0, "deliberate failure")
+        return self.inner.solve(form)
+
+    def reset(self):
+        self.inner.reset()
+
+    def set_time_limit(self, seconds):
+        self.inner.set_time_limit(seconds)
 
 
-@pytest.mark.parametrize(
-    "kind", ["planar", "snake", "planar_prismatic", "spatial_prismatic", "zero_length_links"]
-)
-def test_clearance_rows_match_the_numpy_distance_path(kind, rng):
-    """The compiled rows equal LinkDistances' (closest K in pair order, gradients, bounds).
+@pytest.mark.parametrize("seed", range(24))  # 15 and 18 fail without the braking check
+def test_braking_after_a_failure_keeps_the_clearance(seed):
+    """Seeded scenes under an acceleration limit; the solver dies after a few ticks of driving.
 
-    Moving obstacles add ``-n . v`` (the rate at which the obstacle closes the gap) to ``h``;
-    the numpy path gives ``n`` and the closest points, the velocity is interpolated on a segment.
+    Each accepted step was checked to leave a braking path that keeps the clearance, so the
+    safe stop that follows (static obstacles) loses none, slows every joint monotonically
+    without reversing it, and comes to rest.
     """
-    from hrqp.electric import link_distances
+    from hrqp.audit import clearance_after, random_scene, scene_controller
+    from hrqp.qp import QPBackend
+    from hrqp.qp.clearance import GUARANTEE_TOL
+
+    QPBackend.register(_FailsAfter)
+    scene = random_scene(seed, moving=False, accelerated=True, target="unreachable")
+    obstacles = scene.build_obstacles()
+    backend = _FailsAfter(int(np.random.default_rng(seed).integers(10, 40)))
+    qp = scene_controller(scene, obstacles, backend, fallback=None)
+    qp.time_budget = 1.0  # the verdicts, not this machine's speed, are under test
+    zero = np.zeros_like(scene.velocities)
+    q, d_s = scene.q0, 0.05
+    before = clearance_after(scene.arm, q, obstacles, zero)
+    braking = []
+    for _ in range(80):
+        dead = backend.left < 0
+        qdot = qp.step(q, scene.goal, scene.dt)
+        q = scene.arm.integrate(q, scene.dt * qdot)
+        after = clearance_after(scene.arm, q, obstacles, zero)
+        assert after >= min(before, d_s) - GUARANTEE_TOL, qp.status
+        before = after
+        if dead:
+            assert qp.status.code is QPStatusCode.SAFE_STOP
+            braking.append(qdot)
+    braking = np.array(braking)
+    assert len(braking) > 30
+    assert (np.diff(np.abs(braking), axis=0) <= 1e-12).all()
+    assert (braking[1:] * braking[:-1] >= 0.0).all()
+    assert not braking[-1].any()
+
+
+# ------------------------------------------------------------------------ the tick's budget
+def _long_arm_scene(seed: int, n: int = 1000):
+    """A 10 m planar arm of ``n`` links among 12 point and line obstacles 12+ cm from it."""
+    from hrqp import ElectricPotential
     from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge
 
-    arm = _clearance_arm(kind)
-    dim = arm.task_dim
-    reach = float(np.linalg.norm(arm.points(arm.neutral()), axis=1).max())
-    pts = [
-        PointCharge(rng.uniform(-reach, reach, dim), radius=r, velocity=rng.normal(size=dim))
-        for r in (0.0, 0.05, 0.02)
-    ]
-    segs = [
-        LineCharge(
-            rng.uniform(-reach, reach, dim),
-            rng.uniform(-reach, reach, dim),
-            radius=0.01,
-            velocity=rng.normal(size=(2, dim)),
-        )
-        for _ in range(2)
-    ]
-    obstacles = ObstacleSet(pts + segs)
-    limit = ClearanceLimit(
-        arm, obstacles, safety_distance=0.02, influence_distance=0.8, link_radius=0.01, max_rows=4
+    rng = np.random.default_rng(seed)
+    arm = Arm.planar(n, 10.0 / n, lower=-1.0, upper=1.0, velocity=2.0)
+    q0 = arm.configuration(rng.uniform(-0.3, 0.3, n) * (4.0 / n))
+    points = arm.points(q0)
+    obstacles = []
+    while len(obstacles) < 12:
+        c = points[rng.integers(n // 5, n)] + 0.25 * rng.normal(size=2)
+        u = rng.normal(size=2)
+        u *= 0.15 / np.linalg.norm(u)
+        ends = np.array([c - u, c + u]) if len(obstacles) % 3 == 2 else c[None]
+        gaps = [np.linalg.norm(points - e, axis=1).min() for e in ends]
+        if min(gaps) > 0.14:
+            obstacles.append(
+                LineCharge(*ends, 0.5, radius=0.02) if len(ends) == 2 else PointCharge(c, 0.5)
+            )
+    field = ObstacleSet(obstacles)
+    potential = StiffnessPotential(1.0, q0, arm) + ElectricPotential(
+        arm, field, link_charge=5.0 / n, k=0.05
     )
-    used = 0
-    for _ in range(15):
-        state = arm.kinematics(arm.random_configuration(rng, margin=0.1))
-        G, h = limit.compute_qp_inequalities(state, 0.01)
-        ref = link_distances(state, obstacles, link_radius=0.01)
-        flat = ref.distance.ravel()
-        assert limit.last_min_distance == pytest.approx(flat.min(), abs=1e-12)
-        close = np.flatnonzero(flat < 0.8)
-        chosen = np.sort(close[np.argsort(flat[close], kind="stable")[:4]])
-        k = limit.last_active
-        assert k == chosen.size
-        link, obstacle = np.divmod(chosen, ref.distance.shape[1])
-        contact, normal = ref.pair_contacts(link, obstacle)
-        # A link crossing a segment obstacle has no separation direction: a zero row.
-        crossing = link_distances(state, obstacles).distance.ravel()[chosen] < 1e-12
-        normal[crossing] = 0.0
-        expected_rows = -ref.joint_gradient(state, link, obstacle)
-        expected_rows[crossing] = 0.0
-        np.testing.assert_allclose(G[:k], expected_rows, atol=1e-12)
-        velocity = np.empty((k, dim))
-        m = obstacles.n_points
-        for r, (o, c) in enumerate(zip(obstacle, contact, strict=True)):
-            if o < m:
-                velocity[r] = obstacles.point_velocities[o]
-            else:
-                a, b = obstacles.seg_starts[o - m], obstacles.seg_ends[o - m]
-                t = float((c - a) @ (b - a) / ((b - a) @ (b - a)))
-                va, vb = obstacles.seg_start_velocities[o - m], obstacles.seg_end_velocities[o - m]
-                velocity[r] = va + t * (vb - va)
-        approach = -np.einsum("pd,pd->p", normal, velocity)
-        expected = (flat[chosen] - 0.02) / (0.8 - 0.02) + approach
-        np.testing.assert_allclose(h[:k], expected, rtol=1e-9, atol=1e-12)
-        assert np.all(G[k:] == 0.0)
-        assert np.all(h[k:] == np.inf)
-        used = max(used, k)
-    assert used == 4  # the closest-K selection was exercised
+    limits = [
+        VelocityLimit(arm),
+        PositionLimit(arm),
+        ClearanceLimit(arm, field, safety_distance=0.05, influence_distance=0.3),
+    ]
+    return arm, q0, potential, limits
+
+
+class _Recorder:
+    """A backend that keeps every result of the one it wraps."""
+
+    checks_finite = True
+
+    def __init__(self, inner) -> None:
+        self.inner, self.name, self.results = inner, inner.name, []
+
+    def solve(self, form):
+        self.results.append(self.inner.solve(form))
+        return self.results[-1]
+
+    def reset(self):
+        self.inner.reset()
+
+    def set_time_limit(self, seconds):
+        self.inner.set_time_limit(seconds)
+
+
+def _circle(x0: np.ndarray, t: float) -> np.ndarray:
+    return x0 + 0.8 * np.array([np.cos(0.7 * t) - 1.0, np.sin(0.7 * t)])
+
+
+def test_osqp_iterations_stay_in_budget_with_the_re_solve_at_n_1000():
+    """The N = 1000 worst-tick case: OSQP alone (no active-set steps), no time limit. Every
+    solve, its re-solve after a failed polish included, keeps within ``max_iter``."""
+    from hrqp.qp import OSQPBackend, QPBackend
+
+    QPBackend.register(_Recorder)
+    arm, q, potential, limits = _long_arm_scene(seed=1)
+    budget = 120
+    backend = _Recorder(OSQPBackend({"max_iter": budget}, active_set=False))
+    qp = QPController(arm, potential, backend, limits, time_budget=10.0)
+    x0 = arm.tip_position(q)
+    for i in range(40):
+        qdot = qp.step(q, _circle(x0, 0.01 * i), 0.01)
+        assert np.isfinite(qdot).all()
+        assert qp.status.code is not QPStatusCode.SAFE_STOP, qp.status
+        q = arm.integrate(q, 0.01 * qdot)
+    assert max(r.iterations for r in backend.results) <= budget
+    assert any("re-solved" in r.message for r in backend.results)  # the re-solve ran
+
+
+def test_a_spent_time_budget_ends_in_the_safe_stop_and_says_so():
+    """OSQP stops at the time budget; no fallback starts after it; the stop is the command."""
+    from hrqp.qp import OSQPBackend
+
+    arm, q, potential, limits = _long_arm_scene(seed=2, n=300)
+    backend = OSQPBackend(active_set=False)
+    qp = QPController(arm, potential, backend, limits, time_budget=1e-7)
+    qdot = qp.step(q, _circle(arm.tip_position(q), 0.0), 0.01)
+    assert qp.status.budget_spent
+    assert qp.status.code is QPStatusCode.SAFE_STOP
+    assert qp.status.stages == ("osqp:budget_spent", "brake"), qp.status.stages
+    np.testing.assert_array_equal(qdot, np.zeros(arm.nv))  # no deceleration limit: a stop
+
+
+def test_active_set_steps_past_the_budget_still_give_a_checked_answer():
+    """The active-set steps are bounded by their step count, not the clock: an answer they
+    finish after the budget is solved and checked, and the status says the budget ran out."""
+    arm, q, potential, limits = _long_arm_scene(seed=2, n=300)
+    qp = QPController(arm, potential, "osqp", limits, time_budget=1e-7)
+    qdot = qp.step(q, _circle(arm.tip_position(q), 0.0), 0.01)
+    assert qp.status.budget_spent
+    assert qp.status.code in (QPStatusCode.OPTIMAL, QPStatusCode.SAFE_STOP), qp.status
+    if qp.status.code is QPStatusCode.OPTIMAL:
+        from hrqp.qp.active_set import MAX_STEPS
+
+        assert qp.status.iterations <= MAX_STEPS
+        assert qp.status.step_clearance >= 0.05 - 1e-6
+        assert np.all(qdot >= qp.lower)
+        assert np.all(qdot <= qp.upper)

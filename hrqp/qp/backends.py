@@ -208,7 +208,7 @@ class OSQPBackend(QPBackend):
         self._usable = {int(codes.OSQP_SOLVED), int(codes.OSQP_SOLVED_INACCURATE)}
         self._solved = int(codes.OSQP_SOLVED)
         # Messages by (status, polish status): built once, not formatted every tick.
-        self._messages: dict[tuple[int, int], str] = {}
+        self._messages: dict[tuple[int, int, bool], str] = {}
 
     def set_time_limit(self, seconds: float) -> None:
         """OSQP's ``time_limit`` for every workspace (setup included in a first solve)."""
@@ -334,7 +334,8 @@ class OSQPBackend(QPBackend):
         info = solver.info
         code, polish = int(info.status_val), int(info.status_polish)
         iterations = int(info.iter)
-        if self._refine and polish != 1 and code in self._usable:
+        refined = self._refine and polish != 1 and code in self._usable
+        if refined:
             info, code, polish, iterations = self._refine_solve(space, iterations)
         if self._reset_rho and info.rho_updates:
             # Adaptive rho tuned itself to this tick's active set; a value that sticks slows
@@ -355,11 +356,12 @@ class OSQPBackend(QPBackend):
                 x, status = None, SolveStatus.FAILED
         if x is None:
             self._forget()
-        message = self._messages.get((code, polish))
+        message = self._messages.get((code, polish, refined))
         if message is None:
             # status_polish: 1 polished (exact on the active set), 0 not run, -1 failed.
             text = "solved" if code == self._solved else str(info.status)
-            message = self._messages[code, polish] = f"{text} (polish {polish})"
+            again = f", re-solved at eps {self._refine_eps:g}" if refined else ""
+            message = self._messages[code, polish, refined] = f"{text} (polish {polish}{again})"
         if status is SolveStatus.FAILED and x is None and code in self._usable:
             message = "non-finite solution"
         return BackendResult(x, status, iterations, time.perf_counter() - start, message)

@@ -273,7 +273,8 @@ def _check_step(
     -------
     n_out, short, corrected, safe, low
         Entries in ``out``; pairs short of their requirement; whether a row was tightened;
-        whether every pair that started at ``>= d_s`` ends at ``>= d_s - GUARANTEE_TOL``; and a
+        whether every pair ends at ``>= min(d, d_s) - GUARANTEE_TOL`` (``d`` its distance
+        before: kept at or above ``d_s``, never worse below it); and a
         lower bound of the smallest distance after the step (exact near ``d_s``).
     """
     d_s, d_i, rate = limits
@@ -300,7 +301,7 @@ def _check_step(
                 continue
             end = _pair_distance(after, k, moved, n_obs, o) - radii[o] - link_radius
             low = min(low, end)
-            if d >= d_s and end < d_s - GUARANTEE_TOL:
+            if end < min(d, d_s) - GUARANTEE_TOL:
                 safe = False
             p = k * n_obs + o
             r = row_index[p]
@@ -329,7 +330,7 @@ def _check_step(
 
 @numba.njit(cache=True)
 def _path_clear(paths, time, obs, vel, radii, link_radius, d_s) -> tuple[bool, float]:
-    """Whether every pair at ``>= d_s`` on ``paths[0]`` stays there along the whole path.
+    """Whether every pair keeps ``min(d_s, its distance on paths[0])`` along the whole path.
 
     ``paths`` is ``(R, n + 1, d)``: the chain points of the path; the obstacles are where they
     will be ``time`` from now. A pair whose distance on ``paths[0]`` exceeds ``d_s`` by more
@@ -353,12 +354,13 @@ def _path_clear(paths, time, obs, vel, radii, link_radius, d_s) -> tuple[bool, f
             size = radii[o] + link_radius
             start = _pair_distance(paths[0], k, moved, n_obs, o) - size
             low = min(low, start)
-            if start < d_s or start - reach >= d_s:
+            floor = min(start, d_s) - GUARANTEE_TOL
+            if start - reach >= floor:
                 continue
             for r in range(1, n_steps):
                 d = _pair_distance(paths[r], k, moved, n_obs, o) - size
                 low = min(low, d)
-                if d < d_s - GUARANTEE_TOL:
+                if d < floor:
                     return False, low
     return True, low
 

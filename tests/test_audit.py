@@ -1,0 +1,71 @@
+"""The closed-loop safety suite: 300 seeded random scenes, every guarantee checked tick by tick.
+
+Planar arms and spatial snakes, point and line obstacles near the links, static and moving at a
+bounded speed, reachable, unreachable and moving targets, with and without acceleration limits,
+OSQP and Clarabel (:mod:`hrqp.audit` draws and runs them; its clearance oracle is the closed-form
+distances of :mod:`hrqp.coulomb`, not the controller's kernels). `benchmarks/bench_audit.py`
+runs many more.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hrqp.audit import AuditResult, audit, random_scene
+from hrqp.qp.clearance import GUARANTEE_TOL
+
+
+def _limits_kept(r: AuditResult) -> None:
+    assert r.error is None, r
+    assert r.nan_commands == 0, r
+    assert r.position_excess <= 1e-9, r
+    assert r.speed_excess <= 1e-9, r
+
+
+CATEGORIES = {
+    # name: (first seed, scenes, scene options, solver)
+    "static": (0, 90, {"moving": False}, "osqp"),
+    "static-clarabel": (1000, 30, {"moving": False}, "clarabel"),
+    "static-accelerated": (2000, 50, {"moving": False, "accelerated": True}, "osqp"),
+    "moving": (3000, 60, {"moving": True, "max_speed": 0.05}, "osqp"),
+    "moving-clarabel": (4000, 20, {"moving": True, "max_speed": 0.05}, "clarabel"),
+}
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_clearance_holds_on_every_tick(category):
+    """Static obstacles, and obstacles moving at up to 5 cm/s: no tick ever loses ``d_s`` (by
+    more than 1e-6) or, below it, loses more; no NaN, no limit excess."""
+    first, count, options, solver = CATEGORIES[category]
+    results = [audit(random_scene(seed, **options), solver) for seed in range(first, first + count)]
+    for r in results:
+        _limits_kept(r)
+        assert r.violations == 0, r
+    kinds = {random_scene(seed, **options).arm.is_planar for seed in range(first, first + count)}
+    assert kinds == {True, False}  # planar arms and spatial snakes both ran
+    assert min(r.min_clearance for r in results) >= 0.05 - GUARANTEE_TOL
+
+
+def test_an_obstacle_faster_than_the_arm_can_retreat_is_reported():
+    """Obstacles at up to 25 cm/s can push in faster than a link can retreat: the clearance may
+    then be lost, but never silently (the status says CLEARANCE_RELAXED or SAFE_STOP, or the
+    predicted step clearance is below ``d_s``)."""
+    results = [audit(random_scene(seed, moving=True, max_speed=0.25)) for seed in range(5000, 5050)]
+    for r in results:
+        _limits_kept(r)
+        assert r.unflagged == 0, r
+    assert sum(r.codes.get("clearance_relaxed", 0) for r in results) > 0
+
+
+def test_the_scenes_cover_what_they_claim():
+    scenes = [random_scene(seed) for seed in range(200)]
+    assert {s.target for s in scenes} == {"reachable", "unreachable", "moving"}
+    assert {s.acceleration is not None for s in scenes} == {True, False}
+    assert {s.moving for s in scenes} == {True, False}
+    assert {s.given_velocity for s in scenes} == {True, False}
+    assert all(len(s.segments) + len(s.points) >= 3 for s in scenes)
+    assert any(len(s.segments) for s in scenes)
+    assert any(len(s.points) for s in scenes)
+    again = random_scene(17)
+    np.testing.assert_array_equal(again.points, random_scene(17).points)  # seeded
