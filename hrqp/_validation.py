@@ -11,10 +11,10 @@ from __future__ import annotations
 import math
 import numbers
 
-import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from hrqp._numba import F1, READONLY_F1, kernel
 from hrqp.errors import InputTypeError, NonFiniteError, ParameterError, ShapeError
 
 FloatArray = NDArray[np.float64]
@@ -40,17 +40,21 @@ def real_array(value: ArrayLike, name: str) -> FloatArray:
     return arr.astype(np.float64, copy=False)
 
 
-@numba.njit(cache=True)
+@kernel((F1,), (READONLY_F1,))
+def _finite(flat: FloatArray) -> bool:
+    for x in flat:  # noqa: SIM110 - numba compiles the loop, not a generator in all()
+        if not math.isfinite(x):
+            return False
+    return True
+
+
 def all_finite(arr: FloatArray) -> bool:
     """Whether every entry of a float array is finite.
 
     A compiled loop that stops at the first NaN or inf: exact for entries of any size (no
     overflow), silent (no floating-point warnings), and cheaper than one NumPy call.
     """
-    for x in arr.flat:  # noqa: SIM110 - numba compiles the loop, not a generator in all()
-        if not math.isfinite(x):
-            return False
-    return True
+    return _finite(arr.ravel())
 
 
 def as_vector(value: ArrayLike, size: int, name: str) -> FloatArray:

@@ -31,10 +31,10 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from hrqp._numba import C1, F1, F2, F3, kernel
 from hrqp.errors import ParameterError, ShapeError
 
 FloatArray = NDArray[np.float64]
@@ -408,7 +408,7 @@ def _two_point_gradients(
     return rows[:p] + rows[p:]
 
 
-@numba.njit(cache=True)
+@kernel((F1, F1, C1, C1, C1, C1, C1))
 def _planar_forward(theta, sense, steps, slide, z, increments, slid) -> None:
     """Planar chain points ``z_k = sum_{i<=k} e^{i c_{i-1}} (step_i + slide_i theta_i)``.
 
@@ -431,7 +431,7 @@ def _planar_forward(theta, sense, steps, slide, z, increments, slid) -> None:
         z[i] = total
 
 
-@numba.njit(cache=True)
+@kernel((F1, F3, F3, F3, F2, F2, F2, F2, F2, F2))
 def _spatial_forward(
     theta, rot_const, rot_sin, rot_vers, steps, slide, axis, points, increments, axes
 ) -> None:

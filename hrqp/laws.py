@@ -183,10 +183,15 @@ class ResolutionLaw(ABC):
         return qdot if scale == 1.0 else qdot * scale
 
     def step_scale(self, state: ChainState, qdot: FloatArray, dt: float) -> float:
-        """The factor in ``(0, 1]`` that keeps every chain point's travel in one tick allowed.
+        """The factor in ``(0, 1]`` that keeps every chain point's travel in one tick allowed."""
+        return min(1.0, self.step_room(state, qdot, dt))
+
+    def step_room(self, state: ChainState, qdot: FloatArray, dt: float) -> float:
+        """How many times the step ``dt qdot`` fits in the travel allowed (``inf``: no cap).
 
         The travel allowed is ``max_point_step`` and ``clearance_fraction`` times the distance
-        from the links to the potential's singular set (the obstacles' charges).
+        from the links to the potential's singular set (the obstacles' charges); the travel is
+        the fastest chain point's.
         """
         allowed = self.max_point_step
         if self.clearance_fraction is not None and self.potential is not None:
@@ -194,10 +199,10 @@ class ResolutionLaw(ABC):
             if distance < math.inf:
                 allowed = min(allowed, self.clearance_fraction * distance)
         if allowed == math.inf:
-            return 1.0
+            return math.inf
         v = state.point_velocities(qdot)
         travel = math.sqrt(float(np.max(np.einsum("kd,kd->k", v, v)))) * dt
-        return allowed / travel if travel > allowed else 1.0
+        return allowed / travel if travel > 0.0 else math.inf
 
     @abstractmethod
     def command(self, state: ChainState, xdot: FloatArray, dt: float) -> FloatArray:

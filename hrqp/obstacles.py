@@ -24,10 +24,10 @@ import math
 from collections.abc import Callable, Iterable, Iterator
 from typing import NamedTuple
 
-import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from hrqp._numba import B1, BOOL, F1, FLOAT, INT, kernel
 from hrqp._validation import as_array, positive
 from hrqp.errors import NonFiniteError, ParameterError, ShapeError
 
@@ -287,7 +287,7 @@ def box(
     return [wall(corners[a], corners[b], density, radius) for a, b in edges]
 
 
-@numba.njit(cache=True)
+@kernel((F1, INT))
 def _first_invalid(buffer: FloatArray, nonnegative_from: int) -> int:
     """Index of the first NaN/inf entry, or negative one from ``nonnegative_from``; -1 if none."""
     for i in range(buffer.shape[0]):
@@ -297,7 +297,7 @@ def _first_invalid(buffer: FloatArray, nonnegative_from: int) -> int:
     return -1
 
 
-@numba.njit(cache=True)
+@kernel((F1, F1, F1, B1, FLOAT, BOOL, F1))
 def _estimate(positions, velocities, previous, given, dt, first, out) -> None:
     """Velocities into ``out``: the given ones, else ``(x - x_prev) / dt`` (0 the first time).
 

@@ -19,8 +19,9 @@ set, with no tolerance of its own.
 
 The active bounds fix their variables, so each step factors only the Gram matrix
 ``N_F H_F^-1 N_F^T`` of the task and the active rows over the free variables, ``(m + |R|)``
-square. Between ticks the active set rarely changes: each tick starts from the last one (after
-dropping any constraint whose multiplier the new data makes negative), so most ticks take zero
+square, which is kept up to date from step to step (a bound is a rank-one change). Between
+ticks the active set rarely changes: each tick starts from the last one (after dropping, all at
+once, the constraints whose multipliers the new data makes negative), so most ticks take zero
 to two steps. A tick that needs more than :data:`MAX_STEPS`, or whose rows cannot be met (no
 step reduces a violation), is left to OSQP.
 """
@@ -28,11 +29,13 @@ step reduces a violation), is left to OSQP.
 from __future__ import annotations
 
 import math
+import time
 
 import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from hrqp._numba import B1, F1, F2, FLOAT, I8, INT, kernel
 from hrqp.qp.formulation import INFINITY, SparseFormulation
 
 FloatArray = NDArray[np.float64]
@@ -46,8 +49,18 @@ PRIMAL_TOL = 1e-9
 ACTIVE_TOL = 1e-7
 """A constraint whose OSQP multiplier exceeds this is taken as binding when OSQP answered."""
 
-MAX_STEPS = 60
-"""Additions and removals one tick may make before it is handed to OSQP."""
+MAX_STEPS = 250
+"""Additions and removals one solve may make before it is handed to OSQP (a pinned arm with
+many joints at their speed limits needs about 150 from a warm start at N = 100)."""
+
+TIME_SHARE = 0.5
+"""Share of the solve's time limit that the steps may take: the rest is OSQP's, if they fail."""
+
+MIN_STEPS = 10
+"""Steps always allowed, whatever the time limit (a warm start usually needs one or two)."""
+
+REFINE_TOL = 1e-12
+"""Relative residual of the active equalities above which the solution is refined once."""
 
 DEPENDENT = 1e-12
 """Relative size of ``n . dz`` below which an added constraint depends on the active ones."""
@@ -236,8 +249,125 @@ def _most_violated(cols, n, m, k, h, lo, up, z, in_rows, bound, normal) -> tuple
 
 
 @numba.njit(cache=True)
+def _refine(cols, n, m, active, bound, hinv, rhs_all, gram, work, z, r) -> None:
+    """One step of iterative refinement of the active constraints' equalities at ``z``.
+
+    The equality point comes from the normal equations of the active set, whose rounding grows
+    with the number of joints (a few 1e-9 m/s on the task at N = 1000); solving them once more
+    for the residual removes it. Only the free variables move.
+    """
+    p = active.shape[0]
+    nz = hinv.shape[0]
+    largest, scale = 0.0, 1.0
+    for a in range(p):
+        t = -rhs_all[active[a]]
+        for j in range(nz):
+            na = _normal(cols, n, m, active[a], j)
+            if na != 0.0:
+                t += na * z[j]
+        r[a] = t
+        largest = max(largest, abs(t))
+        scale = max(scale, abs(rhs_all[active[a]]))
+    if largest <= REFINE_TOL * scale:
+        return
+    _gram(cols, n, m, active, bound, hinv, gram)
+    if not _factor_solve(work, gram, r[:p]):
+        return
+    for j in range(nz):
+        if bound[j] != FREE:
+            continue
+        t = 0.0
+        for a in range(p):
+            t += _normal(cols, n, m, active[a], j) * r[a]
+        z[j] -= hinv[j] * t
+
+
+@numba.njit(cache=True)
+def _gram_bound(cols, n, m, active, p, hinv, j, sign, gram) -> None:
+    """Variable ``j`` leaves (``sign = -1``: fixed at a bound) or joins the free set.
+
+    A rank-one change of the Gram matrix of the first ``p`` active constraints.
+    """
+    for a in range(p):
+        na = _normal(cols, n, m, active[a], j)
+        if na == 0.0:
+            continue
+        na *= sign * hinv[j]
+        for b in range(p):
+            gram[a, b] += na * _normal(cols, n, m, active[b], j)
+
+
+@numba.njit(cache=True)
+def _gram_append(cols, n, m, active, p, bound, hinv, gram) -> None:
+    """Row and column ``p`` of the Gram matrix for the constraint just appended at ``p``."""
+    c = active[p]
+    for b in range(p + 1):
+        s = 0.0
+        for j in range(hinv.shape[0]):
+            if bound[j] == FREE:
+                nc = _normal(cols, n, m, c, j)
+                if nc != 0.0:
+                    s += nc * hinv[j] * _normal(cols, n, m, active[b], j)
+        gram[p, b] = gram[b, p] = s
+
+
+@numba.njit(cache=True)
+def _gram_delete(gram, p, drop) -> None:
+    """Remove row and column ``drop`` of the ``p``-square Gram matrix (the rest move up)."""
+    for a in range(drop, p - 1):
+        for b in range(p):
+            gram[a, b] = gram[a + 1, b]
+    for b in range(drop, p - 1):
+        for a in range(p - 1):
+            gram[a, b] = gram[a, b + 1]
+
+
+@numba.njit(cache=True)
+def _warm_start(
+    cols, n, m, k, active, p, in_rows, bound, hinv, c, lo, up, rhs_all, gram, work, z, w, u
+):
+    """The equality point of the last active set, with every wrong-signed constraint dropped.
+
+    All constraints whose multiplier the new data makes negative leave at once, and the point
+    is recomputed, until none is left (a dual-feasible start). Returns the number of active
+    general constraints, or ``-1`` when the task rows alone are singular.
+    """
+    while True:
+        _gram(cols, n, m, active[:p], bound, hinv, gram)
+        if not _equality_point(
+            cols, n, m, active[:p], bound, hinv, c, lo, up, rhs_all, gram, work, z, w, u
+        ):
+            if p == m and not np.any(bound != FREE):
+                return -1
+            # Dependent rows in the last active set: start from the task alone.
+            p = m
+            in_rows[:] = False
+            bound[:] = FREE
+            continue
+        kept, dropped = m, False
+        for a in range(m, p):
+            if w[a] < 0.0:
+                in_rows[active[a] - m] = False
+                dropped = True
+            else:
+                active[kept] = active[a]
+                kept += 1
+        for j in range(hinv.shape[0]):
+            if bound[j] != FREE and u[j] < 0.0:
+                bound[j] = FREE
+                dropped = True
+        p = kept
+        if not dropped:
+            return p
+
+
+@kernel((F2, F1, F1, F1, F1, F1, FLOAT, FLOAT, B1, I8, INT, F1))
 def _dual_active_set(cols, xdot, h, g, lo_q, up_q, rho, w_slack, in_rows, bound, max_steps, z):
     """Goldfarb-Idnani from the active set ``(in_rows, bound)`` (updated in place).
+
+    The Gram matrix of the active general constraints is kept up to date step by step (a
+    bound that fixes or frees a variable is a rank-one change, a row that joins or leaves one
+    row and column), so that a step costs ``O(nz p)``, not ``O(nz p^2)``.
 
     Returns (status, steps, multipliers): ``z`` is the solution when status is
     :data:`CONVERGED`; the multipliers are the task's, then the active rows' (in ``in_rows``
@@ -253,65 +383,37 @@ def _dual_active_set(cols, xdot, h, g, lo_q, up_q, rho, w_slack, in_rows, bound,
         lo[j] = lo_q[j] if j < n else 0.0
         up[j] = up_q[j] if j < n else INFINITY
     rhs_all = np.concatenate((xdot, h))
+    cap = m + k
+    active = np.empty(cap, dtype=np.int64)
+    for a in range(m):
+        active[a] = a
+    p = m
     for r in range(k):
         if h[r] >= INFINITY:
             in_rows[r] = False
-    active_list = [a for a in range(m)]
-    for r in range(k):
         if in_rows[r]:
-            active_list.append(m + r)
-    cap = m + k
+            active[p] = m + r
+            p += 1
     gram, work = np.empty((cap, cap)), np.empty((cap, cap))
     w, u = np.zeros(cap), np.zeros(nz)
     normal, dz, dw, du = np.zeros(nz), np.zeros(nz), np.zeros(cap), np.zeros(nz)
+    p = _warm_start(
+        cols, n, m, k, active, p, in_rows, bound, hinv, c, lo, up, rhs_all, gram, work, z, w, u
+    )
+    if p < 0:
+        return SINGULAR, 0, w
     steps = 0
-    # Warm start: the equality optimum of the last active set, minus its wrong-signed
-    # constraints.
-    while True:
-        active = np.array(active_list, dtype=np.int64)
-        p = active.shape[0]
-        _gram(cols, n, m, active, bound, hinv, gram)
-        if not _equality_point(
-            cols, n, m, active, bound, hinv, c, lo, up, rhs_all, gram, work, z, w, u
-        ):
-            if len(active_list) == m and not np.any(bound != FREE):
-                return SINGULAR, steps, w
-            # The last active set has dependent rows: start from the task alone.
-            active_list = [a for a in range(m)]
-            in_rows[:] = False
-            bound[:] = FREE
-            continue
-        worst, which = 0.0, -1
-        for a in range(m, p):
-            if w[a] < worst:
-                worst, which = w[a], a
-        for j in range(nz):
-            if bound[j] != FREE and u[j] < worst:
-                worst, which = u[j], p + j
-        if which < 0:
-            break
-        steps += 1
-        if steps > max_steps:
-            return OVER_BUDGET, steps, w
-        if which < p:
-            in_rows[active[which] - m] = False
-            active_list.pop(which)
-        else:
-            bound[which - p] = FREE
-    # Additions, each by full or partial steps.
-    while True:
+    while True:  # additions, each by full or partial steps
         added, violation = _most_violated(cols, n, m, k, h, lo, up, z, in_rows, bound, normal)
         if added < 0:
+            _refine(cols, n, m, active[:p], bound, hinv, rhs_all, gram, work, z, dw)
             return CONVERGED, steps, w
         grown = 0.0  # the new constraint's multiplier
         while True:
             steps += 1
             if steps > max_steps:
                 return OVER_BUDGET, steps, w
-            active = np.array(active_list, dtype=np.int64)
-            p = active.shape[0]
-            _gram(cols, n, m, active, bound, hinv, gram)
-            along = _direction(cols, n, m, active, bound, hinv, gram, work, normal, dz, dw, du)
+            along = _direction(cols, n, m, active[:p], bound, hinv, gram, work, normal, dz, dw, du)
             if math.isnan(along):
                 return SINGULAR, steps, w
             scale = 0.0
@@ -338,22 +440,29 @@ def _dual_active_set(cols, xdot, h, g, lo_q, up_q, rho, w_slack, in_rows, bound,
             if full <= partial:  # the constraint is met: it joins the active set
                 if added < k:
                     in_rows[added] = True
-                    active_list.append(m + added)
+                    active[p] = m + added
+                    _gram_append(cols, n, m, active, p, bound, hinv, gram)
                     w[p] = grown
+                    p += 1
                 else:
                     j = added - k
                     bound[j] = UPPER if normal[j] > 0.0 else LOWER
                     z[j] = up[j] if normal[j] > 0.0 else lo[j]
                     u[j] = grown
+                    _gram_bound(cols, n, m, active, p, hinv, j, -1.0, gram)
                 break
             if drop < p:  # a row's multiplier reached zero: it leaves, the addition goes on
                 in_rows[active[drop] - m] = False
-                active_list.pop(drop)
+                _gram_delete(gram, p, drop)
                 for a in range(drop, p - 1):
+                    active[a] = active[a + 1]
                     w[a] = w[a + 1]
+                p -= 1
             else:
-                bound[drop - p] = FREE
-                u[drop - p] = 0.0
+                j = drop - p
+                bound[j] = FREE
+                u[j] = 0.0
+                _gram_bound(cols, n, m, active, p, hinv, j, 1.0, gram)
 
 
 class ActiveSetSolver:
@@ -367,6 +476,9 @@ class ActiveSetSolver:
 
     Attributes
     ----------
+    time_limit
+        Wall time (s) of a solve's budget (set by the backend): the steps stop at
+        :data:`TIME_SHARE` of it, at their measured cost per step, and leave the rest to OSQP.
     iterations
         Steps the last :meth:`solve` took.
     status
@@ -378,6 +490,8 @@ class ActiveSetSolver:
 
     def __init__(self, max_steps: int = MAX_STEPS) -> None:
         self.max_steps = int(max_steps)
+        self.time_limit = math.inf
+        self._step_seconds = 0.0  # running estimate of one step's cost
         self._form: SparseFormulation | None = None
         self._rows = np.zeros(0, dtype=np.bool_)
         self._bound = np.zeros(0, dtype=np.int8)
@@ -439,19 +553,37 @@ class ActiveSetSolver:
         self._bind(form)
         n, m = form.nv, form.m
         z = np.zeros(form.nz)
+        start = time.perf_counter()
         self.status, self.iterations, _ = _dual_active_set(
             form.column_block, form.u[:m], form.u[form.clearance_rows], form.gradient_term,
             form.box_lower, form.box_upper, float(form.q[n]), float(form.P_diag[n]),
-            self._rows, self._bound, self.max_steps, z,
+            self._rows, self._bound, self._step_budget(), z,
         )  # fmt: skip
+        if self.iterations:
+            cost = (time.perf_counter() - start) / self.iterations
+            known = self._step_seconds
+            self._step_seconds = cost if not known else 0.8 * known + 0.2 * cost
         if self.status == CONVERGED and not self._task_met(form, z):
             self.status = SINGULAR  # an ill-conditioned factorisation: not an exact point
         if self.status != CONVERGED:
             self.rejected += 1
-            self.clear()
+            if self.status != OVER_BUDGET:
+                self.clear()
+            # Out of steps, the active set reached is kept: the next solve goes on from it
+            # (a cold start may need more steps than one tick can afford).
             return None
         self.accepted += 1
         return z
+
+    def _step_budget(self) -> int:
+        """``max_steps``, or fewer if they would take more than :data:`TIME_SHARE` of the limit.
+
+        At the measured cost of a step, and never fewer than :data:`MIN_STEPS`.
+        """
+        if self.time_limit == math.inf or not self._step_seconds:
+            return self.max_steps
+        affordable = int(TIME_SHARE * self.time_limit / self._step_seconds)
+        return max(MIN_STEPS, min(self.max_steps, affordable))
 
     @staticmethod
     def _task_met(form: SparseFormulation, z: FloatArray) -> bool:

@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 from hrqp.errors import SolverError
 from hrqp.qp.active_set import INFEASIBLE as INFEASIBLE_ROWS
-from hrqp.qp.active_set import ActiveSetSolver
+from hrqp.qp.active_set import OVER_BUDGET, ActiveSetSolver
 from hrqp.qp.formulation import INFINITY, SparseFormulation
 
 FloatArray = NDArray[np.float64]
@@ -215,6 +215,8 @@ class OSQPBackend(QPBackend):
         if seconds == self._time_limit:
             return
         self._time_limit = float(seconds)
+        if self.active_set is not None:
+            self.active_set.time_limit = self._time_limit
         self.settings["time_limit"] = self._time_limit
         for space in self._spaces.values():
             space.wrapper.settings.time_limit = self._time_limit
@@ -370,7 +372,7 @@ class OSQPBackend(QPBackend):
         """After a failed solve: the next one warm-starts from the workspace's own iterates."""
         self._x = self._rows = self._last = None
         self._active_answered = False
-        if self.active_set is not None:
+        if self.active_set is not None and self.active_set.status != OVER_BUDGET:
             self.active_set.clear()
 
     def _refine_solve(self, space: _OSQPWorkspace, spent: int) -> tuple[Any, int, int, int]:

@@ -5,9 +5,13 @@ NEO, with the obstacle's own velocity) and, after the solve, checks the *true* d
 end of the step (:meth:`ClearanceLimit.check_step`): first-order rows alone let a link sink into
 an obstacle by the curvature of the distance along the step (about 1 mm per tick at 2 rad/s). A
 pair whose true distance falls short of what its row promised gets its row tightened by the
-measured shortfall (or a row, if it had none), and the controller solves again; the shortfall of
-the last tick pre-tightens the next tick's row of the same pair, so that a pair sliding along
-``d_s`` rarely needs the second solve. The guarantee and its proof are in docs/qp.md.
+measured shortfall (or a row, if it had none), and the controller solves again; the largest
+shortfall of the last tick's candidate steps pre-tightens the next tick's row of the same pair,
+so that a pair sliding along ``d_s`` rarely needs the second solve. That pre-tightening stops at
+standing still (the tick's QP stays feasible); a correction tightens in full, below standing
+still if need be: a pair at ``d_s`` that slides along its obstacle must move out by the
+curvature of its path, or it could never slide at all. The guarantee and its proof are
+in docs/qp.md.
 
 The per-pair work (distances of all pairs, the closest ``K``, their joint rows, the post-step
 distances) runs in compiled kernels: at 20 links and 8 obstacles a chain of NumPy calls would
@@ -24,6 +28,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from hrqp._numba import B1, BOOL, F1, F2, F3, FLOAT, I1, INT, LIMITS, kernel
 from hrqp._validation import positive
 from hrqp.arm import Arm
 from hrqp.distance import point_segment, segment_segment
@@ -86,7 +91,7 @@ def _pair_distance(points, k, obs, n_obs, o) -> float:
     return segment_segment(points, k, points, k + 1, obs, o, obs, o + segments)[0]
 
 
-@numba.njit(cache=True)
+@kernel((F2, F2, F1, FLOAT, F2))
 def _surface_distances(points, obs, radii, link_radius, out) -> float:
     """``(n, M)`` surface distances of every link/obstacle pair into ``out``; their minimum."""
     low = math.inf
@@ -121,18 +126,6 @@ def _closest(points, obs, vel, n_obs, k, o, x, c, v) -> float:
     for i in range(dim):
         x[i] = points[k, i] + u * (points[k + 1, i] - points[k, i])
     return u
-
-
-@numba.njit(cache=True, inline="always")
-def _tightened(base: float, by: float) -> float:
-    """A row's bound ``base`` tightened ``by`` a measured shortfall rate.
-
-    A row that allows some approach (``base >= 0``) is tightened no further than standing still
-    (``0``): standing still keeps such a pair where it is, so the row can always be met; one
-    that demands a retreat (recovery below ``d_s``, an obstacle closing in) is tightened in
-    full, or the curvature of the retreat would eat the recovery.
-    """
-    return base - by if base < 0.0 else max(base - by, 0.0)
 
 
 @numba.njit(cache=True)
@@ -180,7 +173,7 @@ def _joint_row(axes, revolute, points, k, u, x, normal, planar, row) -> None:
                 )
 
 
-@numba.njit(cache=True)
+@kernel((F2, F2, B1, BOOL, F2, F2, F2, LIMITS, FLOAT, F1, I1, INT, INT, F2, F1, F1))
 def _fill_rows(
     points, axes, revolute, planar, obs, vel, dist, limits, dt, memory, pairs, first, count, G, h,
     base,
@@ -213,10 +206,14 @@ def _fill_rows(
             G[r, j] = -G[r, j]
         d = dist[k, o]
         base[r] = (d - _required(d, d_s, d_i, rate * dt)) / dt + approach
-        h[r] = _tightened(base[r], MEMORY_FACTOR * memory[p] / dt)
+        # The pre-tightening keeps standing still feasible (a row that allows an approach is
+        # tightened to 0 at most), so that the tick's QP is never made infeasible by memory;
+        # the step check's corrections tighten in full.
+        ahead = base[r] - MEMORY_FACTOR * memory[p] / dt
+        h[r] = ahead if base[r] < 0.0 else max(ahead, 0.0)
 
 
-@numba.njit(cache=True)
+@kernel((F2, F2, B1, BOOL, F2, F2, F2, LIMITS, FLOAT, F1, INT, I1, I1, F2, F1, F1))
 def _build_rows(
     points, axes, revolute, planar, obs, vel, dist, limits, dt, memory, used, pairs, row_index, G,
     h, base,
@@ -255,10 +252,10 @@ def _moves(vel, n_obs, dt, out) -> None:
         out[o] = dt * math.sqrt(fast)
 
 
-@numba.njit(cache=True)
+@kernel((F2, F2, F2, F2, F2, F1, FLOAT, LIMITS, FLOAT, F1, F2, F1, F1, I1, I1, INT, F1, F2))
 def _check_step(
     before, after, dist, obs, vel, radii, link_radius, limits, dt, qdot, G, h, base, pairs,
-    row_index, count, memory, out,
+    row_index, count, gathered, out,
 ):  # fmt: skip
     """The step check on every pair; tightens the rows of the pairs that fell short.
 
@@ -266,8 +263,10 @@ def _check_step(
     the moved segment), and an obstacle point at most ``dt`` times its fastest end, so a pair
     whose distance exceeds its requirement by more than both moves together is safe without an
     exact distance. ``count`` rows of ``G``, ``h``, ``base`` are in use, ``row_index`` maps a
-    pair to its row. A short pair without a row goes to ``out`` (pair, distance after,
-    requirement) for the caller to give one.
+    pair to its row. A rowed pair is short when it misses its damper's promise by more than
+    :data:`SLACK` of the damper's rate, one without a row when it loses clearance (below
+    ``min(d, d_s)``); a short pair without a row goes to ``out`` (pair, distance after, the
+    damper's requirement) for the caller to give one.
 
     Returns
     -------
@@ -282,8 +281,6 @@ def _check_step(
     moved = obs + dt * vel
     move_obs = np.empty(n_obs)
     _moves(vel, n_obs, dt, move_obs)
-    for r in range(count):
-        memory[pairs[r]] = 0.0
     n_out = short = 0
     corrected, safe, low = False, True, math.inf
     for k in range(n):
@@ -294,17 +291,25 @@ def _check_step(
         move_link = math.sqrt(max(m0, m1))
         for o in range(n_obs):
             d = dist[k, o]
+            p = k * n_obs + o
+            r = row_index[p]
             need = _required(d, d_s, d_i, rate * dt)
+            # A rowed pair is held to its damper's promise (with SLACK of its rate); one
+            # without a row (a farther neighbour of a rowed one) only to the clearance.
+            if r >= 0:
+                floor = need - max(CORRECTION_TOL, SLACK * rate * dt * abs(d - d_s))
+                exact_below = need + CORRECTION_TOL  # measured near it: the row's memory
+            else:
+                floor = min(d, d_s) - CORRECTION_TOL
+                exact_below = floor + 2.0 * CORRECTION_TOL
             bound = d - move_link - move_obs[o]
-            if bound >= need + CORRECTION_TOL:
+            if bound >= exact_below:
                 low = min(low, bound)
                 continue
             end = _pair_distance(after, k, moved, n_obs, o) - radii[o] - link_radius
             low = min(low, end)
             if end < min(d, d_s) - GUARANTEE_TOL:
                 safe = False
-            p = k * n_obs + o
-            r = row_index[p]
             predicted = end
             if r >= 0:
                 grad_dot = 0.0
@@ -312,8 +317,8 @@ def _check_step(
                     grad_dot -= G[r, j] * qdot[j]
                 approach = base[r] - (d - need) / dt
                 predicted = d + dt * (grad_dot + approach)
-                memory[p] = max(0.0, predicted - end)
-            if end >= need - max(CORRECTION_TOL, SLACK * rate * dt * abs(d - d_s)):
+                gathered[p] = max(gathered[p], predicted - end)
+            if end >= floor:
                 continue
             short += 1
             if r < 0:
@@ -321,14 +326,14 @@ def _check_step(
                     out[n_out, 0], out[n_out, 1], out[n_out, 2] = p, end, need
                     n_out += 1
                 continue
-            tight = _tightened(base[r], (memory[p] + CORRECTION_TOL) / dt)
+            tight = base[r] - (gathered[p] + CORRECTION_TOL) / dt
             if tight < h[r]:
                 h[r] = tight
                 corrected = True
     return n_out, short, corrected, safe, low
 
 
-@numba.njit(cache=True)
+@kernel((F3, FLOAT, F2, F2, F1, FLOAT, FLOAT))
 def _path_clear(paths, time, obs, vel, radii, link_radius, d_s) -> tuple[bool, float]:
     """Whether every pair keeps ``min(d_s, its distance on paths[0])`` along the whole path.
 
@@ -463,7 +468,11 @@ class ClearanceLimit(RowLimit):
         self._pairs = np.zeros(self.n_rows, dtype=np.int64)
         self._row_index = np.full(pairs, -1, dtype=np.int64)
         self._distance = np.empty((arm.n_links, n_obs))
+        # A pair's shortfall (true distance below the rows' first-order promise) on the last
+        # tick's steps, which pre-tightens its row; and the largest on this tick's candidates,
+        # gathered by the checks (a braking candidate's own, smaller one must not erase it).
         self._memory = np.zeros(pairs)
+        self._gathered = np.zeros(pairs)
         self._short = np.empty((max(pairs, 1), 3))
         self._estimator = VelocityEstimator(self.obstacles)
         self._axes_source: FloatArray | None = None
@@ -476,6 +485,7 @@ class ClearanceLimit(RowLimit):
         """Forget the obstacles' last positions and the pairs' last shortfalls."""
         self._estimator.reset()
         self._memory[:] = 0.0
+        self._gathered[:] = 0.0
         self._tick = None
 
     @property
@@ -518,6 +528,8 @@ class ClearanceLimit(RowLimit):
         obs.check()
         velocities = self._estimator.estimate(dt)
         self._tick = _Tick(state, dt, velocities)
+        self._memory, self._gathered = self._gathered, self._memory
+        self._gathered[:] = 0.0
         if self._distance.size == 0:
             self.last_min_distance = math.inf
             return self._G, self._h
@@ -539,11 +551,12 @@ class ClearanceLimit(RowLimit):
 
         Every pair is checked: those within reach of their requirement exactly (the links at
         ``after``, the obstacles at ``x + dt v``), the others by a bound on how far they can
-        move. A pair's requirement is its damper's promise,
-        ``d - dt xi (d - d_s) / (d_i - d_s)`` (the recovery below ``d_s``), and ``d_s`` beyond
-        ``d_i``; a pair that misses it by more than :data:`SLACK` of its damper rate (and
-        :data:`CORRECTION_TOL`) gets its row tightened by the measured shortfall, or a row if
-        it had none.
+        move. A rowed pair's requirement is its damper's promise,
+        ``d - dt xi (d - d_s) / (d_i - d_s)`` (the recovery below ``d_s``); one that misses it
+        by more than :data:`SLACK` of its damper rate (and :data:`CORRECTION_TOL`) gets its row
+        tightened by the measured shortfall. A pair without a row (beyond the ``max_rows``
+        closest) is only required to keep its clearance (``min(d, d_s)``); one that does not
+        gets a row.
 
         Parameters
         ----------
@@ -563,7 +576,7 @@ class ClearanceLimit(RowLimit):
             state.points, after, self._distance, self.obstacles.position_rows,
             tick.velocities, self.obstacles.radii, self.link_radius, self._limits(), dt, qdot,
             self._G, self._h, self._base, self._pairs, self._row_index, self.last_active,
-            self._memory, self._short,
+            self._gathered, self._short,
         )  # fmt: skip
         for p, end, need in self._short[:n_out].tolist():
             corrected |= self._add_row(int(p), end, need, qdot, tick)
@@ -594,8 +607,8 @@ class ClearanceLimit(RowLimit):
         approach = self._base[r] - (d - need) / tick.dt
         predicted = d + tick.dt * (approach - float(self._G[r] @ qdot))
         shortfall = max(0.0, predicted - end)
-        self._memory[pair] = shortfall
-        self._h[r] = _tightened(self._base[r], (shortfall + CORRECTION_TOL) / tick.dt)
+        self._gathered[pair] = max(self._gathered[pair], shortfall)
+        self._h[r] = self._base[r] - (shortfall + CORRECTION_TOL) / tick.dt
         return True
 
     def check_path(self, states: list[ChainState], time: float) -> bool:

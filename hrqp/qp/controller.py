@@ -61,6 +61,10 @@ MAX_CORRECTIONS = 3
 MAX_BRAKING_TICKS = 1000
 """Longest braking trajectory a step's check follows (ticks)."""
 
+CAP_MARGIN = 0.9
+"""The travel cap scales the QP's demands by its factor times this (a margin below the cap, so
+that the next tick's prediction usually holds)."""
+
 SHRINK_FACTORS = (0.5, 0.25, 0.125, 0.0625)
 """Fractions of a step that missed the clearance tried, towards the safe command."""
 
@@ -132,7 +136,8 @@ class QPStatus(NamedTuple):
     stages: tuple[str, ...]
     """What the tick went through, in order (``"osqp"``, ``"corrected"``, ``"clarabel"``, ...)."""
     budget_spent: bool
-    """Whether a solve stopped on the iteration or time budget."""
+    """Whether the tick's budget ran out: a solve stopped on its iteration or time budget, or
+    the tick's solves and checks ended past ``time_budget``."""
     message: str
     """What happened, in words."""
     data: StatusData | None = None
@@ -300,6 +305,8 @@ class QPController(NullSpaceLaw):
         self._zero_task = np.zeros(arm.task_dim)
         self._rest = np.zeros(arm.nv)  # the arm starts at rest
         self._qdot_prev: FloatArray = self._rest
+        self._cap = 1.0  # the travel cap's last factor on the QP's demands
+        self._demand = 1.0  # the factor on this tick's demands
         self.status: QPStatus | None = None
         # The last box: fresh arrays, or (default limits) the formulation's own box views.
         self._lower = -self._free
@@ -338,6 +345,7 @@ class QPController(NullSpaceLaw):
         for limit in self._rows:
             limit.reset()
         super().reset()
+        self._cap = 1.0
         self.status = None
 
     def _backends(self) -> list[QPBackend]:
@@ -386,19 +394,37 @@ class QPController(NullSpaceLaw):
         """The laws' per-tick travel cap (``max_point_step``, ``clearance_fraction``), in the QP.
 
         When the solution's fastest chain point would travel farther than allowed, the QP is
-        solved again in its box shrunk by that factor towards the box's point nearest zero:
-        the rows still hold (a scaled command would retreat too slowly from an obstacle that
-        closes in), and the step stays small enough for the rows' first order. When the shrunk
-        QP has no solution, the uncapped one stands.
+        solved again with its demands (task velocity and null-space term) scaled down by that
+        factor, the box and the rows as they are, so that no new bound becomes active; the
+        factor (with a margin) also starts the next ticks (:meth:`_predict_cap`), so that an
+        arm pulled fast near obstacles, tick after tick, is solved once per tick. If the rows
+        themselves demand the travel (a retreat from an obstacle that closes in), the QP is
+        solved once more in its box shrunk by the factor towards its point nearest zero. When a
+        capped QP has no solution, the uncapped one stands. A capped tick's task is relaxed.
         """
-        scale = self.step_scale(state, solved.qdot, dt)
-        if scale == 1.0 or tick.late():
+        room = self.step_room(state, solved.qdot, dt)
+        if room >= 1.0:
+            self._cap = min(1.0, self._cap * room * CAP_MARGIN)
             return solved
+        if tick.late():
+            return solved
+        self._cap *= room * CAP_MARGIN
+        self._demand *= room * CAP_MARGIN
+        self.formulation.scale_demand(room * CAP_MARGIN)
+        solved = self._solve_capped(solved, tick, box_scale=1.0)
+        room = self.step_room(state, solved.qdot, dt)
+        if room >= 1.0 or tick.late():
+            return solved
+        return self._solve_capped(solved, tick, box_scale=room)
+
+    def _solve_capped(self, solved: _Outcome, tick: _Tick, box_scale: float) -> _Outcome:
+        """Solve again, the box shrunk by ``box_scale`` towards its point nearest zero."""
         form = self.formulation
         box = form.box
         full = box.copy()
-        base = self._safe_command(full[0], full[1])
-        np.add(base, scale * (full - base), out=box)
+        if box_scale < 1.0:
+            base = np.clip(0.0, box[0], box[1])
+            np.add(base, box_scale * (full - base), out=box)
         res, used = self._solve_once(form, tick)
         qdot = (
             None if res.x is None else np.minimum(np.maximum(res.x[: self.arm.nv], box[0]), box[1])
@@ -408,6 +434,12 @@ class QPController(NullSpaceLaw):
             return solved
         tick.stages.append("capped")
         return _Outcome(qdot, res.x[: self.arm.nv], res, used, solved.check)
+
+    def _predict_cap(self) -> None:
+        """Scale the QP's demands by the travel cap's last factor before the first solve."""
+        self._demand = self._cap
+        if self._cap < 1.0:
+            self.formulation.scale_demand(self._cap)
 
     def _null_gradient(self, state: ChainState, jac: FloatArray, dt: float) -> FloatArray:
         """``null_gain alpha grad V``: the QP's linear cost, with the null-space step control."""
@@ -457,6 +489,7 @@ class QPController(NullSpaceLaw):
             lower, upper = self.bounds(state, dt)
         G, h = self.rows(state, dt)
         form.fill(jac, xdot, gradient_term, self.slack_l1, lower, upper, G, h)
+        self._predict_cap()
         self._lower, self._upper = lower, upper
         budget = dt if self.time_budget is None else self.time_budget
         if budget != self._budget:
@@ -594,6 +627,8 @@ class QPController(NullSpaceLaw):
     def _solved_code(self, found: _Outcome) -> QPStatusCode:
         if found.result.status is SolveStatus.INACCURATE:
             return QPStatusCode.INACCURATE
+        if self._demand < 1.0:  # the travel cap scaled the task down
+            return QPStatusCode.TASK_RELAXED
         n, m = self.arm.nv, self.arm.task_dim
         slack = found.result.x[n : n + 2 * m]
         if slack.dot(slack) > self.slack_tolerance * self.slack_tolerance:
@@ -702,7 +737,7 @@ class QPController(NullSpaceLaw):
             step_clearance=found.check.min_distance,
             resolves=max(0, tick.solves - 1),
             stages=tuple(tick.stages),
-            budget_spent=tick.budget_spent,
+            budget_spent=tick.late(),
             message=message,
             data=StatusData(*data),
         )

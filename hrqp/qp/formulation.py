@@ -271,6 +271,14 @@ class SparseFormulation:
         if self.k:
             self.write_rows(rows, rows_upper)
 
+    def scale_demand(self, factor: float) -> None:
+        """Scale the tick's demands, the task velocity and the null-space term, by ``factor``.
+
+        The box and the rows stay as they are (the controller's travel cap).
+        """
+        self.gradient_term *= factor
+        self._task *= factor
+
     def write_rows(self, rows: FloatArray, rows_upper: FloatArray) -> None:
         """Write the general rows ``G qdot <= h`` alone (after a post-step correction).
 
