@@ -1,7 +1,8 @@
 """Benchmark: QPController tick (kinematics + stiffness + limits + 8 obstacles + QP) against N.
 
-Run: ``python benchmarks/bench_qp.py [--quick | --parts]`` (prints Markdown tables for docs/qp.md;
-``--parts``: where one N = 20 tick goes).
+Run: ``python benchmarks/bench_qp.py [--quick | --parts | --n20 [--no-check]]`` (prints Markdown
+tables for docs/qp.md; ``--parts``: where one N = 20 tick goes; ``--n20``: five medians of the
+N = 20 tick, for side-by-side runs of two versions, ``--no-check`` without the post-step check).
 
 Scene: planar arm of N links (total length 10 m), joint limits +-1 rad, 2 rad/s, 8 point
 obstacles of radius 0.05 m near the arm (hard clearance rows, d_s = 0.05 m, d_i = 0.3 m), tip
@@ -28,7 +29,7 @@ SIZES = [20, 100, 300, 1000]
 WARMUP = {20: 3000, 100: 1000, 300: 100, 1000: 30}  # untimed ticks first (see tick_us)
 
 
-def scene(n: int, solver: str, settings: dict | None = None):
+def scene(n: int, solver: str, settings: dict | None = None, **clearance: bool):
     arm = Arm.planar(n, 10.0 / n, lower=-1.0, upper=1.0, velocity=2.0)
     pot = StiffnessPotential(1.0, np.zeros(n), arm)
     grid = [[x, y] for x in (2.0, 4.0, 6.0, 8.0) for y in (0.6, -0.6)]
@@ -36,7 +37,7 @@ def scene(n: int, solver: str, settings: dict | None = None):
     limits = [
         VelocityLimit(arm),
         PositionLimit(arm),
-        ClearanceLimit(arm, obstacles, safety_distance=0.05, influence_distance=0.3),
+        ClearanceLimit(arm, obstacles, safety_distance=0.05, influence_distance=0.3, **clearance),
     ]
     ctrl = QPController(arm, pot, solver, limits, solver_settings=settings)
     return arm, pot, ctrl
@@ -63,7 +64,7 @@ def tick_us(
     n: int, solver: str, steps: int, settings: dict | None = None, warmup: int = 0
 ) -> tuple[float, float, np.ndarray, float]:
     """Median tick (µs) over a closed-loop run, the fraction of ticks with rows in use, the
-    solver iterations of each tick, and the fraction answered by OSQP's active-set guess.
+    solver iterations of each tick, and the fraction answered by the active-set steps.
 
     ``warmup`` untimed ticks of a second, identical controller run first: a fresh process runs
     its first ~10^4 numpy calls up to 1.5x slower (measured), and a controller in service has
@@ -84,8 +85,8 @@ def tick_us(
         active += ctrl.status.active_rows > 0
         iterations[i] = ctrl.status.iterations
         q = q + 0.01 * qdot
-    guess = getattr(ctrl.backend, "guess", None)
-    guessed = float("nan") if guess is None else guess.accepted / steps
+    active_set = getattr(ctrl.backend, "active_set", None)
+    guessed = float("nan") if active_set is None else active_set.accepted / steps
     return float(np.median(samples[steps // 10 :]) * 1e6), active / steps, iterations, guessed
 
 
@@ -138,15 +139,15 @@ def settings_cost(n: int = 20, trials: int = 200) -> None:
     print(f"\n| settings (N = {n}) | max rel. error vs eq. 11 | median solve (µs) | iterations |")
     print("|---|---:|---:|---:|")
     for label, st in variants.items():
-        # OSQP itself on every tick: with the active-set guess on, these independent ticks (no
-        # constraint binds) would all be answered by the guess, whatever the settings.
-        solver = "clarabel" if st == "clarabel" else OSQPBackend(st, active_set_guess=False)
+        # OSQP itself on every tick: with the active-set steps on, these independent ticks (no
+        # constraint binds) would all be answered by them, whatever the settings.
+        solver = "clarabel" if st == "clarabel" else OSQPBackend(st, active_set=False)
         err, sec, its = accuracy(QPController(arm, pot, solver))
         print(f"| {label} | {err:.1e} | {sec * 1e6:.0f} | {its:.0f} |")
     err, sec, its = accuracy(guessed)
-    share = guessed.backend.guess.accepted / trials
+    share = guessed.backend.active_set.accepted / trials
     print(
-        f"| shipped, with the active-set guess ({share:.0%} of ticks) | {err:.1e} "
+        f"| shipped, with the active-set steps ({share:.0%} of ticks) | {err:.1e} "
         f"| {sec * 1e6:.0f} | {its:.0f} |"
     )
 
@@ -175,7 +176,7 @@ def parts(n: int = 20, ticks: int = 3000) -> None:
         "joint-velocity box (speed and position limits)": lambda: ctrl.bounds(state, 0.01),
         "clearance rows (160 pair distances, selection, rows)": lambda: ctrl.rows(state, 0.01),
         "formulation fill": lambda: form.fill(jac, xdot, grad, 100.0, lower, upper, G, h),
-        "backend (active-set guess, KKT checks)": lambda: ctrl.backend.solve(form),
+        "backend (active-set steps)": lambda: ctrl.backend.solve(form),
         "whole step, same state": lambda: ctrl.step(q, target, 0.01),
     }
     in_use = ctrl.status.active_rows
@@ -187,15 +188,41 @@ def parts(n: int = 20, ticks: int = 3000) -> None:
         print(f"| {label} | {best * 1e6:.1f} |")
 
 
+def n20_medians(clearance: dict[str, bool], runs: int = 5) -> list[float]:
+    """Medians (µs) of ``runs`` runs of 1000 ticks of the N = 20 loop, after 2000 warm-up ticks.
+
+    For comparing code versions side by side (``PYTHONPATH`` at another checkout), in fresh
+    processes taken in turn.
+    """
+    arm, _, ctrl = scene(20, "osqp", **clearance)
+    run_untimed(arm, ctrl, 2000)
+    out = []
+    for _ in range(runs):
+        arm, _, ctrl = scene(20, "osqp", **clearance)
+        q, x0 = np.full(20, 0.02), arm.tip_position(np.full(20, 0.02))
+        samples = np.empty(1000)
+        for i in range(1000):
+            start = time.perf_counter()
+            qdot = ctrl.step(q, circle_target(x0, i), 0.01)
+            samples[i] = time.perf_counter() - start
+            q = q + 0.01 * qdot
+        out.append(float(np.median(samples) * 1e6))
+    return out
+
+
 def main() -> None:
     quick = "--quick" in sys.argv
+    if "--n20" in sys.argv:  # one line of medians, for side-by-side runs
+        clearance = {"check_steps": False} if "--no-check" in sys.argv else {}
+        print(" ".join(f"{t:.1f}" for t in n20_medians(clearance)))
+        return
     print(f"machine: {machine()}\n")
     if "--parts" in sys.argv:
         parts()
         return
     print(
         "| solver | N | tick median (µs) | ticks with clearance rows | iterations per tick "
-        "(median / mean) | ticks answered by the active-set guess | peak RSS (MB) |"
+        "(median / mean) | ticks answered by the active-set steps | peak RSS (MB) |"
     )
     print("|---|---:|---:|---:|---:|---:|---:|")
     for solver in ("osqp", "clarabel"):

@@ -7,9 +7,10 @@ What is timed is what a user runs: ``QPController.step`` whole (kinematics, stif
 electric field in the null space with step control, speed and position limits, clearance rows
 with their post-step check, OSQP with its active-set steps, Clarabel fallback, safe stop), with
 ``q`` changing every tick (explicit Euler). For each arm (planar and snake, N = 20, 100 and
-1000 links, 10 m long) ``SCENES`` seeded scenes run ``TICKS`` timed ticks each after
-``WARMUP`` untimed ones: 12 point and line obstacles drawn 12 cm or more from the arm, the tip
-on a 0.8 m circle, so links approach and leave obstacles and rows come and go.
+1000 links, 10 m long) ``SCENES`` seeded scenes (:func:`hrqp.audit.clutter_scene`: 12 point
+and line obstacles 15 cm or more from the arm) run ``TICKS`` timed ticks each after ``WARMUP``
+untimed ones, the tip on a 0.8 m circle, so links approach and leave obstacles and rows come
+and go.
 
 The machine's own noise is measured the same way, in the same run: a fixed NumPy workload of
 about the tick's median, timed as often as the ticks.
@@ -26,48 +27,13 @@ from typing import NamedTuple
 import numpy as np
 from _timing import machine
 
-from hrqp import Arm, ElectricPotential, StiffnessPotential
-from hrqp.coulomb import point_segment_distances
-from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge
-from hrqp.qp import ClearanceLimit, PositionLimit, QPController, VelocityLimit
+from hrqp.audit import clutter_scene
 
 SIZES = [20, 100, 1000]
 KINDS = ["planar", "snake"]
 SCENES = 10
 TICKS = 300  # timed ticks per scene: 3000 per arm
 WARMUP = 20  # untimed ticks per scene (compilation, first workspaces)
-
-
-def scene(kind: str, n: int, seed: int) -> tuple[Arm, np.ndarray, QPController]:
-    """A seeded scene: the arm in a gentle bend, 12 obstacles 12 cm or more from it."""
-    rng = np.random.default_rng(seed)
-    make = Arm.snake if kind == "snake" else Arm.planar
-    arm = make(n, 10.0 / n, lower=-1.0, upper=1.0, velocity=2.0)
-    q0 = arm.configuration(rng.uniform(-0.3, 0.3, n) * (4.0 / n))
-    chain = arm.points(q0)
-    obstacles: list[PointCharge | LineCharge] = []
-    while len(obstacles) < 12:
-        centre = chain[rng.integers(n // 5, n)] + 0.25 * rng.normal(size=arm.task_dim)
-        candidate: PointCharge | LineCharge = PointCharge(centre, 0.5, radius=0.03)
-        probes = centre[None]
-        if len(obstacles) % 3 == 2:
-            u = rng.normal(size=arm.task_dim)
-            u *= 0.15 / np.linalg.norm(u)
-            candidate = LineCharge(centre - u, centre + u, 0.5, radius=0.02)
-            probes = np.array([centre - u, centre, centre + u])
-        gap = point_segment_distances(chain[:-1], chain[1:], probes).distance.min()
-        if gap > 0.15:
-            obstacles.append(candidate)
-    field = ObstacleSet(obstacles)
-    potential = StiffnessPotential(1.0, q0, arm) + ElectricPotential(
-        arm, field, link_charge=5.0 / n, k=0.05
-    )
-    limits = [
-        VelocityLimit(arm),
-        PositionLimit(arm),
-        ClearanceLimit(arm, field, safety_distance=0.05, influence_distance=0.3),
-    ]
-    return arm, q0, QPController(arm, potential, "osqp", limits)
 
 
 def circle(x0: np.ndarray, i: int) -> np.ndarray:
@@ -96,7 +62,8 @@ def run(kind: str, n: int, scenes: int, ticks: int) -> Run:
     stages, codes, changed = collections.Counter(), collections.Counter(), 0
     for seed in range(scenes):
         start_of_scene = len(seconds)
-        arm, q, ctrl = scene(kind, n, seed)
+        clutter = clutter_scene(kind, n, seed)
+        arm, q, ctrl = clutter.arm, clutter.q0, clutter.controller()
         x0, active = arm.tip_position(q), -1
         for i in range(WARMUP + ticks):
             target = circle(x0, i)

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,7 +33,7 @@ from hrqp.coulomb import point_segment_distances, segment_segment_distances
 from hrqp.electric import ElectricPotential
 from hrqp.errors import HrqpError
 from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge
-from hrqp.potentials import StiffnessPotential
+from hrqp.potentials import Potential, StiffnessPotential
 from hrqp.qp import (
     AccelerationLimit,
     ClearanceLimit,
@@ -210,6 +210,58 @@ def random_scene(
         acceleration=20.0 if accelerated else None,
         ticks=ticks,
     )
+
+
+class ClutterScene(NamedTuple):
+    """A long arm in clutter (:func:`clutter_scene`): what a worst-tick run controls."""
+
+    arm: Arm
+    q0: FloatArray
+    obstacles: ObstacleSet
+    potential: Potential
+    limits: list
+
+    def controller(self, solver: str | QPBackend = "osqp", **options: object) -> QPController:
+        """A QP controller of the scene (``options`` go to :class:`QPController`)."""
+        return QPController(self.arm, self.potential, solver, self.limits, **options)
+
+
+def clutter_scene(kind: str, n: int, seed: int) -> ClutterScene:
+    """A 10 m planar arm or snake of ``n`` links, in a gentle bend, among 12 obstacles.
+
+    Point obstacles (radius 3 cm) and 30 cm line obstacles (radius 2 cm) are drawn near the
+    outer four fifths of the arm, 15 cm or more from its centre line. The potential is the
+    joint stiffness plus the field (link charge ``5 / n``, ``k = 0.05``); the limits are the
+    speed and position limits (+-1 rad, 2 rad/s) and the clearance rows (``d_s = 0.05`` m,
+    ``d_i = 0.3`` m).
+    """
+    rng = np.random.default_rng(seed)
+    make = Arm.snake if kind == "snake" else Arm.planar
+    arm = make(n, 10.0 / n, lower=-1.0, upper=1.0, velocity=2.0)
+    q0 = arm.configuration(rng.uniform(-0.3, 0.3, n) * (4.0 / n))
+    chain = arm.points(q0)
+    found: list[PointCharge | LineCharge] = []
+    while len(found) < 12:
+        centre = chain[rng.integers(n // 5, n)] + 0.25 * rng.normal(size=arm.task_dim)
+        candidate: PointCharge | LineCharge = PointCharge(centre, 0.5, radius=0.03)
+        probes = centre[None]
+        if len(found) % 3 == 2:
+            u = rng.normal(size=arm.task_dim)
+            u *= 0.15 / np.linalg.norm(u)
+            candidate = LineCharge(centre - u, centre + u, 0.5, radius=0.02)
+            probes = np.array([centre - u, centre, centre + u])
+        if point_segment_distances(chain[:-1], chain[1:], probes).distance.min() > 0.15:
+            found.append(candidate)
+    obstacles = ObstacleSet(found)
+    potential = StiffnessPotential(1.0, q0, arm) + ElectricPotential(
+        arm, obstacles, link_charge=5.0 / n, k=0.05
+    )
+    limits = [
+        VelocityLimit(arm),
+        PositionLimit(arm),
+        ClearanceLimit(arm, obstacles, safety_distance=0.05, influence_distance=0.3),
+    ]
+    return ClutterScene(arm, q0, obstacles, potential, limits)
 
 
 @dataclass(frozen=True)

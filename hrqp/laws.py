@@ -135,6 +135,8 @@ class ResolutionLaw(ABC):
             else positive(clearance_fraction, "clearance_fraction")
         )
         self._m = arm.task_dim
+        self._travel_state: ChainState | None = None  # the state _travel was found for
+        self._travel = math.inf
 
     def task_velocity(
         self, state: ChainState, target: ArrayLike, target_velocity: ArrayLike | None
@@ -193,16 +195,24 @@ class ResolutionLaw(ABC):
         from the links to the potential's singular set (the obstacles' charges); the travel is
         the fastest chain point's.
         """
-        allowed = self.max_point_step
-        if self.clearance_fraction is not None and self.potential is not None:
-            distance = self.potential.singular_distance(None, state)
-            if distance < math.inf:
-                allowed = min(allowed, self.clearance_fraction * distance)
+        allowed = self._allowed_travel(state)
         if allowed == math.inf:
             return math.inf
         v = state.point_velocities(qdot)
         travel = math.sqrt(float(np.max(np.einsum("kd,kd->k", v, v)))) * dt
         return allowed / travel if travel > 0.0 else math.inf
+
+    def _allowed_travel(self, state: ChainState) -> float:
+        """The travel allowed at ``state`` (m), kept for the state's further steps."""
+        if state is self._travel_state:
+            return self._travel
+        allowed = self.max_point_step
+        if self.clearance_fraction is not None and self.potential is not None:
+            distance = self.potential.singular_distance(None, state)
+            if distance < math.inf:
+                allowed = min(allowed, self.clearance_fraction * distance)
+        self._travel_state, self._travel = state, allowed
+        return allowed
 
     @abstractmethod
     def command(self, state: ChainState, xdot: FloatArray, dt: float) -> FloatArray:

@@ -757,35 +757,10 @@ def test_braking_after_a_failure_keeps_the_clearance(seed):
 
 # ------------------------------------------------------------------------ the tick's budget
 def _long_arm_scene(seed: int, n: int = 1000):
-    """A 10 m planar arm of ``n`` links among 12 point and line obstacles 12+ cm from it."""
-    from hrqp import ElectricPotential
-    from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge
+    from hrqp.audit import clutter_scene
 
-    rng = np.random.default_rng(seed)
-    arm = Arm.planar(n, 10.0 / n, lower=-1.0, upper=1.0, velocity=2.0)
-    q0 = arm.configuration(rng.uniform(-0.3, 0.3, n) * (4.0 / n))
-    points = arm.points(q0)
-    obstacles = []
-    while len(obstacles) < 12:
-        c = points[rng.integers(n // 5, n)] + 0.25 * rng.normal(size=2)
-        u = rng.normal(size=2)
-        u *= 0.15 / np.linalg.norm(u)
-        ends = np.array([c - u, c + u]) if len(obstacles) % 3 == 2 else c[None]
-        gaps = [np.linalg.norm(points - e, axis=1).min() for e in ends]
-        if min(gaps) > 0.14:
-            obstacles.append(
-                LineCharge(*ends, 0.5, radius=0.02) if len(ends) == 2 else PointCharge(c, 0.5)
-            )
-    field = ObstacleSet(obstacles)
-    potential = StiffnessPotential(1.0, q0, arm) + ElectricPotential(
-        arm, field, link_charge=5.0 / n, k=0.05
-    )
-    limits = [
-        VelocityLimit(arm),
-        PositionLimit(arm),
-        ClearanceLimit(arm, field, safety_distance=0.05, influence_distance=0.3),
-    ]
-    return arm, q0, potential, limits
+    scene = clutter_scene("planar", n, seed)
+    return scene.arm, scene.q0, scene.potential, scene.limits
 
 
 class _Recorder:
