@@ -9,8 +9,8 @@ with their post-step check, OSQP with its active-set steps, Clarabel fallback, s
 ``q`` changing every tick (explicit Euler). For each arm (planar and snake, N = 20, 100 and
 1000 links, 10 m long) ``SCENES`` seeded scenes (:func:`hrqp.audit.clutter_scene`: 12 point
 and line obstacles 15 cm or more from the arm) run ``TICKS`` timed ticks each after ``WARMUP``
-untimed ones, the tip on a 0.8 m circle, so links approach and leave obstacles and rows come
-and go.
+untimed ones, the scenes taking turns tick by tick, the tip on a 0.8 m circle, so links
+approach and leave obstacles and rows come and go.
 
 The machine's own noise is measured the same way, in the same run: a fixed NumPy workload of
 about the tick's median, timed as often as the ticks.
@@ -27,7 +27,7 @@ from typing import NamedTuple
 import numpy as np
 from _timing import machine
 
-from hrqp.audit import clutter_scene
+from hrqp.audit import ClutterScene, clutter_scene
 
 SIZES = [20, 100, 1000]
 KINDS = ["planar", "snake"]
@@ -57,31 +57,56 @@ class Run(NamedTuple):
 
 
 def run(kind: str, n: int, scenes: int, ticks: int) -> Run:
-    """Time ``ticks`` closed-loop ticks in each of ``scenes`` scenes."""
-    seconds, relative = [], []
-    stages, codes, changed = collections.Counter(), collections.Counter(), 0
-    for seed in range(scenes):
-        start_of_scene = len(seconds)
-        clutter = clutter_scene(kind, n, seed)
-        arm, q, ctrl = clutter.arm, clutter.q0, clutter.controller()
-        x0, active = arm.tip_position(q), -1
-        for i in range(WARMUP + ticks):
-            target = circle(x0, i)
-            start = time.perf_counter()
-            qdot = ctrl.step(q, target, 0.01)
-            elapsed = time.perf_counter() - start
-            q = arm.integrate(q, 0.01 * qdot)
-            if i < WARMUP:
-                continue
-            status = ctrl.status
-            seconds.append(elapsed)
-            stages[" > ".join(status.stages)] += 1
-            codes[status.code.value] += 1
-            changed += status.active_rows != active
-            active = status.active_rows
-        mine = np.array(seconds[start_of_scene:])
-        relative.extend(mine / np.median(mine))
-    return Run(np.array(seconds), np.array(relative), stages, codes, changed)
+    """Time ``ticks`` closed-loop ticks in each of ``scenes`` scenes, interleaved.
+
+    The scenes take turns tick by tick, so that the machine's drift over the run falls on all
+    of them alike and the pooled ratios compare the scenes' own costs.
+    """
+    loops = [_Loop(clutter_scene(kind, n, seed)) for seed in range(scenes)]
+    for i in range(WARMUP):
+        for loop in loops:
+            loop.tick(i)
+    for i in range(WARMUP, WARMUP + ticks):
+        for loop in loops:
+            loop.tick(i, record=True)
+    seconds = np.concatenate([loop.seconds for loop in loops])
+    relative = np.concatenate([loop.seconds / np.median(loop.seconds) for loop in loops])
+    stages, codes = collections.Counter(), collections.Counter()
+    for loop in loops:
+        stages.update(loop.stages)
+        codes.update(loop.codes)
+    return Run(seconds, relative, stages, codes, sum(loop.changed for loop in loops))
+
+
+class _Loop:
+    """One scene's closed loop: its controller, state and timed ticks."""
+
+    def __init__(self, clutter: ClutterScene) -> None:
+        self.arm, self.q, self.ctrl = clutter.arm, clutter.q0, clutter.controller()
+        self.x0 = self.arm.tip_position(self.q)
+        self.times: list[float] = []
+        self.stages: collections.Counter = collections.Counter()
+        self.codes: collections.Counter = collections.Counter()
+        self.changed, self.active = 0, -1
+
+    @property
+    def seconds(self) -> np.ndarray:
+        return np.array(self.times)
+
+    def tick(self, i: int, record: bool = False) -> None:
+        target = circle(self.x0, i)
+        start = time.perf_counter()
+        qdot = self.ctrl.step(self.q, target, 0.01)
+        elapsed = time.perf_counter() - start
+        self.q = self.arm.integrate(self.q, 0.01 * qdot)
+        if not record:
+            return
+        status = self.ctrl.status
+        self.times.append(elapsed)
+        self.stages[" > ".join(status.stages)] += 1
+        self.codes[status.code.value] += 1
+        self.changed += status.active_rows != self.active
+        self.active = status.active_rows
 
 
 def noise(seconds_per_call: float, count: int) -> np.ndarray:

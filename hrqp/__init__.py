@@ -5,7 +5,7 @@ Data flows one way: the arm model (:mod:`hrqp.arm`, :mod:`hrqp.kinematics`) feed
 which produce the joint-velocity command.
 """
 
-from importlib.metadata import PackageNotFoundError, version
+import importlib.metadata as _metadata
 
 from hrqp import errors
 from hrqp.arm import Arm
@@ -19,8 +19,8 @@ from hrqp.qp import QPController, QPStatus, QPStatusCode
 from hrqp.simulation import Rollout, rollout
 
 try:
-    __version__ = version("hrqp")
-except PackageNotFoundError:  # running from a source tree without installation
+    __version__ = _metadata.version("hrqp")
+except _metadata.PackageNotFoundError:  # running from a source tree without installation
     __version__ = "0.0.0"
 
 __all__ = [

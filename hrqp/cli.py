@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -10,6 +11,8 @@ from typing import Any
 
 from hrqp import __version__
 from hrqp.errors import HrqpError, ParameterError
+from hrqp.scenarios import LAWS
+from hrqp.sweep import KINDS
 
 __all__ = ["main"]
 
@@ -88,10 +91,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     solvers = _split_list(args.solvers)
     if args.with_gp:
         solvers.append(REFERENCE_LAW)
-    try:
-        links = [int(n) for n in _split_list(args.links)] if args.links else None
-    except ValueError as exc:
-        raise ParameterError(f"--links must be comma-separated integers: {exc}") from exc
+    links = _int_list(args.links, "--links") if args.links else None
 
     def show(r: Any) -> None:
         if not args.quiet:
@@ -128,65 +128,75 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _int_list(text: str, option: str) -> list[int]:
+    try:
+        return [int(n) for n in _split_list(text)]
+    except ValueError as exc:
+        raise ParameterError(f"{option} must be comma-separated integers: {exc}") from exc
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from hrqp.sweep import SceneConfig, run_sweep, write_sweep
 
-    config = SceneConfig(
-        links=args.links,
-        obstacles=args.obstacles,
-        kinds=tuple(_split_list(args.kinds)),
-        duration=args.duration,
-        hold=min(1.0, args.duration / 3) if args.hold is None else args.hold,
-    )
-    seeds = range(args.seed, args.seed + args.scenes)
-    result = run_sweep(
-        config,
-        seeds,
-        _split_list(args.controllers),
-        workers=args.workers,
-        batch_size=args.batch_size,
-        scheduler=args.scheduler,
-        dask_local=args.dask,
-    )
-    print(result.table())
-    print(
-        f"{result.n_episodes} episodes in {result.seconds:.1f} s on {result.backend}: "
-        f"{result.throughput:.2f} episodes/s"
-    )
-    if args.out:
-        for path in write_sweep(result, args.out):
-            print(f"wrote {path}")
+    sizes = _int_list(args.links, "--links")
+    for links in sizes:
+        config = SceneConfig(
+            links=links,
+            obstacles=args.obstacles,
+            kinds=tuple(_split_list(args.kinds)),
+            duration=args.duration,
+            hold=min(1.0, args.duration / 3) if args.hold is None else args.hold,
+        )
+        seeds = range(args.seed, args.seed + args.scenes)
+        result = run_sweep(
+            config,
+            seeds,
+            _split_list(args.controllers),
+            workers=args.workers,
+            batch_size=args.batch_size,
+            scheduler=args.scheduler,
+            dask_local=args.dask,
+        )
+        print(f"links: {links}\n{result.table()}")
+        print(
+            f"{result.n_episodes} episodes in {result.seconds:.1f} s on {result.backend}: "
+            f"{result.throughput:.2f} episodes/s"
+        )
+        if args.out:
+            out = Path(args.out) if len(sizes) == 1 else Path(args.out) / f"links{links}"
+            for path in write_sweep(result, out):
+                print(f"wrote {path}")
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of the ``hrqp`` command."""
-    parser = argparse.ArgumentParser(prog="hrqp", description=__doc__)
-    parser.add_argument("--version", action="version", version=f"hrqp {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True)
-
+def _add_urdf(sub: Any) -> None:
     urdf = sub.add_parser("urdf", help="generate the URDF of a planar or snake chain")
-    urdf.add_argument("kind", choices=["planar", "snake"])
+    urdf.add_argument("kind", choices=["planar", "snake"], help="chain kind")
     urdf.add_argument("--links", type=int, required=True, help="number of links (joints)")
-    urdf.add_argument("--link-length", type=float, default=0.5, help="metres (default 0.5)")
+    urdf.add_argument("--link-length", type=float, default=0.5, help="link length, m")
     urdf.add_argument("--lower", type=float, default=None, help="joint lower limit, rad")
     urdf.add_argument("--upper", type=float, default=None, help="joint upper limit, rad")
     urdf.add_argument("--velocity", type=float, default=2.0, help="joint speed limit, rad/s")
-    urdf.add_argument("-o", "--output", default=None, help="output file (default: stdout)")
+    urdf.add_argument("-o", "--output", default=None, help="output file (none: stdout)")
     urdf.set_defaults(func=_cmd_urdf)
 
+
+def _add_demo(sub: Any) -> None:
     demo = sub.add_parser("demo", help="repeatability demo of the elastic chain")
     demo.add_argument("--out", default="out/demo", help="output folder")
-    demo.add_argument("--loops", type=int, default=10)
+    demo.add_argument("--loops", type=int, default=10, help="times round the closed tip path")
     demo.set_defaults(func=_cmd_demo)
 
+
+def _add_run(sub: Any) -> None:
     run = sub.add_parser("run", help="run one scenario file")
-    run.add_argument("scenario", help="scenario TOML file")
+    run.add_argument("scenario", help=_SCENARIO_HELP)
     run.add_argument("--out", required=True, help="output folder")
     run.add_argument(
         "--controller",
         default=None,
-        help="override: gradient_projection, pseudo_inverse, impedance or qp",
+        choices=list(LAWS),
+        help="override the scenario's law (none: the scenario's own)",
     )
     run.add_argument("--solver", default=None, help="override the QP solver (osqp, clarabel, ...)")
     run.add_argument(
@@ -199,37 +209,45 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=_cmd_run)
 
+
+def _add_paper(sub: Any) -> None:
     paper = sub.add_parser("paper", help="reproduce the paper's three examples (main job)")
     paper.add_argument("--out", default="out/paper", help="output folder")
-    paper.add_argument("--experiments", default="experiments", help="folder of scenario files")
+    paper.add_argument(
+        "--experiments", default=None, help="folder of scenario files (none: the shipped ones)"
+    )
     paper.add_argument("--quick", action="store_true", help="shortened runs (smoke test)")
     paper.add_argument("--no-gif", action="store_true", help="skip the animations")
     paper.set_defaults(func=_cmd_paper)
 
+
+def _add_compare_laws(sub: Any) -> None:
     compare = sub.add_parser(
         "compare-laws", help="gradient projection against the QP controller on one scenario"
     )
-    compare.add_argument("scenario", help="scenario file, e.g. experiments/limits10.toml")
+    compare.add_argument("scenario", help=_SCENARIO_HELP)
     compare.add_argument("--solvers", default="osqp,clarabel", help="comma-separated QP backends")
-    compare.add_argument("--steps", type=int, default=None, help="override the number of ticks")
+    compare.add_argument(
+        "--steps", type=int, default=None, help="run this many ticks (none: the whole scenario)"
+    )
     compare.set_defaults(func=_cmd_compare_laws)
 
+
+def _add_compare(sub: Any) -> None:
     solvers = sub.add_parser(
         "compare",
         help="QP solvers on scenario files at several arm sizes: Markdown report and plots",
     )
-    solvers.add_argument(
-        "--scenario", action="append", required=True, help="scenario TOML file (repeatable)"
-    )
+    solvers.add_argument("--scenario", action="append", required=True, help=_SCENARIO_HELP)
     solvers.add_argument(
         "--solvers",
         default="osqp,clarabel,daqp,proxqp,quadprog,piqp",
-        help="comma-separated QP backends (a missing one is recorded, not fatal)",
+        help="comma-separated QP backends (one not installed is recorded, not fatal)",
     )
     solvers.add_argument(
-        "--links", default=None, help="comma-separated arm sizes, e.g. 10,20,100 (default: own)"
+        "--links", default=None, help="comma-separated arm sizes, e.g. 10,20,100 (none: own)"
     )
-    solvers.add_argument("--out", default="docs/reports", help="report folder")
+    solvers.add_argument("--out", default="out/compare", help="report folder")
     solvers.add_argument("--name", default="solver_comparison", help="report file stem")
     solvers.add_argument(
         "--duration-factor", type=float, default=1.0, help="run this fraction of each scenario"
@@ -243,24 +261,30 @@ def build_parser() -> argparse.ArgumentParser:
     solvers.add_argument("--quiet", action="store_true", help="no per-run lines")
     solvers.set_defaults(func=_cmd_compare)
 
+
+def _add_sweep(sub: Any) -> None:
     sweep = sub.add_parser(
         "sweep", help="success rates of controllers on seeded random cluttered scenes"
     )
     sweep.add_argument("--scenes", type=int, default=20, help="number of scenes (seeds)")
     sweep.add_argument("--seed", type=int, default=0, help="first seed")
-    sweep.add_argument("--links", type=int, default=10, help="links per arm")
+    sweep.add_argument(
+        "--links", default="10", help="comma-separated arm sizes (links), one sweep per size"
+    )
     sweep.add_argument("--obstacles", type=int, default=4, help="obstacles per scene")
-    sweep.add_argument("--kinds", default="point,wall,box", help="obstacle kinds to draw from")
+    sweep.add_argument(
+        "--kinds", default=",".join(KINDS), help=f"obstacle kinds to draw from, among {KINDS}"
+    )
     sweep.add_argument("--duration", type=float, default=3.0, help="episode length, s")
     sweep.add_argument(
-        "--hold", type=float, default=None, help="time at the goal, s (default min(1, T/3))"
+        "--hold", type=float, default=None, help="time at the goal, s (none: min(1, T/3))"
     )
     sweep.add_argument(
         "--controllers",
         default="gradient_projection,qp:osqp",
         help="comma-separated: gradient_projection, pseudo_inverse, impedance, qp:SOLVER",
     )
-    sweep.add_argument("--workers", type=int, default=None, help="local processes (default: CPUs)")
+    sweep.add_argument("--workers", type=int, default=None, help="local processes (none: CPUs)")
     sweep.add_argument("--batch-size", type=int, default=4, help="episodes per task")
     sweep.add_argument(
         "--scheduler", default=None, help="tcp://HOST:PORT of an existing Dask scheduler"
@@ -271,8 +295,26 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="'local': start a Dask LocalCluster with --workers workers",
     )
-    sweep.add_argument("--out", default=None, help="folder for sweep.json and sweep.md")
+    sweep.add_argument(
+        "--out", default=None, help="folder for sweep.json and sweep.md (per size if several)"
+    )
     sweep.set_defaults(func=_cmd_sweep)
+
+
+_SCENARIO_HELP = "scenario TOML file, or a shipped scenario's name (e.g. limits10)"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``hrqp`` command."""
+    parser = argparse.ArgumentParser(prog="hrqp", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"hrqp {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+    sub.add_parser = functools.partial(
+        sub.add_parser, formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
+    for add in (_add_urdf, _add_demo, _add_run, _add_paper, _add_compare_laws, _add_compare):
+        add(sub)
+    _add_sweep(sub)
     return parser
 
 

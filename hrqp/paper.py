@@ -43,7 +43,7 @@ def _fmt(value: Any) -> str:
 def reproduce(
     out: str | Path,
     *,
-    experiments: str | Path = "experiments",
+    experiments: str | Path | None = None,
     quick: bool = False,
     gif: bool = True,
 ) -> list[dict[str, Any]]:
@@ -54,7 +54,7 @@ def reproduce(
     out
         Output folder.
     experiments
-        Folder holding ``example*.toml``.
+        Folder holding ``example*.toml``; ``None``: the shipped scenario files.
     quick
         Run a quarter of each scenario (for smoke tests).
     gif
@@ -65,13 +65,16 @@ def reproduce(
     list of dict
         The metrics of every run.
     """
-    out, experiments = Path(out), Path(experiments)
+    out = Path(out)
     rows: list[dict[str, Any]] = []
     for name in EXAMPLES:
-        path = experiments / f"{name}.toml"
-        if not path.is_file():
-            raise ScenarioError(f"missing scenario file {path}")
-        base = load_scenario(path)
+        if experiments is None:
+            base = load_scenario(name)
+        else:
+            path = Path(experiments) / f"{name}.toml"
+            if not path.is_file():
+                raise ScenarioError(f"missing scenario file {path}")
+            base = load_scenario(path)
         if quick:
             base = base.shortened(0.25)
         variants = ((base.controller.law, base.controller.solver), *VARIANTS[name])

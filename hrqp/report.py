@@ -542,7 +542,7 @@ STEP_CONTROL_NOTE = (
 
 def write_report(
     runs: Sequence[SolverRun],
-    out: str | Path = "docs/reports",
+    out: str | Path = "out/compare",
     *,
     name: str = "solver_comparison",
     command: str | None = None,

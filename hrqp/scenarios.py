@@ -55,6 +55,7 @@ Layout of a file (every table but ``[arm]`` and ``[task]`` is optional)::
 
 from __future__ import annotations
 
+import importlib.resources
 import math
 import tomllib
 from collections.abc import Callable, Mapping
@@ -81,8 +82,13 @@ __all__ = [
     "Scenario",
     "TaskSpec",
     "build",
+    "find_scenario",
     "load_scenario",
+    "packaged_scenarios",
 ]
+
+SCENARIO_PACKAGE = "hrqp.experiments"
+"""Where the shipped scenario files live (the repository's ``experiments/``, as package data)."""
 
 LAWS = ("gradient_projection", "pseudo_inverse", "impedance", "qp")
 
@@ -362,15 +368,46 @@ def _read_controller(table: _Table) -> ControllerSpec:
     return spec
 
 
+def packaged_scenarios() -> dict[str, Path]:
+    """The scenario files shipped with hrqp, by name (file stem)."""
+    folder = Path(str(importlib.resources.files(SCENARIO_PACKAGE)))
+    return {p.stem: p for p in sorted(folder.glob("*.toml"))}
+
+
+def find_scenario(scenario: str | Path) -> Path:
+    """The file ``scenario`` names: a path, else a shipped scenario by name.
+
+    ``"limits10"``, ``"limits10.toml"`` and ``"experiments/limits10.toml"`` name the shipped
+    file when no such path exists from the working directory, so that every command of the
+    README works from any directory.
+
+    Raises
+    ------
+    ScenarioError
+        Neither a file nor a shipped scenario; the message lists the shipped ones.
+    """
+    path = Path(scenario)
+    if path.is_file():
+        return path
+    shipped = packaged_scenarios()
+    name = path.stem if path.suffix == ".toml" else path.name
+    if name in shipped:
+        return shipped[name]
+    raise ScenarioError(
+        f"scenario {str(scenario)!r} is neither a file nor a shipped scenario "
+        f"({', '.join(shipped)})"
+    )
+
+
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file.
+    """Read and validate a scenario file (a path, or a shipped scenario's name).
 
     Raises
     ------
     ScenarioError
         Missing file, TOML syntax error, unknown key, wrong type or impossible value.
     """
-    path = Path(path)
+    path = find_scenario(path)
     try:
         data = tomllib.loads(path.read_text())
     except OSError as exc:

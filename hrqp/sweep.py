@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 
 from hrqp.arm import Arm
 from hrqp.coulomb import point_segment_distances
-from hrqp.errors import ParameterError
+from hrqp.errors import ParameterError, SolverError
 from hrqp.obstacles import box, wall
 from hrqp.scenarios import LAWS, ArmSpec, ControllerSpec, ObstacleSpec, Scenario, TaskSpec
 
@@ -234,13 +234,25 @@ def generate_scene(config: SceneConfig, seed: int) -> Scenario:
 
 
 # ---------------------------------------------------------------------- episodes
+def _installed_solvers() -> list[str]:
+    import qpsolvers
+
+    return sorted({"osqp", "clarabel", *qpsolvers.available_solvers})
+
+
 def _parse_controller(name: str) -> tuple[str, str | None]:
     """``"qp:osqp"`` -> ``("qp", "osqp")``; a law name -> ``(law, None)``."""
     law, _, solver = name.partition(":")
     if law not in LAWS:
         raise ParameterError(f"controller must be one of {LAWS} or qp:SOLVER, got {name!r}")
     if law == "qp":
-        return law, solver or "osqp"
+        solver = solver or "osqp"
+        if solver not in _installed_solvers():
+            raise SolverError(
+                f"controller {name!r}: QP solver {solver!r} is not installed; available: "
+                f"{', '.join(_installed_solvers())}"
+            )
+        return law, solver
     if solver:
         raise ParameterError(f"only qp takes a solver, got {name!r}")
     return law, None

@@ -185,6 +185,26 @@ def test_unreachable_target(solver):
     assert np.abs(run.q).max() <= 1.0 + 1e-9
 
 
+@pytest.mark.parametrize("solver", PERSISTENT)
+def test_a_relaxed_task_names_the_limits_that_bind(solver):
+    arm = Arm.planar(6, 0.5, lower=-1.0, upper=1.0, velocity=0.5)
+    q = np.full(6, 0.2)
+    qp = QPController(arm, StiffnessPotential(1.0, q, arm), solver)
+    qdot = qp.step(q, arm.tip_position(q) + [0.0, 2.0], 0.01)  # far beyond 0.5 rad/s
+    assert qp.status.code is QPStatusCode.TASK_RELAXED
+    at_speed = np.flatnonzero(np.abs(qdot) >= 0.5 - 1e-7)  # the oracle: the command itself
+    assert at_speed.size > 0
+    named = [b for b in qp.status.binding if b.startswith("speed limit")]
+    assert named == [
+        f"speed limit at joint{'s' if at_speed.size > 1 else ''} "
+        + ", ".join(str(j) for j in at_speed)
+    ]
+    assert "task relaxed by: speed limit" in qp.status.message
+    qp.step(q, arm.tip_position(q) + [0.0, 0.001], 0.01)  # reachable: nothing binds
+    assert qp.status.code is QPStatusCode.OPTIMAL
+    assert qp.status.binding == ()
+
+
 class _Contradiction(RowLimit):
     """qdot_0 <= -1 and qdot_0 >= 1: an infeasible QP."""
 

@@ -11,7 +11,7 @@ from scipy.stats import binomtest
 
 from hrqp.cli import main
 from hrqp.electric import clearances
-from hrqp.errors import ParameterError
+from hrqp.errors import ParameterError, SolverError
 from hrqp.scenarios import build
 from hrqp.sweep import (
     SceneConfig,
@@ -91,6 +91,8 @@ def test_bad_controller_names():
         run_sweep(TINY, [0], ["nonsense"], workers=0)
     with pytest.raises(ParameterError):
         run_sweep(TINY, [0], ["gradient_projection:osqp"], workers=0)
+    with pytest.raises(SolverError, match="nosuch"):  # before any episode runs
+        run_sweep(TINY, [0], ["qp:osqp", "qp:nosuch"], workers=0)
 
 
 def test_local_processes_equal_in_process():

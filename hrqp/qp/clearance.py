@@ -55,6 +55,11 @@ SLACK = 0.25
 """Fraction of a pair's damper rate (approach allowed, or recovery) by which its true distance
 may miss the damper's promise before its row is corrected."""
 
+CORRECTION_FACTOR = 1.25
+"""A short pair's row is tightened by its measured shortfall times this: the corrected step
+differs from the one measured, and its second-order term with it, so a correction by the
+shortfall alone tends to fall just short again and cost one more solve."""
+
 MEMORY_FACTOR = 1.25
 """The last tick's shortfall of a pair, times this, pre-tightens the pair's next row."""
 
@@ -326,7 +331,7 @@ def _check_step(
                     out[n_out, 0], out[n_out, 1], out[n_out, 2] = p, end, need
                     n_out += 1
                 continue
-            tight = base[r] - (gathered[p] + CORRECTION_TOL) / dt
+            tight = base[r] - (CORRECTION_FACTOR * gathered[p] + CORRECTION_TOL) / dt
             if tight < h[r]:
                 h[r] = tight
                 corrected = True
@@ -608,7 +613,7 @@ class ClearanceLimit(RowLimit):
         predicted = d + tick.dt * (approach - float(self._G[r] @ qdot))
         shortfall = max(0.0, predicted - end)
         self._gathered[pair] = max(self._gathered[pair], shortfall)
-        self._h[r] = self._base[r] - (shortfall + CORRECTION_TOL) / tick.dt
+        self._h[r] = self._base[r] - (CORRECTION_FACTOR * shortfall + CORRECTION_TOL) / tick.dt
         return True
 
     def check_path(self, states: list[ChainState], time: float) -> bool:

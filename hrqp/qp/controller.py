@@ -140,6 +140,9 @@ class QPStatus(NamedTuple):
     the tick's solves and checks ended past ``time_budget``."""
     message: str
     """What happened, in words."""
+    binding: tuple[str, ...] = ()
+    """Where the task was relaxed: the constraints at their bound under the command
+    (``"speed limit at joints 3, 7"``, ``"clearance (2 rows)"``, ``"travel cap"``)."""
     data: StatusData | None = None
     """The arrays behind the lazy fields."""
 
@@ -178,7 +181,17 @@ _NO_CHECK = StepCheck(True, False, math.inf, 0)
 class _Tick:
     """Bookkeeping of one tick: deadline, stages, iterations and solves."""
 
-    __slots__ = ("budget_spent", "deadline", "iterations", "solves", "stages", "start", "task")
+    __slots__ = (
+        "box_scale",
+        "budget_spent",
+        "deadline",
+        "demand_scaled",
+        "iterations",
+        "solves",
+        "stages",
+        "start",
+        "task",
+    )
 
     def __init__(self, budget: float, task: tuple[FloatArray, FloatArray, FloatArray]) -> None:
         self.task = task  # the tick's Jacobian, task velocity and gradient term
@@ -188,6 +201,8 @@ class _Tick:
         self.iterations = 0
         self.solves = 0
         self.budget_spent = False
+        self.box_scale = 1.0  # the travel cap's box shrink, once the rows needed one
+        self.demand_scaled = False  # whether the travel cap scaled the demands this tick
 
     def record(self, result: BackendResult, name: str) -> None:
         self.stages.append(name if result.x is not None else f"{name}:{result.status.value}")
@@ -399,8 +414,10 @@ class QPController(NullSpaceLaw):
         factor (with a margin) also starts the next ticks (:meth:`_predict_cap`), so that an
         arm pulled fast near obstacles, tick after tick, is solved once per tick. If the rows
         themselves demand the travel (a retreat from an obstacle that closes in), the QP is
-        solved once more in its box shrunk by the factor towards its point nearest zero. When a
-        capped QP has no solution, the uncapped one stands. A capped tick's task is relaxed.
+        solved once more in its box shrunk by the factor towards its point nearest zero. Within
+        a tick the demands are scaled once; after that (a correction's tighter rows) only the
+        box shrinks, and it stays shrunk for the tick's later solves. When a capped QP has no
+        solution, the uncapped one stands. A capped tick's task is relaxed.
         """
         room = self.step_room(state, solved.qdot, dt)
         if room >= 1.0:
@@ -408,32 +425,48 @@ class QPController(NullSpaceLaw):
             return solved
         if tick.late():
             return solved
-        self._cap *= room * CAP_MARGIN
-        self._demand *= room * CAP_MARGIN
-        self.formulation.scale_demand(room * CAP_MARGIN)
-        solved = self._solve_capped(solved, tick, box_scale=1.0)
-        room = self.step_room(state, solved.qdot, dt)
-        if room >= 1.0 or tick.late():
-            return solved
-        return self._solve_capped(solved, tick, box_scale=room)
+        if not tick.demand_scaled:
+            tick.demand_scaled = True
+            self._cap *= room * CAP_MARGIN
+            self._demand *= room * CAP_MARGIN
+            self.formulation.scale_demand(room * CAP_MARGIN)
+            solved = self._solve_capped(solved, tick, tick.box_scale)
+            room = self.step_room(state, solved.qdot, dt)
+            if room >= 1.0 or tick.late():
+                return solved
+        # The demands scaled, the travel is the rows' (or, after a correction, the tighter
+        # rows'): only a smaller box caps it.
+        tick.box_scale *= room
+        return self._solve_capped(solved, tick, tick.box_scale)
 
     def _solve_capped(self, solved: _Outcome, tick: _Tick, box_scale: float) -> _Outcome:
-        """Solve again, the box shrunk by ``box_scale`` towards its point nearest zero."""
+        """Solve again in the box shrunk by ``box_scale``; ``solved`` stands if that fails."""
+        capped = self._solve_in_box(box_scale, tick)
+        if capped.qdot is None:
+            return solved
+        tick.stages.append("capped")
+        return capped._replace(check=solved.check)
+
+    def _solve_in_box(self, box_scale: float, tick: _Tick) -> _Outcome:
+        """Solve with the box shrunk by ``box_scale`` towards its point nearest zero.
+
+        The command is clipped into that box: clipping is exact for box bounds, so solver
+        tolerance can never exceed a limit.
+        """
         form = self.formulation
         box = form.box
-        full = box.copy()
+        full = box.copy() if box_scale < 1.0 else box
         if box_scale < 1.0:
             base = np.clip(0.0, box[0], box[1])
             np.add(base, box_scale * (full - base), out=box)
         res, used = self._solve_once(form, tick)
-        qdot = (
-            None if res.x is None else np.minimum(np.maximum(res.x[: self.arm.nv], box[0]), box[1])
-        )
-        box[...] = full
-        if qdot is None:
-            return solved
-        tick.stages.append("capped")
-        return _Outcome(qdot, res.x[: self.arm.nv], res, used, solved.check)
+        qdot = None
+        if res.x is not None:
+            raw = res.x[: self.arm.nv]
+            qdot = np.minimum(np.maximum(raw, box[0]), box[1])
+        if box_scale < 1.0:
+            box[...] = full
+        return _Outcome(qdot, None if qdot is None else raw, res, used, _NO_CHECK)
 
     def _predict_cap(self) -> None:
         """Scale the QP's demands by the travel cap's last factor before the first solve."""
@@ -499,9 +532,35 @@ class QPController(NullSpaceLaw):
         tick = _Tick(budget, (jac, xdot, gradient_term))
         outcome, code = self._solve_tick(state, dt, tick)
         qdot = outcome.qdot
+        binding = ()
+        if code in (QPStatusCode.TASK_RELAXED, QPStatusCode.CLEARANCE_RELAXED):
+            binding = self._binding(state, dt, qdot, tick)
         self._qdot_prev = qdot
-        self.status = self._status(tick, outcome, code, (jac, xdot, qdot.copy(), outcome.raw))
+        self.status = self._status(
+            tick, outcome, code, binding, (jac, xdot, qdot.copy(), outcome.raw)
+        )
         return qdot
+
+    def _binding(
+        self, state: ChainState, dt: float, qdot: FloatArray, tick: _Tick
+    ) -> tuple[str, ...]:
+        """The constraints at their bound under ``qdot``: why the task was relaxed."""
+        found = []
+        if "capped" in tick.stages or "shortened" in tick.stages:
+            found.append("travel cap")
+        tol = 1e-9 + 1e-6 * np.abs(qdot)
+        for limit in self._boxes:
+            lower, upper = limit.compute_bounds(state, dt, self._qdot_prev)
+            at = np.flatnonzero((qdot <= lower + tol) | (qdot >= upper - tol))
+            if at.size:
+                shown = ", ".join(str(j) for j in at[:6]) + (", ..." if at.size > 6 else "")
+                found.append(f"{limit.name} at joint{'s' if at.size > 1 else ''} {shown}")
+        G, h = self._current_rows()
+        if G is not None:
+            tight = int(np.count_nonzero(G @ qdot >= h - 1e-9 - 1e-6 * np.abs(h)))
+            if tight:
+                found.append(f"clearance ({tight} row{'s' if tight > 1 else ''})")
+        return tuple(found)
 
     def _solve_tick(self, state: ChainState, dt: float, tick: _Tick) -> tuple[_Outcome, Any]:
         """The tick's stages (module docstring), until one gives a safe command.
@@ -560,13 +619,12 @@ class QPController(NullSpaceLaw):
         form = self.formulation
         best: _Outcome | None = None
         for attempt in range(MAX_CORRECTIONS + 1):
-            res, used = self._solve_once(form, tick)
-            if res.x is None:
-                return best or _Outcome(None, None, res, used, _NO_CHECK)
-            raw = res.x[: self.arm.nv]
-            # Clipping is exact for box bounds: solver tolerance can never exceed a limit.
-            qdot = np.minimum(np.maximum(raw, self._lower), self._upper)
-            found = self._capped_solve(state, _Outcome(qdot, raw, res, used, _NO_CHECK), dt, tick)
+            # A correction tightens rows: where the rows already drove the travel past the cap
+            # (the box was shrunk), they still do, so the shrunk box is kept.
+            solved = self._solve_in_box(tick.box_scale, tick)
+            if solved.qdot is None:
+                return best or solved
+            found = self._capped_solve(state, solved, dt, tick)
             found = found._replace(check=self._check(state, found.qdot, dt))
             if best is not None and found.check.min_distance < best.check.min_distance:
                 return best
@@ -713,7 +771,14 @@ class QPController(NullSpaceLaw):
         tick.record(res, "brake")
         return res if res.x is not None else None
 
-    def _status(self, tick: _Tick, found: _Outcome, code: QPStatusCode, data: tuple) -> QPStatus:
+    def _status(
+        self,
+        tick: _Tick,
+        found: _Outcome,
+        code: QPStatusCode,
+        binding: tuple[str, ...],
+        data: tuple,
+    ) -> QPStatus:
         rows = self._rows
         if len(rows) == 1:
             active, min_clear = rows[0].last_active, rows[0].last_min_distance
@@ -724,6 +789,8 @@ class QPController(NullSpaceLaw):
         message = res.message
         if len(tick.stages) > 1:
             message = f"{message} [{' > '.join(tick.stages)}]"
+        if binding:
+            message += f"; task relaxed by: {'; '.join(binding)}"
         if not found.check.safe:
             message += f"; clearance not kept: {found.check.min_distance:.4g} m after the step"
         return QPStatus(
@@ -739,6 +806,7 @@ class QPController(NullSpaceLaw):
             stages=tuple(tick.stages),
             budget_spent=tick.late(),
             message=message,
+            binding=binding,
             data=StatusData(*data),
         )
 

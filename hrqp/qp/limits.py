@@ -46,6 +46,8 @@ __all__ = [
 class BoxLimit(ABC):
     """A per-joint interval on ``qdot``; lower ``priority`` wins when intervals conflict."""
 
+    name: str = "box limit"
+    """What the limit is called in a status (``"speed limit"``, ...)."""
     priority: int = 10
     limits_deceleration: bool = False
     """Whether the limit keeps the arm from stopping at once (its braking interval is not all
@@ -148,6 +150,7 @@ class VelocityLimit(BoxLimit):
         Speed limits (rad/s, m/s): scalar or ``(nv,)``; ``inf`` for none.
     """
 
+    name = "speed limit"
     priority = 0
 
     def __init__(self, arm: Arm, limit: float | ArrayLike | None = None) -> None:
@@ -190,6 +193,7 @@ class PositionLimit(BoxLimit):
         Override the URDF limits (rad or m), ``(nv,)``.
     """
 
+    name = "position limit"
     priority = 1
 
     def __init__(
@@ -264,6 +268,7 @@ class AccelerationLimit(BoxLimit):
         Acceleration limits (rad/s^2, m/s^2): scalar or ``(nv,)``.
     """
 
+    name = "acceleration limit"
     priority = 2
     limits_deceleration = True
 
