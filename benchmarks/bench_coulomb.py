@@ -65,12 +65,12 @@ def bench_field(rng: np.random.Generator) -> None:
 
             def once(field=field, q=q, state=state):
                 field._cache = None  # time a fresh evaluation, not the per-state cache
-                return field.value_and_gradient(q, state)
+                return field.value_and_gradient(state)
 
             def tick(field=field, q=q, state=state):
                 field._cache = None
-                field.value_and_gradient(q, state)
-                return field.singular_distance(q, state)
+                field.value_and_gradient(state)
+                return field.singular_distance(state)
 
             t_vg = median_time(once, reps)
             t_tick = median_time(tick, reps)

@@ -164,7 +164,7 @@ def parts(n: int = 20, ticks: int = 3000) -> None:
     state = arm.kinematics(q)
     xdot = ctrl.task_velocity(state, target, None)
     jac = state.tip_jacobian()
-    grad = pot.gradient(None, state)
+    grad = pot.gradient(state)
     form = ctrl.formulation
     lower, upper = form.box_lower, form.box_upper  # the step wrote the box there
     G, h = ctrl.rows(state, 0.01)
@@ -172,7 +172,7 @@ def parts(n: int = 20, ticks: int = 3000) -> None:
         "kinematics (input check, forward pass)": lambda: arm.kinematics(q),
         "task velocity": lambda: ctrl.task_velocity(state, target, None),
         "kinematics and tip Jacobian": lambda: arm.kinematics(q).tip_jacobian(),
-        "stiffness gradient": lambda: pot.gradient(None, state),
+        "stiffness gradient": lambda: pot.gradient(state),
         "joint-velocity box (speed and position limits)": lambda: ctrl.bounds(state, 0.01),
         "clearance rows (160 pair distances, selection, rows)": lambda: ctrl.rows(state, 0.01),
         "formulation fill": lambda: form.fill(jac, xdot, grad, 100.0, lower, upper, G, h),

@@ -44,14 +44,11 @@ from hrqp.qp import (
     VelocityLimit,
 )
 from hrqp.qp.clearance import GUARANTEE_TOL
-from hrqp.simulation import rollout
+from hrqp.simulation import Sample, rollout
 
 FloatArray = NDArray[np.float64]
 
 __all__ = ["AuditResult", "AuditScene", "audit", "random_scene"]
-
-LIMIT_TOL = 1e-9
-"""Excess over a position or speed limit (rad, rad/s) that counts as a violation."""
 
 Target = Literal["reachable", "unreachable", "moving"]
 
@@ -328,45 +325,16 @@ def audit(
     influence_distance: float = 0.3,
 ) -> AuditResult:
     """Run the QP controller on ``scene`` in closed loop and count what it must never do."""
-    arm, d_s = scene.arm, safety_distance
+    arm = scene.arm
     obstacles = scene.build_obstacles()
     controller = scene_controller(
         scene,
         obstacles,
         solver,
-        safety_distance=d_s,
+        safety_distance=safety_distance,
         influence_distance=influence_distance,
     )
-    codes: Counter[str] = Counter()
-    zero = np.zeros_like(scene.velocities)
-    record = {"clearance": clearance_after(arm, scene.q0, obstacles, zero), "low": math.inf}
-    counts = {"violations": 0, "unflagged": 0, "nan": 0}
-
-    def move(t: float) -> None:
-        if t > 0.0:
-            for obstacle, v in zip(obstacles, scene.velocities, strict=True):
-                if isinstance(obstacle, PointCharge):
-                    obstacle.position = obstacle.position + scene.dt * v
-                else:
-                    obstacle.start, obstacle.end = (
-                        obstacle.start + scene.dt * v,
-                        obstacle.end + scene.dt * v,
-                    )
-
-    def observe(t: float, qdot: FloatArray, q_next: FloatArray) -> None:
-        status = controller.status
-        codes[status.code.value] += 1
-        counts["nan"] += not np.isfinite(qdot).all()
-        before = record["clearance"]
-        after = clearance_after(arm, q_next, obstacles, scene.dt * scene.velocities)
-        record["clearance"] = after
-        record["low"] = min(record["low"], after)
-        if after < min(before, d_s) - GUARANTEE_TOL:
-            counts["violations"] += 1
-            claimed = status.code not in (QPStatusCode.CLEARANCE_RELAXED, QPStatusCode.SAFE_STOP)
-            kept = status.step_clearance >= min(before, d_s) - GUARANTEE_TOL
-            counts["unflagged"] += claimed and kept
-
+    watch = _Watch(scene, obstacles, safety_distance)
     error = None
     try:
         run = rollout(
@@ -375,8 +343,8 @@ def audit(
             lambda t: (scene.reference_at(t), None),
             scene.dt,
             scene.ticks,
-            before_tick=move,
-            after_tick=observe,
+            before_tick=lambda t: _move(obstacles, scene.velocities, scene.dt, t),
+            recorders=[watch],
         )
         theta = np.array([arm.joint_coordinates(q) for q in run.q])
         lower, upper = arm.position_lower, arm.position_upper
@@ -389,15 +357,55 @@ def audit(
         scene=scene.name,
         solver=solver,
         ticks=scene.ticks,
-        nan_commands=counts["nan"],
+        nan_commands=watch.nan,
         position_excess=max(position, 0.0) if not math.isnan(position) else position,
         speed_excess=max(speed, 0.0) if not math.isnan(speed) else speed,
-        violations=counts["violations"],
-        unflagged=counts["unflagged"],
-        min_clearance=record["low"],
-        codes=dict(codes),
+        violations=watch.violations,
+        unflagged=watch.unflagged,
+        min_clearance=watch.low,
+        codes=dict(watch.codes),
         error=error,
     )
+
+
+def _move(obstacles: ObstacleSet, velocities: FloatArray, dt: float, t: float) -> None:
+    """Each obstacle one tick along its constant velocity (from the second sample on)."""
+    if t <= 0.0:
+        return
+    for obstacle, v in zip(obstacles, velocities, strict=True):
+        if isinstance(obstacle, PointCharge):
+            obstacle.position = obstacle.position + dt * v
+        else:
+            obstacle.start, obstacle.end = obstacle.start + dt * v, obstacle.end + dt * v
+
+
+class _Watch:
+    """The audit's recorder: each tick's command and the clearance it leads to (the oracle)."""
+
+    def __init__(self, scene: AuditScene, obstacles: ObstacleSet, safety_distance: float) -> None:
+        self.scene, self.obstacles, self.d_s = scene, obstacles, safety_distance
+        zero = np.zeros_like(scene.velocities)
+        self.clearance = clearance_after(scene.arm, scene.q0, obstacles, zero)
+        self.low = math.inf
+        self.codes: Counter[str] = Counter()
+        self.violations = self.unflagged = self.nan = 0
+
+    def record(self, sample: Sample) -> None:
+        """Count the tick's NaN command, its status and whether it lost clearance."""
+        if sample.qdot is None:
+            return
+        scene, status, qdot = self.scene, sample.status, sample.qdot
+        self.codes[status.code.value] += 1
+        self.nan += not np.isfinite(qdot).all()
+        q_next = scene.arm.integrate(sample.q, scene.dt * qdot)
+        before = self.clearance
+        after = clearance_after(scene.arm, q_next, self.obstacles, scene.dt * scene.velocities)
+        self.clearance, self.low = after, min(self.low, after)
+        floor = min(before, self.d_s) - GUARANTEE_TOL
+        if after < floor:
+            self.violations += 1
+            claimed = status.code not in (QPStatusCode.CLEARANCE_RELAXED, QPStatusCode.SAFE_STOP)
+            self.unflagged += claimed and status.step_clearance >= floor
 
 
 def clearance_after(

@@ -54,10 +54,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario).with_controller(args.controller, args.solver)
     if args.duration_factor != 1.0:
         scenario = scenario.shortened(args.duration_factor)
+    from hrqp.plotting import write_figures
+
     result = run_scenario(scenario, progress=not args.quiet)
-    for path in write_outputs(result, args.out, gif=not args.no_gif):
+    written = write_outputs(result, args.out)
+    written += write_figures(result, args.out, gif=not args.no_gif)
+    for path in written:
         print(f"wrote {path}")
-    for key, value in result.metrics.items():
+    for key, value in result.summary().items():
         print(f"  {key:20s} {value}")
     return 0
 
@@ -94,10 +98,11 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     links = _int_list(args.links, "--links") if args.links else None
 
     def show(r: Any) -> None:
+        median = r.metrics.tick_us_median if r.metrics is not None else float("nan")
         if not args.quiet:
             print(
                 f"{r.scenario:20s} N={r.links:<5d} {r.solver:20s} {r.status:9s} "
-                f"success={'yes' if r.success else 'no ':3s} median={r.tick_us_median:9.0f} us"
+                f"success={'yes' if r.success else 'no ':3s} median={median:9.0f} us"
                 + (f"  ({r.message[:80]})" if r.message else "")
             )
 

@@ -9,13 +9,13 @@ experiments/limits10.toml`` prints the table.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from hrqp.errors import HrqpError
-from hrqp.runner import run_scenario
+from hrqp.metrics import RunMetrics
+from hrqp.runner import run_metrics
 from hrqp.scenarios import Scenario, load_scenario
 
 __all__ = ["Comparison", "LawReport", "compare_laws"]
@@ -23,39 +23,33 @@ __all__ = ["Comparison", "LawReport", "compare_laws"]
 
 @dataclass(frozen=True)
 class LawReport:
-    """Metrics of one law on one scenario (see :func:`hrqp.runner.compute_metrics`).
+    """One law on one scenario.
 
     Attributes
     ----------
     law
         ``"gradient-projection"`` or ``"qp:<solver>"``.
-    limit_violation
-        Largest excursion beyond a joint position limit over the run (rad or m; 0 if none).
-    velocity_violation
-        Largest joint speed beyond its limit (rad/s; 0 if none).
-    tracking_rms, tracking_final
-        RMS and final tip position error (m).
-    min_clearance
-        Smallest link/obstacle surface distance over the run (m; ``inf`` without obstacles).
-    tick_median_us, tick_p99_us
-        Median and 99th percentile of the controller's step time (µs).
-    safe_stops
-        Ticks where the QP returned its safe command (0 for gradient projection).
+    metrics
+        The run's :class:`~hrqp.metrics.RunMetrics`; ``None`` if the run failed.
     error
-        The typed error that ended the run (e.g. a link touching a charge), else ``None``; the
-        metrics are then NaN.
+        The typed error that ended the run (e.g. a link touching a charge), else ``None``.
     """
 
     law: str
-    limit_violation: float
-    velocity_violation: float
-    tracking_rms: float
-    tracking_final: float
-    min_clearance: float
-    tick_median_us: float
-    tick_p99_us: float
-    safe_stops: int
+    metrics: RunMetrics | None
     error: str | None = None
+
+
+_COLUMNS = (
+    ("limit viol. (rad)", "max_limit_excess", ".2e"),
+    ("speed viol. (rad/s)", "max_speed_excess", ".2e"),
+    ("track RMS (m)", "rms_tracking_error", ".2e"),
+    ("track final (m)", "final_tracking_error", ".2e"),
+    ("min clearance (m)", "min_clearance", ".3f"),
+    ("tick median (µs)", "tick_us_median", ".0f"),
+    ("tick p99 (µs)", "tick_us_p99", ".0f"),
+    ("safe stops", "safe_stops", "d"),
+)
 
 
 @dataclass(frozen=True)
@@ -66,20 +60,18 @@ class Comparison:
     reports: tuple[LawReport, ...]
 
     def table(self) -> str:
-        """A Markdown table of the reports."""
-        head = (
-            "| law | limit viol. (rad) | speed viol. (rad/s) | track RMS (m) | track final (m) "
-            "| min clearance (m) | tick median (µs) | tick p99 (µs) | safe stops |\n"
-            "|---|---:|---:|---:|---:|---:|---:|---:|---:|"
-        )
-        rows = [
-            f"| {r.law} | {r.limit_violation:.2e} | {r.velocity_violation:.2e} | "
-            f"{r.tracking_rms:.2e} | {r.tracking_final:.2e} | {r.min_clearance:.3f} | "
-            f"{r.tick_median_us:.0f} | {r.tick_p99_us:.0f} | {r.safe_stops} |"
-            + (f" failed: {r.error} |" if r.error else "")
-            for r in self.reports
-        ]
-        return "\n".join([f"scenario: {self.scenario}", "", head, *rows])
+        """A Markdown table of the reports (a failed run: its error in the last column)."""
+        head = "| law | " + " | ".join(c[0] for c in _COLUMNS) + " | error |"
+        rule = "|---|" + "---:|" * len(_COLUMNS) + "---|"
+        rows = []
+        for r in self.reports:
+            m = r.metrics
+            cells = [
+                "n/a" if m is None else format(getattr(m, field), spec)
+                for _, field, spec in _COLUMNS
+            ]
+            rows.append(f"| {r.law} | " + " | ".join(cells) + f" | {r.error or ''} |")
+        return "\n".join([f"scenario: {self.scenario}", "", head, rule, *rows])
 
 
 def compare_laws(
@@ -93,7 +85,8 @@ def compare_laws(
     Parameters
     ----------
     scenario
-        A :class:`~hrqp.scenarios.Scenario` or the path of a scenario file.
+        A :class:`~hrqp.scenarios.Scenario`, the path of a scenario file or a shipped
+        scenario's name.
     solvers
         QP backends to run (any installed qpsolvers name).
     steps
@@ -112,22 +105,7 @@ def compare_laws(
     reports = []
     for name, sc in variants:
         try:
-            m = run_scenario(sc).metrics
+            reports.append(LawReport(name, run_metrics(sc)))
         except HrqpError as exc:
-            nan = math.nan
-            reports.append(LawReport(name, nan, nan, nan, nan, nan, nan, nan, 0, str(exc)))
-            continue
-        reports.append(
-            LawReport(
-                law=name,
-                limit_violation=m["max_limit_excess"],
-                velocity_violation=m["max_speed_excess"],
-                tracking_rms=m["rms_tracking_error"],
-                tracking_final=m["final_tracking_error"],
-                min_clearance=m["min_clearance"],
-                tick_median_us=m["tick_us_median"],
-                tick_p99_us=m["tick_us_p99"],
-                safe_stops=m.get("solver_status", {}).get("safe_stop", 0),
-            )
-        )
+            reports.append(LawReport(name, None, str(exc)))
     return Comparison(base.name, tuple(reports))

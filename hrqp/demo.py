@@ -8,28 +8,37 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import NamedTuple
 
-import matplotlib.pyplot as plt
 import numpy as np
+from numpy.typing import NDArray
 
 from hrqp.arm import Arm
 from hrqp.laws import GradientProjection, PseudoInverse
-from hrqp.plotting import draw_arm, save_figure
 from hrqp.potentials import StiffnessPotential
 from hrqp.simulation import rollout
 
-__all__ = ["run_demo"]
+FloatArray = NDArray[np.float64]
+
+__all__ = ["RepeatabilityRun", "repeatability", "run_demo"]
 
 
-def run_demo(out: str | Path, loops: int = 10, n_links: int = 20) -> dict[str, float]:
-    """Run the repeatability demo and write ``repeatability.png`` and ``metrics.json``.
+class RepeatabilityRun(NamedTuple):
+    """One law's loops: where it started, the tip's path and where it came back to."""
 
-    Returns
-    -------
-    dict
-        ``max |q_end - q_start|`` (rad) per law after ``loops`` loops.
-    """
-    out = Path(out)
+    law: str
+    tip_path: FloatArray
+    """``(T, 2)`` tip positions over the loops (m)."""
+    start_points: FloatArray
+    """``(n + 1, 2)`` chain points at the start (m)."""
+    end_points: FloatArray
+    """``(n + 1, 2)`` chain points after the loops and a settle at the start point (m)."""
+    drift: float
+    """``max |q_end - q_start|`` (rad)."""
+
+
+def repeatability(loops: int = 10, n_links: int = 20) -> list[RepeatabilityRun]:
+    """The pseudo-inverse and the elastic chain, each round a closed tip loop ``loops`` times."""
     arm = Arm.planar(n_links, 0.5)
     q0 = np.full(n_links, 1.2 / n_links)
     start = arm.tip_position(q0)
@@ -47,20 +56,28 @@ def run_demo(out: str | Path, loops: int = 10, n_links: int = 20) -> dict[str, f
         ),
     }
     steps = round(loops * 2.0 / dt)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5), sharey=True)
-    metrics: dict[str, float] = {}
-    for ax, (name, law) in zip(axes, laws.items(), strict=True):
+    out = []
+    for name, law in laws.items():
         run = rollout(law, q0, loop, dt, steps)
-        settle = rollout(law, run.q[-1], lambda t: (start, None), dt, 1000)
-        q_end = settle.q[-1]
-        metrics[name] = float(np.abs(q_end - q0).max())
-        ax.plot(run.tip[:, 0], run.tip[:, 1], ":", color="0.6", lw=1, label="tip path")
-        draw_arm(ax, arm.points(q0), color="tab:green", label="start")
-        draw_arm(ax, arm.points(q_end), color="tab:red", alpha=0.8, label=f"after {loops} loops")
-        ax.set_title(f"{name}\nmax |q_end - q_start| = {metrics[name]:.2e} rad")
-        ax.set_aspect("equal")
-        ax.grid(alpha=0.3)
-        ax.legend(loc="lower left", fontsize=8)
-    save_figure(fig, out / "repeatability.png")
+        q_end = rollout(law, run.q[-1], lambda t: (start, None), dt, 1000).q[-1]
+        drift = float(np.abs(q_end - q0).max())
+        out.append(RepeatabilityRun(name, run.tip, arm.points(q0), arm.points(q_end), drift))
+    return out
+
+
+def run_demo(out: str | Path, loops: int = 10, n_links: int = 20) -> dict[str, float]:
+    """Run the repeatability demo and write ``repeatability.png`` and ``metrics.json``.
+
+    Returns
+    -------
+    dict
+        ``max |q_end - q_start|`` (rad) per law after ``loops`` loops.
+    """
+    from hrqp.plotting import plot_repeatability
+
+    out = Path(out)
+    runs = repeatability(loops, n_links)
+    plot_repeatability(runs, loops, out / "repeatability.png")
+    metrics = {r.law: r.drift for r in runs}
     (out / "metrics.json").write_text(json.dumps({"repeatability_rad": metrics}, indent=2) + "\n")
     return metrics

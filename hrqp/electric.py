@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -255,6 +256,39 @@ def clearances(state: ChainState, obstacles: ObstacleSet) -> ClearanceReport:
     return ClearanceReport(d[:, : obstacles.n_points], d[:, obstacles.n_points :])
 
 
+class _FieldKey(NamedTuple):
+    """Everything one field evaluation depends on, as bytes (compared, never read back)."""
+
+    points: bytes
+    obstacle_points: bytes
+    point_charges: bytes
+    seg_starts: bytes
+    seg_ends: bytes
+    seg_charges: bytes
+    link_charge: bytes
+    k: float
+
+
+class _RigidPlan(NamedTuple):
+    """The fused point kernel's constants, and the point coefficients of the obstacles' place."""
+
+    constants: tuple[bytes, bytes, float]
+    """Point charges, link charges and ``k`` the chain was built for."""
+    obstacle_points: bytes
+    """Where the point obstacles were when the coefficients were computed."""
+    chain: coulomb.RigidChain
+    coefficients: FloatArray | None
+
+
+class _Evaluation(NamedTuple):
+    """The last field evaluation (value, joint gradient, the general kernel's work array)."""
+
+    key: _FieldKey
+    value: float
+    joint: FloatArray | None
+    work: FloatArray | None
+
+
 class ElectricPotential(Potential):
     """Coulomb energy of the charged links in the field of charged obstacles (eqs. 12-16).
 
@@ -301,7 +335,7 @@ class ElectricPotential(Potential):
             raise ParameterError("link_charge must be >= 0")
         self.link_charge = charge
         self.k = positive(k, "k")
-        self._cache: dict | None = None
+        self._cache: _Evaluation | None = None
         # A link of zero length (consecutive joints sharing an origin, as on most 7-DoF arms) is
         # a point of the chain: it carries no line charge (the limit of one is a point charge,
         # which the links beside it already account for), so the kernels see only the others.
@@ -315,15 +349,12 @@ class ElectricPotential(Potential):
         # apply when every link has a charge.
         self._rigid = bool(arm.revolute.all()) and every
         self._lengths: FloatArray | None = lengths if self._rigid else None
-        self._plan: tuple | None = None
+        self._plan: _RigidPlan | None = None
 
-    def _state(self, q: ArrayLike, state: ChainState | None) -> ChainState:
-        return state if state is not None else self.arm.kinematics(q)
-
-    def _key(self, state: ChainState) -> tuple:
+    def _key(self, state: ChainState) -> _FieldKey:
         """Everything an evaluation depends on (obstacles move in place, so compare contents)."""
         obs = self.obstacles
-        return (
+        return _FieldKey(
             state.points.tobytes(),
             obs.points.tobytes(),
             obs.point_charges.tobytes(),
@@ -334,7 +365,7 @@ class ElectricPotential(Potential):
             self.k,
         )
 
-    def _rigid_plan(self, key: tuple) -> tuple[coulomb.RigidChain, FloatArray] | None:
+    def _rigid_plan(self, key: _FieldKey) -> _RigidPlan | None:
         """The fused kernel's constants and point coefficients, or ``None``.
 
         The fused kernels (:func:`hrqp.coulomb._ps_rigid_planar`, ``_ps_rigid_spatial``) need
@@ -346,22 +377,24 @@ class ElectricPotential(Potential):
             return None
         obs = self.obstacles
         plan = self._plan
-        constants = (key[2], key[6], key[7])  # point charges, link charges, k
-        if plan is None or plan[0] != constants:
+        constants = (key.point_charges, key.link_charge, key.k)
+        if plan is None or plan.constants != constants:
             chain = coulomb.RigidChain.build(
                 self._lengths, self.link_charge, self.k, obs.point_charges
             )
-            plan = self._plan = (constants, key[1], chain, None)
-        if plan[1] != key[1] or plan[3] is None:
+            plan = self._plan = _RigidPlan(constants, key.obstacle_points, chain, None)
+        if plan.obstacle_points != key.obstacle_points or plan.coefficients is None:
             if self.arm.is_planar:
                 p = np.ascontiguousarray(obs.points).view(np.complex128).ravel()
                 coeff = coulomb._planar_point_coefficients(p, obs.point_charges)
             else:
                 coeff = coulomb._spatial_point_coefficients(obs.points, obs.point_charges)
-            plan = self._plan = (plan[0], key[1], plan[2], coeff)
-        return plan[2], plan[3]
+            plan = self._plan = plan._replace(
+                obstacle_points=key.obstacle_points, coefficients=coeff
+            )
+        return plan
 
-    def _evaluate(self, state: ChainState, gradient: bool) -> dict:
+    def _evaluate(self, state: ChainState, gradient: bool) -> _Evaluation:
         """Energy, joint gradient and shared work arrays at ``state``, cached per state.
 
         The control laws ask for the gradient, the value and the singular distance of the
@@ -372,46 +405,12 @@ class ElectricPotential(Potential):
         self.obstacles.check()
         key = self._key(state)
         cache = self._cache
-        if (
-            cache is not None
-            and cache["key"] == key
-            and (cache["joint"] is not None or not gradient)
-        ):
+        if cache is not None and cache.key == key and (cache.joint is not None or not gradient):
             return cache
         obs = self.obstacles
-        energy = 0.0
-        joint = None
-        grad = None  # chain-point gradient, for the general kernels
-        work = None
+        energy, joint, grad, work = 0.0, None, None, None  # grad: on the chain points
         if obs.n_points:
-            fused = self._rigid_plan(key)
-            result = None
-            if fused is not None and self.arm.is_planar:
-                result = coulomb._ps_rigid_planar(
-                    state.points.view(np.complex128).ravel(),
-                    state.axes,
-                    obs.points.view(np.complex128).ravel(),
-                    fused[0],
-                    fused[1],
-                    gradient,
-                )
-            elif fused is not None:
-                result = coulomb._ps_rigid_spatial(
-                    np.ascontiguousarray(state.points.T),
-                    state.axes,
-                    state.origins,
-                    np.ascontiguousarray(obs.points.T),
-                    fused[0],
-                    fused[1],
-                    gradient,
-                )
-            if result is not None:
-                energy, joint, fused_work = result
-                # kept on the state too: the laws ask for this state's singular distance after
-                # the null-space step control has evaluated the field at a probe state
-                state.memo["field", id(self)] = (key[1], fused_work)
-            else:  # general chains, or a pair near contact (the kernel raises ContactError)
-                energy, grad, work = self._point_nodes(state, gradient)
+            energy, joint, grad, work = self._point_part(state, key, gradient)
         if obs.n_segments:
             value, g = self._segment_nodes(state, gradient)
             energy += value
@@ -422,13 +421,48 @@ class ElectricPotential(Potential):
             joint = torques if joint is None else joint + torques
         elif gradient and joint is None:
             joint = np.zeros(self.nv)
-        self._cache = {
-            "key": key,
-            "value": float(energy),
-            "joint": joint,
-            "work": work,
-        }
+        self._cache = _Evaluation(key, float(energy), joint, work)
         return self._cache
+
+    def _point_part(
+        self, state: ChainState, key: _FieldKey, gradient: bool
+    ) -> tuple[float, FloatArray | None, FloatArray | None, FloatArray | None]:
+        """The point charges' energy, and their joint or chain-point gradient and work array.
+
+        The fused kernels (rigid chains) give the joint gradient directly; the general kernels
+        (any chain, or a pair near contact, where the fused kernel raises ContactError) give
+        the chain-point gradient.
+        """
+        obs = self.obstacles
+        plan = self._rigid_plan(key)
+        result = None
+        if plan is not None and self.arm.is_planar:
+            result = coulomb._ps_rigid_planar(
+                state.points.view(np.complex128).ravel(),
+                state.axes,
+                obs.points.view(np.complex128).ravel(),
+                plan.chain,
+                plan.coefficients,
+                gradient,
+            )
+        elif plan is not None:
+            result = coulomb._ps_rigid_spatial(
+                np.ascontiguousarray(state.points.T),
+                state.axes,
+                state.origins,
+                np.ascontiguousarray(obs.points.T),
+                plan.chain,
+                plan.coefficients,
+                gradient,
+            )
+        if result is None:
+            energy, grad, work = self._point_nodes(state, gradient)
+            return energy, None, grad, work
+        energy, joint, fused_work = result
+        # kept on the state too: the laws ask for this state's singular distance after the
+        # null-space step control has evaluated the field at a probe state
+        state.memo["field", id(self)] = (key.obstacle_points, fused_work)
+        return energy, joint, None, None
 
     def _point_nodes(self, state: ChainState, gradient: bool) -> tuple:
         """The general point-charge kernel on the chain's nodes (any chain, exact contact test)."""
@@ -478,41 +512,38 @@ class ElectricPotential(Potential):
             grad += g
         return float(energy), grad
 
-    def value(self, q: ArrayLike, state: ChainState | None = None) -> float:
+    def value(self, state: ChainState) -> float:
         """Coulomb energy (J)."""
-        return self._evaluate(self._state(q, state), False)["value"]
+        return self._evaluate(state, False).value
 
-    def gradient(self, q: ArrayLike, state: ChainState | None = None) -> FloatArray:
+    def gradient(self, state: ChainState) -> FloatArray:
         """``(nv,)`` joint-space gradient: ``sum_k J_k^T dV/dp_k`` (eq. 16)."""
-        return self._evaluate(self._state(q, state), True)["joint"].copy()
+        return self._evaluate(state, True).joint.copy()
 
-    def value_and_gradient(
-        self, q: ArrayLike, state: ChainState | None = None
-    ) -> tuple[float, FloatArray]:
+    def value_and_gradient(self, state: ChainState) -> tuple[float, FloatArray]:
         """Coulomb energy (J) and the ``(nv,)`` joint-space gradient in one evaluation."""
-        cache = self._evaluate(self._state(q, state), True)
-        return cache["value"], cache["joint"].copy()
+        cache = self._evaluate(state, True)
+        return cache.value, cache.joint.copy()
 
-    def singular_distance(self, q: ArrayLike, state: ChainState | None = None) -> float:
+    def singular_distance(self, state: ChainState) -> float:
         """Smallest distance from a charged link to an obstacle's charge (radii not subtracted)."""
-        state = self._state(q, state)
         obs = self.obstacles
         distance = float("inf")
         if obs.n_points:
             cache = self._cache
-            fresh = cache is not None and cache["key"] == self._key(state)
+            fresh = cache is not None and cache.key == self._key(state)
             fused = state.memo.get(("field", id(self)))
             if fused is not None and fused[0] == obs.points.tobytes():
                 # reuse the node-minus-point array of this state's field evaluation
-                length = self._plan[2].length
+                length = self._plan.chain.length
                 if self.arm.is_planar:
                     z = state.points.view(np.complex128).ravel()
                     d = coulomb._ps_planar_min_distance(z, fused[1], length)
                 else:
                     xt = np.ascontiguousarray(state.points.T)
                     d = coulomb._ps_spatial_min_distance(xt, fused[1], length)
-            elif fresh and cache["work"] is not None:
-                d = coulomb._ps_min_distance(cache["work"], self._ends[0])
+            elif fresh and cache.work is not None:
+                d = coulomb._ps_min_distance(cache.work, self._ends[0])
             else:
                 d = float(_ps_raw(state, obs).distance[self._ends[0]].min(initial=np.inf))
             distance = min(distance, d)
@@ -521,10 +552,10 @@ class ElectricPotential(Potential):
             distance = min(distance, d)
         return distance
 
-    def clearances(self, q: ArrayLike, state: ChainState | None = None) -> ClearanceReport:
+    def clearances(self, state: ChainState) -> ClearanceReport:
         """Link-to-obstacle clearances at ``q`` (obstacle radii subtracted)."""
-        return clearances(self._state(q, state), self.obstacles)
+        return clearances(state, self.obstacles)
 
-    def clearance(self, q: ArrayLike, state: ChainState | None = None) -> float:
+    def clearance(self, state: ChainState) -> float:
         """Smallest link-to-obstacle clearance at ``q`` (m)."""
-        return self.clearances(q, state).minimum
+        return self.clearances(state).minimum

@@ -48,10 +48,51 @@ class EquilibriumResult:
 def _residuals(arm: Arm, potential: Potential, q: FloatArray, target: FloatArray) -> tuple:
     state = arm.kinematics(q)
     jac = state.tip_jacobian()
-    grad = potential.gradient(None, state)
+    grad = potential.gradient(state)
     lam = np.linalg.lstsq(jac.T, grad, rcond=None)[0]
     projected = grad - jac.T @ lam
     return float(np.linalg.norm(target - state.tip_position)), float(np.linalg.norm(projected)), lam
+
+
+def _descend(
+    arm: Arm,
+    potential: Potential,
+    q: FloatArray,
+    task: FloatArray,
+    projected: FloatArray,
+    alpha: float,
+    step: float,
+    max_joint_step: float,
+) -> tuple[FloatArray, float]:
+    """One iteration: the task step plus the largest null step ``-alpha P grad V`` that lowers V.
+
+    The task step alone may raise ``V`` (it moves the tip); the null step must lower it from
+    there. ``alpha`` is halved until it does (the electric field's curvature varies by orders of
+    magnitude) and grown again after a success. Returns the new ``q`` and ``alpha``.
+    """
+    value = potential.value(arm.kinematics(arm.integrate(q, task)))
+    while True:
+        null = -alpha * projected
+        largest = float(np.abs(null).max())
+        if largest > max_joint_step:
+            null *= max_joint_step / largest
+        trial = arm.integrate(q, task + null)
+        if potential.value(arm.kinematics(trial)) <= value:
+            return trial, min(alpha * 1.5, 1e3 * step)
+        alpha *= 0.5
+        if alpha < 1e-12 * step:  # V cannot fall any more at this precision
+            return arm.integrate(q, task), alpha  # no decrease found: the task step only
+
+
+def _newton_polish(arm: Arm, potential: Potential, q: FloatArray, target: FloatArray) -> FloatArray:
+    """Newton steps on the stationarity conditions (eq. 5) to machine precision."""
+    for _ in range(20):
+        state = arm.kinematics(q)
+        dq, _ = kkt_step(state, potential, target - state.tip_position)
+        q = arm.integrate(q, dq)
+        if np.linalg.norm(dq) < 1e-14:
+            break
+    return q
 
 
 def equilibrium(
@@ -96,20 +137,16 @@ def equilibrium(
     """
     target = as_vector(target, arm.task_dim, "target")
     q = as_vector(q_init, arm.nq, "q_init").copy()
+    has_hessian = potential.has_hessian
     if step is None:
-        try:
-            step = 1.0 / float(np.linalg.eigvalsh(potential.hessian(q))[-1])
-        except NotImplementedError:
+        if has_hessian:
+            step = 1.0 / float(np.linalg.eigvalsh(potential.hessian(arm.kinematics(q)))[-1])
+        else:
             step = 1e-2
     step = positive(step, "step")
     # Each iteration: a Gauss-Newton step onto the task (eq. 8) plus a step -alpha P grad V along
     # the self-motion manifold (eq. 9). alpha adapts: halved when V does not fall (the electric
     # field's curvature varies by orders of magnitude), grown again after a success.
-    try:
-        potential.hessian(q)
-        has_hessian = True
-    except NotImplementedError:
-        has_hessian = False
     # With a Hessian, Newton steps finish from 1e-6 faster than the first-order flow.
     flow_tol = max(tol, 1e-6) if (polish and has_hessian) else tol
     alpha = step
@@ -117,41 +154,18 @@ def equilibrium(
     for iterations in range(1, max_iter + 1):  # noqa: B007 - count is reported
         state = arm.kinematics(q)
         jac = state.tip_jacobian()
-        grad = potential.gradient(None, state)
+        grad = potential.gradient(state)
         gram = jac @ jac.T
         error = target - state.tip_position
         task = jac.T @ np.linalg.solve(gram, error)
         projected = grad - jac.T @ np.linalg.solve(gram, jac @ grad)
-        err_norm, proj_norm = float(np.linalg.norm(error)), float(np.linalg.norm(projected))
-        if err_norm < flow_tol and proj_norm < flow_tol:
+        if np.linalg.norm(error) < flow_tol and np.linalg.norm(projected) < flow_tol:
             break
         largest = float(np.abs(task).max())
         if largest > max_joint_step:  # far from the target the Gauss-Newton step is not safe
             task *= max_joint_step / largest
-        # The task step alone may raise V (it moves the tip); the null step must lower it.
-        value = potential.value(arm.integrate(q, task))
-        while True:
-            null = -alpha * projected
-            largest = float(np.abs(null).max())
-            if largest > max_joint_step:
-                null *= max_joint_step / largest
-            trial = arm.integrate(q, task + null)
-            trial_value = potential.value(trial)
-            if trial_value <= value:
-                break
-            alpha *= 0.5
-            if alpha < 1e-12 * step:  # V cannot fall any more at this precision
-                trial = arm.integrate(q, task)  # no decrease found: keep the task step only
-                break
-        if trial_value <= value:
-            alpha = min(alpha * 1.5, 1e3 * step)
-        q = trial
+        q, alpha = _descend(arm, potential, q, task, projected, alpha, step, max_joint_step)
     if polish and has_hessian:
-        for _ in range(20):
-            state = arm.kinematics(q)
-            dq, _ = kkt_step(state, potential, target - state.tip_position)
-            q = arm.integrate(q, dq)
-            if np.linalg.norm(dq) < 1e-14:
-                break
+        q = _newton_polish(arm, potential, q, target)
     err, proj, lam = _residuals(arm, potential, q, target)
     return EquilibriumResult(q, bool(err < tol and proj < tol), iterations, err, proj, lam)

@@ -208,7 +208,7 @@ class ResolutionLaw(ABC):
             return self._travel
         allowed = self.max_point_step
         if self.clearance_fraction is not None and self.potential is not None:
-            distance = self.potential.singular_distance(None, state)
+            distance = self.potential.singular_distance(state)
             if distance < math.inf:
                 allowed = min(allowed, self.clearance_fraction * distance)
         self._travel_state, self._travel = state, allowed
@@ -296,7 +296,7 @@ class NullStepControl:
         """
         jac = state.tip_jacobian()
         if p is None:
-            p = self.project(jac, self.potential.gradient(None, state))
+            p = self.project(jac, self.potential.gradient(state))
         u = None
         if self._probe is not None and self._probe.shape == p.shape:
             u = self.project(jac, self._probe)
@@ -314,7 +314,7 @@ class NullStepControl:
             return 0.0
         eps = 1e-6 / speed
         probe = self.arm.kinematics(self.arm.configuration(state.theta + eps * u))
-        p2 = self.project(probe.tip_jacobian(), self.potential.gradient(None, probe))
+        p2 = self.project(probe.tip_jacobian(), self.potential.gradient(probe))
         w = self.project(jac, (p2 - p) / eps)
         kappa = math.sqrt(float(w @ w))
         self._probe = w / kappa if kappa > 0.0 else u
@@ -498,7 +498,7 @@ class GradientProjection(NullSpaceLaw):
     def command(self, state: ChainState, xdot: FloatArray, dt: float) -> FloatArray:
         """Eq. 11 at ``state``, its null-space gain bounded by the step control."""
         jac = state.tip_jacobian()
-        grad = self.potential.gradient(None, state)
+        grad = self.potential.gradient(state)
         ng = self.null_gain
         eps, mu = self.singular_eps, self.damping
         if self.control is None or ng == 0.0:
@@ -538,9 +538,9 @@ def kkt_step(
         ``(nv,)`` joint displacement and ``(task_dim,)`` end-effector force ``lambda``.
     """
     jac = state.tip_jacobian()
-    grad = potential.gradient(None, state)
+    grad = potential.gradient(state)
     lam = _solve(jac @ jac.T, jac @ grad)
-    hess = potential.hessian(None, state) - state.tip_hessian_contraction(lam)
+    hess = potential.hessian(state) - state.tip_hessian_contraction(lam)
     # One factorisation serves both H^-1 J^T and H^-1 r.
     rhs = np.column_stack([jac.T, grad - jac.T @ lam]) if correct else jac.T
     sol = _solve(hess, rhs)
@@ -593,10 +593,11 @@ class ImpedanceExtrapolation(ResolutionLaw):
         super().__init__(arm, **kwargs)
         if potential.nv != arm.nv:
             raise ShapeError(f"potential has nv={potential.nv}, arm has nv={arm.nv}")
-        try:
-            potential.hessian(arm.neutral())
-        except NotImplementedError as exc:
-            raise ParameterError("ImpedanceExtrapolation needs a potential with a Hessian") from exc
+        if not potential.has_hessian:
+            raise ParameterError(
+                f"potential: ImpedanceExtrapolation needs a Hessian, and "
+                f"{type(potential).__name__} has none (has_hessian is False)"
+            )
         self.potential = potential
         self.correct = bool(correct)
 

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from hrqp.errors import ScenarioError
+from hrqp.plotting import write_figures
 from hrqp.runner import run_scenario, write_outputs
 from hrqp.scenarios import load_scenario
 
@@ -30,6 +31,15 @@ _COLUMNS = (
     "tick_us_median",
     "tick_us_p99",
 )
+_UNITS = {
+    "min_clearance": "m",
+    "max_tracking_error": "m",
+    "rms_tracking_error": "m",
+    "limit_violations": "count",
+    "final_config_error": "rad",
+    "tick_us_median": "µs",
+    "tick_us_p99": "µs",
+}
 
 
 def _fmt(value: Any) -> str:
@@ -82,21 +92,28 @@ def reproduce(
             scenario = base.with_controller(law, solver)
             label = law if law != "qp" else f"qp_{solver}"
             result = run_scenario(scenario, progress=True)
-            write_outputs(result, out / name / label, gif=gif and law == base.controller.law)
-            rows.append({"example": name, "variant": label, **result.metrics})
+            folder = out / name / label
+            write_outputs(result, folder)
+            write_figures(result, folder, gif=gif and law == base.controller.law)
+            rows.append({"example": name, "variant": label, **result.summary()})
             print(
                 f"{name:18s} {label:20s} "
-                + "  ".join(f"{c}={_fmt(result.metrics.get(c))}" for c in _COLUMNS[:4])
+                + "  ".join(f"{c}={_fmt(rows[-1].get(c))}" for c in _COLUMNS[:4])
             )
+    _write_summary(rows, out)
+    print(f"summary in {out / 'summary.md'}")
+    return rows
+
+
+def _write_summary(rows: list[dict[str, Any]], out: Path) -> None:
+    """``metrics.json`` (every run) and ``summary.md`` (the table, units in the header)."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(rows, indent=2) + "\n")
     lines = [
-        "| example | controller | " + " | ".join(_COLUMNS) + " |",
+        "| example | controller | " + " | ".join(f"{c} ({_UNITS[c]})" for c in _COLUMNS) + " |",
         "|---|---|" + "---:|" * len(_COLUMNS),
     ]
     for row in rows:
         cells = " | ".join(_fmt(row.get(c)) for c in _COLUMNS)
         lines.append(f"| {row['example']} | {row['variant']} | {cells} |")
     (out / "summary.md").write_text("\n".join(lines) + "\n")
-    print(f"summary in {out / 'summary.md'}")
-    return rows

@@ -7,18 +7,34 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
 matplotlib.use("Agg")  # headless: figures are files
+import math
+
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 from numpy.typing import NDArray
 
+if TYPE_CHECKING:
+    from hrqp.demo import RepeatabilityRun
+    from hrqp.report import SolverRun
+    from hrqp.runner import RunResult
+
 FloatArray = NDArray[np.float64]
 
-__all__ = ["draw_arm", "save_figure"]
+__all__ = [
+    "animate_run",
+    "draw_arm",
+    "plot_repeatability",
+    "plot_run",
+    "plot_tick_times",
+    "save_figure",
+    "write_figures",
+]
 
 
 def draw_arm(
@@ -83,7 +99,7 @@ def _draw_obstacles(
     return artists
 
 
-def plot_run(result: object, path: str | Path, *, snapshots: int = 8) -> Path:
+def plot_run(result: RunResult, path: str | Path, *, snapshots: int = 8) -> Path:
     """The paper's figure style: the arm at several instants over the obstacles, tip path dotted."""
     fig, ax = plt.subplots(figsize=(7, 6))
     point_r, seg_r = result.point_radii, result.seg_radii
@@ -98,6 +114,13 @@ def plot_run(result: object, path: str | Path, *, snapshots: int = 8) -> Path:
         if moving:
             for p in result.obstacle_points[i]:
                 ax.plot(p[0], p[1], "o", color=color, ms=5, alpha=0.6)
+                ax.annotate(f"{result.t[i]:.1f} s", p[:2], fontsize=6, color=color,
+                            xytext=(3, 3), textcoords="offset points")  # fmt: skip
+    if moving:
+        for k in range(result.obstacle_points.shape[1]):
+            path_k = result.obstacle_points[:, k]
+            ax.plot(path_k[:, 0], path_k[:, 1], "--", color="tab:red", lw=0.8, alpha=0.6,
+                    label="obstacle path" if k == 0 else None)  # fmt: skip
     _draw_obstacles(
         ax,
         result.obstacle_points[-1 if not moving else 0],
@@ -107,13 +130,15 @@ def plot_run(result: object, path: str | Path, *, snapshots: int = 8) -> Path:
         alpha=0.9,
     )
     ax.plot(result.target[:, 0], result.target[:, 1], ":", color="0.5", lw=1, label="target path")
-    m = result.metrics
+    spec, m = result.scenario.controller, result.metrics
+    solver = f" / {spec.solver}" if spec.law == "qp" else ""
     ax.set_title(
-        f"{result.scenario.name}: {m['controller']}{' / ' + m['solver'] if m['solver'] else ''}\n"
-        f"min clearance {m['min_clearance']:.3f} m, max tracking error "
-        f"{m['max_tracking_error']:.2e} m",
+        f"{result.scenario.name}: {spec.law}{solver}\n"
+        f"min clearance {m.min_clearance:.3f} m, max tracking error "
+        f"{m.max_tracking_error:.2e} m",
         fontsize=9,
     )
+    ax.set(xlabel="x (m)", ylabel="y (m)")
     lo, hi = _view(result)
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
@@ -123,7 +148,7 @@ def plot_run(result: object, path: str | Path, *, snapshots: int = 8) -> Path:
     return save_figure(fig, path)
 
 
-def _view(result: object, margin: float = 0.7) -> tuple[FloatArray, FloatArray]:
+def _view(result: RunResult, margin: float = 0.7) -> tuple[FloatArray, FloatArray]:
     """Axis limits around the arm's sweep and the targets (far-away obstacles are clipped)."""
     pts = np.concatenate(
         [result.points.reshape(-1, result.points.shape[-1])[:, :2], result.target[:, :2]]
@@ -131,7 +156,7 @@ def _view(result: object, margin: float = 0.7) -> tuple[FloatArray, FloatArray]:
     return pts.min(axis=0) - margin, pts.max(axis=0) + margin
 
 
-def animate_run(result: object, path: str | Path, *, frames: int = 60, fps: int = 12) -> Path:
+def animate_run(result: RunResult, path: str | Path, *, frames: int = 60, fps: int = 12) -> Path:
     """A GIF of the run (Pillow writer)."""
     from matplotlib.animation import FuncAnimation, PillowWriter
 
@@ -143,6 +168,7 @@ def animate_run(result: object, path: str | Path, *, frames: int = 60, fps: int 
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
+    ax.set(xlabel="x (m)", ylabel="y (m)")
     ax.grid(alpha=0.3)
     ax.plot(result.target[:, 0], result.target[:, 1], ":", color="0.6", lw=1)
     (arm_line,) = ax.plot([], [], "o-", color="tab:blue", ms=2.5, lw=1.5)
@@ -167,3 +193,55 @@ def animate_run(result: object, path: str | Path, *, frames: int = 60, fps: int 
     anim.save(path, writer=PillowWriter(fps=fps))
     plt.close(fig)
     return path
+
+
+def write_figures(result: RunResult, out: str | Path, *, gif: bool = True) -> list[Path]:
+    """The run's figure (``<scenario>.png``) and, with ``gif``, its animation, under ``out``."""
+    out = Path(out)
+    written = [plot_run(result, out / f"{result.scenario.name}.png")]
+    if gif:
+        written.append(animate_run(result, out / f"{result.scenario.name}.gif"))
+    return written
+
+
+def plot_tick_times(runs: Sequence[SolverRun], path: str | Path, title: str = "") -> Path:
+    """Log-log plot of tick time (median, p99 dashed) against N, one line per solver."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    solvers = list(dict.fromkeys(r.solver for r in runs))
+    for i, solver in enumerate(solvers):
+        pts = sorted(
+            (r.links, r.metrics.tick_us_median, r.metrics.tick_us_p99)
+            for r in runs
+            if r.solver == solver
+            and r.metrics is not None
+            and r.metrics.ticks > 0
+            and math.isfinite(r.metrics.tick_us_median)
+        )
+        if not pts:
+            continue
+        n, med, p99 = (np.array(v, dtype=float) for v in zip(*pts, strict=True))
+        color = f"C{i % 10}"
+        ax.loglog(n, med, "o-", color=color, label=solver)
+        ax.loglog(n, p99, ":", color=color, alpha=0.7)
+    ax.set_xlabel("links N (count)")
+    ax.set_ylabel("controller tick (µs): median, p99 dotted")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_repeatability(runs: Sequence[RepeatabilityRun], loops: int, path: str | Path) -> Path:
+    """The demo's figure: each law's arm at the start and after ``loops`` closed tip loops."""
+    fig, axes = plt.subplots(1, len(runs), figsize=(5.5 * len(runs), 5), sharey=True)
+    for ax, run in zip(np.atleast_1d(axes), runs, strict=True):
+        ax.plot(run.tip_path[:, 0], run.tip_path[:, 1], ":", color="0.6", lw=1, label="tip path")
+        draw_arm(ax, run.start_points, color="tab:green", label="start")
+        draw_arm(ax, run.end_points, color="tab:red", alpha=0.8, label=f"after {loops} loops")
+        ax.set_title(f"{run.law}\nmax |q_end - q_start| = {run.drift:.2e} rad")
+        ax.set(xlabel="x (m)", ylabel="y (m)", aspect="equal")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower left", fontsize=8)
+    return save_figure(fig, path)

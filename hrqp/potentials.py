@@ -1,8 +1,10 @@
 """Potential fields over the joint space: the contract, the joint stiffness, and their sum.
 
-Every potential ``V(q)`` in hrqp answers ``value(q)`` and ``gradient(q)`` (the gradient lives in
-the tangent space, ``(nv,)``). Both accept the tick's :class:`~hrqp.kinematics.ChainState` so that
-one forward-kinematics pass serves every potential and the control law.
+Every potential ``V(q)`` in hrqp is evaluated on the tick's :class:`~hrqp.kinematics.ChainState`
+(``arm.kinematics(q)``), so that one forward-kinematics pass serves every potential and the
+control law: ``value(state)`` and ``gradient(state)`` (the gradient lives in the tangent space,
+``(nv,)``); what else a potential can do it declares (:attr:`Potential.has_hessian`,
+:attr:`Potential.stiff`).
 """
 
 from __future__ import annotations
@@ -27,35 +29,43 @@ class Potential(ABC):
     """A scalar potential ``V(q)`` whose negative gradient drives the null-space motion (eq. 11).
 
     Subclasses implement :meth:`value` and :meth:`gradient`; those with a closed-form Hessian
-    also implement :meth:`hessian` (needed by :class:`~hrqp.laws.ImpedanceExtrapolation`).
+    set :attr:`has_hessian` and implement :meth:`hessian` (needed by
+    :class:`~hrqp.laws.ImpedanceExtrapolation`).
     """
 
     nv: int
 
-    @abstractmethod
-    def value(self, q: ArrayLike, state: ChainState | None = None) -> float:
-        """Potential energy at ``q`` (J).
-
-        Parameters
-        ----------
-        q
-            ``(nq,)`` configuration.
-        state
-            The chain state at ``q`` if the caller has it (saves a kinematics pass).
-        """
-
-    @abstractmethod
-    def gradient(self, q: ArrayLike, state: ChainState | None = None) -> FloatArray:
-        """``(nv,)`` gradient ``grad V(q)`` in the tangent space (N m per rad, N per m)."""
-
-    def hessian(self, q: ArrayLike, state: ChainState | None = None) -> FloatArray:
-        """``(nv, nv)`` Hessian of ``V`` at ``q``, where it has a closed form."""
-        raise NotImplementedError(f"{type(self).__name__} has no closed-form Hessian")
+    has_hessian: bool = False
+    """Whether :meth:`hessian` has a closed form."""
 
     stiff: bool = False
     """Whether the curvature is unbounded (near charges): the laws then control their step."""
 
-    def singular_distance(self, q: ArrayLike, state: ChainState | None = None) -> float:
+    @abstractmethod
+    def value(self, state: ChainState) -> float:
+        """Potential energy at the state's configuration (J).
+
+        Parameters
+        ----------
+        state
+            The chain state at ``q`` (``arm.kinematics(q)``).
+        """
+
+    @abstractmethod
+    def gradient(self, state: ChainState) -> FloatArray:
+        """``(nv,)`` gradient ``grad V(q)`` in the tangent space (N m per rad, N per m)."""
+
+    def hessian(self, state: ChainState) -> FloatArray:
+        """``(nv, nv)`` Hessian of ``V`` at ``q``, where it has a closed form (:attr:`has_hessian`).
+
+        Raises
+        ------
+        ParameterError
+            The potential has no closed-form Hessian.
+        """
+        raise ParameterError(f"{type(self).__name__} has no closed-form Hessian")
+
+    def singular_distance(self, state: ChainState) -> float:
         """Distance (m) from the links to where this potential is singular; ``inf`` if nowhere.
 
         The laws' step control keeps each tick's motion below a fraction of it.
@@ -81,7 +91,7 @@ class StiffnessPotential(Potential):
         Relaxation configuration ``q_0`` (eq. 2): ``(nq,)`` for ``arm``, else ``(nv,)``.
     arm
         Arm whose joint coordinates ``q`` lives in (needed for continuous joints, where the
-        difference ``q - q0`` is the wrapped angle). Without an arm, ``q`` is a plain vector.
+        difference ``q - q0`` is the wrapped angle). Without an arm, no angle is wrapped.
 
     Raises
     ------
@@ -90,6 +100,8 @@ class StiffnessPotential(Potential):
     ShapeError
         ``K`` or ``q0`` has the wrong shape.
     """
+
+    has_hessian = True
 
     def __init__(self, K: ArrayLike, q0: ArrayLike, arm: Arm | None = None) -> None:
         self._arm = arm
@@ -142,31 +154,25 @@ class StiffnessPotential(Potential):
         """``(nv,)`` relaxation joint coordinates ``q_0``."""
         return self._theta0.copy()
 
-    def deflection(self, q: ArrayLike, state: ChainState | None = None) -> FloatArray:
+    def deflection(self, state: ChainState) -> FloatArray:
         """``(nv,)`` joint deflection ``q - q0`` (angles wrapped for continuous joints)."""
-        if state is not None:
-            theta = state.theta
-        elif self._arm is not None:
-            theta = self._arm.joint_coordinates(q)
-        else:
-            theta = as_vector(q, self.nv, "q")
-        d = theta - self._theta0
+        d = state.theta - self._theta0
         if self._any_wrap:
             d[self._wrap] = np.angle(np.exp(1j * d[self._wrap]))
         return d
 
-    def value(self, q: ArrayLike, state: ChainState | None = None) -> float:
+    def value(self, state: ChainState) -> float:
         """``V = 1/2 (q - q0)^T K (q - q0)`` (eq. 3), joules."""
-        d = self.deflection(q, state)
+        d = self.deflection(state)
         kd = self._diag * d if self._diag is not None else self._matrix @ d
         return 0.5 * float(d @ kd)
 
-    def gradient(self, q: ArrayLike, state: ChainState | None = None) -> FloatArray:
+    def gradient(self, state: ChainState) -> FloatArray:
         """``grad V = K (q - q0)``: the joint torques ``Q_i`` of eq. 2."""
-        d = self.deflection(q, state)
+        d = self.deflection(state)
         return self._diag * d if self._diag is not None else self._matrix @ d
 
-    def hessian(self, q: ArrayLike, state: ChainState | None = None) -> FloatArray:
+    def hessian(self, state: ChainState) -> FloatArray:
         """The constant Hessian ``K``."""
         return self.stiffness
 
@@ -194,23 +200,26 @@ class Field(Potential):
         self.nv = sizes.pop()
         self.terms: tuple[Potential, ...] = tuple(flat)
         self.stiff = any(t.stiff for t in flat)
+        self.has_hessian = all(t.has_hessian for t in flat)
 
-    def value(self, q: ArrayLike, state: ChainState | None = None) -> float:
+    def value(self, state: ChainState) -> float:
         """Sum of the terms' values (J)."""
-        return float(sum(t.value(q, state) for t in self.terms))
+        return float(sum(t.value(state) for t in self.terms))
 
-    def gradient(self, q: ArrayLike, state: ChainState | None = None) -> FloatArray:
+    def gradient(self, state: ChainState) -> FloatArray:
         """Sum of the terms' gradients."""
         terms = self.terms
-        total = terms[0].gradient(q, state)
+        total = terms[0].gradient(state)
         for t in terms[1:]:
-            total = total + t.gradient(q, state)
+            total = total + t.gradient(state)
         return total
 
-    def singular_distance(self, q: ArrayLike, state: ChainState | None = None) -> float:
+    def singular_distance(self, state: ChainState) -> float:
         """Smallest singular distance over the terms (m)."""
-        return min(t.singular_distance(q, state) for t in self.terms)
+        return min(t.singular_distance(state) for t in self.terms)
 
-    def hessian(self, q: ArrayLike, state: ChainState | None = None) -> FloatArray:
-        """Sum of the terms' Hessians (each must have one)."""
-        return sum((t.hessian(q, state) for t in self.terms), np.zeros((self.nv, self.nv)))
+    def hessian(self, state: ChainState) -> FloatArray:
+        """Sum of the terms' Hessians (:attr:`has_hessian` when each term has one)."""
+        if not self.has_hessian:
+            return super().hessian(state)
+        return sum((t.hessian(state) for t in self.terms), np.zeros((self.nv, self.nv)))

@@ -34,7 +34,7 @@ import os
 import platform
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +42,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hrqp.errors import HrqpError, ScenarioError, SolverError
-from hrqp.scenarios import Scenario, build, make_controller
+from hrqp.metrics import LIMIT_TOL, MetricsRecorder, RunMetrics
+from hrqp.plotting import plot_tick_times
+from hrqp.runner import run_built
+from hrqp.scenarios import Built, Scenario, build, make_controller
+from hrqp.simulation import Sample
 
 FloatArray = NDArray[np.float64]
 
@@ -61,9 +65,6 @@ DEFAULT_SOLVERS = ("osqp", "clarabel", "daqp", "proxqp", "quadprog", "piqp")
 
 REFERENCE_LAW = "gradient_projection"
 """Name under which the unconstrained law (eq. 11) is listed when asked for."""
-
-LIMIT_TOL = 1e-9
-"""Excess over a position (rad) or speed (rad/s) limit that counts as a violation."""
 
 SolverEntry = str | tuple[str, Callable[[], Any]]
 """A solver name, or ``(label, factory)`` where ``factory()`` returns a fresh QP backend."""
@@ -184,7 +185,7 @@ def prepare_scenario(scenario: Scenario, n_links: int | None = None) -> Scenario
 # ---------------------------------------------------------------------- one run
 @dataclass(frozen=True)
 class SolverRun:
-    """Metrics of one solver on one scenario at one arm size.
+    """One solver on one scenario at one arm size.
 
     Attributes
     ----------
@@ -196,25 +197,8 @@ class SolverRun:
         during setup or a tick; metrics over the ticks before it).
     message
         Why, for any status but ``completed``.
-    ticks
-        Controller ticks that ran.
-    tick_us_median, tick_us_p95, tick_us_p99
-        Controller step time (µs).
-    success
-        ``completed``, no safe stop, no limit violation and no collision (clearance > 0).
-    safe_stops
-        Ticks where the QP returned its safe command (failed or infeasible solve).
-    limit_violations
-        Samples with a joint beyond its position limit plus ticks with a joint over its speed
-        limit, by more than :data:`LIMIT_TOL`.
-    max_limit_excess
-        Largest excess over a position or speed limit (rad or rad/s; 0 if none).
-    min_clearance
-        Smallest link/obstacle surface distance over the run (m; ``inf`` without obstacles).
-    rms_tracking_error, max_tracking_error, final_tracking_error
-        Tip against target (m).
-    iterations_median, iterations_max
-        Solver iterations per tick (NaN where the backend does not report them).
+    metrics
+        The run's :class:`~hrqp.metrics.RunMetrics` (``None`` if it never started).
     """
 
     scenario: str
@@ -222,34 +206,39 @@ class SolverRun:
     links: int
     status: str
     message: str = ""
-    ticks: int = 0
-    tick_us_median: float = math.nan
-    tick_us_p95: float = math.nan
-    tick_us_p99: float = math.nan
-    success: bool = False
-    safe_stops: int = 0
-    limit_violations: int = 0
-    max_limit_excess: float = math.nan
-    min_clearance: float = math.nan
-    rms_tracking_error: float = math.nan
-    max_tracking_error: float = math.nan
-    final_tracking_error: float = math.nan
-    iterations_median: float = math.nan
-    iterations_max: float = math.nan
+    metrics: RunMetrics | None = None
+
+    @property
+    def success(self) -> bool:
+        """Completed, no safe stop, no limit violation and no collision (clearance > 0)."""
+        m = self.metrics
+        return (
+            self.status == "completed"
+            and m is not None
+            and m.safe_stops == 0
+            and m.limit_violations == 0
+            and not m.collided
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (non-finite floats as strings)."""
-        out: dict[str, Any] = {}
-        for key, value in asdict(self).items():
-            if isinstance(value, float) and not math.isfinite(value):
-                value = str(value)
-            out[key] = value
+        out: dict[str, Any] = {
+            "scenario": self.scenario,
+            "solver": self.solver,
+            "links": self.links,
+            "status": self.status,
+            "message": self.message,
+            "success": self.success,
+        }
+        out["metrics"] = None if self.metrics is None else self.metrics.to_dict()
         return out
 
 
-def _controller(
-    scenario: Scenario, entry: SolverEntry
-) -> tuple[str, Any, Any]:  # (label, built scenario, controller)
+def _controller(scenario: Scenario, entry: SolverEntry) -> tuple[str, Built, Any]:
+    """The run's label, built scenario and controller.
+
+    No fallback backend: the report measures each solver on its own.
+    """
     if isinstance(entry, tuple):
         label, factory = entry
         backend: Any = factory()
@@ -260,7 +249,6 @@ def _controller(
     if label == REFERENCE_LAW:
         return label, built, built.controller
     spec = replace(scenario.controller, law="qp", solver=backend)
-    # No fallback backend: the report measures each solver on its own.
     controller = make_controller(built.arm, built.potential, built.obstacles, spec, fallback=None)
     return label, built, controller
 
@@ -296,78 +284,25 @@ def run_solver(
         return SolverRun(**base, status=status, message=str(exc))
     except Exception as exc:  # a third-party backend's own error types are not known
         return SolverRun(**base, status="error", message=f"{type(exc).__name__}: {exc}")
-    arm, obstacles, reference = built.arm, built.obstacles, built.reference
-    base["links"] = arm.n_links
-    from hrqp.electric import clearances
-    from hrqp.qp.controller import QPStatusCode
+    base["links"] = built.arm.n_links
+    metrics = MetricsRecorder(built.arm, built.obstacles)
+    start = time.perf_counter()
 
-    dt, steps = scenario.dt, scenario.steps
-    lower, upper, vmax = arm.position_lower, arm.position_upper, arm.velocity_limit
-    q = built.q_init.copy()
-    ticks: list[float] = []
-    iterations: list[int] = []
-    errors: list[float] = []
-    clear = math.inf
-    violations, excess_max, stops = 0, 0.0, 0
+    def over_budget(sample: Sample) -> bool:
+        return time_budget is not None and time.perf_counter() - start > time_budget
+
     status, message = "completed", ""
-    start_run = time.perf_counter()
     try:
-        for i in range(steps + 1):
-            t = i * dt
-            obstacles.update(t)
-            target, velocity = reference(t)
-            state = arm.kinematics(q)
-            errors.append(float(np.linalg.norm(state.tip_position - target)))
-            over = np.maximum(state.theta - upper, lower - state.theta)
-            violations += int((over > LIMIT_TOL).sum())
-            excess_max = max(excess_max, float(over.max()))
-            if len(obstacles):
-                clear = min(clear, float(clearances(state, obstacles).minimum))
-            if i == steps:
-                break
-            t0 = time.perf_counter()
-            qdot = ctrl.step(q, target, dt, velocity)
-            ticks.append(time.perf_counter() - t0)
-            st = getattr(ctrl, "status", None)
-            if st is not None:
-                iterations.append(int(st.iterations))
-                stops += st.code is QPStatusCode.SAFE_STOP
-            speed = np.abs(qdot) - vmax
-            violations += int((speed > LIMIT_TOL).sum())
-            excess_max = max(excess_max, float(speed.max()))
-            q = arm.integrate(q, dt * qdot)
-            if time_budget is not None and time.perf_counter() - start_run > time_budget:
-                status = "timeout"
-                message = f"stopped after {i + 1} of {steps} ticks (budget {time_budget:g} s)"
-                break
+        end = run_built(replace(built, controller=ctrl), scenario, [metrics], until=over_budget)
+        if end.stopped:
+            status = "timeout"
+            message = (
+                f"stopped after {end.ticks} of {scenario.steps} ticks (budget {time_budget:g} s)"
+            )
     except Exception as exc:  # keep what ran; name the failure
-        status = "error"
         kind = "" if isinstance(exc, HrqpError) else f"{type(exc).__name__}: "
-        message = f"tick {len(ticks)}: {kind}{exc}"
-    us = np.asarray(ticks) * 1e6
-    its = np.asarray(iterations, dtype=float)
-    reported = its.size and its.max() > 0
-    err = np.asarray(errors)
-    collided = clear <= 0.0
-    return SolverRun(
-        **base,
-        status=status,
-        message=message,
-        ticks=len(ticks),
-        tick_us_median=float(np.median(us)) if us.size else math.nan,
-        tick_us_p95=float(np.percentile(us, 95)) if us.size else math.nan,
-        tick_us_p99=float(np.percentile(us, 99)) if us.size else math.nan,
-        success=status == "completed" and stops == 0 and violations == 0 and not collided,
-        safe_stops=stops,
-        limit_violations=violations,
-        max_limit_excess=max(excess_max, 0.0),
-        min_clearance=clear,
-        rms_tracking_error=float(np.sqrt(np.mean(err**2))) if err.size else math.nan,
-        max_tracking_error=float(err.max()) if err.size else math.nan,
-        final_tracking_error=float(err[-1]) if err.size else math.nan,
-        iterations_median=float(np.median(its)) if reported else math.nan,
-        iterations_max=float(its.max()) if reported else math.nan,
-    )
+        status, message = "error", f"tick {metrics.result().ticks}: {kind}{exc}"
+    return SolverRun(**base, status=status, message=message, metrics=metrics.result())
 
 
 def compare_solvers(
@@ -456,60 +391,26 @@ def _fmt(value: float, spec: str) -> str:
 def _table(runs: Sequence[SolverRun]) -> str:
     head = (
         "| solver | N | status | success | ticks | tick median (µs) | p95 (µs) | p99 (µs) "
-        "| iterations (median / max) | limit viol. | min clearance (m) | track RMS (m) "
+        "| iterations (median / max) | limit viol. (count) | min clearance (m) | track RMS (m) "
         "| track max (m) | safe stops |\n"
         "|---|---:|---|:-:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
     )
     rows = []
     for r in runs:
+        m = r.metrics or RunMetrics.empty()
         its = (
             "n/a"
-            if math.isnan(r.iterations_median)
-            else f"{r.iterations_median:.0f} / {r.iterations_max:.0f}"
+            if math.isnan(m.iterations_median)
+            else f"{m.iterations_median:.0f} / {m.iterations_max:.0f}"
         )
         rows.append(
-            f"| {r.solver} | {r.links} | {r.status} | {'yes' if r.success else 'no'} | {r.ticks} "
-            f"| {_fmt(r.tick_us_median, '.0f')} | {_fmt(r.tick_us_p95, '.0f')} "
-            f"| {_fmt(r.tick_us_p99, '.0f')} | {its} | {r.limit_violations} "
-            f"| {_fmt(r.min_clearance, '.3f')} | {_fmt(r.rms_tracking_error, '.2e')} "
-            f"| {_fmt(r.max_tracking_error, '.2e')} | {r.safe_stops} |"
+            f"| {r.solver} | {r.links} | {r.status} | {'yes' if r.success else 'no'} | {m.ticks} "
+            f"| {_fmt(m.tick_us_median, '.0f')} | {_fmt(m.tick_us_p95, '.0f')} "
+            f"| {_fmt(m.tick_us_p99, '.0f')} | {its} | {m.limit_violations} "
+            f"| {_fmt(m.min_clearance, '.3f')} | {_fmt(m.rms_tracking_error, '.2e')} "
+            f"| {_fmt(m.max_tracking_error, '.2e')} | {m.safe_stops} |"
         )
     return "\n".join([head, *rows])
-
-
-def plot_tick_times(runs: Sequence[SolverRun], path: str | Path, title: str = "") -> Path:
-    """Log-log plot of tick time (median, p99 dashed) against N, one line per solver."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
-    solvers = list(dict.fromkeys(r.solver for r in runs))
-    for i, solver in enumerate(solvers):
-        pts = sorted(
-            (r.links, r.tick_us_median, r.tick_us_p99)
-            for r in runs
-            if r.solver == solver and r.ticks > 0 and math.isfinite(r.tick_us_median)
-        )
-        if not pts:
-            continue
-        n, med, p99 = (np.array(v, dtype=float) for v in zip(*pts, strict=True))
-        color = f"C{i % 10}"
-        ax.loglog(n, med, "o-", color=color, label=solver)
-        ax.loglog(n, p99, ":", color=color, alpha=0.7)
-    ax.set_xlabel("links N")
-    ax.set_ylabel("controller tick (µs): median, p99 dotted")
-    ax.set_title(title)
-    ax.grid(True, which="both", alpha=0.3)
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=8)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
 
 
 SCALING_NOTE = (

@@ -1,27 +1,39 @@
-"""Run a scenario: closed-loop rollout with moving obstacles, metrics, figures and animation."""
+"""Run a scenario: the closed loop with its moving obstacles, the scene recorded, the metrics.
+
+The runner returns data (:class:`RunResult`); figures and animations of a run are the plotting
+layer's (:func:`hrqp.plotting.write_figures`).
+"""
 
 from __future__ import annotations
 
 import json
-import time
+from collections.abc import Callable, Sequence
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from hrqp.electric import clearances
-from hrqp.scenarios import Scenario, build
+from hrqp.metrics import MetricsRecorder, RunMetrics
+from hrqp.obstacles import ObstacleSet
+from hrqp.scenarios import Built, Scenario, build
+from hrqp.simulation import Recorder, RunEnd, Sample, Trajectory, run_loop
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["RunResult", "run_scenario", "write_outputs"]
+__all__ = [
+    "RunResult",
+    "SceneRecorder",
+    "run_built",
+    "run_metrics",
+    "run_scenario",
+    "write_outputs",
+]
 
-LIMIT_TOL = 1e-9  # rad (or m, rad/s): what counts as a limit violation
 
-
-@dataclass
+@dataclass(frozen=True)
 class RunResult:
     """Everything a run recorded.
 
@@ -32,9 +44,9 @@ class RunResult:
     t, q, qdot, tip, target
         Time series (see :class:`hrqp.simulation.Rollout`); ``qdot`` has one row fewer.
     points
-        ``(T, n + 1, task_dim)`` chain points over time.
+        ``(T, n + 1, task_dim)`` chain points over time (m).
     obstacle_points, obstacle_segments
-        ``(T, M, d)`` point-obstacle positions and ``(T, L, 2, d)`` segment ends over time.
+        ``(T, M, d)`` point-obstacle positions and ``(T, L, 2, d)`` segment ends over time (m).
     point_radii, seg_radii
         ``(M,)`` and ``(L,)`` true sizes of the obstacles (m).
     clearance
@@ -42,9 +54,9 @@ class RunResult:
     tick_seconds
         ``(T - 1,)`` wall time of each controller tick (s).
     statuses
-        Per-tick solver status strings for the QP controller (empty for the laws).
+        Per-tick status codes of the QP controller (empty for the laws).
     metrics
-        Summary numbers (see :func:`compute_metrics`).
+        The run's :class:`~hrqp.metrics.RunMetrics`.
     """
 
     scenario: Scenario
@@ -61,7 +73,41 @@ class RunResult:
     clearance: FloatArray
     tick_seconds: FloatArray
     statuses: list[str]
-    metrics: dict[str, Any]
+    metrics: RunMetrics
+
+    def summary(self) -> dict[str, object]:
+        """What ran and its metrics, JSON-ready (``metrics.json``)."""
+        spec = self.scenario.controller
+        return {
+            "scenario": self.scenario.name,
+            "controller": spec.law,
+            "solver": spec.solver if spec.law == "qp" else None,
+            "links": int(self.points.shape[1] - 1),
+            **self.metrics.to_dict(),
+        }
+
+
+class SceneRecorder:
+    """Chain points, obstacle positions, clearance and status codes at every sample."""
+
+    def __init__(self, obstacles: ObstacleSet) -> None:
+        self.obstacles = obstacles
+        self.points: list[FloatArray] = []
+        self.obstacle_points: list[FloatArray] = []
+        self.obstacle_segments: list[FloatArray] = []
+        self.clearance: list[float] = []
+        self.statuses: list[str] = []
+
+    def record(self, sample: Sample) -> None:
+        """Keep the sample's scene."""
+        obstacles, state = self.obstacles, sample.state
+        self.points.append(state.points.copy())
+        self.obstacle_points.append(obstacles.points.copy())
+        self.obstacle_segments.append(np.stack([obstacles.seg_starts, obstacles.seg_ends], 1))
+        self.clearance.append(clearances(state, obstacles).minimum if len(obstacles) else np.inf)
+        status = sample.status
+        if sample.qdot is not None and status is not None:
+            self.statuses.append(str(status.code.value))
 
 
 def run_scenario(scenario: Scenario, *, progress: bool = False) -> RunResult:
@@ -75,121 +121,96 @@ def run_scenario(scenario: Scenario, *, progress: bool = False) -> RunResult:
         Show a progress bar (rich).
     """
     built = build(scenario)
-    arm, obstacles, controller = built.arm, built.obstacles, built.controller
-    steps, dt = scenario.steps, scenario.dt
-    n_t = steps + 1
-    q = built.q_init.copy()
-    qs = np.empty((n_t, arm.nq))
-    qdots = np.empty((steps, arm.nv))
-    tips = np.empty((n_t, arm.task_dim))
-    targets = np.empty((n_t, arm.task_dim))
-    points = np.empty((n_t, arm.n_points, arm.task_dim))
+    arm, obstacles = built.arm, built.obstacles
+    trajectory, scene = Trajectory(), SceneRecorder(obstacles)
+    metrics = MetricsRecorder(arm, obstacles, return_to_start=scenario.task.return_to_start)
+    recorders: list = [trajectory, scene, metrics]
+    with ExitStack() as stack:
+        if progress:
+            recorders.append(stack.enter_context(_Progress(scenario.name, scenario.steps)))
+        run_built(built, scenario, recorders)
+    series = trajectory.rollout(arm.nv)
     d = obstacles.dim or arm.task_dim
-    obs_pts = np.empty((n_t, obstacles.n_points, d))
-    obs_segs = np.empty((n_t, obstacles.n_segments, 2, d))
-    clear = np.full(n_t, np.inf)
-    ticks = np.empty(steps)
-    statuses: list[str] = []
-
-    bar = None
-    if progress:
-        from rich.progress import Progress
-
-        bar = Progress(transient=True)
-        bar.start()
-        task_id = bar.add_task(scenario.name, total=steps)
-    try:
-        for i in range(n_t):
-            t = i * dt
-            obstacles.update(t)
-            target, velocity = built.reference(t)
-            state = arm.kinematics(q)
-            qs[i], tips[i], targets[i], points[i] = q, state.tip_position, target, state.points
-            obs_pts[i] = obstacles.points
-            obs_segs[i, :, 0], obs_segs[i, :, 1] = obstacles.seg_starts, obstacles.seg_ends
-            if len(obstacles):
-                clear[i] = clearances(state, obstacles).minimum
-            if i == steps:
-                break
-            start = time.perf_counter()
-            qdot = controller.step(q, target, dt, velocity)
-            ticks[i] = time.perf_counter() - start
-            status = getattr(controller, "status", None)
-            if status is not None:
-                statuses.append(str(getattr(getattr(status, "code", status), "value", status)))
-            qdots[i] = qdot
-            q = arm.integrate(q, dt * qdot)
-            if bar is not None:
-                bar.advance(task_id)
-    finally:
-        if bar is not None:
-            bar.stop()
-    result = RunResult(
+    segments = np.array(scene.obstacle_segments).reshape(len(series.t), -1, 2, d)
+    return RunResult(
         scenario,
-        np.arange(n_t) * dt,
-        qs,
-        qdots,
-        tips,
-        targets,
-        points,
-        obs_pts,
-        obs_segs,
+        series.t,
+        series.q,
+        series.qdot,
+        series.tip,
+        series.target,
+        np.array(scene.points),
+        np.array(scene.obstacle_points).reshape(len(series.t), -1, d),
+        segments,
         obstacles.point_radii.copy(),
         obstacles.seg_radii.copy(),
-        clear,
-        ticks,
-        statuses,
-        {},
+        np.array(scene.clearance),
+        series.tick_seconds,
+        scene.statuses,
+        metrics.result(),
     )
-    result.metrics = compute_metrics(result, built.arm)
-    return result
 
 
-def compute_metrics(result: RunResult, arm: Any) -> dict[str, Any]:
-    """Summary numbers of a run.
+def run_metrics(scenario: Scenario) -> RunMetrics:
+    """Run ``scenario`` from start to end and keep only its metrics (no time series)."""
+    built = build(scenario)
+    metrics = MetricsRecorder(
+        built.arm, built.obstacles, return_to_start=scenario.task.return_to_start
+    )
+    run_built(built, scenario, [metrics])
+    return metrics.result()
 
-    ``min_clearance`` (m, links against obstacles' true size), ``max_tracking_error`` and
-    ``rms_tracking_error`` (m, tip against target), ``limit_violations`` (samples of a joint
-    outside its position limit, or ticks of a joint over its speed limit, by more than 1e-9),
-    ``max_limit_excess`` (rad), ``final_config_error`` (rad, where the scenario returns to its
-    start), ``tick_us_median`` and ``tick_us_p99`` (µs).
+
+def run_built(
+    built: Built,
+    scenario: Scenario,
+    recorders: Sequence[Recorder],
+    *,
+    until: Callable[[Sample], bool] | None = None,
+) -> RunEnd:
+    """The closed loop of a built scenario (:func:`hrqp.simulation.run_loop`).
+
+    Its controller, start, reference and timing; the obstacles are moved to each tick's time
+    before it.
     """
-    theta = np.array([arm.joint_coordinates(q) for q in result.q])
-    lower, upper, vmax = arm.position_lower, arm.position_upper, arm.velocity_limit
-    excess_pos = np.maximum(theta - upper, lower - theta)
-    excess_vel = np.abs(result.qdot) - vmax
-    error = np.linalg.norm(result.tip - result.target, axis=1)
-    metrics: dict[str, Any] = {
-        "scenario": result.scenario.name,
-        "controller": result.scenario.controller.law,
-        "solver": result.scenario.controller.solver
-        if result.scenario.controller.law == "qp"
-        else None,
-        "links": arm.n_links,
-        "ticks": len(result.tick_seconds),
-        "min_clearance": float(result.clearance.min()),
-        "max_tracking_error": float(error.max()),
-        "rms_tracking_error": float(np.sqrt(np.mean(error**2))),
-        "final_tracking_error": float(error[-1]),
-        "limit_violations": int((excess_pos > LIMIT_TOL).sum() + (excess_vel > LIMIT_TOL).sum()),
-        "max_limit_excess": float(max(excess_pos.max(), 0.0)),
-        "max_speed_excess": float(max(excess_vel.max(), 0.0)),
-        "final_config_error": float(np.abs(theta[-1] - theta[0]).max())
-        if result.scenario.task.return_to_start
-        else None,
-        "tick_us_median": float(np.median(result.tick_seconds) * 1e6),
-        "tick_us_p99": float(np.percentile(result.tick_seconds, 99) * 1e6),
-    }
-    if result.statuses:
-        values, counts = np.unique(result.statuses, return_counts=True)
-        metrics["solver_status"] = {str(v): int(c) for v, c in zip(values, counts, strict=True)}
-    return metrics
+    return run_loop(
+        built.controller,
+        built.q_init,
+        built.reference,
+        scenario.dt,
+        scenario.steps,
+        recorders=recorders,
+        before_tick=built.obstacles.update,
+        until=until,
+    )
 
 
-def write_outputs(result: RunResult, out: str | Path, *, gif: bool = True) -> list[Path]:
-    """Write ``trajectory.npz``, ``metrics.json``, the figure and (optionally) the GIF."""
-    from hrqp.plotting import animate_run, plot_run
+class _Progress:
+    """A rich progress bar as a recorder (a context manager: the bar is stopped on exit)."""
 
+    def __init__(self, name: str, steps: int) -> None:
+        from rich.progress import Progress
+
+        self.bar = Progress(transient=True)
+        self.task = self.bar.add_task(name, total=steps)
+
+    def __enter__(self) -> _Progress:
+        self.bar.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.bar.stop()
+
+    def record(self, sample: Sample) -> None:
+        if sample.qdot is not None:
+            self.bar.advance(self.task)
+
+
+def write_outputs(result: RunResult, out: str | Path) -> list[Path]:
+    """Write the run's data: ``trajectory.npz`` and ``metrics.json``.
+
+    Its figures are the plotting layer's (:func:`hrqp.plotting.write_figures`).
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     written = [out / "trajectory.npz", out / "metrics.json"]
@@ -205,8 +226,5 @@ def write_outputs(result: RunResult, out: str | Path, *, gif: bool = True) -> li
         obstacle_segments=result.obstacle_segments,
         clearance=result.clearance,
     )
-    written[1].write_text(json.dumps(result.metrics, indent=2) + "\n")
-    written.append(plot_run(result, out / f"{result.scenario.name}.png"))
-    if gif:
-        written.append(animate_run(result, out / f"{result.scenario.name}.gif"))
+    written[1].write_text(json.dumps(result.summary(), indent=2) + "\n")
     return written

@@ -72,6 +72,7 @@ from hrqp.errors import HrqpError, ScenarioError
 from hrqp.laws import GradientProjection, ImpedanceExtrapolation, PseudoInverse
 from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge, box, polygon, wall
 from hrqp.potentials import Field, Potential, StiffnessPotential
+from hrqp.simulation import Sample, run_loop
 
 FloatArray = NDArray[np.float64]
 
@@ -603,16 +604,18 @@ def _settle(
     )
     ticks = 10 * round(max_seconds / dt) if max_ticks is None else max_ticks
     flow = 0.0
-    rate = math.inf
-    for _ in range(ticks):
-        qdot = law.step(q, target, dt)
-        rate = law.rate
-        if rate < rate_tol:
-            return q
-        q = arm.integrate(q, dt * qdot)
+
+    def rested(sample: Sample) -> bool:
+        nonlocal flow
+        if law.rate < rate_tol:
+            return True
         flow += law.null_scale * dt
-        if flow >= max_seconds:
-            break
+        return flow >= max_seconds  # out of flow budget: stopped, not at rest
+
+    end = run_loop(law, q, lambda t: (target, None), dt, ticks, until=rested)
+    rate = law.rate
+    if end.stopped and rate < rate_tol:
+        return end.q
     raise ScenarioError(
         f"the arm did not come to rest within {max_seconds} s (|qdot| = "
         f"{rate:.2e} rad/s); check the initial configuration"

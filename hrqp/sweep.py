@@ -26,7 +26,7 @@ from collections.abc import Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 from hrqp.arm import Arm
 from hrqp.coulomb import point_segment_distances
 from hrqp.errors import ParameterError, SolverError
+from hrqp.metrics import RunMetrics
 from hrqp.obstacles import box, wall
 from hrqp.scenarios import LAWS, ArmSpec, ControllerSpec, ObstacleSpec, Scenario, TaskSpec
 
@@ -146,6 +147,54 @@ def _clear_of(kind: str, params: dict[str, Any], samples: FloatArray, margin: fl
     return True
 
 
+def _random_path(rng: np.random.Generator, start: FloatArray, length: float) -> FloatArray:
+    """Start, a via point off the straight line, and a goal inside the workspace (m)."""
+    while True:  # a goal inside the workspace, away from the start
+        radius = rng.uniform(0.35, 0.8) * length
+        angle = math.pi / 2 + rng.uniform(-1.0, 1.0)
+        goal = radius * np.array([math.cos(angle), math.sin(angle)])
+        if np.linalg.norm(goal - start) > 0.2 * length:
+            break
+    mid = 0.5 * (start + goal)
+    normal = np.array([-(goal - start)[1], (goal - start)[0]]) / np.linalg.norm(goal - start)
+    via = mid + normal * rng.uniform(-0.15, 0.15) * length
+    return np.array([start, via, goal])
+
+
+def _random_obstacle(
+    rng: np.random.Generator, kind: str, center: FloatArray, length: float
+) -> dict[str, Any]:
+    """A charged point, wall or box at ``center``, sized to the arm's ``length`` (m)."""
+    if kind == "point":
+        return {"position": center, "charge": 0.5, "radius": 0.05}
+    if kind == "wall":
+        half = 0.5 * rng.uniform(0.1, 0.3) * length
+        phi = rng.uniform(0.0, math.pi)
+        offset = half * np.array([math.cos(phi), math.sin(phi)])
+        return {"start": center - offset, "end": center + offset, "density": 0.5, "radius": 0.02}
+    size = rng.uniform(0.05, 0.15, 2) * length
+    return {"center": center, "size": size, "density": 0.5, "radius": 0.02}
+
+
+def _place_obstacles(
+    rng: np.random.Generator, config: SceneConfig, samples: FloatArray, goal: FloatArray
+) -> list[ObstacleSpec]:
+    """Up to ``config.obstacles`` obstacles by rejection sampling, clear of ``samples``."""
+    length = config.total_length
+    lo = np.minimum(samples.min(0), goal) - 0.3 * length
+    hi = np.maximum(samples.max(0), goal) + 0.3 * length
+    lo[1] = max(lo[1], 0.0)
+    specs: list[ObstacleSpec] = []
+    for _ in range(50 * config.obstacles):
+        if len(specs) == config.obstacles:
+            break
+        kind = str(rng.choice(config.kinds))
+        params = _random_obstacle(rng, kind, rng.uniform(lo, hi), length)
+        if _clear_of(kind, params, samples, config.margin):
+            specs.append(ObstacleSpec(kind, params))
+    return specs
+
+
 def generate_scene(config: SceneConfig, seed: int) -> Scenario:
     """One random cluttered scene, fully determined by ``config`` and ``seed``.
 
@@ -169,48 +218,13 @@ def generate_scene(config: SceneConfig, seed: int) -> Scenario:
     theta[0] = math.pi / 2 + rng.uniform(-0.3, 0.3)
     theta = np.clip(theta, -config.joint_limit + 0.05, config.joint_limit - 0.05)
     arm_points = Arm.planar(n, link).points(theta)
-    start = arm_points[-1]
-    while True:  # a goal inside the workspace, away from the start
-        radius = rng.uniform(0.35, 0.8) * length
-        angle = math.pi / 2 + rng.uniform(-1.0, 1.0)
-        goal = radius * np.array([math.cos(angle), math.sin(angle)])
-        if np.linalg.norm(goal - start) > 0.2 * length:
-            break
-    mid = 0.5 * (start + goal)
-    normal = np.array([-(goal - start)[1], (goal - start)[0]]) / np.linalg.norm(goal - start)
-    via = mid + normal * rng.uniform(-0.15, 0.15) * length
+    waypoints = _random_path(rng, arm_points[-1], length)
     move = config.duration - config.hold
-    waypoints = np.array([start, via, goal])
     times = np.array([0.0, 0.5 * move, move])
     samples = np.vstack(
         [_polyline_samples(arm_points, 0.02 * length), _polyline_samples(waypoints, 0.02 * length)]
     )
-    lo = np.minimum(samples.min(0), goal) - 0.3 * length
-    hi = np.maximum(samples.max(0), goal) + 0.3 * length
-    lo[1] = max(lo[1], 0.0)
-    specs: list[ObstacleSpec] = []
-    for _ in range(50 * config.obstacles):
-        if len(specs) == config.obstacles:
-            break
-        kind = str(rng.choice(config.kinds))
-        center = rng.uniform(lo, hi)
-        if kind == "point":
-            params: dict[str, Any] = {"position": center, "charge": 0.5, "radius": 0.05}
-        elif kind == "wall":
-            half = 0.5 * rng.uniform(0.1, 0.3) * length
-            phi = rng.uniform(0.0, math.pi)
-            offset = half * np.array([math.cos(phi), math.sin(phi)])
-            params = {
-                "start": center - offset,
-                "end": center + offset,
-                "density": 0.5,
-                "radius": 0.02,
-            }
-        else:
-            size = rng.uniform(0.05, 0.15, 2) * length
-            params = {"center": center, "size": size, "density": 0.5, "radius": 0.02}
-        if _clear_of(kind, params, samples, config.margin):
-            specs.append(ObstacleSpec(kind, params))
+    specs = _place_obstacles(rng, config, samples, waypoints[-1])
     return Scenario(
         name=f"scene{seed}",
         description=f"random scene, seed {seed}, {n} links, {len(specs)} obstacles",
@@ -262,74 +276,83 @@ def _parse_controller(name: str) -> tuple[str, str | None]:
 class EpisodeResult:
     """Outcome of one controller on one scene.
 
-    ``success`` is ``reached and not collision and not violation and error is None``;
-    ``seconds`` (wall time) is the only field that differs between identical runs.
+    Attributes
+    ----------
+    seed, controller
+        What ran.
+    obstacles
+        Obstacles in the scene.
+    reached
+        Whether the final tip error was below the config's ``reach_tolerance``.
+    error
+        The error that ended the episode (``"Type: message"``), else ``None``.
+    metrics
+        The run's :class:`~hrqp.metrics.RunMetrics` (``None`` after an error).
+    seconds
+        Wall time of the episode (s): with the metrics' tick times, all that differs between
+        identical runs.
     """
 
     seed: int
     controller: str
-    success: bool
-    reached: bool
-    collision: bool
-    violation: bool
-    error: str | None
-    final_error: float
-    min_clearance: float
-    limit_violations: int
     obstacles: int
+    reached: bool
+    error: str | None
+    metrics: RunMetrics | None
     seconds: float
 
+    @property
+    def collision(self) -> bool:
+        """Whether a link touched or entered an obstacle."""
+        return self.metrics is not None and self.metrics.collided
+
+    @property
+    def violation(self) -> bool:
+        """Whether a joint went past a position or speed limit."""
+        return self.metrics is not None and self.metrics.limit_violations > 0
+
+    @property
+    def success(self) -> bool:
+        """Reached, no collision, no limit violation, no error."""
+        return self.reached and not self.collision and not self.violation and self.error is None
+
     def outcome(self) -> tuple[Any, ...]:
-        """Everything but the wall time (what must agree between backends)."""
-        d = asdict(self)
-        d.pop("seconds")
-        return tuple(d.values())
+        """Everything but the wall times (what must agree between backends)."""
+        metrics = None if self.metrics is None else tuple(self.metrics.outcome().items())
+        return (self.seed, self.controller, self.obstacles, self.reached, self.error, metrics)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (non-finite floats as strings)."""
+        return {
+            "seed": self.seed,
+            "controller": self.controller,
+            "obstacles": self.obstacles,
+            "success": self.success,
+            "reached": self.reached,
+            "collision": self.collision,
+            "violation": self.violation,
+            "error": self.error,
+            "metrics": None if self.metrics is None else self.metrics.to_dict(),
+            "seconds": self.seconds,
+        }
 
 
 def run_episode(config: SceneConfig, seed: int, controller: str) -> EpisodeResult:
     """Generate scene ``seed`` and run ``controller`` on it; errors are outcomes, not raised."""
-    from hrqp.runner import run_scenario
+    from hrqp.runner import run_metrics
 
     law, solver = _parse_controller(controller)
     scene = generate_scene(config, seed).with_controller(law, solver)
     start = time.perf_counter()
     try:
-        metrics = run_scenario(scene).metrics
+        metrics = run_metrics(scene)
     except Exception as exc:  # a contact, a solver error: the episode failed
-        return EpisodeResult(
-            seed,
-            controller,
-            False,
-            False,
-            False,
-            False,
-            f"{type(exc).__name__}: {exc}",
-            math.nan,
-            math.nan,
-            0,
-            len(scene.obstacles),
-            time.perf_counter() - start,
-        )
-    final = float(metrics["final_tracking_error"])
-    clearance = float(metrics["min_clearance"])
-    violations = int(metrics["limit_violations"])
-    reached = final < config.reach_tolerance
-    collision = clearance <= 0.0
-    violation = violations > 0
-    return EpisodeResult(
-        seed=seed,
-        controller=controller,
-        success=reached and not collision and not violation,
-        reached=reached,
-        collision=collision,
-        violation=violation,
-        error=None,
-        final_error=final,
-        min_clearance=clearance,
-        limit_violations=violations,
-        obstacles=len(scene.obstacles),
-        seconds=time.perf_counter() - start,
-    )
+        error = f"{type(exc).__name__}: {exc}"
+        seconds = time.perf_counter() - start
+        return EpisodeResult(seed, controller, len(scene.obstacles), False, error, None, seconds)
+    reached = metrics.final_tracking_error < config.reach_tolerance
+    seconds = time.perf_counter() - start
+    return EpisodeResult(seed, controller, len(scene.obstacles), reached, None, metrics, seconds)
 
 
 @contextlib.contextmanager
@@ -493,11 +516,7 @@ class SweepResult:
             "seconds": self.seconds,
             "episodes_per_second": self.throughput,
             "summaries": [asdict(s) | {"rate": s.rate} for s in self.summaries],
-            "episodes": [
-                {k: (str(v) if isinstance(v, float) and not math.isfinite(v) else v)
-                 for k, v in asdict(e).items()}
-                for e in self.episodes
-            ],
+            "episodes": [e.to_dict() for e in self.episodes],
         }  # fmt: skip
 
 
@@ -542,6 +561,51 @@ def _run_dask(
     results = client.gather(futures)
     seconds = time.perf_counter() - start
     return [e for batch in results for e in batch], seconds
+
+
+class _Ran(NamedTuple):
+    """The episodes of a sweep and where they ran."""
+
+    results: list[EpisodeResult]
+    seconds: float
+    backend: str
+    workers: int
+
+
+def _run_on_dask(
+    config: SceneConfig,
+    batches: list[list[tuple[int, str]]],
+    client: Any,
+    scheduler: str | None,
+    n_workers: int,
+    processes: bool,
+) -> _Ran:
+    """The batches on a Dask client, a scheduler's cluster or a LocalCluster started here."""
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError as exc:
+        raise ParameterError(
+            "the Dask backend needs the 'dask' extra: pip install 'hrqp[dask]'"
+        ) from exc
+    if client is not None:
+        results, seconds = _run_dask(config, batches, client)
+        workers = len(client.scheduler_info()["workers"])
+        return _Ran(results, seconds, f"dask client {client.scheduler.address}", workers)
+    if scheduler is not None:
+        with Client(scheduler) as own:
+            workers = len(own.scheduler_info()["workers"])
+            results, seconds = _run_dask(config, batches, own)
+        return _Ran(results, seconds, f"dask {scheduler}", workers)
+    n_workers = max(1, n_workers)
+    with (
+        single_thread_blas(),
+        LocalCluster(
+            n_workers=n_workers, threads_per_worker=1, processes=processes, dashboard_address=None
+        ) as cluster,
+        Client(cluster) as own,
+    ):
+        results, seconds = _run_dask(config, batches, own)
+    return _Ran(results, seconds, f"dask LocalCluster ({n_workers} workers)", n_workers)
 
 
 def run_sweep(
@@ -595,38 +659,12 @@ def run_sweep(
     batches = _batches(episodes, batch_size)
     n_workers = (os.cpu_count() or 1) if workers is None else int(workers)
     if client is not None or scheduler is not None or dask_local:
-        try:
-            from distributed import Client, LocalCluster
-        except ImportError as exc:
-            raise ParameterError(
-                "the Dask backend needs the 'dask' extra: pip install 'hrqp[dask]'"
-            ) from exc
-        if client is not None:
-            results, seconds = _run_dask(config, batches, client)
-            backend = f"dask client {client.scheduler.address}"
-            n_workers = len(client.scheduler_info()["workers"])
-        elif scheduler is not None:
-            with Client(scheduler) as own:
-                n_workers = len(own.scheduler_info()["workers"])
-                results, seconds = _run_dask(config, batches, own)
-            backend = f"dask {scheduler}"
-        else:
-            n_workers = max(1, n_workers)
-            with (
-                single_thread_blas(),
-                LocalCluster(
-                    n_workers=n_workers,
-                    threads_per_worker=1,
-                    processes=processes,
-                    dashboard_address=None,
-                ) as cluster,
-                Client(cluster) as own,
-            ):
-                results, seconds = _run_dask(config, batches, own)
-            backend = f"dask LocalCluster ({n_workers} workers)"
+        ran = _run_on_dask(config, batches, client, scheduler, n_workers, processes)
     else:
         results, seconds = _run_local(config, batches, n_workers)
         backend = "this process" if n_workers == 0 else f"local processes ({n_workers})"
+        ran = _Ran(results, seconds, backend, n_workers)
+    results, seconds, backend, n_workers = ran
     order = {key: i for i, key in enumerate(episodes)}
     results.sort(key=lambda e: order[(e.seed, e.controller)])
     return SweepResult(config, seeds, controllers, results, backend, seconds, batch_size, n_workers)
@@ -651,7 +689,16 @@ def write_sweep(result: SweepResult, out: str | Path) -> list[Path]:
                 f"{result.n_episodes} episodes in {result.seconds:.2f} s on {result.backend} "
                 f"(batch size {result.batch_size}): {result.throughput:.2f} episodes/s",
                 "",
+                *_error_lines(result.episodes),
             ]
         )
     )
     return [js, md]
+
+
+def _error_lines(episodes: Sequence[EpisodeResult]) -> list[str]:
+    """The errors of the failed episodes, one line each (none: no lines)."""
+    failed = [e for e in episodes if e.error is not None]
+    if not failed:
+        return []
+    return ["Errors:", "", *(f"- seed {e.seed}, {e.controller}: {e.error}" for e in failed), ""]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.metadata
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -128,3 +129,22 @@ def real_arm(name: str) -> tuple[Arm, np.ndarray]:
     )
     arm = Arm.from_urdf(robots / path, tip=tip)
     return arm, arm.configuration(theta)
+
+
+MINIMAL_SCENARIO = """
+dt = 0.01
+duration = 1.0
+[arm]
+kind = "planar"
+links = 5
+[task]
+kind = "hold"
+"""
+"""The smallest valid scenario file: a 5-link planar arm holding its tip for 1 s."""
+
+
+def write_scenario(folder: Path, text: str) -> Path:
+    """``text`` as the scenario file ``folder/s.toml``."""
+    path = folder / "s.toml"
+    path.write_text(text)
+    return path

@@ -100,7 +100,7 @@ def test_an_osqp_active_set_starts_the_steps(rng):
     solver = ActiveSetSolver()
     rows = form.used_rows()
     # the duals OSQP solved with (the rows in use), as the backend hands them over
-    y = osqp._spaces[rows.size].solver.solution.y
+    y = osqp.duals
     solver.learn(form, rows, res.x, y)
     z = solver.solve(form)
     assert solver.status == CONVERGED

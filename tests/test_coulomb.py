@@ -685,26 +685,28 @@ def test_field_cache_follows_state_and_obstacles():
     field = ElectricPotential(arm, [ob, wall])
     q = np.full(5, 0.2)
     state = arm.kinematics(q)
-    v0, g0 = field.value_and_gradient(q, state)
-    assert field.value(q, state) == v0
-    np.testing.assert_array_equal(field.gradient(q, state), g0)
+    v0, g0 = field.value_and_gradient(state)
+    assert field.value(state) == v0
+    np.testing.assert_array_equal(field.gradient(state), g0)
     starts, ends = state.points[:-1], state.points[1:]
     expect = min(
         cm.point_segment_distances(starts, ends, [[1.0, 1.0]]).distance.min(),
         cm.segment_segment_distances(starts, ends, [[-1.0, 1.5]], [[1.0, 1.6]]).distance.min(),
     )
-    assert field.singular_distance(q, state) == pytest.approx(expect, rel=1e-12)
+    assert field.singular_distance(state) == pytest.approx(expect, rel=1e-12)
     ob.position = [1.0, 0.8]  # moved in place: the cached result must not be reused
     fresh = ElectricPotential(
         arm, [PointCharge([1.0, 0.8], 2.0), LineCharge([-1.0, 1.5], [1.0, 1.6])]
     )
-    assert field.value(q, state) == pytest.approx(fresh.value(q, state), rel=1e-14)
-    np.testing.assert_allclose(field.gradient(q, state), fresh.gradient(q, state), rtol=1e-13)
-    assert field.singular_distance(q, state) == pytest.approx(
-        fresh.singular_distance(q, state), rel=1e-14
+    assert field.value(state) == pytest.approx(fresh.value(state), rel=1e-14)
+    np.testing.assert_allclose(field.gradient(state), fresh.gradient(state), rtol=1e-13)
+    assert field.singular_distance(state) == pytest.approx(
+        fresh.singular_distance(state), rel=1e-14
     )
     q2 = q + 0.1
-    np.testing.assert_allclose(field.gradient(q2), fresh.gradient(q2), rtol=1e-13)
+    np.testing.assert_allclose(
+        field.gradient(arm.kinematics(q2)), fresh.gradient(arm.kinematics(q2)), rtol=1e-13
+    )
 
 
 def _chain_scene(dim, n, m, seed):

@@ -43,9 +43,10 @@ def _fd_gradient(potential, arm, q, h=1e-6):
     for j in range(arm.nv):
         e = np.zeros(arm.nv)
         e[j] = h
-        out[j] = (potential.value(arm.integrate(q, e)) - potential.value(arm.integrate(q, -e))) / (
-            2 * h
-        )
+        out[j] = (
+            potential.value(arm.kinematics(arm.integrate(q, e)))
+            - potential.value(arm.kinematics(arm.integrate(q, -e)))
+        ) / (2 * h)
     return out
 
 
@@ -55,7 +56,9 @@ def test_joint_gradient_matches_finite_differences(kind, rng):
     obstacles = _scene_2d() if kind == "planar" else _scene_3d()
     field = ElectricPotential(arm, obstacles, link_charge=np.linspace(0.5, 1.5, 8), k=0.8)
     q = rng.uniform(-0.4, 0.4, arm.nq)
-    np.testing.assert_allclose(field.gradient(q), _fd_gradient(field, arm, q), rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(
+        field.gradient(arm.kinematics(q)), _fd_gradient(field, arm, q), rtol=1e-6, atol=1e-8
+    )
 
 
 def test_joint_gradient_equals_pinocchio_sum_of_jacobian_transposes(rng):
@@ -73,7 +76,7 @@ def test_joint_gradient_equals_pinocchio_sum_of_jacobian_transposes(rng):
     for k in range(1, model.njoints):
         total += pin.getJointJacobian(model, data, k, frame)[:3].T @ point_grad[k - 1]
     total += pin.getFrameJacobian(model, data, ref.tip_id, frame)[:3].T @ point_grad[-1]
-    np.testing.assert_allclose(field.gradient(q), total, atol=1e-12)
+    np.testing.assert_allclose(field.gradient(arm.kinematics(q)), total, atol=1e-12)
 
 
 def test_potentials_add_and_field_sums():
@@ -83,17 +86,30 @@ def test_potentials_add_and_field_sums():
     field = ElectricPotential(arm, [PointCharge([1.0, 1.0])])
     total = stiff + field
     assert isinstance(total, Field)
-    assert total.value(q) == pytest.approx(stiff.value(q) + field.value(q), rel=1e-14)
-    np.testing.assert_allclose(total.gradient(q), stiff.gradient(q) + field.gradient(q), atol=1e-14)
+    assert total.value(arm.kinematics(q)) == pytest.approx(
+        stiff.value(arm.kinematics(q)) + field.value(arm.kinematics(q)), rel=1e-14
+    )
+    np.testing.assert_allclose(
+        total.gradient(arm.kinematics(q)),
+        stiff.gradient(arm.kinematics(q)) + field.gradient(arm.kinematics(q)),
+        atol=1e-14,
+    )
 
 
 def test_energy_falls_with_distance_and_scales_with_charge():
     arm = Arm.planar(4, 0.5)
     q = np.zeros(4)
-    values = [ElectricPotential(arm, [PointCharge([1.0, y])]).value(q) for y in (0.3, 0.6, 1.2)]
+    values = [
+        ElectricPotential(arm, [PointCharge([1.0, y])]).value(arm.kinematics(q))
+        for y in (0.3, 0.6, 1.2)
+    ]
     assert values[0] > values[1] > values[2] > 0
-    one = ElectricPotential(arm, [PointCharge([1.0, 0.5], 1.0)], link_charge=1.0).value(q)
-    six = ElectricPotential(arm, [PointCharge([1.0, 0.5], 2.0)], link_charge=3.0).value(q)
+    one = ElectricPotential(arm, [PointCharge([1.0, 0.5], 1.0)], link_charge=1.0).value(
+        arm.kinematics(q)
+    )
+    six = ElectricPotential(arm, [PointCharge([1.0, 0.5], 2.0)], link_charge=3.0).value(
+        arm.kinematics(q)
+    )
     assert six == pytest.approx(6 * one, rel=1e-13)
 
 
@@ -102,9 +118,9 @@ def test_moving_obstacle_is_read_live():
     ob = PointCharge([1.0, 1.0])
     field = ElectricPotential(arm, [ob])
     q = np.zeros(4)
-    before = field.value(q)
+    before = field.value(arm.kinematics(q))
     ob.position = [1.0, 0.5]  # the caller moves it between ticks
-    assert field.value(q) > before
+    assert field.value(arm.kinematics(q)) > before
     timed = PointCharge([5.0, 0.0], trajectory=lambda t: [5.0 - t, 1.0])
     scene = ObstacleSet([timed])
     scene.update(2.0)
@@ -141,7 +157,7 @@ def test_link_touching_point_charge_raises_contact_error():
     arm = Arm.planar(3, 0.5)
     field = ElectricPotential(arm, [PointCharge([0.75, 0.0])])  # on the second link
     with pytest.raises(errors.ContactError):
-        field.gradient(np.zeros(3))
+        field.gradient(arm.kinematics(np.zeros(3)))
 
 
 def test_step_control_never_tunnels_through_a_line_charge():
@@ -174,7 +190,7 @@ def test_step_control_never_tunnels_through_a_line_charge():
     q = q0.copy()
     for _ in range(30):
         before = arm.points(q)
-        distance = field.singular_distance(q)
+        distance = field.singular_distance(arm.kinematics(q))
         q = arm.integrate(q, dt * guarded.step(q, target, dt))
         # The cap holds to first order: allow the second-order term of the rotation.
         moved = np.linalg.norm(arm.points(q) - before, axis=1).max()
@@ -255,7 +271,7 @@ def test_link_distances_are_computed_once_per_state_and_follow_moved_obstacles(m
     state = arm.kinematics(np.full(6, 0.1))
     first = link_distances(state, scene).distance.copy()
     link_distances(state, scene, link_radius=0.01)  # the QP's clearance rows
-    field.clearances(None, state)  # the run's metrics
+    field.clearances(state)  # the run's metrics
     assert len(calls) == 1
     ob.position = [1.0, 0.6]  # moved in place: the same state must not serve stale distances
     moved = link_distances(state, scene).distance
@@ -307,7 +323,7 @@ def test_fused_field_matches_pair_kernel_and_pinocchio(kind, n, rng):
     assert field._rigid  # the fused kernel is the one under test
     for _ in range(3):
         q = rng.uniform(-0.5, 0.5, arm.nq)
-        value, grad = field.value_and_gradient(q)
+        value, grad = field.value_and_gradient(arm.kinematics(q))
         ref_value, ref_grad = _pair_kernel_oracle(arm, field, q)
         assert value == pytest.approx(ref_value, rel=1e-13)
         np.testing.assert_allclose(grad, ref_grad, rtol=1e-11, atol=1e-12 * np.abs(ref_grad).max())
@@ -321,7 +337,7 @@ def test_fused_planar_field_on_flipped_and_continuous_axes(rng):
     assert field._rigid
     for _ in range(3):
         q = arm.random_configuration(rng)
-        value, grad = field.value_and_gradient(q)
+        value, grad = field.value_and_gradient(arm.kinematics(q))
         ref_value, ref_grad = _pair_kernel_oracle(arm, field, q)
         assert value == pytest.approx(ref_value, rel=1e-13)
         np.testing.assert_allclose(grad, ref_grad, rtol=1e-10, atol=1e-13)
@@ -340,12 +356,12 @@ def test_fused_field_near_and_at_contact(kind):
         point = [0.6, gap, *pad]
         field = ElectricPotential(arm, [PointCharge(point)])
         ref = coulomb.point_segment_energy(along[:-1], along[1:], np.ones(3), [point], [1.0])
-        assert field.value(q) == pytest.approx(ref.value, rel=1e-12)
-        assert np.isfinite(field.gradient(q)).all()
+        assert field.value(arm.kinematics(q)) == pytest.approx(ref.value, rel=1e-12)
+        assert np.isfinite(field.gradient(arm.kinematics(q))).all()
     for point in ([0.6, 1e-14], [0.5, 0.0], [1.5, 0.0]):  # on a link, on a joint, on the tip
         field = ElectricPotential(arm, [PointCharge([*point, *pad])])
         with pytest.raises(errors.ContactError):
-            field.value_and_gradient(q)
+            field.value_and_gradient(arm.kinematics(q))
 
 
 def test_fused_planar_field_follows_moved_obstacles_and_changed_charges(rng):
@@ -353,10 +369,10 @@ def test_fused_planar_field_follows_moved_obstacles_and_changed_charges(rng):
     obstacle = PointCharge([1.0, 0.8], 1.0)
     field = ElectricPotential(arm, [obstacle, PointCharge([2.0, -0.5], 0.5)])
     q = rng.uniform(-0.3, 0.3, 6)
-    field.value_and_gradient(q)
+    field.value_and_gradient(arm.kinematics(q))
     obstacle.position = [1.2, 0.5]  # moved in place between ticks
     field.link_charge[:] = np.linspace(0.5, 2.0, 6)  # and the link charges changed in place
-    value, grad = field.value_and_gradient(q)
+    value, grad = field.value_and_gradient(arm.kinematics(q))
     ref_value, ref_grad = _pair_kernel_oracle(arm, field, q)
     assert value == pytest.approx(ref_value, rel=1e-13)
     np.testing.assert_allclose(grad, ref_grad, rtol=1e-11, atol=1e-13)
@@ -373,12 +389,14 @@ def test_fused_singular_distance_is_the_exact_link_point_distance(kind, rng):
     for _ in range(5):
         q = rng.uniform(-0.6, 0.6, arm.nq)
         state = arm.kinematics(q)
-        field.value_and_gradient(q, state)  # the distance reuses this evaluation's arrays
-        field.gradient(q + 0.01)  # an evaluation elsewhere (the null-space probe) in between
+        field.value_and_gradient(state)  # the distance reuses this evaluation's arrays
+        field.gradient(
+            arm.kinematics(q + 0.01)
+        )  # an evaluation elsewhere (the null-space probe) in between
         ref = coulomb.point_segment_distances(state.points[:-1], state.points[1:], points)
-        assert field.singular_distance(q, state) == pytest.approx(ref.distance.min(), rel=1e-12)
+        assert field.singular_distance(state) == pytest.approx(ref.distance.min(), rel=1e-12)
     field.obstacles.points[0] = state.points[3]  # moved in place onto a joint: distance 0
-    assert field.singular_distance(q, state) == pytest.approx(0.0, abs=1e-12)
+    assert field.singular_distance(state) == pytest.approx(0.0, abs=1e-12)
 
 
 def test_link_distance_gradients_of_a_chain_with_a_prismatic_joint(rng):
@@ -426,9 +444,9 @@ def test_the_field_on_real_arms_with_coincident_joint_origins(name, rng):
     field = ElectricPotential(arm, obstacles, link_charge=0.5, k=0.1)
     for _ in range(4):
         q = arm.integrate(q0, rng.uniform(-0.2, 0.2, arm.nv))
-        assert np.isfinite(field.value(q))
+        assert np.isfinite(field.value(arm.kinematics(q)))
         np.testing.assert_allclose(
-            field.gradient(q), _fd_gradient(field, arm, q), rtol=1e-6, atol=1e-8
+            field.gradient(arm.kinematics(q)), _fd_gradient(field, arm, q), rtol=1e-6, atol=1e-8
         )
     law = GradientProjection(arm, StiffnessPotential(1.0, q0, arm) + field, task_gain=2.0)
     run = rollout(law, q0, lambda t: (tip + [0.0, 0.1, 0.0], None), 0.01, 50)

@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 from conftest import BRANCHING_URDF
 
-from hrqp import Arm, GradientProjection, ImpedanceExtrapolation, StiffnessPotential, errors
+from hrqp import (
+    Arm,
+    ElectricPotential,
+    GradientProjection,
+    ImpedanceExtrapolation,
+    PointCharge,
+    StiffnessPotential,
+    errors,
+)
 from hrqp.potentials import Field
 
 FLOATING = """<robot name="f"><link name="world"/><link name="body"/><link name="l"/>
@@ -101,14 +109,18 @@ def test_singular_configuration_gives_finite_command():
     assert np.isfinite(qdot).all()
 
 
-def test_impedance_needs_hessian():
-    class NoHessian(StiffnessPotential):
-        def hessian(self, q, state=None):
-            raise NotImplementedError
-
+def test_impedance_needs_a_declared_hessian():
     arm = Arm.planar(3)
-    with pytest.raises(errors.ParameterError):
-        ImpedanceExtrapolation(arm, NoHessian(1.0, np.zeros(3)))
+    field = ElectricPotential(arm, [PointCharge([1.0, 1.0])])
+    assert not field.has_hessian
+    assert not (StiffnessPotential(1.0, np.zeros(3)) + field).has_hessian
+    with pytest.raises(errors.ParameterError, match="potential"):
+        ImpedanceExtrapolation(arm, field)
+    with pytest.raises(errors.ParameterError, match="no closed-form Hessian"):
+        field.hessian(arm.kinematics(np.zeros(3)))
+    both = StiffnessPotential(1.0, np.zeros(3)) + StiffnessPotential(2.0, np.zeros(3))
+    assert both.has_hessian
+    np.testing.assert_allclose(both.hessian(arm.kinematics(np.zeros(3))), 3.0 * np.eye(3))
 
 
 @pytest.mark.parametrize("kind", ["planar", "snake"])

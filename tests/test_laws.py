@@ -43,11 +43,17 @@ def test_stiffness_gradient_and_hessian_match_finite_differences(rng):
     for j in range(arm.nv):
         e = np.zeros(arm.nv)
         e[j] = h
-        fd.append((v.value(arm.integrate(q, e)) - v.value(arm.integrate(q, -e))) / (2 * h))
-    np.testing.assert_allclose(v.gradient(q), fd, atol=1e-8)
-    np.testing.assert_allclose(v.hessian(q), k, atol=0)
-    d = v.deflection(q)
-    assert v.value(q) == pytest.approx(0.5 * d @ k @ d, rel=1e-14)
+        fd.append(
+            (
+                v.value(arm.kinematics(arm.integrate(q, e)))
+                - v.value(arm.kinematics(arm.integrate(q, -e)))
+            )
+            / (2 * h)
+        )
+    np.testing.assert_allclose(v.gradient(arm.kinematics(q)), fd, atol=1e-8)
+    np.testing.assert_allclose(v.hessian(arm.kinematics(q)), k, atol=0)
+    d = v.deflection(arm.kinematics(q))
+    assert v.value(arm.kinematics(q)) == pytest.approx(0.5 * d @ k @ d, rel=1e-14)
 
 
 @pytest.mark.parametrize("n", [10, 20])
@@ -96,7 +102,7 @@ def test_kkt_step_is_literal_eq7_at_equilibrium(rng):
     state = arm.kinematics(eq.q)
     dx = np.array([1e-3, -2e-3])
     jac = state.tip_jacobian()
-    lam = np.linalg.solve(jac @ jac.T, jac @ potential.gradient(eq.q))
+    lam = np.linalg.solve(jac @ jac.T, jac @ potential.gradient(arm.kinematics(eq.q)))
     h = potential.stiffness - state.tip_hessian_contraction(lam)
     hinv_jt = np.linalg.solve(h, jac.T)
     literal = hinv_jt @ np.linalg.solve(jac @ hinv_jt, dx)  # eq. 7 as printed
@@ -138,7 +144,7 @@ def test_gradient_projection_is_eq11(rng):
     jac = arm.tip_jacobian(q)
     pinv = np.linalg.pinv(jac)
     xdot = 3.0 * (target - arm.tip_position(q))
-    expected = pinv @ xdot - 0.7 * (np.eye(9) - pinv @ jac) @ potential.gradient(q)
+    expected = pinv @ xdot - 0.7 * (np.eye(9) - pinv @ jac) @ potential.gradient(arm.kinematics(q))
     np.testing.assert_allclose(law.step(q, target, 0.01), expected, atol=1e-12)
     np.testing.assert_allclose(
         PseudoInverse(arm, task_gain=3.0).step(q, target, 0.01), pinv @ xdot, atol=1e-12

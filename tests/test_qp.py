@@ -228,7 +228,7 @@ def _elastic_reference(qp: QPController, q: np.ndarray, target: np.ndarray) -> n
     n, m = arm.nv, arm.task_dim
     jac = state.tip_jacobian()
     xdot = qp.task_velocity(state, target, None)
-    g = qp.potential.gradient(q)
+    g = qp.potential.gradient(qp.arm.kinematics(q))
     G, h = qp.rows(state, 0.01)
     k = G.shape[0]
     lower, upper = qp.bounds(state, 0.01)
@@ -333,10 +333,10 @@ def test_combine_bounds_priorities():
 
 
 @pytest.mark.parametrize("speed", [0.5, np.inf])
-def test_speed_and_position_box_by_clipping_equals_combine_bounds(speed, rng):
-    # The controller's fast path for the default pair clips the position interval into the
-    # speed interval; combine_bounds (intersect, pin where empty) is the oracle. Joints inside,
-    # near and far outside their limits, continuous joints, several tick lengths.
+def test_every_box_limit_writes_the_combined_box(speed, rng):
+    # The contract of BoxLimit.write_bounds (each limit narrows the box of the limits before
+    # it); combine_bounds of compute_bounds (intersect, pin where empty) is the oracle. Joints
+    # inside, near and far outside their limits, continuous joints, several tick lengths.
     n = 40
     arm = Arm.planar(n, 0.1, lower=-1.0, upper=1.0, velocity=2.0)
     lower, upper = np.full(n, -1.0), np.full(n, 1.0)
@@ -344,27 +344,19 @@ def test_speed_and_position_box_by_clipping_equals_combine_bounds(speed, rng):
     limit = np.full(n, 0.5)
     limit[::3] = speed  # some joints without (or with the same) speed limit
     vel, pos = VelocityLimit(arm, limit), PositionLimit(arm, gain=0.7, lower=lower, upper=upper)
-    ctrl = QPController(arm, StiffnessPotential(1.0, np.zeros(n), arm), "osqp", [pos, vel])
-    assert ctrl._speed_position  # sorted by priority: speed first
-    generic = QPController(
-        arm,
-        StiffnessPotential(1.0, np.zeros(n), arm),
-        "osqp",
-        [pos, vel, AccelerationLimit(arm, np.inf)],
-    )
-    for dt in (1e-3, 0.01, 0.5):
-        theta = rng.uniform(-3.0, 3.0, n)
-        theta[4:8] = [-1.0, 1.0, -1.0 - 1e-12, 1.0 + 1e-12]  # at and just past a limit
-        state = arm.kinematics(arm.configuration(theta))
-        got = ctrl.bounds(state, dt)
-        want = combine_bounds([b.compute_bounds(state, dt, None) for b in (vel, pos)])
-        np.testing.assert_array_equal(got[0], want[0])
-        np.testing.assert_array_equal(got[1], want[1])
-        assert np.all(got[0] <= got[1])
-        # The generic path (an acceleration limit too wide to bind) agrees as well.
-        wide = generic.bounds(state, dt)
-        np.testing.assert_array_equal(wide[0], want[0])
-        np.testing.assert_array_equal(wide[1], want[1])
+    acc = AccelerationLimit(arm, 30.0)
+    for limits in ([pos, vel], [pos, vel, AccelerationLimit(arm, np.inf)], [acc, vel, pos]):
+        ctrl = QPController(arm, StiffnessPotential(1.0, np.zeros(n), arm), "osqp", limits)
+        ordered = sorted(limits, key=lambda b: b.priority)
+        for dt in (1e-3, 0.01, 0.5):
+            theta = rng.uniform(-3.0, 3.0, n)
+            theta[4:8] = [-1.0, 1.0, -1.0 - 1e-12, 1.0 + 1e-12]  # at and just past a limit
+            state = arm.kinematics(arm.configuration(theta))
+            got = ctrl.bounds(state, dt)
+            want = combine_bounds([b.compute_bounds(state, dt, np.zeros(n)) for b in ordered])
+            np.testing.assert_array_equal(got[0], want[0])
+            np.testing.assert_array_equal(got[1], want[1])
+            assert np.all(got[0] <= got[1])
 
 
 # ------------------------------------------------------------------ formulations and workspaces

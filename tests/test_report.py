@@ -12,6 +12,7 @@ import pytest
 
 from hrqp.cli import main
 from hrqp.errors import ScenarioError
+from hrqp.metrics import RunMetrics
 from hrqp.qp.backends import BackendResult, QPBackend, SolveStatus
 from hrqp.report import (
     SolverRun,
@@ -133,11 +134,12 @@ def test_failures_are_recorded_not_raised(small: Path):
         ok = by["osqp", n]
         assert ok.status == "completed"
         assert ok.success
-        assert ok.ticks == sc.steps
-        assert ok.limit_violations == 0
-        assert ok.min_clearance > 0
-        assert ok.tick_us_median <= ok.tick_us_p95 <= ok.tick_us_p99
-        assert ok.iterations_max > 0  # (a tick on the last active set takes no step)
+        m = ok.metrics
+        assert m.ticks == sc.steps
+        assert m.limit_violations == 0
+        assert m.min_clearance > 0
+        assert m.tick_us_median <= m.tick_us_p95 <= m.tick_us_p99
+        assert m.iterations_max > 0  # (a tick on the last active set takes no step)
         missing = by["no_such_solver", n]
         assert missing.status == "missing"
         assert not missing.success
@@ -145,7 +147,7 @@ def test_failures_are_recorded_not_raised(small: Path):
         failing = by["failing", n]
         assert failing.status == "completed"
         assert not failing.success
-        assert failing.safe_stops == failing.ticks == sc.steps
+        assert failing.metrics.safe_stops == failing.metrics.ticks == sc.steps
         raising = by["raising", n]
         assert raising.status == "error"
         assert not raising.success
@@ -156,17 +158,18 @@ def test_time_budget_stops_a_run(small: Path):
     sc = load_scenario(small)
     (run,) = compare_solvers([sc], ["osqp"], time_budget=0.0)
     assert run.status == "timeout"
-    assert run.ticks == 1
+    assert run.metrics.ticks == 1
     assert not run.success
 
 
 def test_write_report(tmp_path: Path):
+    nothing = RunMetrics.empty()
     runs = [
-        SolverRun("s", "osqp", 10, "completed", ticks=5, tick_us_median=100.0,
-                  tick_us_p95=120.0, tick_us_p99=130.0, success=True, min_clearance=0.1,
-                  iterations_median=25.0, iterations_max=50.0),
-        SolverRun("s", "osqp", 100, "completed", ticks=5, tick_us_median=900.0,
-                  tick_us_p95=950.0, tick_us_p99=990.0, success=True),
+        SolverRun("s", "osqp", 10, "completed", metrics=replace(
+            nothing, ticks=5, tick_us_median=100.0, tick_us_p95=120.0, tick_us_p99=130.0,
+            min_clearance=0.1, iterations_median=25.0, iterations_max=50.0)),
+        SolverRun("s", "osqp", 100, "completed", metrics=replace(
+            nothing, ticks=5, tick_us_median=900.0, tick_us_p95=950.0, tick_us_p99=990.0)),
         SolverRun("s", "piqp", 10, "missing", message="QP solver 'piqp' is not installed"),
     ]  # fmt: skip
     md = write_report(runs, tmp_path, name="r", command="hrqp compare ...")
@@ -178,8 +181,9 @@ def test_write_report(tmp_path: Path):
     assert (tmp_path / "r_s.png").stat().st_size > 0
     data = json.loads((tmp_path / "r.json").read_text())
     assert len(data["runs"]) == 3
-    assert data["runs"][2]["tick_us_median"] == "nan"
-    assert math.isnan(float(data["runs"][2]["tick_us_median"]))
+    assert data["runs"][2]["metrics"] is None
+    assert data["runs"][1]["metrics"]["min_clearance"] == "nan"
+    assert math.isnan(float(data["runs"][1]["metrics"]["min_clearance"]))
 
 
 def test_cli_compare(small: Path, tmp_path: Path, capsys):

@@ -1,33 +1,17 @@
-"""Scenario files and the paper's three examples (issue 5): claims checked as numbers."""
+"""Scenario files: reading, validation, and finding the shipped ones."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pytest
+from conftest import MINIMAL_SCENARIO as MINIMAL
+from conftest import write_scenario
 
 from hrqp import errors
-from hrqp.runner import run_scenario, write_outputs
-from hrqp.scenarios import load_scenario
+from hrqp.scenarios import find_scenario, load_scenario, packaged_scenarios
 
 EXPERIMENTS = Path(__file__).resolve().parent.parent / "experiments"
-
-MINIMAL = """
-dt = 0.01
-duration = 1.0
-[arm]
-kind = "planar"
-links = 5
-[task]
-kind = "hold"
-"""
-
-
-def _write(tmp_path: Path, text: str) -> Path:
-    path = tmp_path / "s.toml"
-    path.write_text(text)
-    return path
 
 
 @pytest.mark.parametrize(
@@ -38,7 +22,10 @@ def _write(tmp_path: Path, text: str) -> Path:
         (MINIMAL.replace("links = 5", 'links = "five"'), "integer"),
         (MINIMAL.replace("dt = 0.01", "dt = -0.01"), "dt"),
         (MINIMAL.replace("[arm]", "[arm]\nlower = 1.0\nupper = -1.0"), "lower"),
-        (MINIMAL.replace('kind = "hold"', 'kind = "waypoints"\nwaypoints = [[0, 1]]'), "times"),
+        (
+            MINIMAL.replace('kind = "hold"', 'kind = "waypoints"\nwaypoints = [[0, 1]]'),
+            "times",
+        ),
         (MINIMAL + '[controller]\nlaw = "magic"\n', "law"),
         (MINIMAL + "[controller]\nd_safe = 0.5\nd_influence = 0.2\n", "d_safe"),
         (
@@ -51,7 +38,7 @@ def _write(tmp_path: Path, text: str) -> Path:
 )
 def test_bad_scenarios_raise_scenario_error(tmp_path, text, match):
     with pytest.raises(errors.ScenarioError, match=match):
-        load_scenario(_write(tmp_path, text))
+        load_scenario(write_scenario(tmp_path, text))
 
 
 def test_missing_file():
@@ -59,83 +46,11 @@ def test_missing_file():
         load_scenario("/no/such/scenario.toml")
 
 
-def test_urdf_scenario_and_outputs(tmp_path):
-    robot = (EXPERIMENTS.parent / "robots" / "planar10.urdf").resolve()
-    text = MINIMAL.replace('kind = "planar"\nlinks = 5', f'kind = "urdf"\nurdf = "{robot}"')
-    text += '[[obstacles]]\ntype = "point"\nposition = [2.0, 1.0]\n'
-    result = run_scenario(load_scenario(_write(tmp_path, text)))
-    assert result.q.shape == (101, 10)
-    files = write_outputs(result, tmp_path / "out", gif=True)
-    assert all(f.is_file() and f.stat().st_size > 0 for f in files)
-    data = np.load(tmp_path / "out" / "trajectory.npz")
-    assert {"t", "q", "qdot", "tip", "target", "obstacle_points"} <= set(data.files)
-
-
-@pytest.fixture(scope="module")
-def runs():
-    out = {}
-    for name in ("example1_wiggle", "example2_moving", "example3_corridor"):
-        base = load_scenario(EXPERIMENTS / f"{name}.toml")
-        out[name, "gp"] = run_scenario(base)
-        out[name, "qp"] = run_scenario(base.with_controller("qp", "osqp"))
-    return out
-
-
-@pytest.mark.parametrize("name", ["example1_wiggle", "example2_moving", "example3_corridor"])
-@pytest.mark.parametrize("controller", ["gp", "qp"])
-def test_paper_examples_hold_the_papers_claims(runs, name, controller):
-    result = runs[name, controller]
-    m = result.metrics
-    # No collision: point charges have no size, so any positive clearance is a miss; with the
-    # QP's hard clearance the links never come closer than d_s.
-    assert m["min_clearance"] > 0
-    if controller == "qp":
-        assert m["min_clearance"] >= result.scenario.controller.d_safe - 1e-6
-        assert m["limit_violations"] == 0
-    # The end-effector reaches its targets: the final one, and every waypoint on its way.
-    assert m["final_tracking_error"] < 1e-3
-    task = result.scenario.task
-    if task.kind == "waypoints":
-        for t_k, w_k in zip(task.times, task.waypoints, strict=True):
-            i = round(t_k / result.scenario.dt)
-            assert np.linalg.norm(result.tip[i] - w_k) < 0.1
-    if task.return_to_start:
-        limit = 1e-4 if name == "example2_moving" else 1e-3
-        assert m["final_config_error"] < limit
-
-
-def test_example2_hump_is_pushed_down_and_comes_back(runs):
-    result = runs["example2_moving", "gp"]
-    height = result.points[:, :, 1].max(axis=1)
-    assert height.min() < height[0] - 0.2  # pushed down while the obstacle passes
-    assert abs(height[-1] - height[0]) < 1e-4
-
-
-def test_example1_pseudo_inverse_contrast():
-    """The plain pseudo-inverse has no field: report whether it collides (it comes closer)."""
-    base = load_scenario(EXPERIMENTS / "example1_wiggle.toml")
-    pi = run_scenario(base.with_controller("pseudo_inverse")).metrics
-    gp = run_scenario(base).metrics
-    assert pi["min_clearance"] < gp["min_clearance"]
-
-
-def test_compare_laws_gradient_projection_breaks_limits_the_qp_keeps_them():
-    from hrqp.compare import compare_laws
-
-    result = compare_laws(EXPERIMENTS / "limits10.toml", ("osqp", "clarabel"))
-    gp, *qps = result.reports
-    assert gp.law == "gradient-projection"
-    assert gp.limit_violation > 0.1  # eq. 11 has no notion of limits
-    for qp in qps:
-        assert qp.error is None
-        assert qp.limit_violation == 0.0
-        assert qp.velocity_violation == 0.0
-        assert qp.tracking_final < 1e-6  # the target is reachable inside the limits
-    assert "qp:osqp" in result.table()
-
-
-def test_compare_laws_records_a_failing_solver():
-    from hrqp.compare import compare_laws
-
-    result = compare_laws(EXPERIMENTS / "limits10.toml", ("no_such_solver",), steps=20)
-    assert result.reports[1].error is not None
+def test_shipped_scenarios_are_found_by_name_from_anywhere(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    shipped = packaged_scenarios()
+    assert set(shipped) == {p.stem for p in EXPERIMENTS.glob("*.toml")}
+    for name in ("limits10", "limits10.toml", "experiments/limits10.toml"):
+        assert find_scenario(name).read_text() == (EXPERIMENTS / "limits10.toml").read_text()
+    with pytest.raises(errors.ScenarioError, match="limits10"):  # the message lists them
+        find_scenario("no_such_scenario")

@@ -39,7 +39,7 @@ def _flow(law, arm, potential, q, target, dt, steps):
     """Integrate the law on a held target; per tick: V, eq. 11's rate, alpha, the command."""
     values, rates, alphas, commands = [], [], [], []
     for _ in range(steps):
-        values.append(potential.value(q))
+        values.append(potential.value(arm.kinematics(q)))
         qdot = law.step(q, target, dt)
         rates.append(law.rate)
         alphas.append(law.null_scale)
@@ -81,7 +81,7 @@ def test_fixed_step_oscillates_where_the_adaptive_step_converges(stiff_case):
     assert alpha.min() < 0.5  # the step control was needed ...
     assert law.rate < 1e-9  # ... and the arm comes to rest
     np.testing.assert_allclose(q, q_ref, atol=1e-8)  # at the small-step equilibrium
-    assert abs(v[-1] - pot.value(q_ref)) < 1e-9
+    assert abs(v[-1] - pot.value(arm.kinematics(q_ref))) < 1e-9
 
 
 def test_adaptive_null_flow_is_monotone_near_equilibrium(stiff_case):
@@ -97,7 +97,7 @@ def test_adaptive_null_flow_is_monotone_near_equilibrium(stiff_case):
         jac = arm.tip_jacobian(q_start)
         step = jac.T @ np.linalg.solve(jac @ jac.T, target - arm.tip_position(q_start))
         q_start = arm.integrate(q_start, step)
-    v_eq = pot.value(q_ref)
+    v_eq = pot.value(arm.kinematics(q_ref))
 
     fixed = GradientProjection(arm, pot, null_step_limit=None, **gains)
     q_fix, *_ = _flow(fixed, arm, pot, q_start, target, DT, 40)
@@ -111,7 +111,7 @@ def test_adaptive_null_flow_is_monotone_near_equilibrium(stiff_case):
     # The null-space flow contracts, without the fixed step's growth: the stiff mode decays by
     # the designed factor |1 - null_step_limit| = 1/2 per tick, and the projected gradient
     # |P grad V| never grows (beyond a few per cent of task-feedback coupling) down to rounding.
-    p = np.array([law.control.project(st.tip_jacobian(), pot.gradient(None, st)) for st in states])
+    p = np.array([law.control.project(st.tip_jacobian(), pot.gradient(st)) for st in states])
     p_norm = np.linalg.norm(p, axis=1)
     assert p_norm[0] > 1e-3
     ratio = p_norm[1:] / p_norm[:-1]
@@ -133,7 +133,7 @@ def test_curvature_estimate_is_the_reduced_hessian_and_bounds_the_step(stiff_cas
     # reduced Hessian Z^T dp/dq Z by central differences, Z an orthonormal null-space basis
     def projected_gradient(q):
         st = arm.kinematics(q)
-        return law.control.project(st.tip_jacobian(), pot.gradient(None, st))
+        return law.control.project(st.tip_jacobian(), pot.gradient(st))
 
     n, h = arm.nv, 1e-6
     dp = np.column_stack(

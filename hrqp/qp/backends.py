@@ -122,12 +122,11 @@ def _validate_osqp_settings(osqp: Any, settings: Mapping[str, Any]) -> None:
 class _OSQPWorkspace:
     """One OSQP workspace for a QP with ``k`` general rows, and its compact data buffer."""
 
-    __slots__ = ("form", "solver", "wrapper")
+    __slots__ = ("form", "solver")
 
-    def __init__(self, form: SparseFormulation | None, wrapper: Any) -> None:
+    def __init__(self, form: SparseFormulation | None, solver: Any) -> None:
         self.form = form  # None: the full formulation itself (all K rows)
-        self.wrapper = wrapper  # keeps the workspace alive
-        self.solver = wrapper._solver  # the C workspace: the wrapper's per-call work is skipped
+        self.solver = solver  # the osqp.OSQP object
 
 
 class OSQPBackend(QPBackend):
@@ -137,8 +136,7 @@ class OSQPBackend(QPBackend):
     of the rows in use only: one workspace per number ``k`` of used rows (set up the first time
     that ``k`` occurs; the pattern of ``k`` dense rows does not depend on which rows they are).
     Unused rows are dense over the joints and would otherwise stay in every factorisation and
-    iteration (measured at N = 1000 with 20 rows: update 670 us instead of 75, each ADMM
-    iteration 62 us instead of 11).
+    iteration (docs/qp.md gives the costs).
 
     Parameters
     ----------
@@ -185,6 +183,7 @@ class OSQPBackend(QPBackend):
         # Last solution and its rows (indices into K), to warm-start a switch; its duals are
         # read from the last workspace only then (they stay there until it solves again).
         self._x: FloatArray | None = None
+        self._y: FloatArray | None = None
         self._rows: NDArray[np.intp] | None = None
         self.active_set = ActiveSetSolver() if active_set else None
         self._active_answered = False  # whether the active-set steps answered the last tick
@@ -219,8 +218,12 @@ class OSQPBackend(QPBackend):
             self.active_set.time_limit = self._time_limit
         self.settings["time_limit"] = self._time_limit
         for space in self._spaces.values():
-            space.wrapper.settings.time_limit = self._time_limit
-            space.solver.update_settings(space.wrapper.settings)
+            space.solver.update_settings(time_limit=self._time_limit)
+
+    @property
+    def duals(self) -> FloatArray | None:
+        """The last OSQP solution's duals (its constraints: the rows in use), or ``None``."""
+        return self._y
 
     @property
     def workspaces(self) -> int:
@@ -231,7 +234,7 @@ class OSQPBackend(QPBackend):
         """Drop the workspaces."""
         self._spaces.clear()
         self._last = None
-        self._x = self._rows = None
+        self._x = self._y = self._rows = None
         self._active_answered = False
         if self.active_set is not None:
             self.active_set.clear()
@@ -250,11 +253,11 @@ class OSQPBackend(QPBackend):
                 sub.l[sub.clearance_rows] = -INFINITY
                 form.compact_into(sub, rows)
             data = form if sub is None else sub
-            wrapper = self._osqp.OSQP()
+            solver = self._osqp.OSQP()
             A = sp.csc_matrix((data.A_data, data.indices, data.indptr), shape=(data.nc, data.nz))
             P = sp.diags(data.P_diag, format="csc")
-            wrapper.setup(P, data.q, A, data.l, data.u, **self.settings)
-            space = self._spaces[k] = _OSQPWorkspace(sub, wrapper)
+            solver.setup(P, data.q, A, data.l, data.u, **self.settings)
+            space = self._spaces[k] = _OSQPWorkspace(sub, solver)
             return space, data, True
         if space.form is None:
             return space, form, False
@@ -272,36 +275,59 @@ class OSQPBackend(QPBackend):
         # (the slack columns never change).
         sub.column_block[...] = form.column_block[:, : sub.column_block.shape[1]]
         nc = sub.nc
-        space.solver.update_data_vec(q=form.q, l=form.l[:nc], u=form.u[:nc])
-        space.solver.update_data_mat(P_x=None, P_i=None, A_x=sub.A_data, A_i=None)
+        space.solver.update(q=form.q, l=form.l[:nc], u=form.u[:nc], Ax=sub.A_data)
 
     def solve(self, form: SparseFormulation) -> BackendResult:
         """Solve ``form``'s QP: active-set steps first, OSQP (set up on first use) if need be."""
         start = time.perf_counter()
-        active = self.active_set
-        if active is not None:
-            x = active.solve(form)
-            if x is None and active.status == INFEASIBLE_ROWS:
-                # A certificate: no step could meet a violated row (OSQP would take its whole
-                # budget to say the same).
-                return BackendResult(
-                    None,
-                    SolveStatus.INFEASIBLE,
-                    active.iterations,
-                    time.perf_counter() - start,
-                    "infeasible (active set: a row no step can meet)",
-                )
-            if x is not None:
-                self._x = x
-                self._active_answered = True
-                return BackendResult(
-                    x,
-                    SolveStatus.SOLVED,
-                    active.iterations,
-                    time.perf_counter() - start,
-                    "solved (active set, KKT verified)",
-                )
+        if self.active_set is not None:
+            answered = self._solve_active_set(form, start)
+            if answered is not None:
+                return answered
         rows = form.used_rows() if self.compact and not form.elastic else np.arange(form.k)
+        space = self._write(form, rows)
+        self._warm_start(form, space, rows)
+        try:
+            result = space.solver.solve(raise_error=False)
+        except Exception as exc:  # the C library's own error types
+            self._forget()
+            return BackendResult(None, SolveStatus.FAILED, 0, time.perf_counter() - start, str(exc))
+        info = result.info
+        code, polish = int(info.status_val), int(info.status_polish)
+        iterations = int(info.iter)
+        refined = self._refine and polish != 1 and code in self._usable
+        if refined:
+            result, code, polish, iterations = self._refine_solve(space, result, iterations)
+            info = result.info
+        if self._reset_rho and info.rho_updates:
+            # Adaptive rho tuned itself to this tick's active set; a value that sticks slows
+            # the next ticks down (a median 2.5 times the iterations), so restart.
+            space.solver.update_settings(rho=self._rho)
+        x, status = self._solution(form, rows, result, code)
+        message = self._message(info, code, polish, refined)
+        if status is SolveStatus.FAILED and x is None and code in self._usable:
+            message = "non-finite solution"
+        return BackendResult(x, status, iterations, time.perf_counter() - start, message)
+
+    def _solve_active_set(self, form: SparseFormulation, start: float) -> BackendResult | None:
+        """The active-set steps' answer: a solution, an infeasibility certificate, or none."""
+        active = self.active_set
+        x = active.solve(form)
+        seconds = time.perf_counter() - start
+        if x is None and active.status == INFEASIBLE_ROWS:
+            # A certificate: no step could meet a violated row (OSQP would take its whole
+            # budget to say the same).
+            message = "infeasible (active set: a row no step can meet)"
+            return BackendResult(None, SolveStatus.INFEASIBLE, active.iterations, seconds, message)
+        if x is None:
+            return None
+        self._x = x
+        self._active_answered = True
+        message = "solved (active set, KKT verified)"
+        return BackendResult(x, SolveStatus.SOLVED, active.iterations, seconds, message)
+
+    def _write(self, form: SparseFormulation, rows: NDArray[np.intp]) -> _OSQPWorkspace:
+        """The workspace for ``rows`` with this tick's data written into it."""
         k = rows.size
         space = self._spaces.get(k)
         if (
@@ -310,102 +336,95 @@ class OSQPBackend(QPBackend):
             and (k == 0 or rows[k - 1] == k - 1)  # sorted and distinct: rows 0..k-1
         ):
             self._update_prefix(form, space)
-        else:
-            space, data, fresh = self._workspace(form, rows)
-            if not fresh:
-                # ``form`` keeps l, u within +-OSQP_INFTY, which the wrapper's update would
-                # enforce.
-                space.solver.update_data_vec(q=data.q, l=data.l, u=data.u)
-                space.solver.update_data_mat(P_x=None, P_i=None, A_x=data.A_data, A_i=None)
-        solver = space.solver
+            return space
+        space, data, fresh = self._workspace(form, rows)
+        if not fresh:
+            space.solver.update(q=data.q, l=data.l, u=data.u, Ax=data.A_data)
+        return space
+
+    def _warm_start(
+        self, form: SparseFormulation, space: _OSQPWorkspace, rows: NDArray[np.intp]
+    ) -> None:
+        """Start OSQP from the last tick's answer when the workspace does not hold it."""
         if self._warm and self._x is not None and self._x.shape[0] == form.nz:
             if self._active_answered:
                 # The active-set steps answered last tick: start from that exact solution.
-                space.wrapper.warm_start(x=self._x)
+                space.solver.warm_start(x=self._x)
             elif space is not self._last:
                 # Another workspace answered last tick: start from its solution (the duals of
                 # rows present in both; a new row starts at 0).
-                solver.warm_start(self._x, self._warm_duals(form, rows))
+                space.solver.warm_start(x=self._x, y=self._warm_duals(form, rows))
         self._active_answered = False
         self._last = space
-        try:
-            solver.solve()
-        except Exception as exc:  # the C library's own error types
-            self._forget()
-            return BackendResult(None, SolveStatus.FAILED, 0, time.perf_counter() - start, str(exc))
-        info = solver.info
-        code, polish = int(info.status_val), int(info.status_polish)
-        iterations = int(info.iter)
-        refined = self._refine and polish != 1 and code in self._usable
-        if refined:
-            info, code, polish, iterations = self._refine_solve(space, iterations)
-        if self._reset_rho and info.rho_updates:
-            # Adaptive rho tuned itself to this tick's active set; a value that sticks slows
-            # the next ticks down (measured: median 50 iterations instead of 20), so restart.
-            solver.update_rho(self._rho)
+
+    def _solution(
+        self, form: SparseFormulation, rows: NDArray[np.intp], result: Any, code: int
+    ) -> tuple[FloatArray | None, SolveStatus]:
+        """The solve's usable, finite solution (kept for the next warm start), and its status."""
         status = self._codes.get(code, SolveStatus.FAILED)
         x = None
         if code in self._usable:
-            x = solver.solution.x  # a fresh array on every read (osqp 1.x) ...
-            if not x.flags.owndata:  # ... or a view of the workspace, which the next solve reuses
+            x = result.x
+            if not x.flags.owndata:  # a view of the workspace, which the next solve reuses
                 x = x.copy()
             # One dot product catches NaN and inf (inf - inf and 0 * inf are NaN).
             if math.isfinite(x @ x):
-                self._x, self._rows = x, rows
-                if active is not None:
-                    active.learn(form, rows, x, solver.solution.y)
+                self._x, self._rows, self._y = x, rows, result.y.copy()
+                if self.active_set is not None:
+                    self.active_set.learn(form, rows, x, self._y)
             else:
                 x, status = None, SolveStatus.FAILED
         if x is None:
             self._forget()
+        return x, status
+
+    def _message(self, info: Any, code: int, polish: int, refined: bool) -> str:
+        """The solve in words (built once per outcome, not formatted every tick)."""
         message = self._messages.get((code, polish, refined))
         if message is None:
             # status_polish: 1 polished (exact on the active set), 0 not run, -1 failed.
             text = "solved" if code == self._solved else str(info.status)
             again = f", re-solved at eps {self._refine_eps:g}" if refined else ""
             message = self._messages[code, polish, refined] = f"{text} (polish {polish}{again})"
-        if status is SolveStatus.FAILED and x is None and code in self._usable:
-            message = "non-finite solution"
-        return BackendResult(x, status, iterations, time.perf_counter() - start, message)
+        return message
 
     def _forget(self) -> None:
         """After a failed solve: the next one warm-starts from the workspace's own iterates."""
-        self._x = self._rows = self._last = None
+        self._x = self._y = self._rows = self._last = None
         self._active_answered = False
         if self.active_set is not None and self.active_set.status != OVER_BUDGET:
             self.active_set.clear()
 
-    def _refine_solve(self, space: _OSQPWorkspace, spent: int) -> tuple[Any, int, int, int]:
+    def _refine_solve(
+        self, space: _OSQPWorkspace, result: Any, spent: int
+    ) -> tuple[Any, int, int, int]:
         """Finish a solve whose polish failed by the ADMM at a tight tolerance, in budget.
 
         The re-solve gets the iterations the first solve left of ``max_iter`` (none left: the
-        unpolished solution stands, reported inaccurate by OSQP's status). Returns the info,
+        unpolished solution stands, reported inaccurate by OSQP's status). Returns the result,
         status and polish codes and the iterations of both solves together.
         """
-        info = space.solver.info
         left = self._max_iter - spent
         if left <= 0:
-            return info, int(self._osqp.SolverStatus.OSQP_SOLVED_INACCURATE), -1, spent
-        settings = space.wrapper.settings
-        settings.eps_abs = settings.eps_rel = self._refine_eps
-        settings.max_iter = left
-        space.solver.update_settings(settings)
+            return result, int(self._osqp.SolverStatus.OSQP_SOLVED_INACCURATE), -1, spent
+        solver, eps = space.solver, self._refine_eps
+        solver.update_settings(eps_abs=eps, eps_rel=eps, max_iter=left)
         try:
-            space.solver.solve()
+            result = solver.solve(raise_error=False)
         finally:
-            settings.eps_abs, settings.eps_rel = self._eps
-            settings.max_iter = self._max_iter
-            space.solver.update_settings(settings)
-        info = space.solver.info
+            solver.update_settings(
+                eps_abs=self._eps[0], eps_rel=self._eps[1], max_iter=self._max_iter
+            )
+        info = result.info
         code, polish = int(info.status_val), int(info.status_polish)
         if code == int(self._osqp.SolverStatus.OSQP_MAX_ITER_REACHED):
             # The budget ran out at the tight tolerance: the iterate still meets the loose one.
             code = int(self._osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
-        return info, code, polish, spent + int(info.iter)
+        return result, code, polish, spent + int(info.iter)
 
     def _warm_duals(self, form: SparseFormulation, rows: NDArray[np.intp]) -> FloatArray:
         """Last solution's duals rearranged for this tick's ``rows`` (0 for a new row)."""
-        y_prev, prev = self._last.solver.solution.y, self._rows
+        y_prev, prev = self._y, self._rows
         base = form.nc - form.k
         y = np.zeros(base + rows.size)
         y[:base] = y_prev[:base]

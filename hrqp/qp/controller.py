@@ -41,11 +41,8 @@ from hrqp.qp.backends import BackendResult, ClarabelBackend, QPBackend, SolveSta
 from hrqp.qp.formulation import INFINITY, SparseFormulation
 from hrqp.qp.limits import (
     BoxLimit,
-    PositionLimit,
     RowLimit,
     StepCheck,
-    VelocityLimit,
-    clip_interval,
     combine_bounds,
     default_limits,
     split_limits,
@@ -294,12 +291,6 @@ class QPController(NullSpaceLaw):
         self.time_budget = None if time_budget is None else positive(time_budget, "time_budget")
         self.limits = list(default_limits(arm) if limits is None else limits)
         self._boxes, self._rows = split_limits(self.limits)
-        # The default pair (speed, then position; exact types, so no override can differ) is
-        # combined by clipping (see clip_interval): ~4 ufunc calls instead of ~10.
-        self._speed_position = len(self._boxes) == 2 and [type(b) for b in self._boxes] == [
-            VelocityLimit,
-            PositionLimit,
-        ]
         self._k = sum(r.n_rows for r in self._rows)
         self._checking = [r for r in self._rows if r.checks_steps]
         self._brakes = any(b.limits_deceleration for b in self._boxes)
@@ -317,6 +308,7 @@ class QPController(NullSpaceLaw):
         self._brake_backend: ClarabelBackend | None = None
         self._budget: float | None = None
         self._free = np.full(arm.nv, np.inf)
+        self._qp_free = np.stack([np.full(arm.nv, -INFINITY), np.full(arm.nv, INFINITY)])
         self._zero_task = np.zeros(arm.task_dim)
         self._rest = np.zeros(arm.nv)  # the arm starts at rest
         self._qdot_prev: FloatArray = self._rest
@@ -370,13 +362,17 @@ class QPController(NullSpaceLaw):
     # ------------------------------------------------------------------------ the QP data
     def bounds(self, state: ChainState, dt: float) -> tuple[FloatArray, FloatArray]:
         """The combined joint-velocity box (rad/s) of all box limits at ``state``."""
-        if not self._boxes:
-            return -self._free, self._free
-        if self._speed_position:
-            speed, position = self._boxes
-            return clip_interval(position.stacked_bounds(state, dt), *speed._clip_bounds)
+        box = np.stack([-self._free, self._free])
+        return self._write_box(state, dt, box)
+
+    def _write_box(
+        self, state: ChainState, dt: float, box: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Every box limit's interval written into the free ``(2, nv)`` ``box``, by priority."""
         prev = self._qdot_prev
-        return combine_bounds([b.compute_bounds(state, dt, prev) for b in self._boxes])
+        for limit in self._boxes:
+            limit.write_bounds(state, dt, prev, box)
+        return box[0], box[1]
 
     def brake_bounds(self, state: ChainState, dt: float) -> tuple[FloatArray, FloatArray]:
         """The box of the safe stop: every limit's braking interval, in priority order."""
@@ -476,7 +472,7 @@ class QPController(NullSpaceLaw):
 
     def _null_gradient(self, state: ChainState, jac: FloatArray, dt: float) -> FloatArray:
         """``null_gain alpha grad V``: the QP's linear cost, with the null-space step control."""
-        grad = self.potential.gradient(None, state)
+        grad = self.potential.gradient(state)
         if not all_finite(grad):
             raise NonFiniteError(
                 "the potential's gradient is not finite (K, the charges or an obstacle state "
@@ -511,15 +507,10 @@ class QPController(NullSpaceLaw):
         gradient_term = self._null_gradient(state, jac, dt)
         xdot = self._task_velocity(jac, xdot)
         form = self.formulation
-        if self._speed_position:
-            # bounds() written straight into the QP's box (within +-INFINITY already), which
-            # fill then leaves as it is.
-            speed, position = self._boxes
-            box = position.stacked_bounds(state, dt)
-            clip_interval(box, *speed._qp_clip_bounds, out=form.box)
-            lower, upper = form.box_lower, form.box_upper
-        else:
-            lower, upper = self.bounds(state, dt)
+        # The limits write straight into the QP's box, free within +-INFINITY to start with;
+        # fill then leaves it as it is.
+        np.copyto(form.box, self._qp_free)
+        lower, upper = self._write_box(state, dt, form.box)
         G, h = self.rows(state, dt)
         form.fill(jac, xdot, gradient_term, self.slack_l1, lower, upper, G, h)
         self._predict_cap()
@@ -557,7 +548,9 @@ class QPController(NullSpaceLaw):
                 found.append(f"{limit.name} at joint{'s' if at.size > 1 else ''} {shown}")
         G, h = self._current_rows()
         if G is not None:
-            tight = int(np.count_nonzero(G @ qdot >= h - 1e-9 - 1e-6 * np.abs(h)))
+            used = np.isfinite(h)  # rows not in use this tick have h = inf
+            lhs, rhs = G[used] @ qdot, h[used]
+            tight = int(np.count_nonzero(lhs >= rhs - 1e-9 - 1e-6 * np.abs(rhs)))
             if tight:
                 found.append(f"clearance ({tight} row{'s' if tight > 1 else ''})")
         return tuple(found)

@@ -119,6 +119,30 @@ class QPProblem:
         )
 
 
+def _pattern(n: int, m: int, k: int, e: int) -> tuple[IntArray, IntArray]:
+    """CSC row indices and column pointers of ``A``.
+
+    ``n`` joints, ``m`` task rows, ``k`` general rows, ``e`` row slacks: each joint column
+    holds its task rows, its box row and the general rows; each slack column two entries.
+    """
+    per_col = m + 1 + k
+    qdot_rows = np.empty((n, per_col), dtype=np.int64)
+    qdot_rows[:, :m] = np.arange(m)
+    qdot_rows[:, m] = m + np.arange(n)
+    qdot_rows[:, m + 1 :] = m + n + 2 * m + np.arange(k)
+    # Slack columns: s+_i in rows (i, m+n+i) with (+1, +1); s-_i in (i, m+n+m+i), (-1, +1).
+    sp_rows = np.column_stack([np.arange(m), m + n + np.arange(m)])
+    sn_rows = np.column_stack([np.arange(m), m + n + m + np.arange(m)])
+    # Row slacks: sigma_r in rows (general row r, its bound row) with (-1, +1).
+    first = m + n + 2 * m
+    sr_rows = np.column_stack([first + np.arange(e), first + k + np.arange(e)])
+    indices = np.concatenate([qdot_rows.ravel(), sp_rows.ravel(), sn_rows.ravel(), sr_rows.ravel()])
+    indptr = np.concatenate(
+        [np.arange(n + 1) * per_col, n * per_col + 2 * np.arange(1, 2 * m + e + 1)]
+    ).astype(np.int64)
+    return indices, indptr
+
+
 class SparseFormulation:
     """Persistent storage of the sparse QP: the CSC pattern is built once, each tick writes values.
 
@@ -162,28 +186,12 @@ class SparseFormulation:
         e = k if self.elastic else 0  # row slacks
         self.nz = n + 2 * m + e
         self.nc = m + n + 2 * m + k + e
-        self.task_rows = slice(0, m)
         self.box_rows = slice(m, m + n)
         self.slack_rows = slice(m + n, m + n + 2 * m)
         self.clearance_rows = slice(m + n + 2 * m, m + n + 2 * m + k)
         self.row_slack_rows = slice(m + n + 2 * m + k, self.nc)
         per_col = m + 1 + k
-        qdot_rows = np.empty((n, per_col), dtype=np.int64)
-        qdot_rows[:, :m] = np.arange(m)
-        qdot_rows[:, m] = m + np.arange(n)
-        qdot_rows[:, m + 1 :] = m + n + 2 * m + np.arange(k)
-        # Slack columns: s+_i in rows (i, m+n+i) with (+1, +1); s-_i in (i, m+n+m+i), (-1, +1).
-        sp_rows = np.column_stack([np.arange(m), m + n + np.arange(m)])
-        sn_rows = np.column_stack([np.arange(m), m + n + m + np.arange(m)])
-        # Row slacks: sigma_r in rows (general row r, its bound row) with (-1, +1).
-        first = m + n + 2 * m
-        sr_rows = np.column_stack([first + np.arange(e), first + k + np.arange(e)])
-        self.indices = np.concatenate(
-            [qdot_rows.ravel(), sp_rows.ravel(), sn_rows.ravel(), sr_rows.ravel()]
-        )
-        self.indptr = np.concatenate(
-            [np.arange(n + 1) * per_col, n * per_col + 2 * np.arange(1, 2 * m + e + 1)]
-        ).astype(np.int64)
+        self.indices, self.indptr = _pattern(n, m, k, e)
         self.A_data = np.zeros(self.indices.size)
         self.column_block = self.A_data[: n * per_col].reshape(n, per_col)
         self.column_block[:, m] = 1.0
@@ -208,7 +216,7 @@ class SparseFormulation:
         self.l[self.row_slack_rows], self.u[self.row_slack_rows] = 0.0, INFINITY
         self._rows_upper = self.u[self.clearance_rows]  # a view: h of the general rows
         self._base = m + n  # task and box rows: the rows before the slack rows
-        # Views that fill and the active-set guess use every tick (a slice costs ~0.2 us).
+        # Views that fill and the active-set guess use every tick, made once.
         self.gradient_term = self.q[:n]
         self.box = self._lu[:, m : m + n]
         self.box_lower, self.box_upper = self.box
@@ -216,8 +224,8 @@ class SparseFormulation:
         self._slack_cost = self.q[n : n + 2 * m]
         self._rho: float | None = None  # the rho in _slack_cost (fill is its only writer)
         # Large blocks: fill copies only the rows up to the last one in use (the transposed copy
-        # into the strided block is most of fill's cost at N = 1000: ~15 us for 20 rows) and
-        # zeroes those it wrote before; rows from _written on are zero.
+        # into the strided block is most of fill's cost at large N) and zeroes those it wrote
+        # before; rows from _written on are zero.
         self._prefix_copy = n * k >= PREFIX_COPY_MIN
         self._written = k
 

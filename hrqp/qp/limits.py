@@ -28,7 +28,6 @@ from hrqp._validation import per_joint, positive
 from hrqp.arm import Arm
 from hrqp.errors import ParameterError
 from hrqp.kinematics import ChainState
-from hrqp.qp.formulation import INFINITY
 
 FloatArray = NDArray[np.float64]
 
@@ -68,6 +67,23 @@ class BoxLimit(ABC):
         qdot_prev
             The previous tick's command, ``None`` on the first tick.
         """
+
+    def write_bounds(
+        self, state: ChainState, dt: float, qdot_prev: FloatArray | None, box: FloatArray
+    ) -> None:
+        """Narrow ``box`` to this limit's interval: what a controller calls for every box limit.
+
+        ``box`` is ``(2, nv)`` (lower, upper): the interval of the limits of higher priority,
+        called before this one. The result, written in place, is their :func:`combine_bounds`
+        with :meth:`compute_bounds`: the intersection, pinned to the higher-priority interval's
+        nearest end where the two miss. The default clips :meth:`compute_bounds` into ``box``,
+        which is exactly that for an interval ``[c, d]`` with ``c <= d`` (every built-in
+        limit's): against ``[a, b]``, ``[clip(c, a, b), clip(d, a, b)]`` is ``[max(a, c),
+        min(b, d)]`` where they overlap, and pins both ends to ``b`` (``c > b``) or to ``a``
+        (``d < a``) where they miss. Limits override it to skip temporaries.
+        """
+        lower, upper = self.compute_bounds(state, dt, qdot_prev)
+        _clip_into(np.stack([lower, upper]), box)
 
     def compute_brake_bounds(
         self, state: ChainState, dt: float, qdot_prev: FloatArray | None
@@ -162,18 +178,19 @@ class VelocityLimit(BoxLimit):
         if (v <= 0).any():
             raise ParameterError("velocity limits must be > 0 (inf for none)")
         self.limit = v
-        self._lower = -v
-        # Both rows -v_max, both v_max, (2, nv): the bounds of clip_interval; and the same
-        # within the QP's +-INFINITY, so that the result needs no clamping for the QP.
-        self._clip_bounds = (np.stack([self._lower, self._lower]), np.stack([v, v]))
-        lo, hi = np.maximum(self._lower, -INFINITY), np.minimum(v, INFINITY)
-        self._qp_clip_bounds = (np.stack([lo, lo]), np.stack([hi, hi]))
+        self._interval = np.stack([-v, v])
 
     def compute_bounds(
         self, state: ChainState, dt: float, qdot_prev: FloatArray | None
     ) -> tuple[FloatArray, FloatArray]:
         """``(-v_max, v_max)``."""
-        return self._lower, self.limit
+        return self._interval[0], self._interval[1]
+
+    def write_bounds(
+        self, state: ChainState, dt: float, qdot_prev: FloatArray | None, box: FloatArray
+    ) -> None:
+        """:meth:`BoxLimit.write_bounds` with the constant interval kept."""
+        _clip_into(self._interval.copy(), box)
 
 
 class PositionLimit(BoxLimit):
@@ -244,11 +261,16 @@ class PositionLimit(BoxLimit):
         self, state: ChainState, dt: float, qdot_prev: FloatArray | None
     ) -> tuple[FloatArray, FloatArray]:
         """``gain (q_lo - theta)/dt`` and ``gain (q_hi - theta)/dt`` (rad/s)."""
-        both = self.stacked_bounds(state, dt)
+        both = self._interval(state, dt)
         return both[0], both[1]
 
-    def stacked_bounds(self, state: ChainState, dt: float) -> FloatArray:
-        """:meth:`compute_bounds` as one fresh ``(2, nv)`` array (lower, upper)."""
+    def write_bounds(
+        self, state: ChainState, dt: float, qdot_prev: FloatArray | None, box: FloatArray
+    ) -> None:
+        """:meth:`BoxLimit.write_bounds` on the interval computed as one ``(2, nv)`` array."""
+        _clip_into(self._interval(state, dt), box)
+
+    def _interval(self, state: ChainState, dt: float) -> FloatArray:
         both = np.subtract(self.limits, state.theta)
         both *= self.gain / dt
         return both
@@ -327,26 +349,10 @@ def combine_bounds(
     return lower, upper
 
 
-def clip_interval(
-    inner: FloatArray, lower: FloatArray, upper: FloatArray, out: FloatArray | None = None
-) -> tuple[FloatArray, FloatArray]:
-    """:func:`combine_bounds` of ``[lower, upper]`` and the next interval ``inner`` ``(2, nv)``.
-
-    ``lower`` and ``upper`` are ``(2, nv)`` as well (each row the same): a broadcast ufunc call
-    costs twice a plain one.
-
-    For an interval ``[c, d]`` with ``c <= d`` (every built-in box limit's), the pinned
-    intersection with a higher-priority ``[a, b]`` is ``[clip(c, a, b), clip(d, a, b)]``: where
-    they overlap that is ``[max(a, c), min(b, d)]``; ``c > b`` clips both ends to ``b`` and
-    ``d < a`` both to ``a``, the pins of :func:`combine_bounds`. The result goes to ``out``
-    (``(2, nv)``, default ``inner``, which is overwritten in any case); two ufunc calls instead
-    of five.
-    """
-    np.maximum(inner, lower, out=inner)
-    if out is None:
-        out = inner
-    np.minimum(inner, upper, out=out)
-    return out[0], out[1]
+def _clip_into(interval: FloatArray, box: FloatArray) -> None:
+    """``box <- clip(interval, box[0], box[1])`` (both ``(2, nv)``; ``interval`` overwritten)."""
+    np.maximum(interval, box[0], out=interval)
+    np.minimum(interval, box[1], out=box)
 
 
 def default_limits(arm: Arm) -> list[BoxLimit | RowLimit]:

@@ -1,0 +1,194 @@
+"""The metrics of one closed-loop run: one record, computed in one place.
+
+:class:`MetricsRecorder` watches a run of :func:`hrqp.simulation.run_loop` sample by sample
+and :meth:`~MetricsRecorder.result` gives the frozen :class:`RunMetrics` that the runner, the
+law comparison, the solver report and the sweep all report.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hrqp.arm import Arm
+from hrqp.electric import clearances
+from hrqp.obstacles import ObstacleSet
+from hrqp.simulation import Sample
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["LIMIT_TOL", "MetricsRecorder", "RunMetrics"]
+
+LIMIT_TOL = 1e-9
+"""Excess over a position (rad, m) or speed (rad/s, m/s) limit that counts as a violation."""
+
+TIMING_FIELDS = ("tick_us_median", "tick_us_p95", "tick_us_p99")
+"""The fields that differ between identical runs (wall time)."""
+
+
+@dataclass(frozen=True)
+class RunMetrics:
+    """What one closed-loop run did.
+
+    Attributes
+    ----------
+    ticks
+        Controller ticks that ran.
+    min_clearance
+        Smallest link/obstacle surface distance over the samples (m, the obstacles' true size;
+        ``inf`` without obstacles; negative: a collision).
+    max_tracking_error, rms_tracking_error, final_tracking_error
+        Tip against target over the samples (m).
+    limit_violations
+        Samples with a joint beyond its position limit plus ticks with a joint over its speed
+        limit, by more than :data:`LIMIT_TOL` (one per joint and sample or tick).
+    max_limit_excess
+        Largest excursion beyond a position limit (rad or m; 0 if none).
+    max_speed_excess
+        Largest joint speed beyond its limit (rad/s or m/s; 0 if none).
+    final_config_error
+        ``max |theta_end - theta_start|`` (rad) where the task returns to its start, else ``None``.
+    tick_us_median, tick_us_p95, tick_us_p99
+        The controller's ``step`` wall time (µs; NaN if no tick ran).
+    safe_stops
+        Ticks whose status was ``SAFE_STOP`` (0 for the laws).
+    status_counts
+        Ticks per status code (``{"optimal": 1200, ...}``; empty for the laws).
+    iterations_median, iterations_max
+        Solver iterations per tick (NaN where the controller does not report them).
+    """
+
+    ticks: int
+    min_clearance: float
+    max_tracking_error: float
+    rms_tracking_error: float
+    final_tracking_error: float
+    limit_violations: int
+    max_limit_excess: float
+    max_speed_excess: float
+    final_config_error: float | None
+    tick_us_median: float
+    tick_us_p95: float
+    tick_us_p99: float
+    safe_stops: int
+    status_counts: dict[str, int]
+    iterations_median: float
+    iterations_max: float
+
+    @classmethod
+    def empty(cls) -> RunMetrics:
+        """The metrics of a run in which nothing ran (NaN measures, zero counts)."""
+        nan = math.nan
+        return cls(0, nan, nan, nan, nan, 0, nan, nan, None, nan, nan, nan, 0, {}, nan, nan)
+
+    @property
+    def collided(self) -> bool:
+        """Whether a link touched or entered an obstacle (clearance <= 0)."""
+        return self.min_clearance <= 0.0
+
+    def outcome(self) -> dict[str, Any]:
+        """Every field but the wall times: what two identical runs must agree on."""
+        out = self.to_dict()  # NaN as a string, so that equal outcomes compare equal
+        for name in TIMING_FIELDS:
+            out.pop(name)
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready fields (non-finite floats as strings)."""
+        return {key: _json(value) for key, value in asdict(self).items()}
+
+
+def _json(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    return value
+
+
+class MetricsRecorder:
+    """Accumulates :class:`RunMetrics` from the samples of a run.
+
+    Memory is O(1) in the run's length but for the tick times and tracking errors.
+
+    Parameters
+    ----------
+    arm
+        The arm that runs (its URDF position and speed limits are the ones checked).
+    obstacles
+        Whose clearance is measured at each sample (``None``: no obstacles).
+    return_to_start
+        Whether the task returns to its start (then :attr:`RunMetrics.final_config_error`).
+    """
+
+    def __init__(
+        self, arm: Arm, obstacles: ObstacleSet | None = None, *, return_to_start: bool = False
+    ) -> None:
+        self.arm = arm
+        self.obstacles = obstacles if obstacles is not None and len(obstacles) else None
+        self.return_to_start = return_to_start
+        self._errors: list[float] = []
+        self._ticks: list[float] = []
+        self._iterations: list[int] = []
+        self._codes: Counter[str] = Counter()
+        self._clearance = math.inf
+        self._violations = 0
+        self._position_excess = self._speed_excess = 0.0
+        self._theta_first: FloatArray | None = None
+        self._theta_last: FloatArray | None = None
+
+    def record(self, sample: Sample) -> None:
+        """Take one sample's measures."""
+        state, arm = sample.state, self.arm
+        self._errors.append(float(np.linalg.norm(state.tip_position - sample.target)))
+        theta = state.theta
+        if self._theta_first is None:
+            self._theta_first = theta.copy()
+        self._theta_last = theta
+        over = np.maximum(theta - arm.position_upper, arm.position_lower - theta)
+        self._violations += int((over > LIMIT_TOL).sum())
+        self._position_excess = max(self._position_excess, float(over.max(initial=0.0)))
+        if self.obstacles is not None:
+            self._clearance = min(self._clearance, clearances(state, self.obstacles).minimum)
+        if sample.qdot is None:
+            return
+        self._ticks.append(sample.tick_seconds)
+        speed = np.abs(sample.qdot) - arm.velocity_limit
+        self._violations += int((speed > LIMIT_TOL).sum())
+        self._speed_excess = max(self._speed_excess, float(speed.max(initial=0.0)))
+        status = sample.status
+        if status is not None:
+            self._codes[status.code.value] += 1
+            self._iterations.append(int(status.iterations))
+
+    def result(self) -> RunMetrics:
+        """The run's metrics so far."""
+        errors = np.asarray(self._errors)
+        us = np.asarray(self._ticks) * 1e6
+        its = np.asarray(self._iterations, dtype=float)
+        reported = its.size > 0 and its.max() > 0
+        final_config = None
+        if self.return_to_start and self._theta_first is not None:
+            final_config = float(np.abs(self._theta_last - self._theta_first).max())
+        nan = math.nan
+        return RunMetrics(
+            ticks=len(self._ticks),
+            min_clearance=float(self._clearance),
+            max_tracking_error=float(errors.max()) if errors.size else nan,
+            rms_tracking_error=float(np.sqrt(np.mean(errors**2))) if errors.size else nan,
+            final_tracking_error=float(errors[-1]) if errors.size else nan,
+            limit_violations=self._violations,
+            max_limit_excess=self._position_excess,
+            max_speed_excess=self._speed_excess,
+            final_config_error=final_config,
+            tick_us_median=float(np.median(us)) if us.size else nan,
+            tick_us_p95=float(np.percentile(us, 95)) if us.size else nan,
+            tick_us_p99=float(np.percentile(us, 99)) if us.size else nan,
+            safe_stops=self._codes.get("safe_stop", 0),
+            status_counts=dict(self._codes),
+            iterations_median=float(np.median(its)) if reported else nan,
+            iterations_max=float(its.max()) if reported else nan,
+        )
