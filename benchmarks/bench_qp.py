@@ -64,7 +64,7 @@ def tick_us(
     n: int, solver: str, steps: int, settings: dict | None = None, warmup: int = 0
 ) -> tuple[float, float, np.ndarray, float]:
     """Median tick (µs) over a closed-loop run, the fraction of ticks with rows in use, the
-    solver iterations of each tick, and the fraction answered by the active-set steps.
+    solver iterations of each tick, and the fraction of solves the active-set steps answered.
 
     ``warmup`` untimed ticks of a second, identical controller run first: a fresh process runs
     its first ~10^4 numpy calls up to 1.5x slower (measured), and a controller in service has
@@ -86,7 +86,9 @@ def tick_us(
         iterations[i] = ctrl.status.iterations
         q = q + 0.01 * qdot
     active_set = getattr(ctrl.backend, "active_set", None)
-    guessed = float("nan") if active_set is None else active_set.accepted / steps
+    # per solve: a tick with corrections solves more than once
+    solves = 0 if active_set is None else active_set.accepted + active_set.rejected
+    guessed = float("nan") if not solves else active_set.accepted / solves
     return float(np.median(samples[steps // 10 :]) * 1e6), active / steps, iterations, guessed
 
 
@@ -222,7 +224,7 @@ def main() -> None:
         return
     print(
         "| solver | N | tick median (µs) | ticks with clearance rows | iterations per tick "
-        "(median / mean) | ticks answered by the active-set steps | peak RSS (MB) |"
+        "(median / mean) | solves answered by the active-set steps | peak RSS (MB) |"
     )
     print("|---|---:|---:|---:|---:|---:|---:|")
     for solver in ("osqp", "clarabel"):

@@ -16,6 +16,7 @@ import numba
 from numba import types
 
 __all__ = [
+    "A2",
     "B1",
     "BOOL",
     "C1",
@@ -34,6 +35,8 @@ __all__ = [
 FLOAT, INT, BOOL = types.float64, types.int64, types.boolean
 F1, F2, F3 = types.float64[::1], types.float64[:, ::1], types.float64[:, :, ::1]
 """C-contiguous float arrays of 1, 2 and 3 dimensions."""
+A2 = types.float64[:, :]
+"""A 2-D float array of any layout (a strided view)."""
 READONLY_F1 = types.Array(types.float64, 1, "C", readonly=True)
 C1 = types.complex128[::1]
 I1, I8, B1 = types.int64[::1], types.int8[::1], types.boolean[::1]

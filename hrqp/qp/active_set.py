@@ -35,7 +35,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from hrqp._numba import B1, F1, F2, FLOAT, I8, INT, kernel
+from hrqp._numba import A2, B1, F1, F2, FLOAT, I8, INT, kernel
 from hrqp.qp.formulation import INFINITY, SparseFormulation
 
 FloatArray = NDArray[np.float64]
@@ -591,6 +591,23 @@ class ActiveSetSolver:
 
         It is the one equality that the steps keep only through their factorisations.
         """
-        n, m = form.nv, form.m
-        residual = z[:n] @ form.jac_block + z[n : n + m] - z[n + m : n + 2 * m] - form.u[:m]
-        return bool(np.abs(residual).max() <= PRIMAL_TOL * (1.0 + np.abs(form.u[:m]).max()))
+        return _task_residual_within(z, form.jac_block, form.u, form.nv, form.m, PRIMAL_TOL)
+
+
+@kernel((F1, A2, F1, INT, INT, FLOAT))
+def _task_residual_within(z, jac_block, u, n, m, tol) -> bool:
+    """Whether ``|z[:n] J^T + s+ - s- - xdot| <= tol (1 + max |xdot|)`` on every task row.
+
+    ``jac_block`` is ``J^T`` ``(n, m)`` and ``u[:m]`` is ``xdot``.
+    """
+    scale = 0.0
+    for i in range(m):
+        scale = max(scale, abs(u[i]))
+    bound = tol * (1.0 + scale)
+    for i in range(m):
+        r = z[n + i] - z[n + m + i] - u[i]
+        for j in range(n):
+            r += z[j] * jac_block[j, i]
+        if abs(r) > bound:
+            return False
+    return True

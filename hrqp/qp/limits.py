@@ -352,7 +352,8 @@ def combine_bounds(
 def _clip_into(interval: FloatArray, box: FloatArray) -> None:
     """``box <- clip(interval, box[0], box[1])`` (both ``(2, nv)``; ``interval`` overwritten)."""
     np.maximum(interval, box[0], out=interval)
-    np.minimum(interval, box[1], out=box)
+    np.minimum(interval, box[1], out=interval)  # (into box itself would copy: they overlap)
+    np.copyto(box, interval)
 
 
 def default_limits(arm: Arm) -> list[BoxLimit | RowLimit]:
