@@ -80,7 +80,7 @@ def bench_field(rng: np.random.Generator) -> None:
                 obs, pts = field.obstacles, state.points
                 m = pts.shape[0]
                 chain = partial(
-                    cm._ss_nodes, np.ascontiguousarray(pts.T), slice(0, m - 1), slice(1, m),
+                    cm.ss_nodes, np.ascontiguousarray(pts.T), slice(0, m - 1), slice(1, m),
                     obs.seg_starts, obs.seg_ends, field.link_charge, obs.seg_charges, field.k, True,
                 )  # fmt: skip
                 seg = f"  (segment-segment part {median_time(chain, reps) * 1e6:8.1f} us)"

@@ -35,12 +35,24 @@ __all__ = [
     "CONTACT_TOL",
     "Distances",
     "EnergyGradient",
+    # compiled chain kernels (ElectricPotential's, and the tests'): arrays in, no validation
+    "planar_point_coefficients",
     "point_segment_distances",
     "point_segment_energy",
     "point_segment_pair_energies",
+    "ps_distances",
+    "ps_min_distance",
+    "ps_nodes",
+    "ps_planar_min_distance",
+    "ps_rigid_planar",
+    "ps_rigid_spatial",
+    "ps_spatial_min_distance",
     "segment_segment_distances",
     "segment_segment_energy",
     "segment_segment_pair_energies",
+    "spatial_point_coefficients",
+    "ss_distances",
+    "ss_nodes",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -421,7 +433,7 @@ def point_segment_energy(
     return EnergyGradient(value, ga, gb)
 
 
-def _ps_nodes(xt, ia, ib, p, qp, qs, k, gradient):
+def ps_nodes(xt, ia, ib, p, qp, qs, k, gradient):
     """Point-charge energy of links given by node indices: the lean kernel, no validation.
 
     ``xt`` is a contiguous ``(d, n)`` array of nodes; link ``s`` runs from node ``ia[s]`` to
@@ -433,7 +445,7 @@ def _ps_nodes(xt, ia, ib, p, qp, qs, k, gradient):
     Returns ``(value, grad, work)``: the total energy, the ``(n, d)`` gradient with respect to
     the nodes (``None`` without ``gradient``) and ``work = (R, r, ab, L2)``, the ``(d, M, n)``
     node-minus-point vectors, their lengths ``(M, n)``, the ``(d, S)`` link vectors and their
-    squared lengths, for :func:`_ps_min_distance`.
+    squared lengths, for :func:`ps_min_distance`.
     """
     rv = xt[:, None, :] - p.T[:, :, None]  # (d, M, n): node - point
     r = np.sqrt(np.einsum("dmn,dmn->mn", rv, rv))
@@ -486,7 +498,7 @@ def _ps_nodes(xt, ia, ib, p, qp, qs, k, gradient):
     return value, grad, work
 
 
-#: Above this value of ``L (S + L) / Δ`` (see :func:`_ps_rigid_planar`) a pair may be within the
+#: Above this value of ``L (S + L) / Δ`` (see :func:`ps_rigid_planar`) a pair may be within the
 #: contact tolerance: contact means ``2Δ <= 4 CONTACT_TOL² L²`` and ``S >= L``, so it implies
 #: ``L (S + L) / Δ >= 1 / CONTACT_TOL²``.
 _PHI_CONTACT = 1.0 / CONTACT_TOL**2
@@ -508,7 +520,7 @@ class RigidChain:
         ``(n, M)`` ``k Q_s q_m / L_s``: the energy is ``sum_sm energy_weights_sm φ_sm``.
     force_scale
         ``(n,)`` ``2 k Q_s``: the force on point ``m`` from link ``s`` is
-        ``2 k Q_s q_m / conj(h_sm)`` (see :func:`_ps_rigid_planar`).
+        ``2 k Q_s q_m / conj(h_sm)`` (see :func:`ps_rigid_planar`).
     suffix
         ``(n, n)`` upper-triangular ``force_scale`` matrix, whose product is the suffix sum over
         links (one BLAS call instead of a scaling and a cumulative sum), for ``n <= 64``;
@@ -534,8 +546,8 @@ class RigidChain:
         return cls(full, 2.0 * full, weights, force, suffix)
 
 
-def _planar_point_coefficients(p: ComplexArray, qp: FloatArray) -> FloatArray:
-    """``(2M, 4)`` real matrix of the complex products ``y @ [q p, q]`` in :func:`_ps_rigid_planar`.
+def planar_point_coefficients(p: ComplexArray, qp: FloatArray) -> FloatArray:
+    """``(2M, 4)`` real matrix of the complex products ``y @ [q p, q]`` in :func:`ps_rigid_planar`.
 
     With ``y`` viewed as reals ``[Re y_0, Im y_0, Re y_1, ...]``, ``y.view(float) @ C`` returns
     ``[Re, Im]`` of ``sum_m y_m q_m p_m`` and of ``sum_m y_m q_m`` (a real BLAS call; the
@@ -574,7 +586,7 @@ def _rigid_energy(
     return float(np.vdot(phi, chain.energy_weights))
 
 
-def _ps_rigid_planar(
+def ps_rigid_planar(
     z: ComplexArray,
     axes: ComplexArray,
     p: ComplexArray,
@@ -601,7 +613,7 @@ def _ps_rigid_planar(
     suffix sum over links: no per-node gradient, no direction terms, O(n M).
 
     Returns ``(value, joint_gradient, node_minus_point)`` or ``None`` when some pair may be in
-    contact (the caller then uses :func:`_ps_nodes`, which raises the precise
+    contact (the caller then uses :func:`ps_nodes`, which raises the precise
     :class:`ContactError`); ``joint_gradient`` is ``None`` without ``gradient``.
     """
     rv = z[:, None] - p  # (n + 1, M): node - point
@@ -634,8 +646,8 @@ def _ps_rigid_planar(
     return value, np.negative(lever.real), rv
 
 
-def _ps_planar_min_distance(z: ComplexArray, rv: ComplexArray, length: FloatArray) -> float:
-    """Smallest link-point distance from :func:`_ps_rigid_planar`'s node-minus-point ``rv``.
+def ps_planar_min_distance(z: ComplexArray, rv: ComplexArray, length: FloatArray) -> float:
+    """Smallest link-point distance from :func:`ps_rigid_planar`'s node-minus-point ``rv``.
 
     In the frame of link ``s`` (``x`` along the link from its start ``A``), ``w = (A - P)
     conj(B - A) / L`` holds ``-x_P`` and the offset; the closest point is ``x`` clipped to
@@ -652,10 +664,10 @@ def _ps_planar_min_distance(z: ComplexArray, rv: ComplexArray, length: FloatArra
     return float(np.hypot(excess, w.imag).min())
 
 
-def _spatial_point_coefficients(p: FloatArray, qp: FloatArray) -> FloatArray:
+def spatial_point_coefficients(p: FloatArray, qp: FloatArray) -> FloatArray:
     """``(3, M, 6)`` matrices of the sums ``[sum_m q_m p_m x y_m, sum_m q_m y_m]``.
 
-    For the ``(3, n, M)`` component planes ``y`` of :func:`_ps_rigid_spatial`,
+    For the ``(3, n, M)`` component planes ``y`` of :func:`ps_rigid_spatial`,
     ``(y @ C).sum(0)`` is ``(n, 6)``: the cross product ``p x y = [p]_x y`` and the plain sum
     as one batched real matrix product.
     """
@@ -670,7 +682,7 @@ def _spatial_point_coefficients(p: FloatArray, qp: FloatArray) -> FloatArray:
     return c
 
 
-def _ps_rigid_spatial(
+def ps_rigid_spatial(
     xt: FloatArray,
     axes: FloatArray,
     origins: FloatArray,
@@ -679,7 +691,7 @@ def _ps_rigid_spatial(
     coefficients: FloatArray,
     gradient: bool,
 ) -> tuple[float, FloatArray | None, FloatArray] | None:
-    """:func:`_ps_rigid_planar` in space: rigid links, revolute joints, point charges.
+    """:func:`ps_rigid_planar` in space: rigid links, revolute joints, point charges.
 
     ``xt`` is the ``(3, n + 1)`` chain nodes, ``pt`` the ``(3, M)`` points, ``axes`` and
     ``origins`` the ``(n, 3)`` world joint axes and origins. With ``h = r_b a + r_a b``, the
@@ -719,8 +731,8 @@ def _ps_rigid_spatial(
     return value, np.negative(np.einsum("nd,nd->n", axes, lever)), rv
 
 
-def _ps_spatial_min_distance(xt: FloatArray, rv: FloatArray, length: FloatArray) -> float:
-    """Smallest link-point distance from :func:`_ps_rigid_spatial`'s ``(3, n + 1, M)`` ``rv``."""
+def ps_spatial_min_distance(xt: FloatArray, rv: FloatArray, length: FloatArray) -> float:
+    """Smallest link-point distance from :func:`ps_rigid_spatial`'s ``(3, n + 1, M)`` ``rv``."""
     a = rv[:, :-1]  # start - point
     ab = xt[:, 1:] - xt[:, :-1]  # (3, n)
     u = np.einsum("dnm,dn->nm", a, ab)
@@ -730,8 +742,8 @@ def _ps_spatial_min_distance(xt: FloatArray, rv: FloatArray, length: FloatArray)
     return float(np.sqrt(np.einsum("dnm,dnm->nm", diff, diff).min()))
 
 
-def _ps_min_distance(work, ia) -> float:
-    """Smallest link-point distance from the ``work`` arrays of :func:`_ps_nodes`."""
+def ps_min_distance(work, ia) -> float:
+    """Smallest link-point distance from the ``work`` arrays of :func:`ps_nodes`."""
     rv, _, ab, l2 = work
     ra = rv[:, :, ia]  # start - point
     u = np.einsum("dms,ds->ms", ra, ab)
@@ -1359,7 +1371,7 @@ def _add_refined_gradients(ga, gb, refined, n_links: int) -> None:
             g_[:, x] += np.bincount(js, f_[x] * w_near, n_links)
 
 
-def _ss_nodes(xt, ia, ib, c0, d0, q1, q2, k, gradient):
+def ss_nodes(xt, ia, ib, c0, d0, q1, q2, k, gradient):
     """Segment-segment energy of links given by node indices: the lean kernel, no validation.
 
     ``xt`` is a contiguous ``(d, n)`` array of nodes; link ``s`` runs from node ``ia[s]`` to
@@ -1563,14 +1575,14 @@ def _planar_log_potential(ra, rb, length, axis, vec, gradient) -> NDArray:
 
 
 def _ss_nodes_planar(xt, ia, ib, c0, d0, q1, q2, k, gradient) -> tuple[float, FloatArray | None]:
-    """:func:`_ss_nodes` for planar chains (``xt`` is ``(2, n)``).
+    """:func:`ss_nodes` for planar chains (``xt`` is ``(2, n)``).
 
     In the plane the common perpendicular has length d = 0: W of :func:`_ss_general` has no
     solid-angle term, n' = e1 × e2 = sin θ is a scalar and n'/sin²θ = 1/n'. Vectors are complex
     numbers (one multiplication gives (A - C)·e1 and e1 × (A - C)); the potentials use the cheap
     ``log1p(2L/(S-L))`` where it is exact to an ulp (:func:`_planar_log_potential`), and V1m is
     rewritten with ``Y2 - c Y1 = y2c - σ_A (X2 - c X1)`` (fewer passes, same accuracy). Nearly
-    parallel and far ill-conditioned pairs go to :func:`_ss_refine`, as in :func:`_ss_nodes`.
+    parallel and far ill-conditioned pairs go to :func:`_ss_refine`, as in :func:`ss_nodes`.
     """
     n = xt.shape[1]
     ab = xt[:, ib] - xt[:, ia]  # (2, S)
@@ -1707,10 +1719,10 @@ def point_segment_distances(starts: ArrayLike, ends: ArrayLike, points: ArrayLik
     a0, b0 = _segments(starts, ends, "link")
     p = _coords(points, "points", a0.shape[1])
     _check_finite(starts=a0, ends=b0, points=p)
-    return _ps_distances(a0, b0, p)
+    return ps_distances(a0, b0, p)
 
 
-def _ps_distances(a0: FloatArray, b0: FloatArray, p: FloatArray) -> Distances:
+def ps_distances(a0: FloatArray, b0: FloatArray, p: FloatArray) -> Distances:
     """:func:`point_segment_distances` on finite float arrays, without validation."""
     ab = b0 - a0
     if ab.shape[1] == 2:  # the plane: complex coordinates, a third of the array operations
@@ -1775,10 +1787,10 @@ def segment_segment_distances(
     a0, b0 = _segments(starts, ends, "link")
     c0, d0 = _segments(src_starts, src_ends, "obstacle", a0.shape[1])
     _check_finite(starts=a0, ends=b0, src_starts=c0, src_ends=d0)
-    return _ss_distances(a0, b0, c0, d0)
+    return ss_distances(a0, b0, c0, d0)
 
 
-def _ss_distances(a0: FloatArray, b0: FloatArray, c0: FloatArray, d0: FloatArray) -> Distances:
+def ss_distances(a0: FloatArray, b0: FloatArray, c0: FloatArray, d0: FloatArray) -> Distances:
     """:func:`segment_segment_distances` on finite float arrays, without validation."""
     d1 = b0 - a0
     d2 = d0 - c0

@@ -169,7 +169,7 @@ class LinkDistances:
 
 def _ps_raw(state: ChainState, obstacles: ObstacleSet) -> coulomb.Distances:
     """Link/point-obstacle distances of ``state``, computed once per state and obstacle layout."""
-    return _memo(state, obstacles, "ps", lambda a, b: coulomb._ps_distances(a, b, obstacles.points))
+    return _memo(state, obstacles, "ps", lambda a, b: coulomb.ps_distances(a, b, obstacles.points))
 
 
 def _ss_raw(state: ChainState, obstacles: ObstacleSet) -> coulomb.Distances:
@@ -178,7 +178,7 @@ def _ss_raw(state: ChainState, obstacles: ObstacleSet) -> coulomb.Distances:
         state,
         obstacles,
         "ss",
-        lambda a, b: coulomb._ss_distances(a, b, obstacles.seg_starts, obstacles.seg_ends),
+        lambda a, b: coulomb.ss_distances(a, b, obstacles.seg_starts, obstacles.seg_ends),
     )
 
 
@@ -368,7 +368,7 @@ class ElectricPotential(Potential):
     def _rigid_plan(self, key: _FieldKey) -> _RigidPlan | None:
         """The fused kernel's constants and point coefficients, or ``None``.
 
-        The fused kernels (:func:`hrqp.coulomb._ps_rigid_planar`, ``_ps_rigid_spatial``) need
+        The fused kernels (:func:`hrqp.coulomb.ps_rigid_planar`, ``ps_rigid_spatial``) need
         links of fixed, nonzero length: revolute joints only. Their constants are rebuilt only
         when the charges or the number of point obstacles change, the coefficients only when
         the point obstacles move.
@@ -386,9 +386,9 @@ class ElectricPotential(Potential):
         if plan.obstacle_points != key.obstacle_points or plan.coefficients is None:
             if self.arm.is_planar:
                 p = np.ascontiguousarray(obs.points).view(np.complex128).ravel()
-                coeff = coulomb._planar_point_coefficients(p, obs.point_charges)
+                coeff = coulomb.planar_point_coefficients(p, obs.point_charges)
             else:
-                coeff = coulomb._spatial_point_coefficients(obs.points, obs.point_charges)
+                coeff = coulomb.spatial_point_coefficients(obs.points, obs.point_charges)
             plan = self._plan = plan._replace(
                 obstacle_points=key.obstacle_points, coefficients=coeff
             )
@@ -437,7 +437,7 @@ class ElectricPotential(Potential):
         plan = self._rigid_plan(key)
         result = None
         if plan is not None and self.arm.is_planar:
-            result = coulomb._ps_rigid_planar(
+            result = coulomb.ps_rigid_planar(
                 state.points.view(np.complex128).ravel(),
                 state.axes,
                 obs.points.view(np.complex128).ravel(),
@@ -446,7 +446,7 @@ class ElectricPotential(Potential):
                 gradient,
             )
         elif plan is not None:
-            result = coulomb._ps_rigid_spatial(
+            result = coulomb.ps_rigid_spatial(
                 np.ascontiguousarray(state.points.T),
                 state.axes,
                 state.origins,
@@ -469,7 +469,7 @@ class ElectricPotential(Potential):
         obs = self.obstacles
         if not self.charged.size:
             return 0.0, np.zeros_like(state.points) if gradient else None, None
-        return coulomb._ps_nodes(
+        return coulomb.ps_nodes(
             np.ascontiguousarray(state.points.T),
             *self._ends,
             obs.points,
@@ -484,7 +484,7 @@ class ElectricPotential(Potential):
         obs = self.obstacles
         if not self.charged.size:
             return 0.0, np.zeros_like(state.points) if gradient else None
-        return coulomb._ss_nodes(
+        return coulomb.ss_nodes(
             np.ascontiguousarray(state.points.T),
             *self._ends,
             obs.seg_starts,
@@ -538,12 +538,12 @@ class ElectricPotential(Potential):
                 length = self._plan.chain.length
                 if self.arm.is_planar:
                     z = state.points.view(np.complex128).ravel()
-                    d = coulomb._ps_planar_min_distance(z, fused[1], length)
+                    d = coulomb.ps_planar_min_distance(z, fused[1], length)
                 else:
                     xt = np.ascontiguousarray(state.points.T)
-                    d = coulomb._ps_spatial_min_distance(xt, fused[1], length)
+                    d = coulomb.ps_spatial_min_distance(xt, fused[1], length)
             elif fresh and cache.work is not None:
-                d = coulomb._ps_min_distance(cache.work, self._ends[0])
+                d = coulomb.ps_min_distance(cache.work, self._ends[0])
             else:
                 d = float(_ps_raw(state, obs).distance[self._ends[0]].min(initial=np.inf))
             distance = min(distance, d)

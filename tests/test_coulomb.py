@@ -257,7 +257,7 @@ def test_far_nearly_parallel_gradients_match_mpmath(dim):
     for a, b, c, d in zip(starts, ends, cs, ds, strict=True):
         ref = _mp_pair_gradient(a, b, c, d)
         pub = cm.segment_segment_energy(a[None], b[None], [1.0], c[None], d[None], [1.0])
-        _, chain = cm._ss_nodes(
+        _, chain = cm.ss_nodes(
             np.ascontiguousarray(np.array([a, b]).T), slice(0, 1), slice(1, 2), c[None], d[None],
             np.ones(1), np.ones(1), 1.0, True,
         )  # fmt: skip
@@ -646,7 +646,7 @@ def test_chain_kernel_matches_public_kernels(dim):
     qs, qp = rng.uniform(0.5, 2.0, 12), rng.uniform(0.5, 2.0, 6)
     ref = cm.point_segment_energy(nodes[:-1], nodes[1:], qs, pts, qp, 1.7)
     pair = cm.point_segment_pair_energies(nodes[:-1], nodes[1:], qs, pts, qp, 1.7)
-    value, grad, work = cm._ps_nodes(
+    value, grad, work = cm.ps_nodes(
         np.ascontiguousarray(nodes.T), slice(0, 12), slice(1, 13), pts, qp, qs, 1.7, True
     )
     assert value == pytest.approx(ref.value, rel=1e-13)
@@ -656,19 +656,19 @@ def test_chain_kernel_matches_public_kernels(dim):
     expect[1:] += ref.grad_end
     np.testing.assert_allclose(grad, expect, rtol=0, atol=1e-12 * np.abs(expect).max())
     dmin = cm.point_segment_distances(nodes[:-1], nodes[1:], pts).distance.min()
-    assert cm._ps_min_distance(work, slice(0, 12)) == pytest.approx(dmin, rel=1e-12)
+    assert cm.ps_min_distance(work, slice(0, 12)) == pytest.approx(dmin, rel=1e-12)
 
 
 def test_chain_kernel_keeps_safety_checks():
     nodes = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.0], [2.0, 1.0]])
     with pytest.raises(ParameterError):
-        cm._ps_nodes(
+        cm.ps_nodes(
             np.ascontiguousarray(nodes.T), slice(0, 3), slice(1, 4),
             np.array([[5.0, 5.0]]), np.ones(1), np.ones(3), 1.0, True,
         )  # fmt: skip
     nodes = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 1.0]])
     with pytest.raises(ContactError):
-        cm._ps_nodes(
+        cm.ps_nodes(
             np.ascontiguousarray(nodes.T), slice(0, 2), slice(1, 3),
             np.array([[0.5, 0.0]]), np.ones(1), np.ones(2), 1.0, False,
         )  # fmt: skip
@@ -731,7 +731,7 @@ def test_segment_chain_kernel_matches_public_kernel(dim, gradient):
     pair = cm.segment_segment_pair_energies(nodes[:-1], nodes[1:], q1, c, d, q2, 1.7)
     n = nodes.shape[0]
     xt = np.ascontiguousarray(nodes.T)
-    value, grad = cm._ss_nodes(xt, slice(0, n - 1), slice(1, n), c, d, q1, q2, 1.7, gradient)
+    value, grad = cm.ss_nodes(xt, slice(0, n - 1), slice(1, n), c, d, q1, q2, 1.7, gradient)
     assert value == pytest.approx(ref.value, rel=1e-13)
     assert value == pytest.approx(pair.sum(), rel=1e-13)
     if not gradient:
@@ -743,7 +743,7 @@ def test_segment_chain_kernel_matches_public_kernel(dim, gradient):
     np.testing.assert_allclose(grad, expect, rtol=0, atol=1e-11 * np.abs(expect).max())
     # independent links: nodes 0:S are the starts, S:2S the ends
     a, b = nodes[:-1], nodes[1:]
-    value, grad = cm._ss_nodes(
+    value, grad = cm.ss_nodes(
         np.ascontiguousarray(np.vstack([a, b]).T), slice(0, n - 1), slice(n - 1, 2 * n - 2),
         c, d, q1, q2, 1.7, True,
     )  # fmt: skip
@@ -757,23 +757,23 @@ def test_segment_chain_kernel_keeps_safety_checks():
     nodes = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.0], [2.0, 1.0]])
     c, d = np.array([[5.0, 5.0]]), np.array([[6.0, 5.0]])
     with pytest.raises(ParameterError):  # zero-length link
-        cm._ss_nodes(
+        cm.ss_nodes(
             np.ascontiguousarray(nodes.T), slice(0, 3), slice(1, 4), c, d, np.ones(1), np.ones(3),
             1.0, True,
         )  # fmt: skip
     nodes = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 1.0]])
     xt = np.ascontiguousarray(nodes.T)
     with pytest.raises(ParameterError):  # zero-length obstacle
-        cm._ss_nodes(xt, slice(0, 2), slice(1, 3), c, c, np.ones(2), np.ones(1), 1.0, True)
+        cm.ss_nodes(xt, slice(0, 2), slice(1, 3), c, c, np.ones(2), np.ones(1), 1.0, True)
     c, d = np.array([[0.4, 0.0]]), np.array([[0.4, 0.8]])  # T contact: finite energy ...
-    value, _ = cm._ss_nodes(xt, slice(0, 2), slice(1, 3), c, d, np.ones(2), np.ones(1), 1.0, False)
+    value, _ = cm.ss_nodes(xt, slice(0, 2), slice(1, 3), c, d, np.ones(2), np.ones(1), 1.0, False)
     ref = cm.segment_segment_pair_energies(nodes[:-1], nodes[1:], np.ones(2), c, d, [1.0])
     assert value == pytest.approx(ref.sum(), rel=1e-13)
     with pytest.raises(ContactError):  # ... but infinite force
-        cm._ss_nodes(xt, slice(0, 2), slice(1, 3), c, d, np.ones(2), np.ones(1), 1.0, True)
+        cm.ss_nodes(xt, slice(0, 2), slice(1, 3), c, d, np.ones(2), np.ones(1), 1.0, True)
     c, d = np.array([[1.0, 0.0]]), np.array([[1.5, 3.0]])  # an obstacle end on a chain point
     with pytest.raises(ContactError):
-        cm._ss_nodes(xt, slice(0, 2), slice(1, 3), c, d, np.ones(2), np.ones(1), 1.0, True)
+        cm.ss_nodes(xt, slice(0, 2), slice(1, 3), c, d, np.ones(2), np.ones(1), 1.0, True)
     c, d = np.array([[0.5, 0.0]]), np.array([[3.0, 0.0]])  # collinear overlap: infinite energy
     with pytest.raises(ContactError):
-        cm._ss_nodes(xt, slice(0, 2), slice(1, 3), c, d, np.ones(2), np.ones(1), 1.0, False)
+        cm.ss_nodes(xt, slice(0, 2), slice(1, 3), c, d, np.ones(2), np.ones(1), 1.0, False)

@@ -1,4 +1,4 @@
-"""The planar segment-segment chain kernel (``coulomb._ss_nodes`` on ``(2, n)`` nodes).
+"""The planar segment-segment chain kernel (``coulomb.ss_nodes`` on ``(2, n)`` nodes).
 
 Oracles: scipy ``dblquad`` of the defining double integrals (energy and its gradient), fourth
 order finite differences, and the 3-D kernel on the z = 0 embedding of the same scene (a separate
@@ -25,7 +25,7 @@ def _chain(nodes):
 
 def _planar(nodes, c, d, q1, q2, gradient=True):
     xt, ia, ib = _chain(nodes)
-    return cm._ss_nodes(xt, ia, ib, c, d, q1, q2, K, gradient)
+    return cm.ss_nodes(xt, ia, ib, c, d, q1, q2, K, gradient)
 
 
 def _embedded(nodes, c, d, q1, q2, gradient=True):
@@ -35,7 +35,7 @@ def _embedded(nodes, c, d, q1, q2, gradient=True):
         return np.hstack([np.asarray(p, dtype=float), np.zeros((len(p), 1))])
 
     xt, ia, ib = _chain(z0(nodes))
-    value, grad = cm._ss_nodes(xt, ia, ib, z0(c), z0(d), q1, q2, K, gradient)
+    value, grad = cm.ss_nodes(xt, ia, ib, z0(c), z0(d), q1, q2, K, gradient)
     return value, None if grad is None else grad[:, :2]
 
 
@@ -213,10 +213,10 @@ def test_planar_chain_index_arrays_and_no_obstacles():
     nodes, c, d, q1, q2 = _scene(np.random.default_rng(4), n=20, m=6)
     xt, ia, ib = _chain(nodes)
     n = nodes.shape[0]
-    value, grad = cm._ss_nodes(xt, ia, ib, c, d, q1, q2, K, True)
-    v2, g2 = cm._ss_nodes(xt, np.arange(n - 1), np.arange(1, n), c, d, q1, q2, K, True)
+    value, grad = cm.ss_nodes(xt, ia, ib, c, d, q1, q2, K, True)
+    v2, g2 = cm.ss_nodes(xt, np.arange(n - 1), np.arange(1, n), c, d, q1, q2, K, True)
     assert v2 == pytest.approx(value, rel=1e-15)
     np.testing.assert_allclose(g2, grad, rtol=0, atol=1e-14 * np.abs(grad).max())
-    value, grad = cm._ss_nodes(xt, ia, ib, c[:0], d[:0], q1, q2[:0], K, True)
+    value, grad = cm.ss_nodes(xt, ia, ib, c[:0], d[:0], q1, q2[:0], K, True)
     assert value == 0.0
     np.testing.assert_array_equal(grad, np.zeros_like(nodes))

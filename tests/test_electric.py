@@ -262,8 +262,8 @@ def test_link_distances_are_computed_once_per_state_and_follow_moved_obstacles(m
     from hrqp.electric import link_distances
 
     calls = []
-    real = coulomb._ps_distances
-    monkeypatch.setattr(coulomb, "_ps_distances", lambda *a: calls.append(1) or real(*a))
+    real = coulomb.ps_distances
+    monkeypatch.setattr(coulomb, "ps_distances", lambda *a: calls.append(1) or real(*a))
     arm = Arm.planar(6, 0.5)
     ob = PointCharge([1.0, 1.0])
     scene = ObstacleSet([ob])
