@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
+import qpsolvers
 
 from hrqp import Arm
 
@@ -148,3 +149,39 @@ def write_scenario(folder: Path, text: str) -> Path:
     path = folder / "s.toml"
     path.write_text(text)
     return path
+
+
+PERSISTENT_SOLVERS = ["osqp", "clarabel"]
+"""The backends with a persistent workspace."""
+
+
+def circle_target(x0: np.ndarray, t: float) -> np.ndarray:
+    """``x0`` moved along a 0.8 m circle at 0.7 rad/s, ``t`` s in."""
+    return x0 + 0.8 * np.array([np.cos(0.7 * t) - 1.0, np.sin(0.7 * t)])
+
+
+def exact_qp(form):
+    """The QP of ``form`` solved by daqp (an exact active-set method) on the dense problem."""
+    return qpsolvers.solve_problem(form.problem().dense().to_qpsolvers(sparse=False), "daqp").x
+
+
+def long_arm_scene(seed: int, n: int = 1000):
+    """A seeded clutter scene's arm, start, potential and limits (hrqp.audit.clutter_scene)."""
+    from hrqp.audit import clutter_scene
+
+    scene = clutter_scene("planar", n, seed)
+    return scene.arm, scene.q0, scene.potential, scene.limits
+
+
+def qp_tick_data(rng, n=12, k=3):
+    """Random data of one tick's QP: Jacobian, task velocity, gradient, box and ``k`` rows."""
+    jac = rng.normal(size=(2, n))
+    xdot = rng.normal(size=2)
+    grad = rng.normal(size=n)
+    lower = -rng.uniform(0.05, 0.3, n)
+    upper = rng.uniform(0.05, 0.3, n)
+    lower[0], upper[0] = -np.inf, np.inf
+    rows = rng.normal(size=(k, n))
+    rows[-1] = 0.0  # an inactive row
+    rows_upper = np.array([0.01, -0.02, np.inf])
+    return jac, xdot, grad, lower, upper, rows, rows_upper

@@ -1,4 +1,4 @@
-"""URDF generators, the committed robots and the command line."""
+"""URDF generators (hrqp.urdf) and the committed robots."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hrqp import Arm, __version__, errors
+from hrqp import Arm, errors
 from hrqp.cli import main
 from hrqp.urdf import planar_urdf, snake_urdf
 
@@ -46,15 +46,3 @@ def test_generator_rejects_bad_parameters():
         planar_urdf(3, -0.5)
     with pytest.raises(errors.ParameterError):
         planar_urdf(3, lower=1.0, upper=0.0)
-
-
-def test_cli_version(capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        main(["--version"])
-    assert exit_info.value.code == 0
-    assert __version__ in capsys.readouterr().out
-
-
-def test_cli_reports_typed_errors(capsys):
-    assert main(["urdf", "planar", "--links", "0"]) == 2
-    assert "error" in capsys.readouterr().err

@@ -1,10 +1,12 @@
-"""The QP controller (issue 4): equivalence with eq. 11, limits, robustness, formulations."""
+"""The QP controller (hrqp.qp.controller): eq. 11 without active limits, limits, robustness,
+the safe stop, the tick's budget."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import qpsolvers
+from conftest import PERSISTENT_SOLVERS, circle_target, exact_qp, long_arm_scene
 from scipy.optimize import minimize
 
 from hrqp import Arm, GradientProjection, StiffnessPotential, rollout
@@ -18,12 +20,7 @@ from hrqp.qp import (
     RowLimit,
     SolveStatus,
     VelocityLimit,
-    combine_bounds,
-    dense_problem,
 )
-from hrqp.qp.formulation import SparseFormulation
-
-PERSISTENT = ["osqp", "clarabel"]
 
 
 def _free_arm(n: int) -> Arm:
@@ -32,7 +29,7 @@ def _free_arm(n: int) -> Arm:
 
 
 # ------------------------------------------------------------------ equivalence with eq. 11
-@pytest.mark.parametrize("solver", PERSISTENT)
+@pytest.mark.parametrize("solver", PERSISTENT_SOLVERS)
 @pytest.mark.parametrize("n", [10, 20, 100])
 def test_equals_gradient_projection_without_active_inequalities(solver, n, rng):
     arm = _free_arm(n)
@@ -54,7 +51,7 @@ def test_equivalence_with_a_spatial_arm(rng):
     arm = Arm.snake(12, 0.3, lower=-50, upper=50, velocity=1e5)
     pot = StiffnessPotential(1.0, np.zeros(12), arm)
     gp = GradientProjection(arm, pot)
-    for solver in PERSISTENT:
+    for solver in PERSISTENT_SOLVERS:
         qp = QPController(arm, pot, solver)
         q = rng.uniform(-0.5, 0.5, 12)
         target = arm.tip_position(q) + 0.1
@@ -77,7 +74,7 @@ def _limits_task():
     return arm, pot, q0, goal, reference
 
 
-@pytest.mark.parametrize("solver", [*PERSISTENT, "daqp"])
+@pytest.mark.parametrize("solver", [*PERSISTENT_SOLVERS, "daqp"])
 def test_limits_hold_where_gradient_projection_breaks_them(solver):
     arm, pot, q0, goal, reference = _limits_task()
     free = rollout(GradientProjection(arm, pot), q0, reference, 0.01, 300)
@@ -111,7 +108,7 @@ def test_constrained_tick_matches_an_active_set_solver(rng):
     np.testing.assert_allclose(commands["clarabel"], commands["daqp"], atol=1e-5)
 
 
-@pytest.mark.parametrize("solver", PERSISTENT)
+@pytest.mark.parametrize("solver", PERSISTENT_SOLVERS)
 def test_velocity_limits_never_exceeded(solver, rng):
     arm = Arm.planar(20, 0.5, lower=-3.0, upper=3.0, velocity=0.5)
     pot = StiffnessPotential(1.0, np.zeros(20), arm)
@@ -152,7 +149,7 @@ def test_continuous_joints_are_unbounded_in_position():
 
 
 # ------------------------------------------------------------------ robustness
-@pytest.mark.parametrize("solver", [*PERSISTENT, "daqp"])
+@pytest.mark.parametrize("solver", [*PERSISTENT_SOLVERS, "daqp"])
 def test_start_outside_a_limit_recovers(solver, rng):
     arm = Arm.planar(10, 0.5, lower=-0.5, upper=0.5, velocity=1.0)
     pot = StiffnessPotential(1.0, np.zeros(10), arm)
@@ -167,7 +164,7 @@ def test_start_outside_a_limit_recovers(solver, rng):
     assert np.abs(run.qdot).max() <= 1.0
 
 
-@pytest.mark.parametrize("solver", PERSISTENT)
+@pytest.mark.parametrize("solver", PERSISTENT_SOLVERS)
 def test_unreachable_target(solver):
     arm = Arm.planar(10, 0.5, lower=-1.0, upper=1.0, velocity=2.0)
     pot = StiffnessPotential(1.0, np.zeros(10), arm)
@@ -185,7 +182,7 @@ def test_unreachable_target(solver):
     assert np.abs(run.q).max() <= 1.0 + 1e-9
 
 
-@pytest.mark.parametrize("solver", PERSISTENT)
+@pytest.mark.parametrize("solver", PERSISTENT_SOLVERS)
 def test_a_relaxed_task_names_the_limits_that_bind(solver):
     arm = Arm.planar(6, 0.5, lower=-1.0, upper=1.0, velocity=0.5)
     q = np.full(6, 0.2)
@@ -247,7 +244,7 @@ def _elastic_reference(qp: QPController, q: np.ndarray, target: np.ndarray) -> n
     return x[:n]
 
 
-@pytest.mark.parametrize("solver", [*PERSISTENT, "daqp"])
+@pytest.mark.parametrize("solver", [*PERSISTENT_SOLVERS, "daqp"])
 def test_infeasible_rows_give_the_least_violating_command(solver):
     # Contradicting rows: the hard QP is infeasible, the elastic QP violates them least.
     arm = Arm.planar(6, 0.5, lower=-0.5, upper=0.5, velocity=1.0)
@@ -323,132 +320,7 @@ def test_unknown_solver():
         QPController(arm, StiffnessPotential(1.0, np.zeros(3), arm), "no-such-solver")
 
 
-def test_combine_bounds_priorities():
-    vel = (np.array([-1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0]))
-    pos = (np.array([-5.0, -30.0, 0.2]), np.array([5.0, -20.0, 0.5]))  # joint 1 far outside
-    acc = (np.array([0.9, -0.1, -0.1]), np.array([1.5, 0.1, 0.1]))
-    lo, hi = combine_bounds([vel, pos, acc])
-    np.testing.assert_array_equal(lo, [0.9, -1.0, 0.2])
-    np.testing.assert_array_equal(hi, [1.0, -1.0, 0.2])
-
-
-@pytest.mark.parametrize("speed", [0.5, np.inf])
-def test_every_box_limit_writes_the_combined_box(speed, rng):
-    # The contract of BoxLimit.write_bounds (each limit narrows the box of the limits before
-    # it); combine_bounds of compute_bounds (intersect, pin where empty) is the oracle. Joints
-    # inside, near and far outside their limits, continuous joints, several tick lengths.
-    n = 40
-    arm = Arm.planar(n, 0.1, lower=-1.0, upper=1.0, velocity=2.0)
-    lower, upper = np.full(n, -1.0), np.full(n, 1.0)
-    lower[:4], upper[:4] = -np.inf, np.inf  # continuous joints
-    limit = np.full(n, 0.5)
-    limit[::3] = speed  # some joints without (or with the same) speed limit
-    vel, pos = VelocityLimit(arm, limit), PositionLimit(arm, gain=0.7, lower=lower, upper=upper)
-    acc = AccelerationLimit(arm, 30.0)
-    for limits in ([pos, vel], [pos, vel, AccelerationLimit(arm, np.inf)], [acc, vel, pos]):
-        ctrl = QPController(arm, StiffnessPotential(1.0, np.zeros(n), arm), "osqp", limits)
-        ordered = sorted(limits, key=lambda b: b.priority)
-        for dt in (1e-3, 0.01, 0.5):
-            theta = rng.uniform(-3.0, 3.0, n)
-            theta[4:8] = [-1.0, 1.0, -1.0 - 1e-12, 1.0 + 1e-12]  # at and just past a limit
-            state = arm.kinematics(arm.configuration(theta))
-            got = ctrl.bounds(state, dt)
-            want = combine_bounds([b.compute_bounds(state, dt, np.zeros(n)) for b in ordered])
-            np.testing.assert_array_equal(got[0], want[0])
-            np.testing.assert_array_equal(got[1], want[1])
-            assert np.all(got[0] <= got[1])
-
-
 # ------------------------------------------------------------------ formulations and workspaces
-def _tick_data(rng, n=12, k=3):
-    jac = rng.normal(size=(2, n))
-    xdot = rng.normal(size=2)
-    grad = rng.normal(size=n)
-    lower = -rng.uniform(0.05, 0.3, n)
-    upper = rng.uniform(0.05, 0.3, n)
-    lower[0], upper[0] = -np.inf, np.inf
-    rows = rng.normal(size=(k, n))
-    rows[-1] = 0.0  # an inactive row
-    rows_upper = np.array([0.01, -0.02, np.inf])
-    return jac, xdot, grad, lower, upper, rows, rows_upper
-
-
-def test_sparse_and_dense_formulations_agree(rng):
-    jac, xdot, grad, lower, upper, rows, rows_upper = _tick_data(rng)
-    form = SparseFormulation(12, 2, 3, 1e4)
-    form.fill(jac, xdot, grad, 1e3, lower, upper, rows, rows_upper)
-    sparse = form.problem().dense()
-    dense = dense_problem(jac, xdot, grad, 1e3, 1e4, lower, upper, rows, rows_upper)
-    np.testing.assert_array_equal(sparse.A, dense.A)
-    np.testing.assert_array_equal(sparse.P, dense.P)
-    np.testing.assert_array_equal(sparse.q, dense.q)
-    np.testing.assert_array_equal(sparse.l, dense.l)
-    np.testing.assert_array_equal(sparse.u, dense.u)
-    x_sparse = qpsolvers.solve_problem(form.problem().to_qpsolvers(), solver="clarabel").x
-    x_dense = qpsolvers.solve_problem(dense.to_qpsolvers(sparse=False), solver="daqp").x
-    np.testing.assert_allclose(x_sparse, x_dense, atol=1e-6)
-
-
-def test_large_row_block_copies_only_the_rows_in_use(rng):
-    # Above PREFIX_COPY_MIN fill writes the rows up to the last used one and zeroes the rows it
-    # wrote before; the dense formulation (with the unused rows zero, as RowLimit promises) is
-    # the oracle, tick after tick as the number of used rows rises and falls.
-    from hrqp.qp.formulation import PREFIX_COPY_MIN
-
-    n, k = 300, 20
-    assert n * k >= PREFIX_COPY_MIN
-    form = SparseFormulation(n, 2, k, 10.0)
-    for used in (20, 5, 0, 12, 3, 20):
-        jac, xdot, grad = rng.normal(size=(2, n)), rng.normal(size=2), rng.normal(size=n)
-        rows = np.zeros((k, n))
-        rows[:used] = rng.normal(size=(used, n))
-        rows_upper = np.full(k, np.inf)
-        rows_upper[:used] = rng.uniform(0.0, 1.0, used)
-        lower, upper = -np.ones(n), np.ones(n)
-        form.fill(jac, xdot, grad, 100.0, lower, upper, rows, rows_upper)
-        dense = dense_problem(jac, xdot, grad, 100.0, 10.0, lower, upper, rows, rows_upper)
-        got = form.problem().dense()
-        np.testing.assert_array_equal(got.A, dense.A)
-        np.testing.assert_array_equal(got.u, dense.u)
-        np.testing.assert_array_equal(got.l, dense.l)
-    # A row with h = +inf but nonzero values (against the contract) past the last used row is
-    # stored as zero: the same QP, since such a row constrains nothing.
-    rows = rng.normal(size=(k, n))
-    rows_upper = np.full(k, np.inf)
-    rows_upper[:2] = 1.0
-    form.fill(jac, xdot, grad, 100.0, lower, upper, rows, rows_upper)
-    np.testing.assert_array_equal(form.row_block[:, :2], rows[:2].T)
-    assert not form.row_block[:, 2:].any()
-
-
-@pytest.mark.parametrize("solver", PERSISTENT)
-def test_persistent_workspace_matches_fresh_solve_qp(solver, rng):
-    from hrqp.qp import make_backend
-
-    backend = make_backend(solver)
-    form = SparseFormulation(12, 2, 3, 1e4)
-    for _ in range(4):  # later solves go through the in-place update path
-        jac, xdot, grad, lower, upper, rows, rows_upper = _tick_data(rng)
-        form.fill(jac, xdot, grad, 1e3, lower, upper, rows, rows_upper)
-        got = backend.solve(form).x
-        prob = form.problem().to_qpsolvers()
-        fresh = qpsolvers.solve_qp(
-            prob.P,
-            prob.q,
-            prob.G,
-            prob.h,
-            prob.A,
-            prob.b,
-            prob.lb,
-            prob.ub,
-            solver=solver,
-            **(
-                {"eps_abs": 1e-8, "eps_rel": 1e-8, "polishing": True, "max_iter": 100000}
-                if solver == "osqp"
-                else {}
-            ),
-        )
-        np.testing.assert_allclose(got, fresh, atol=1e-6)
 
 
 def test_failed_solve_falls_back_to_a_second_backend_then_to_the_safe_command():
@@ -472,113 +344,6 @@ def test_failed_solve_falls_back_to_a_second_backend_then_to_the_safe_command():
     alone = QPController(arm, potential, Failing(), fallback=None)
     np.testing.assert_array_equal(alone.step(q, target, 0.01), np.zeros(10))
     assert alone.status.code is QPStatusCode.SAFE_STOP
-
-
-def test_osqp_restarts_rho_after_an_adaptive_update():
-    # A rho tuned to one tick's active set must not stick (it tripled the iterations).
-    arm = Arm.planar(20, 0.5, lower=-1.0, upper=1.0, velocity=2.0)
-    from hrqp.obstacles import ObstacleSet, PointCharge
-
-    obstacles = ObstacleSet(
-        [PointCharge([x, y], 1.0, radius=0.05) for x in (2.0, 4.0, 6.0, 8.0) for y in (0.6, -0.6)]
-    )
-    limits = [VelocityLimit(arm), PositionLimit(arm), ClearanceLimit(arm, obstacles)]
-    from hrqp.qp import OSQPBackend
-
-    # OSQP on every tick (no active-set guess), so that its iterations are what is measured.
-    osqp = OSQPBackend(active_set=False)
-    qp = QPController(arm, StiffnessPotential(1.0, np.zeros(20), arm), osqp, limits)
-    # A limit carries state from tick to tick (velocities, shortfalls): one per controller.
-    ref_limits = [VelocityLimit(arm), PositionLimit(arm), ClearanceLimit(arm, obstacles)]
-    ref_qp = QPController(arm, StiffnessPotential(1.0, np.zeros(20), arm), "clarabel", ref_limits)
-    q = np.full(20, 0.02)
-    x0 = arm.tip_position(q)
-    iterations, active = [], 0
-    for i in range(60):
-        target = x0 + 0.8 * np.array([np.cos(0.01 * i) - 1.0, np.sin(0.01 * i)])
-        got = qp.step(q, target, 0.01)
-        iterations.append(qp.status.iterations)
-        active += qp.status.active_rows > 0
-        np.testing.assert_allclose(got, ref_qp.step(q, target, 0.01), atol=1e-6)
-        q = q + 0.01 * got
-    assert active > 30
-    assert np.median(iterations) <= 50  # 125 with a sticky rho, the dual-gap test, 25-step checks
-
-
-def test_osqp_solves_with_the_used_rows_only(rng):
-    # Rows with h = +inf constrain nothing: the OSQP backend drops them (one workspace per
-    # number of used rows) and must agree with the full K-row workspace and with Clarabel.
-    from hrqp.qp import ClarabelBackend, OSQPBackend
-
-    n, k = 12, 5
-    compact = OSQPBackend(active_set=False)  # OSQP every time: its workspaces count
-    full, clarabel = OSQPBackend(compact=False, active_set=False), ClarabelBackend()
-    form = SparseFormulation(n, 2, k, 1e4)
-    counts = set()
-    for used in [0, 2, 5, 2, 1, 0, 3, 2]:
-        jac, xdot, grad, lower, upper, _, _ = _tick_data(rng, n=n, k=k)
-        rows = np.zeros((k, n))
-        rows_upper = np.full(k, np.inf)
-        which = rng.choice(k, used, replace=False)
-        rows[which] = rng.normal(size=(used, n))
-        rows_upper[which] = rng.uniform(-0.02, 0.02, used)
-        form.fill(jac, xdot, grad, 1e3, lower, upper, rows, rows_upper)
-        np.testing.assert_array_equal(form.used_rows(), np.sort(which))
-        got = compact.solve(form)
-        assert got.status is SolveStatus.SOLVED
-        np.testing.assert_allclose(got.x, full.solve(form).x, atol=1e-6)
-        np.testing.assert_allclose(got.x, clarabel.solve(form).x, atol=1e-6)
-        counts.add(used)
-    assert compact.workspaces == len(counts)
-    assert full.workspaces == 1
-    compact.reset()
-    assert compact.workspaces == 0
-
-
-def test_a_non_finite_solution_is_never_a_command():
-    from hrqp.qp import BackendResult, QPBackend, QPStatusCode
-
-    class NaNBackend(QPBackend):
-        name = "nan"
-
-        def solve(self, form):
-            return BackendResult(np.full(form.nz, np.nan), SolveStatus.SOLVED, 1, 0.0, "nan")
-
-    arm = Arm.planar(6)
-    ctrl = QPController(arm, StiffnessPotential(1.0, np.zeros(6), arm), NaNBackend(), fallback=None)
-    q = np.full(6, 0.1)
-    qdot = ctrl.step(q, arm.tip_position(q) + [0.05, 0.0], 0.01)
-    assert np.isfinite(qdot).all()
-    assert ctrl.status.code is QPStatusCode.SAFE_STOP
-
-
-def _exact(form):
-    """The QP of ``form`` solved by daqp (an exact active-set method) on the dense problem."""
-    return qpsolvers.solve_problem(form.problem().dense().to_qpsolvers(sparse=False), "daqp").x
-
-
-def test_osqp_prefix_and_gathered_rows_agree(rng):
-    # The OSQP backend reads rows 0..k-1 straight from the formulation and gathers any other
-    # row set; mixing both on one workspace must give the exact QP solution (daqp).
-    from hrqp.qp import OSQPBackend
-
-    n, k = 10, 4
-    compact = OSQPBackend(active_set=False)  # OSQP every time: its workspaces count
-    form = SparseFormulation(n, 2, k, 10.0)
-    solved = 0
-    for which in [[0, 1], [1, 3], [0, 1], [2, 3], [0, 1, 2], [0, 2, 3], [], [0]]:
-        jac, xdot, grad, lower, upper, _, _ = _tick_data(rng, n=n, k=k)
-        rows = np.zeros((k, n))
-        rows_upper = np.full(k, np.inf)
-        rows[which] = rng.normal(size=(len(which), n))
-        rows_upper[which] = rng.uniform(0.0, 0.02, len(which))  # qdot = 0 stays feasible
-        form.fill(jac, xdot, grad, 100.0, lower, upper, rows, rows_upper)
-        got = compact.solve(form)
-        if got.status is not SolveStatus.SOLVED:  # OSQP's ADMM can stall on a random QP (the
-            continue  # controller then falls back to Clarabel): nothing to compare
-        solved += 1
-        np.testing.assert_allclose(got.x, _exact(form), rtol=0, atol=1e-6)
-    assert solved >= 6
 
 
 def test_status_fields_are_the_returned_commands(rng):
@@ -651,7 +416,7 @@ def test_active_set_answers_are_the_exact_optimum(scene):
         form = qp.formulation
         ref = tight.solve(form).x[:n]
         np.testing.assert_allclose(qdot, np.clip(ref, qp.lower, qp.upper), rtol=0, atol=1e-6)
-        exact = np.clip(_exact(form)[:n], qp.lower, qp.upper)
+        exact = np.clip(exact_qp(form)[:n], qp.lower, qp.upper)
         np.testing.assert_allclose(qdot, exact, rtol=0, atol=1e-6)
         solver = qp.backend.active_set
         if qp.status.message.startswith("solved (active set"):  # answered by the active set
@@ -768,64 +533,16 @@ def test_braking_after_a_failure_keeps_the_clearance(seed):
 
 
 # ------------------------------------------------------------------------ the tick's budget
-def _long_arm_scene(seed: int, n: int = 1000):
-    from hrqp.audit import clutter_scene
-
-    scene = clutter_scene("planar", n, seed)
-    return scene.arm, scene.q0, scene.potential, scene.limits
-
-
-class _Recorder:
-    """A backend that keeps every result of the one it wraps."""
-
-    checks_finite = True
-
-    def __init__(self, inner) -> None:
-        self.inner, self.name, self.results = inner, inner.name, []
-
-    def solve(self, form):
-        self.results.append(self.inner.solve(form))
-        return self.results[-1]
-
-    def reset(self):
-        self.inner.reset()
-
-    def set_time_limit(self, seconds):
-        self.inner.set_time_limit(seconds)
-
-
-def _circle(x0: np.ndarray, t: float) -> np.ndarray:
-    return x0 + 0.8 * np.array([np.cos(0.7 * t) - 1.0, np.sin(0.7 * t)])
-
-
-def test_osqp_iterations_stay_in_budget_with_the_re_solve_at_n_1000():
-    """The N = 1000 worst-tick case: OSQP alone (no active-set steps), no time limit. Every
-    solve, its re-solve after a failed polish included, keeps within ``max_iter``."""
-    from hrqp.qp import OSQPBackend, QPBackend
-
-    QPBackend.register(_Recorder)
-    arm, q, potential, limits = _long_arm_scene(seed=1)
-    budget = 120
-    backend = _Recorder(OSQPBackend({"max_iter": budget}, active_set=False))
-    qp = QPController(arm, potential, backend, limits, time_budget=10.0)
-    x0 = arm.tip_position(q)
-    for i in range(40):
-        qdot = qp.step(q, _circle(x0, 0.01 * i), 0.01)
-        assert np.isfinite(qdot).all()
-        assert qp.status.code is not QPStatusCode.SAFE_STOP, qp.status
-        q = arm.integrate(q, 0.01 * qdot)
-    assert max(r.iterations for r in backend.results) <= budget
-    assert any("re-solved" in r.message for r in backend.results)  # the re-solve ran
 
 
 def test_a_spent_time_budget_ends_in_the_safe_stop_and_says_so():
     """OSQP stops at the time budget; no fallback starts after it; the stop is the command."""
     from hrqp.qp import OSQPBackend
 
-    arm, q, potential, limits = _long_arm_scene(seed=2, n=300)
+    arm, q, potential, limits = long_arm_scene(seed=2, n=300)
     backend = OSQPBackend(active_set=False)
     qp = QPController(arm, potential, backend, limits, time_budget=1e-7)
-    qdot = qp.step(q, _circle(arm.tip_position(q), 0.0), 0.01)
+    qdot = qp.step(q, circle_target(arm.tip_position(q), 0.0), 0.01)
     assert qp.status.budget_spent
     assert qp.status.code is QPStatusCode.SAFE_STOP
     assert qp.status.stages == ("osqp:budget_spent", "brake"), qp.status.stages
@@ -835,9 +552,9 @@ def test_a_spent_time_budget_ends_in_the_safe_stop_and_says_so():
 def test_active_set_steps_past_the_budget_still_give_a_checked_answer():
     """The active-set steps are bounded by their step count, not the clock: an answer they
     finish after the budget is solved and checked, and the status says the budget ran out."""
-    arm, q, potential, limits = _long_arm_scene(seed=2, n=300)
+    arm, q, potential, limits = long_arm_scene(seed=2, n=300)
     qp = QPController(arm, potential, "osqp", limits, time_budget=1e-7)
-    qdot = qp.step(q, _circle(arm.tip_position(q), 0.0), 0.01)
+    qdot = qp.step(q, circle_target(arm.tip_position(q), 0.0), 0.01)
     assert qp.status.budget_spent
     assert qp.status.code in (QPStatusCode.OPTIMAL, QPStatusCode.SAFE_STOP), qp.status
     if qp.status.code is QPStatusCode.OPTIMAL:
