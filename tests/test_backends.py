@@ -188,3 +188,29 @@ def test_osqp_iterations_stay_in_budget_with_the_re_solve_at_n_1000():
         q = arm.integrate(q, 0.01 * qdot)
     assert max(r.iterations for r in backend.results) <= budget
     assert any("re-solved" in r.message for r in backend.results)  # the re-solve ran
+
+
+BACKENDS = sorted({"osqp", "clarabel", *qpsolvers.available_solvers})
+"""Every backend hrqp can run here: the persistent two and each installed qpsolvers one."""
+
+TOL = {name: 1e-5 for name in BACKENDS} | {"proxqp": 1e-3}
+"""Agreement with the exact optimum (rad/s): proxqp runs on its defaults through qpsolvers,
+whose stopping test on the KKT residual leaves up to about 2.5e-4 here."""
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_every_backend_answers_the_exact_optimum_tick_after_tick(solver, rng):
+    # The backend contract: solve(form) -> BackendResult with the QP's optimum, on ticks whose
+    # data changes (box, rows, task), some rows binding and one never; daqp on the dense
+    # problem is the oracle.
+    from hrqp.qp import make_backend
+
+    backend = make_backend(solver)
+    form = SparseFormulation(12, 2, 3, 1e4)
+    for _ in range(5):
+        form.fill(*qp_tick_data(rng)[:3], 1e3, *qp_tick_data(rng)[3:])
+        result = backend.solve(form)
+        assert result.status in (SolveStatus.SOLVED, SolveStatus.INACCURATE)
+        assert result.x.shape == (form.nz,)
+        assert result.seconds >= 0.0
+        np.testing.assert_allclose(result.x[: form.nv], exact_qp(form)[: form.nv], atol=TOL[solver])
