@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -300,7 +301,27 @@ def _raise_point_contact(delta: NDArray, length: NDArray) -> None:
         raise ContactError(f"point charge {j} lies on link segment {i}: infinite energy")
 
 
-def _prepare_point_segment(starts, ends, seg_charges, points, point_charges, k):
+class _PointSegmentPairs(NamedTuple):
+    """Validated inputs and the shared pair arrays of the point-segment closed forms."""
+
+    a0: FloatArray
+    b0: FloatArray
+    p: FloatArray
+    qs: FloatArray
+    qp: FloatArray
+    e: Vec
+    length: FloatArray
+    phi: FloatArray
+    delta: FloatArray
+    ra: FloatArray
+    rb: FloatArray
+    ira: FloatArray
+    irb: FloatArray
+
+
+def _prepare_point_segment(
+    starts, ends, seg_charges, points, point_charges, k
+) -> _PointSegmentPairs:
     a0, b0 = _segments(starts, ends, "link")
     p = _coords(points, "points", a0.shape[1])
     qs = _charges(seg_charges, a0.shape[0], "seg_charges")
@@ -318,7 +339,7 @@ def _prepare_point_segment(starts, ends, seg_charges, points, point_charges, k):
     delta = _delta(ra, rb, [x * ira for x in a], [x * irb for x in b])
     _raise_point_contact(delta, length)
     phi = _potential(ra, rb, delta, length)
-    return a0, b0, p, qs, qp, e, length, phi, delta, ra, rb, ira, irb
+    return _PointSegmentPairs(a0, b0, p, qs, qp, e, length, phi, delta, ra, rb, ira, irb)
 
 
 def point_segment_pair_energies(
@@ -356,9 +377,9 @@ def point_segment_pair_energies(
     ShapeError, NonFiniteError, ParameterError
         For malformed, non-finite or zero-length input.
     """
-    out = _prepare_point_segment(starts, ends, seg_charges, points, point_charges, k)
-    qs, qp, length, phi = out[3], out[4], out[6], out[7]
-    return np.ascontiguousarray((phi * qp[:, None] * (k * qs / length)).T)
+    pairs = _prepare_point_segment(starts, ends, seg_charges, points, point_charges, k)
+    kql = k * pairs.qs / pairs.length
+    return np.ascontiguousarray((pairs.phi * pairs.qp[:, None] * kql).T)
 
 
 def point_segment_energy(
