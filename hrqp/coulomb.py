@@ -1392,28 +1392,56 @@ def _add_refined_gradients(ga, gb, refined, n_links: int) -> None:
             g_[:, x] += np.bincount(js, f_[x] * w_near, n_links)
 
 
-def ss_nodes(xt, ia, ib, c0, d0, q1, q2, k, gradient):
-    """Segment-segment energy of links given by node indices: the lean kernel, no validation.
+class _SSGeometry(NamedTuple):
+    """What :func:`_ss_geometry` computes for :func:`ss_nodes` (names as in the closed form)."""
 
-    ``xt`` is a contiguous ``(d, n)`` array of nodes; link ``s`` runs from node ``ia[s]`` to
-    node ``ib[s]`` (slices: ``0:n-1`` / ``1:n`` for a chain, ``0:S`` / ``S:2S`` for independent
-    segments); every node must be an end of some link. Per (obstacle, node) the vectors,
-    distances and unit vectors to the obstacle's end points and the obstacle's own potential
-    are computed once for the node's two links (:func:`_ss_general` has the formulas, which
-    this evaluates term by term on ``(M, S)`` arrays). The ``1/(L1 L2)`` factors are folded
-    into the charges and the sums over obstacles are matrix-vector products. Nearly parallel
-    pairs (and far, ill-conditioned ones) are recomputed by :func:`_ss_refine`, as in
-    :func:`_ss_energy`. Inputs must be finite; zero-length segments raise
-    :class:`ParameterError` and contact raises :class:`ContactError`, as in the public API.
-    Planar nodes (``d = 2``) go to :func:`_ss_nodes_planar`; the code below is the spatial (3-D)
-    kernel.
+    e1: FloatArray
+    l1: FloatArray
+    e2: FloatArray
+    l2: FloatArray
+    l2c: FloatArray
+    rvc: FloatArray
+    ic: FloatArray
+    id_: FloatArray
+    r00: FloatArray
+    r10: FloatArray
+    r01: FloatArray
+    r11: FloatArray
+    u00: FloatArray
+    u10: FloatArray
+    u01: FloatArray
+    u11: FloatArray
+    ph: FloatArray
+    ph_c: FloatArray
+    ph_d: FloatArray
+    ph_a: FloatArray
+    ph_b: FloatArray
 
-    Returns ``(value, grad)``: the total energy and the ``(n, d)`` gradient with respect to the
-    nodes (``None`` without ``gradient``).
+
+class _SSTerms(NamedTuple):
+    """The per-pair terms :func:`_ss_terms` computes for :func:`ss_nodes`."""
+
+    c: FloatArray
+    dd: FloatArray
+    tmp: FloatArray
+    is2: FloatArray
+    tn: FloatArray
+    sig_a: FloatArray
+    xx: FloatArray
+    dphi1: FloatArray
+    l2ph_d: FloatArray
+    yy: FloatArray
+    om: FloatArray
+    jm: NDArray
+    js: NDArray
+    any_near: bool
+
+
+def _ss_geometry(xt, ia, ib, c0, d0, gradient) -> _SSGeometry:
+    """Per (obstacle, node) vectors, distances, units and potentials, and per pair the corners.
+
+    Raises ContactError (with ``gradient``) and ParameterError as :func:`ss_nodes`.
     """
-    dim = xt.shape[0]
-    if dim == 2:
-        return _ss_nodes_planar(xt, ia, ib, c0, d0, q1, q2, k, gradient)
     ab = xt[:, ib] - xt[:, ia]  # (d, S)
     l1 = np.sqrt((ab * ab).sum(0))
     if not l1.all():
@@ -1457,6 +1485,18 @@ def ss_nodes(xt, ia, ib, c0, d0, q1, q2, k, gradient):
     ph_c = _log_potential(r00, r10, del_c, l1, f1, c_min, f1)
     ph_d = _log_potential(r01, r11, del_d, l1, f1, d_min, f1)
     ph_a, ph_b = ph[:, ia], ph[:, ib]
+    return _SSGeometry(
+        e1, l1, e2, l2, l2c, rvc, ic, id_, r00, r10, r01, r11, u00, u10, u01, u11, ph, ph_c, ph_d,
+        ph_a, ph_b,
+    )  # fmt: skip
+
+
+def _ss_terms(g: _SSGeometry, ia, ib) -> _SSTerms:
+    """The per-pair terms of the closed form (:func:`_ss_general`), on ``(M, S)`` arrays."""
+    e1, l1, e2, l2, l2c, rvc = g.e1, g.l1, g.e2, g.l2, g.l2c, g.rvc
+    ic, id_, r00 = g.ic, g.id_, g.r00
+    u00, u10, u01, u11 = g.u00, g.u10, g.u01, g.u11
+    ph_c, ph_d, ph_a, ph_b = g.ph_c, g.ph_d, g.ph_a, g.ph_b
     r0 = rvc[:, :, ia]  # A - C, (d, M, S)
     c = e2.T @ e1  # e1·e2
     dd = r0[0] * e1[0]
@@ -1491,12 +1531,25 @@ def ss_nodes(xt, ia, ib, c0, d0, q1, q2, k, gradient):
     y2 = t * id_[:, ia]
     om = 2.0 * np.arctan2(y1 * x2 + y2 * x1, x1 * x2 - y1 * y2)
     yy -= tn * om * is2
-    value, qq, kk, refined = _chain_energy(
-        xt, ia, ib, c0, d0, (js, jm) if any_near else None, q1, q2, k, l1, l2, ph, ph_b, yy,
-        gradient,
-    )  # fmt: skip
-    if not gradient:
-        return value, None
+    return _SSTerms(c, dd, tmp, is2, tn, sig_a, xx, dphi1, l2ph_d, yy, om, jm, js, any_near)
+
+
+def _ss_node_gradient(xt, ia, ib, g: _SSGeometry, t: _SSTerms, qq, kk, refined) -> FloatArray:
+    """The ``(n, d)`` gradient of :func:`ss_nodes` with respect to the nodes."""
+    dim = xt.shape[0]
+    e1, l1, e2 = g.e1, g.l1, g.e2
+    r00, r10, r01, r11 = g.r00, g.r10, g.r01, g.r11
+    c, dd, tmp, is2, tn, sig_a = t.c, t.dd, t.tmp, t.is2, t.tn, t.sig_a
+    xx, dphi1, l2ph_d, yy, om, jm, js, any_near = (
+        t.xx,
+        t.dphi1,
+        t.l2ph_d,
+        t.yy,
+        t.om,
+        t.jm,
+        t.js,
+        t.any_near,
+    )
     # V0 = X1 e1 + Vm m' + Vn n', V1 = Y1 e1 + V1m m' + V1n n', see _ss_general
     vm = np.multiply(c, xx)
     np.subtract(dphi1, vm, out=vm)
@@ -1540,7 +1593,40 @@ def ss_nodes(xt, ia, ib, c0, d0, q1, q2, k, gradient):
     grad = np.zeros((xt.shape[1], dim))
     grad[ia] += ga
     grad[ib] += gb
-    return value, grad
+    return grad
+
+
+def ss_nodes(xt, ia, ib, c0, d0, q1, q2, k, gradient):
+    """Segment-segment energy of links given by node indices: the lean kernel, no validation.
+
+    ``xt`` is a contiguous ``(d, n)`` array of nodes; link ``s`` runs from node ``ia[s]`` to
+    node ``ib[s]`` (slices: ``0:n-1`` / ``1:n`` for a chain, ``0:S`` / ``S:2S`` for independent
+    segments); every node must be an end of some link. Per (obstacle, node) the vectors,
+    distances and unit vectors to the obstacle's end points and the obstacle's own potential
+    are computed once for the node's two links (:func:`_ss_general` has the formulas, which
+    this evaluates term by term on ``(M, S)`` arrays). The ``1/(L1 L2)`` factors are folded
+    into the charges and the sums over obstacles are matrix-vector products. Nearly parallel
+    pairs (and far, ill-conditioned ones) are recomputed by :func:`_ss_refine`, as in
+    :func:`_ss_energy`. Inputs must be finite; zero-length segments raise
+    :class:`ParameterError` and contact raises :class:`ContactError`, as in the public API.
+    Planar nodes (``d = 2``) go to :func:`_ss_nodes_planar`; the code below is the spatial (3-D)
+    kernel.
+
+    Returns ``(value, grad)``: the total energy and the ``(n, d)`` gradient with respect to the
+    nodes (``None`` without ``gradient``).
+    """
+    dim = xt.shape[0]
+    if dim == 2:
+        return _ss_nodes_planar(xt, ia, ib, c0, d0, q1, q2, k, gradient)
+    g = _ss_geometry(xt, ia, ib, c0, d0, gradient)
+    t = _ss_terms(g, ia, ib)
+    near = (t.js, t.jm) if t.any_near else None
+    value, qq, kk, refined = _chain_energy(
+        xt, ia, ib, c0, d0, near, q1, q2, k, g.l1, g.l2, g.ph, g.ph_b, t.yy, gradient
+    )
+    if not gradient:
+        return value, None
+    return value, _ss_node_gradient(xt, ia, ib, g, t, qq, kk, refined)
 
 
 def _careful_log_potential(px, py, qx, qy, ra, rb, length) -> tuple[NDArray, NDArray]:
