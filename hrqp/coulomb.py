@@ -1681,6 +1681,70 @@ def _planar_log_potential(ra, rb, length, axis, vec, gradient) -> NDArray:
     return t
 
 
+def _node_offsets(xt, c0, d0) -> tuple[ComplexArray, FloatArray]:
+    """``conj(node - C)`` and ``conj(node - D)`` per (obstacle, node), ``(2M, n)``, and moduli.
+
+    One exact GEMM: ``[1, -1, -C_x, C_y] @ [x; y; 1; 1]`` interleaved (``x·1 + y·0 - C_x·1``
+    has a single rounding, the subtraction; the conjugate makes ``z e1 = (A - C)·e1 + i (A - C)
+    × e1``).
+    """
+    m, n = c0.shape[0], xt.shape[1]
+    lhs = np.empty((2, m, 4))
+    lhs[:, :, 0], lhs[:, :, 1] = 1.0, -1.0
+    np.negative(c0[:, 0], out=lhs[0, :, 2])
+    lhs[0, :, 3] = c0[:, 1]
+    np.negative(d0[:, 0], out=lhs[1, :, 2])
+    lhs[1, :, 3] = d0[:, 1]
+    rhs = np.zeros((4, n, 2))
+    rhs[0, :, 0], rhs[1, :, 1] = xt
+    rhs[2, :, 0] = rhs[3, :, 1] = 1.0
+    zz = (lhs.reshape(2 * m, 4) @ rhs.reshape(4, 2 * n)).view(np.complex128)
+    return zz, np.abs(zz)
+
+
+def _ss_planar_gradient(n, ia, ib, e1, l1, terms, rc, rd, qq, kk, refined, jm, js) -> FloatArray:
+    """The ``(n, 2)`` node gradient of :func:`_ss_nodes_planar` from its pair terms.
+
+    ``terms`` is ``(c, xx, yy, dphi1, g, sig_a, tmp)`` as the kernel leaves them (``c``,
+    ``dphi1`` and ``tmp`` are reused as work arrays); ``rd`` is overwritten.
+    """
+    c, xx, yy, dphi1, g, sig_a, tmp = terms
+    s_links = l1.shape[0]
+    # Vm = (X2 - c X1)/sin²θ, V1m = (Y2 - c Y1)/sin²θ with Y2 - c Y1 = y2c - σ_A (X2 - c X1)
+    # and y2c = r11 - r01 - r10 + r00 (_ss_general), both times n' for the 2D reduction
+    vm = np.multiply(c, xx, out=c)
+    np.subtract(dphi1, vm, out=vm)
+    vm *= g
+    rdc = np.subtract(rd, rc, out=rd)
+    v1m = np.subtract(rdc[:, ib], rdc[:, ia], out=dphi1)
+    v1m *= g
+    v1m -= np.multiply(sig_a, vm, out=tmp)
+    if jm.size:
+        for arr in (xx, yy, vm, v1m):
+            arr[jm, js] = 0.0
+    sxx = qq @ xx
+    syy = qq @ yy
+    syy /= l1
+    svm = qq @ vm
+    sv1m = qq @ v1m
+    sv1m /= l1
+    # (S, 2) gradients, on the basis e1 and perp(e1) = (-e1_y, e1_x)
+    pa, pb = (syy - sxx) * kk, syy * kk
+    qa, qb = (sv1m - svm) * kk, sv1m * kk
+    ga = np.empty((s_links, 2))
+    gb = np.empty((s_links, 2))
+    ga[:, 0] = pa * e1[0] - qa * e1[1]
+    ga[:, 1] = pa * e1[1] + qa * e1[0]
+    gb[:, 0] = qb * e1[1] - pb * e1[0]
+    gb[:, 1] = -(pb * e1[1] + qb * e1[0])
+    if refined is not None:
+        _add_refined_gradients(ga, gb, refined, s_links)
+    grad = np.zeros((n, 2))
+    grad[ia] += ga
+    grad[ib] += gb
+    return grad
+
+
 def _ss_nodes_planar(xt, ia, ib, c0, d0, q1, q2, k, gradient) -> tuple[float, FloatArray | None]:
     """:func:`ss_nodes` for planar chains (``xt`` is ``(2, n)``).
 
@@ -1704,20 +1768,7 @@ def _ss_nodes_planar(xt, ia, ib, c0, d0, q1, q2, k, gradient) -> tuple[float, Fl
     s_links, m = l1.shape[0], c0.shape[0]
     if m == 0:  # no obstacle segments (the reductions below need M > 0)
         return 0.0, np.zeros((n, 2)) if gradient else None
-    # per (obstacle, node), (M, n): conj(node - C), conj(node - D) as complex numbers, from one
-    # exact GEMM: [1, -1, -C_x, C_y] @ [x; y; 1; 1] interleaved (x·1 + y·0 - C_x·1 has a single
-    # rounding, the subtraction; the conjugate makes z e1 = (A - C)·e1 + i (A - C) × e1)
-    lhs = np.empty((2, m, 4))
-    lhs[:, :, 0], lhs[:, :, 1] = 1.0, -1.0
-    np.negative(c0[:, 0], out=lhs[0, :, 2])
-    lhs[0, :, 3] = c0[:, 1]
-    np.negative(d0[:, 0], out=lhs[1, :, 2])
-    lhs[1, :, 3] = d0[:, 1]
-    rhs = np.zeros((4, n, 2))
-    rhs[0, :, 0], rhs[1, :, 1] = xt
-    rhs[2, :, 0] = rhs[3, :, 1] = 1.0
-    zz = (lhs.reshape(2 * m, 4) @ rhs.reshape(4, 2 * n)).view(np.complex128)  # (2M, n)
-    rr = np.abs(zz)
+    zz, rr = _node_offsets(xt, c0, d0)  # (2M, n)
     zc, zd, rc, rd = zz[:m], zz[m:], rr[:m], rr[m:]
 
     def node_vec(f):  # vectors node -> C, node -> D (conjugated, signs: irrelevant for _delta)
@@ -1767,38 +1818,9 @@ def _ss_nodes_planar(xt, ia, ib, c0, d0, q1, q2, k, gradient) -> tuple[float, Fl
     )  # fmt: skip
     if not gradient:
         return value, None
-    # Vm = (X2 - c X1)/sin²θ, V1m = (Y2 - c Y1)/sin²θ with Y2 - c Y1 = y2c - σ_A (X2 - c X1)
-    # and y2c = r11 - r01 - r10 + r00 (_ss_general), both times n' for the 2D reduction
-    vm = np.multiply(c, xx, out=c)
-    np.subtract(dphi1, vm, out=vm)
-    vm *= g
-    rdc = np.subtract(rd, rc, out=rd)
-    v1m = np.subtract(rdc[:, ib], rdc[:, ia], out=dphi1)
-    v1m *= g
-    v1m -= np.multiply(sig_a, vm, out=tmp)
-    if any_near:
-        for arr in (xx, yy, vm, v1m):
-            arr[jm, js] = 0.0
-    sxx = qq @ xx
-    syy = qq @ yy
-    syy /= l1
-    svm = qq @ vm
-    sv1m = qq @ v1m
-    sv1m /= l1
-    # (S, 2) gradients, on the basis e1 and perp(e1) = (-e1_y, e1_x)
-    pa, pb = (syy - sxx) * kk, syy * kk
-    qa, qb = (sv1m - svm) * kk, sv1m * kk
-    ga = np.empty((s_links, 2))
-    gb = np.empty((s_links, 2))
-    ga[:, 0] = pa * e1[0] - qa * e1[1]
-    ga[:, 1] = pa * e1[1] + qa * e1[0]
-    gb[:, 0] = qb * e1[1] - pb * e1[0]
-    gb[:, 1] = -(pb * e1[1] + qb * e1[0])
-    if refined is not None:
-        _add_refined_gradients(ga, gb, refined, s_links)
-    grad = np.zeros((n, 2))
-    grad[ia] += ga
-    grad[ib] += gb
+    grad = _ss_planar_gradient(
+        n, ia, ib, e1, l1, (c, xx, yy, dphi1, g, sig_a, tmp), rc, rd, qq, kk, refined, jm, js
+    )
     return value, grad
 
 
