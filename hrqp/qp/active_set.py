@@ -361,6 +361,92 @@ def _warm_start(
             return p
 
 
+@numba.njit(cache=True)
+def _variables(g, lo_q, up_q, rho, w_slack, m):
+    """Inverse Hessian diagonal, linear cost and bounds of ``(qdot, s+, s-)``."""
+    n = g.shape[0]
+    nz = n + 2 * m
+    hinv, c = np.empty(nz), np.empty(nz)
+    lo, up = np.empty(nz), np.empty(nz)
+    for j in range(nz):
+        hinv[j] = 1.0 if j < n else 1.0 / w_slack
+        c[j] = g[j] if j < n else rho
+        lo[j] = lo_q[j] if j < n else 0.0
+        up[j] = up_q[j] if j < n else INFINITY
+    return hinv, c, lo, up
+
+
+@numba.njit(cache=True)
+def _first_active(h, m, in_rows, active) -> int:
+    """The task equalities, then the rows of ``in_rows`` still in use; their count."""
+    for a in range(m):
+        active[a] = a
+    p = m
+    for r in range(h.shape[0]):
+        if h[r] >= INFINITY:
+            in_rows[r] = False
+        if in_rows[r]:
+            active[p] = m + r
+            p += 1
+    return p
+
+
+@numba.njit(cache=True)
+def _step_lengths(violation, along, normal, hinv, m, p, bound, w, dw, u, du):
+    """The full step (the violated constraint met) and the partial one (a multiplier at zero).
+
+    ``drop`` is the constraint whose multiplier reaches zero first: an active row's index
+    below ``p``, or ``p + j`` for bound ``j``.
+    """
+    scale = 0.0
+    for j in range(normal.shape[0]):
+        scale = max(scale, abs(normal[j]) * math.sqrt(hinv[j]))
+    full = violation / -along if along < -DEPENDENT * scale * scale else math.inf
+    partial, drop = math.inf, -1
+    for a in range(m, p):
+        if dw[a] < 0.0 and -w[a] / dw[a] < partial:
+            partial, drop = -w[a] / dw[a], a
+    for j in range(normal.shape[0]):
+        if bound[j] != FREE and du[j] < 0.0 and -u[j] / du[j] < partial:
+            partial, drop = -u[j] / du[j], p + j
+    return full, partial, drop
+
+
+@numba.njit(cache=True)
+def _join(cols, n, m, k, added, grown, active, p, in_rows, bound, hinv, gram, normal, lo, up, z,
+          w, u) -> int:  # fmt: skip
+    """The met constraint ``added`` (a row below ``k``, else a bound) joins the active set."""
+    if added < k:
+        in_rows[added] = True
+        active[p] = m + added
+        _gram_append(cols, n, m, active, p, bound, hinv, gram)
+        w[p] = grown
+        return p + 1
+    j = added - k
+    bound[j] = UPPER if normal[j] > 0.0 else LOWER
+    z[j] = up[j] if normal[j] > 0.0 else lo[j]
+    u[j] = grown
+    _gram_bound(cols, n, m, active, p, hinv, j, -1.0, gram)
+    return p
+
+
+@numba.njit(cache=True)
+def _leave(cols, n, m, drop, active, p, in_rows, bound, hinv, gram, w, u) -> int:
+    """The constraint ``drop`` (see :func:`_step_lengths`) leaves the active set."""
+    if drop < p:
+        in_rows[active[drop] - m] = False
+        _gram_delete(gram, p, drop)
+        for a in range(drop, p - 1):
+            active[a] = active[a + 1]
+            w[a] = w[a + 1]
+        return p - 1
+    j = drop - p
+    bound[j] = FREE
+    u[j] = 0.0
+    _gram_bound(cols, n, m, active, p, hinv, j, 1.0, gram)
+    return p
+
+
 @kernel((F2, F1, F1, F1, F1, F1, FLOAT, FLOAT, B1, I8, INT, F1))
 def _dual_active_set(cols, xdot, h, g, lo_q, up_q, rho, w_slack, in_rows, bound, max_steps, z):
     """Goldfarb-Idnani from the active set ``(in_rows, bound)`` (updated in place).
@@ -374,26 +460,11 @@ def _dual_active_set(cols, xdot, h, g, lo_q, up_q, rho, w_slack, in_rows, bound,
     order), then the bounds', for a warm start of another solver.
     """
     n, m, k = g.shape[0], xdot.shape[0], h.shape[0]
-    nz = n + 2 * m
-    hinv, c = np.empty(nz), np.empty(nz)
-    lo, up = np.empty(nz), np.empty(nz)
-    for j in range(nz):
-        hinv[j] = 1.0 if j < n else 1.0 / w_slack
-        c[j] = g[j] if j < n else rho
-        lo[j] = lo_q[j] if j < n else 0.0
-        up[j] = up_q[j] if j < n else INFINITY
+    nz, cap = n + 2 * m, m + k
+    hinv, c, lo, up = _variables(g, lo_q, up_q, rho, w_slack, m)
     rhs_all = np.concatenate((xdot, h))
-    cap = m + k
     active = np.empty(cap, dtype=np.int64)
-    for a in range(m):
-        active[a] = a
-    p = m
-    for r in range(k):
-        if h[r] >= INFINITY:
-            in_rows[r] = False
-        if in_rows[r]:
-            active[p] = m + r
-            p += 1
+    p = _first_active(h, m, in_rows, active)
     gram, work = np.empty((cap, cap)), np.empty((cap, cap))
     w, u = np.zeros(cap), np.zeros(nz)
     normal, dz, dw, du = np.zeros(nz), np.zeros(nz), np.zeros(cap), np.zeros(nz)
@@ -416,17 +487,9 @@ def _dual_active_set(cols, xdot, h, g, lo_q, up_q, rho, w_slack, in_rows, bound,
             along = _direction(cols, n, m, active[:p], bound, hinv, gram, work, normal, dz, dw, du)
             if math.isnan(along):
                 return SINGULAR, steps, w
-            scale = 0.0
-            for j in range(nz):
-                scale = max(scale, abs(normal[j]) * math.sqrt(hinv[j]))
-            full = violation / -along if along < -DEPENDENT * scale * scale else math.inf
-            partial, drop = math.inf, -1
-            for a in range(m, p):
-                if dw[a] < 0.0 and -w[a] / dw[a] < partial:
-                    partial, drop = -w[a] / dw[a], a
-            for j in range(nz):
-                if bound[j] != FREE and du[j] < 0.0 and -u[j] / du[j] < partial:
-                    partial, drop = -u[j] / du[j], p + j
+            full, partial, drop = _step_lengths(
+                violation, along, normal, hinv, m, p, bound, w, dw, u, du
+            )
             step = min(full, partial)
             if step == math.inf:
                 return INFEASIBLE, steps, w
@@ -438,31 +501,11 @@ def _dual_active_set(cols, xdot, h, g, lo_q, up_q, rho, w_slack, in_rows, bound,
             grown += step
             violation += step * along
             if full <= partial:  # the constraint is met: it joins the active set
-                if added < k:
-                    in_rows[added] = True
-                    active[p] = m + added
-                    _gram_append(cols, n, m, active, p, bound, hinv, gram)
-                    w[p] = grown
-                    p += 1
-                else:
-                    j = added - k
-                    bound[j] = UPPER if normal[j] > 0.0 else LOWER
-                    z[j] = up[j] if normal[j] > 0.0 else lo[j]
-                    u[j] = grown
-                    _gram_bound(cols, n, m, active, p, hinv, j, -1.0, gram)
+                p = _join(cols, n, m, k, added, grown, active, p, in_rows, bound, hinv, gram,
+                          normal, lo, up, z, w, u)  # fmt: skip
                 break
-            if drop < p:  # a row's multiplier reached zero: it leaves, the addition goes on
-                in_rows[active[drop] - m] = False
-                _gram_delete(gram, p, drop)
-                for a in range(drop, p - 1):
-                    active[a] = active[a + 1]
-                    w[a] = w[a + 1]
-                p -= 1
-            else:
-                j = drop - p
-                bound[j] = FREE
-                u[j] = 0.0
-                _gram_bound(cols, n, m, active, p, hinv, j, 1.0, gram)
+            # a multiplier reached zero: its constraint leaves, the addition goes on
+            p = _leave(cols, n, m, drop, active, p, in_rows, bound, hinv, gram, w, u)
 
 
 class ActiveSetSolver:
