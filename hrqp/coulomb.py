@@ -855,12 +855,26 @@ def _ss_general(A, B, C, D, e1, e2, l1, l2, want_grad):
     deltas = (del_a, del_b, del_c, del_d)
     if not want_grad:
         return h, deltas, s2, None
-    # V0 = ∫∫ w/r³ = X1 e1 + Vm m' + Vn n',  V1 = ∫∫ s w/r³ (s = arc length from A);
-    # dh/dA = -V0/(L1 L2) + V1/(L1² L2),  dh/dB = -V1/(L1² L2)
+    corners = (r00, r01, r10, r11)
+    terms = (c, dd, is2, sig_a, dphi1, dphi2, w, ph_b, ph_d)
+    om_terms = (om, tn) if len(A) == 3 else None
+    return h, deltas, s2, (*_ss_gradient_coefficients(corners, terms, om_terms, l1, l2), nv)
+
+
+def _ss_gradient_coefficients(corners, terms, om_terms, l1, l2):
+    """The coefficients ``(ca, cb)`` of dh/dA and dh/dB on (e1, m'[, n']) of :func:`_ss_general`.
+
+    ``V0 = ∫∫ w/r³ = X1 e1 + Vm m' + Vn n'``, ``V1 = ∫∫ s w/r³`` (``s`` the arc length from A);
+    ``dh/dA = -V0/(L1 L2) + V1/(L1² L2)``, ``dh/dB = -V1/(L1² L2)``. ``om_terms`` is
+    ``(Ω, w0·n')`` in 3-D, ``None`` in the plane (``d = 0``).
+    """
+    r00, r01, r10, r11 = corners
+    c, dd, is2, sig_a, dphi1, dphi2, w, ph_b, ph_d = terms
+    inv12 = 1.0 / (l1 * l2)
     xx = -dphi2
     vm = (dphi1 - c * xx) * is2
     yy = w - l1 * ph_b
-    if len(A) == 3:
+    if om_terms is not None:
         y2c = (r11 - r01 - r10 + r00) + l2 * c * ph_d - dd * dphi1
         v1m = (y2c - c * yy) * is2
     else:  # d = 0: Y2 - c Y1 = y2c - σ_A (X2 - c X1), fewer rounded terms (no W)
@@ -868,12 +882,13 @@ def _ss_general(A, B, C, D, e1, e2, l1, l2, want_grad):
     inv1 = 1.0 / l1
     ca = [(yy * inv1 - xx) * inv12, (v1m * inv1 - vm) * inv12]
     cb = [-yy * inv1 * inv12, -v1m * inv1 * inv12]
-    if len(A) == 3:
+    if om_terms is not None:
+        om, tn = om_terms
         vn = om * is2
         v1n = (tn * (xx - c * dphi1) * is2 - sig_a * om) * is2
         ca.append((v1n * inv1 - vn) * inv12)
         cb.append(-v1n * inv1 * inv12)
-    return h, deltas, s2, (ca, cb, nv)
+    return ca, cb
 
 
 def _basis_vectors(e1: Vec, nv) -> tuple[Vec, Vec | None]:
@@ -1745,30 +1760,14 @@ def _ss_planar_gradient(n, ia, ib, e1, l1, terms, rc, rd, qq, kk, refined, jm, j
     return grad
 
 
-def _ss_nodes_planar(xt, ia, ib, c0, d0, q1, q2, k, gradient) -> tuple[float, FloatArray | None]:
-    """:func:`ss_nodes` for planar chains (``xt`` is ``(2, n)``).
+def _planar_end_potentials(zz, rr, ia, ib, l1, l2, gradient):
+    """φ2 of the obstacles at every node ``(M, n)``, and φ1 of the links at C and at D ``(M, S)``.
 
-    In the plane the common perpendicular has length d = 0: W of :func:`_ss_general` has no
-    solid-angle term, n' = e1 × e2 = sin θ is a scalar and n'/sin²θ = 1/n'. Vectors are complex
-    numbers (one multiplication gives (A - C)·e1 and e1 × (A - C)); the potentials use the cheap
-    ``log1p(2L/(S-L))`` where it is exact to an ulp (:func:`_planar_log_potential`), and V1m is
-    rewritten with ``Y2 - c Y1 = y2c - σ_A (X2 - c X1)`` (fewer passes, same accuracy). Nearly
-    parallel and far ill-conditioned pairs go to :func:`_ss_refine`, as in :func:`ss_nodes`.
+    ``zz`` and ``rr`` are :func:`_node_offsets`' ``(2M, n)`` offsets and moduli.
     """
-    n = xt.shape[1]
-    ab = xt[:, ib] - xt[:, ia]  # (2, S)
-    l1 = np.sqrt((ab * ab).sum(0))
-    if not l1.all():
-        raise ParameterError(
-            "links contain zero-length segments; pass them as point charges instead"
-        )
-    e1 = ab / l1
-    e2, l2 = _lengths(c0, d0, "obstacle segments")  # (2, M), (M,)
+    m, n = zz.shape[0] // 2, zz.shape[1]
+    s_links = l1.shape[0]
     l2c = l2[:, None]
-    s_links, m = l1.shape[0], c0.shape[0]
-    if m == 0:  # no obstacle segments (the reductions below need M > 0)
-        return 0.0, np.zeros((n, 2)) if gradient else None
-    zz, rr = _node_offsets(xt, c0, d0)  # (2M, n)
     zc, zd, rc, rd = zz[:m], zz[m:], rr[:m], rr[m:]
 
     def node_vec(f):  # vectors node -> C, node -> D (conjugated, signs: irrelevant for _delta)
@@ -1793,6 +1792,35 @@ def _ss_nodes_planar(xt, ia, ib, c0, d0, q1, q2, k, gradient) -> tuple[float, Fl
     # (2M, S) pass over the stacked distances
     ph_cd = _planar_log_potential(rr[:, ia], rr[:, ib], l1, 0, link_vec(zz, rr), gradient)
     ph_c, ph_d = ph_cd[:m], ph_cd[m:]
+    return ph, ph_c, ph_d
+
+
+def _ss_nodes_planar(xt, ia, ib, c0, d0, q1, q2, k, gradient) -> tuple[float, FloatArray | None]:
+    """:func:`ss_nodes` for planar chains (``xt`` is ``(2, n)``).
+
+    In the plane the common perpendicular has length d = 0: W of :func:`_ss_general` has no
+    solid-angle term, n' = e1 × e2 = sin θ is a scalar and n'/sin²θ = 1/n'. Vectors are complex
+    numbers (one multiplication gives (A - C)·e1 and e1 × (A - C)); the potentials use the cheap
+    ``log1p(2L/(S-L))`` where it is exact to an ulp (:func:`_planar_log_potential`), and V1m is
+    rewritten with ``Y2 - c Y1 = y2c - σ_A (X2 - c X1)`` (fewer passes, same accuracy). Nearly
+    parallel and far ill-conditioned pairs go to :func:`_ss_refine`, as in :func:`ss_nodes`.
+    """
+    n = xt.shape[1]
+    ab = xt[:, ib] - xt[:, ia]  # (2, S)
+    l1 = np.sqrt((ab * ab).sum(0))
+    if not l1.all():
+        raise ParameterError(
+            "links contain zero-length segments; pass them as point charges instead"
+        )
+    e1 = ab / l1
+    e2, l2 = _lengths(c0, d0, "obstacle segments")  # (2, M), (M,)
+    l2c = l2[:, None]
+    m = c0.shape[0]
+    if m == 0:  # no obstacle segments (the reductions below need M > 0)
+        return 0.0, np.zeros((n, 2)) if gradient else None
+    zz, rr = _node_offsets(xt, c0, d0)  # (2M, n)
+    zc, rc, rd = zz[:m], rr[:m], rr[m:]
+    ph, ph_c, ph_d = _planar_end_potentials(zz, rr, ia, ib, l1, l2, gradient)
     ph_a, ph_b = ph[:, ia], ph[:, ib]
     c = e2.T @ e1  # e1·e2
     nv = e2.T @ np.array((-e1[1], e1[0]))  # e1 × e2 (z) = sin θ
