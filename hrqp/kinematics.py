@@ -27,6 +27,7 @@ an end-effector force (the Gamma of eq. 7) follow in closed form.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Protocol
@@ -371,13 +372,13 @@ def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
 
 
 def _zero_later_joints(
-    kernel: PlanarKernel | SpatialKernel, rows: FloatArray, index: NDArray[np.intp]
+    joint_ids: NDArray[np.intp], rows: FloatArray, index: NDArray[np.intp]
 ) -> FloatArray:
-    """Zero ``rows[p, j]`` for the joints ``j > index[p]``, which do not move that point."""
-    ids = kernel.__dict__.get("_joint_ids")
-    if ids is None:  # built once: the joint numbers, against which index is compared
-        ids = kernel._joint_ids = np.arange(kernel._n)[None, :]
-    rows[ids > index[:, None]] = 0.0
+    """Zero ``rows[p, j]`` for the joints ``j > index[p]``, which do not move that point.
+
+    ``joint_ids`` is ``(1, n)``: the joint numbers, against which ``index`` is compared.
+    """
+    rows[joint_ids > index[:, None]] = 0.0
     return rows
 
 
@@ -505,6 +506,11 @@ class PlanarKernel:
         # Increments and slides that points_at computes and drops.
         self._scratch = (np.empty(n + 1, dtype=np.complex128), np.empty(n, dtype=np.complex128))
 
+    @functools.cached_property
+    def _joint_ids(self) -> NDArray[np.intp]:
+        """``(1, n)`` joint numbers (see :func:`_zero_later_joints`), built on first use."""
+        return np.arange(self._n)[None, :]
+
     @property
     def plane_offset(self) -> float:
         """Distance of the chain's plane from the world origin along the normal, metres."""
@@ -578,7 +584,7 @@ class PlanarKernel:
                 self._revolute, state.axes * (z[:, None] - state.origins), state.axes[None, :]
             )
         rows = (np.conj(cols) * v[:, None]).real
-        return _zero_later_joints(self, rows, index)
+        return _zero_later_joints(self._joint_ids, rows, index)
 
     def segment_gradients(
         self, state: ChainState, link: NDArray[np.intp], g_start: FloatArray, g_end: FloatArray
@@ -660,10 +666,12 @@ class PlanarKernel:
         """``(P, n)`` mask ``j <= link[p]``: rows of a table built once, up to 512 joints."""
         if self._n > 512:  # the table would take n^2 doubles (2 MB at 512)
             return np.arange(self._n)[None, :] <= link[:, None]
-        tri = self.__dict__.get("_tri")
-        if tri is None:
-            tri = self._tri = np.tril(np.ones((self._n, self._n)))
-        return tri.take(link, axis=0)
+        return self._lower_table.take(link, axis=0)
+
+    @functools.cached_property
+    def _lower_table(self) -> FloatArray:
+        """``(n, n)`` lower-triangular ones, built on first use."""
+        return np.tril(np.ones((self._n, self._n)))
 
     def tip_hessian_contraction(self, state: ChainState, force: FloatArray) -> FloatArray:
         """``Gamma_jk = lambda . (omega_u x J_D)``, ``u = min(j, k)``, ``D = max(j, k)``."""
@@ -701,6 +709,11 @@ class SpatialKernel:
         self._n = chain.n_joints
         # Increments and axes that points_at computes and drops.
         self._scratch = (np.empty((self._n + 1, 3)), np.empty((self._n, 3)))
+
+    @functools.cached_property
+    def _joint_ids(self) -> NDArray[np.intp]:
+        """``(1, n)`` joint numbers (see :func:`_zero_later_joints`), built on first use."""
+        return np.arange(self._n)[None, :]
 
     def forward(self, theta: FloatArray) -> ChainState:
         """Chain state at ``theta``: one pass of the joint rotations' running product."""
@@ -765,7 +778,7 @@ class SpatialKernel:
         rows = np.einsum("nd,pnd->pn", state.axes, _cross(lever, vectors[:, None, :]))
         if not self._all_revolute:
             rows = np.where(self._revolute[None, :], rows, vectors @ state.axes.T)
-        return _zero_later_joints(self, rows, index)
+        return _zero_later_joints(self._joint_ids, rows, index)
 
     def segment_gradients(
         self, state: ChainState, link: NDArray[np.intp], g_start: FloatArray, g_end: FloatArray
@@ -780,7 +793,7 @@ class SpatialKernel:
         v = np.asarray(vectors, dtype=np.float64)
         rows = _cross(points, v) @ state.axes.T
         rows -= v @ _cross(state.axes, state.origins).T
-        return _zero_later_joints(self, rows, link)
+        return _zero_later_joints(self._joint_ids, rows, link)
 
     def tip_hessian_contraction(self, state: ChainState, force: FloatArray) -> FloatArray:
         """``Gamma_jk = (lambda x omega_u) . J_D``, ``u = min(j, k)``, ``D = max(j, k)``."""
