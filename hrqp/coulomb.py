@@ -957,7 +957,24 @@ def _ss_parallel(a, b, c, d, e1, l1, l2, want_grad):
     return w * inv12, (ga, gb)
 
 
-def _prepare_segment_segment(starts, ends, seg_charges, src_starts, src_ends, src_charges, k):
+class _SegmentPairs(NamedTuple):
+    """Validated inputs of the segment-segment closed forms: ends, charges, units, lengths."""
+
+    a0: FloatArray
+    b0: FloatArray
+    c0: FloatArray
+    d0: FloatArray
+    q1: FloatArray
+    q2: FloatArray
+    e1: Vec
+    l1: FloatArray
+    e2: Vec
+    l2: FloatArray
+
+
+def _prepare_segment_segment(
+    starts, ends, seg_charges, src_starts, src_ends, src_charges, k
+) -> _SegmentPairs:
     a0, b0 = _segments(starts, ends, "link")
     c0, d0 = _segments(src_starts, src_ends, "obstacle", a0.shape[1])
     q1 = _charges(seg_charges, a0.shape[0], "seg_charges")
@@ -967,7 +984,7 @@ def _prepare_segment_segment(starts, ends, seg_charges, src_starts, src_ends, sr
     )
     e1, l1 = _lengths(a0, b0, "links")
     e2, l2 = _lengths(c0, d0, "obstacle segments")
-    return a0, b0, c0, d0, q1, q2, e1, l1, e2, l2
+    return _SegmentPairs(a0, b0, c0, d0, q1, q2, e1, l1, e2, l2)
 
 
 def _raise_segment_contact(deltas, l1, l2) -> None:

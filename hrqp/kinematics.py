@@ -642,8 +642,7 @@ class PlanarKernel:
 
         Above :data:`COMPLEX_ROWS_MAX` entries the same rows come from the real product
         ``[Im w, Re w] @ o^T - Im(x w)``: complex arithmetic costs more per entry, the matrix
-        product more per call (measured, complex against real: 3.2 against 4.1 µs for 4 rows x
-        20 joints, 80 against 46 µs for 20 x 1000).
+        product more per call, so small blocks go the complex way and large ones the real way.
         """
         if x.shape[0] * self._n <= COMPLEX_ROWS_MAX:
             lever = np.subtract(x[:, None], state.origins) if negate else state.origins - x[:, None]
