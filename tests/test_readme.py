@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 README = Path(__file__).resolve().parents[1] / "README.md"
@@ -74,3 +75,18 @@ def test_help_shows_defaults_and_choices(tmp_path):
     assert "(default: 20)" in done.stdout
     assert "point" in done.stdout
     assert "box" in done.stdout
+
+
+def test_readme_python_examples_run(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.DOTALL)
+    assert blocks
+    namespace: dict = {}
+    for i, block in enumerate(blocks):  # later blocks may use names of earlier ones
+        exec(compile(block, f"README.md python block {i}", "exec"), namespace)
+        if i == 0:  # the planar example's step, integrated on the manifold
+            assert np.isfinite(namespace["q1"]).all()
+    panda, q, qp = namespace["panda"], namespace["q"], namespace["qp"]  # the real-arm example
+    qdot = qp.step(q, panda.tip_position(q) + [0.05, 0.0, 0.0], 0.01)
+    assert np.isfinite(qdot).all()
+    assert (np.abs(qdot) <= panda.velocity_limit + 1e-9).all()
