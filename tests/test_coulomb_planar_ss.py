@@ -174,9 +174,9 @@ def test_planar_log_potential_matches_delta_form_and_extended_reference():
         (px, py), (qx, qy) = ua.reshape(2, -1)[:, f], ub.reshape(2, -1)[:, f]
         return px, py, qx, qy, ra.flat[f], rb.flat[f], np.broadcast_to(length, ra.shape).flat[f]
 
-    got = cm._planar_log_potential(ra, rb, length, 1, vec, False)
-    dl = cm._delta(ra, rb, tuple(ua / ra), tuple(ub / rb))
-    ref = cm._potential(ra, rb, dl, length)
+    got = cm.chain._planar_log_potential(ra, rb, length, 1, vec, False)
+    dl = cm.common.end_delta(ra, rb, tuple(ua / ra), tuple(ub / rb))
+    ref = cm.common.end_potential(ra, rb, dl, length)
     assert np.max(np.abs(got - ref) / ref) < 1e-13
     far = ra + rb >= 2.0 * length  # where the cheap form is used: a few ulps, like delta's
     assert far.any()
