@@ -20,6 +20,7 @@ __all__ = [
     "B1",
     "BOOL",
     "C1",
+    "C2",
     "F1",
     "F2",
     "F3",
@@ -39,6 +40,7 @@ A2 = types.float64[:, :]
 """A 2-D float array of any layout (a strided view)."""
 READONLY_F1 = types.Array(types.float64, 1, "C", readonly=True)
 C1 = types.complex128[::1]
+C2 = types.complex128[:, ::1]
 I1, I8, B1 = types.int64[::1], types.int8[::1], types.boolean[::1]
 LIMITS = types.UniTuple(types.float64, 3)
 """The clearance kernels' ``(d_s, d_i, rate)``."""

@@ -777,3 +777,62 @@ def test_segment_chain_kernel_keeps_safety_checks():
     c, d = np.array([[0.5, 0.0]]), np.array([[3.0, 0.0]])  # collinear overlap: infinite energy
     with pytest.raises(ContactError):
         cm.ss_nodes(xt, slice(0, 2), slice(1, 3), c, d, np.ones(2), np.ones(1), 1.0, False)
+
+
+@pytest.mark.parametrize("n", [3, 20, 100])  # the reference's suffix matrix (n <= 64) and sum
+def test_compiled_rigid_planar_kernel_equals_the_reference(n, rng):
+    for trial in range(6):
+        length = rng.uniform(0.1, 0.6, n)
+        heading = np.cumsum(rng.normal(scale=0.4, size=n))
+        z = np.concatenate([[0j], np.cumsum(length * np.exp(1j * heading))])
+        axes = 1j * np.ones(n, dtype=np.complex128)
+        m = int(rng.integers(1, 9))
+        p = z[rng.integers(0, n, m)] + rng.normal(size=m) * 0.3 + 1j * rng.normal(size=m) * 0.3
+        if trial == 0:  # one point very close to a link (far from contact tolerance)
+            p[0] = 0.5 * (z[1] + z[2]) + 1e-6j * (z[2] - z[1])
+        charges = rng.uniform(0.2, 2.0, m)
+        chain = cm.RigidChain.build(length, rng.uniform(0.5, 1.5, n), 0.7, charges)
+        coefficients = cm.planar_point_coefficients(p, charges)
+        got = cm.ps_rigid_planar(z, axes, p, chain, coefficients, True)
+        want = cm.point_segment.ps_rigid_planar_reference(z, axes, p, chain, coefficients, True)
+        assert got[0] == pytest.approx(want[0], rel=1e-13)
+        np.testing.assert_allclose(got[1], want[1], rtol=1e-11, atol=1e-11 * np.abs(want[1]).max())
+        np.testing.assert_array_equal(got[2], want[2])
+        value_only = cm.ps_rigid_planar(z, axes, p, chain, coefficients, False)
+        assert value_only[1] is None
+        assert value_only[0] == got[0]
+    p = np.array([0.5 * (z[1] + z[2])])  # exactly on a link: both say "maybe contact"
+    chain = cm.RigidChain.build(length, np.ones(n), 1.0, np.ones(1))
+    coefficients = cm.planar_point_coefficients(p, np.ones(1))
+    assert cm.ps_rigid_planar(z, axes, p, chain, coefficients, True) is None
+    assert cm.point_segment.ps_rigid_planar_reference(z, axes, p, chain, coefficients, True) is None
+
+
+@pytest.mark.parametrize("n", [3, 20, 100])
+def test_compiled_rigid_spatial_kernel_equals_the_reference(n, rng):
+    from hrqp import Arm
+
+    arm = Arm.snake(n, 0.3)
+    for trial in range(5):
+        state = arm.kinematics(rng.normal(scale=0.3, size=arm.nv))
+        xt = np.ascontiguousarray(state.points.T)
+        m = int(rng.integers(1, 9))
+        pt = np.ascontiguousarray(
+            (state.points[rng.integers(0, n, m)] + rng.normal(scale=0.3, size=(m, 3))).T
+        )
+        if trial == 0:  # a point very close to a link
+            pt[:, 0] = 0.5 * (xt[:, 1] + xt[:, 2]) + [1e-6, 0.0, 0.0]
+        charges = rng.uniform(0.2, 2.0, m)
+        length = np.linalg.norm(np.diff(state.points, axis=0), axis=1)
+        chain = cm.RigidChain.build(length, rng.uniform(0.5, 1.5, n), 0.7, charges)
+        coefficients = cm.spatial_point_coefficients(pt.T, charges)
+        args = (xt, state.axes, state.origins, pt, chain, coefficients, True)
+        got = cm.ps_rigid_spatial(*args)
+        want = cm.point_segment.ps_rigid_spatial_reference(*args)
+        assert got[0] == pytest.approx(want[0], rel=1e-13)
+        np.testing.assert_allclose(got[1], want[1], rtol=1e-11, atol=1e-11 * np.abs(want[1]).max())
+        np.testing.assert_array_equal(got[2], want[2])
+    pt = np.ascontiguousarray(0.5 * (xt[:, 1:2] + xt[:, 2:3]))  # exactly on a link
+    chain = cm.RigidChain.build(length, np.ones(n), 1.0, np.ones(1))
+    coefficients = cm.spatial_point_coefficients(pt.T, np.ones(1))
+    assert cm.ps_rigid_spatial(xt, state.axes, state.origins, pt, chain, coefficients, True) is None

@@ -5,12 +5,14 @@ The closed forms, and the chain kernels that ElectricPotential runs every tick.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from hrqp._numba import BOOL, C1, C2, F1, F2, F3, kernel
 from hrqp.coulomb.common import (
     CONTACT_TOL,
     TINY,
@@ -258,7 +260,8 @@ def ps_nodes(xt, ia, ib, p, qp, qs, k, gradient):
 #: Above this value of ``L (S + L) / Δ`` (see :func:`ps_rigid_planar`) a pair may be within the
 #: contact tolerance: contact means ``2Δ <= 4 CONTACT_TOL² L²`` and ``S >= L``, so it implies
 #: ``L (S + L) / Δ >= 1 / CONTACT_TOL²``.
-_PHI_CONTACT = 1.0 / CONTACT_TOL**2
+PHI_CONTACT = 1.0 / CONTACT_TOL**2
+"""Largest ``2 L (S + L) / (2 Delta)`` of a pair not treated as a possible contact."""
 
 
 @dataclass(frozen=True)
@@ -289,6 +292,8 @@ class RigidChain:
     energy_weights: FloatArray
     force_scale: FloatArray
     suffix: FloatArray | None
+    point_charge: FloatArray
+    """``(M,)`` the point charges ``q_m``."""
 
     @classmethod
     def build(
@@ -300,7 +305,8 @@ class RigidChain:
         weights = np.multiply.outer(k * link_charge / length, point_charge)
         force = (2.0 * k) * link_charge
         suffix = np.triu(np.ones((n, n))) * force[None, :] if n <= 64 else None
-        return cls(full, 2.0 * full, weights, force, suffix)
+        charges = np.ascontiguousarray(point_charge, dtype=np.float64)
+        return cls(full, 2.0 * full, weights, force, suffix, charges)
 
 
 def planar_point_coefficients(p: ComplexArray, qp: FloatArray) -> FloatArray:
@@ -328,7 +334,7 @@ def _rigid_energy(
     """Energy of the fused kernels from ``phi = 1 / |h|²`` (overwritten), or ``None``.
 
     ``1/(2Δ) = r_a r_b / |h|²``, then ``E = sum k (Q/L) q log1p(2 L (S + L) / (2Δ))``.
-    ``None`` when a pair may be within the contact tolerance (``_PHI_CONTACT``; inf and nan
+    ``None`` when a pair may be within the contact tolerance (``PHI_CONTACT``; inf and nan
     from an exact contact fail the same test).
     """
     phi *= ra  # (the callers silence the inf/nan of an exact contact)
@@ -337,13 +343,13 @@ def _rigid_energy(
     s_plus_l = ra + rb
     s_plus_l += chain.length
     phi *= s_plus_l  # 2 L (S + L) / (2Δ)
-    if not phi.max() < _PHI_CONTACT:  # also false for nan
+    if not phi.max() < PHI_CONTACT:  # also false for nan
         return None
     np.log1p(phi, out=phi)
     return float(np.vdot(phi, chain.energy_weights))
 
 
-def ps_rigid_planar(
+def ps_rigid_planar_reference(
     z: ComplexArray,
     axes: ComplexArray,
     p: ComplexArray,
@@ -351,7 +357,9 @@ def ps_rigid_planar(
     coefficients: FloatArray,
     gradient: bool,
 ) -> tuple[float, FloatArray | None, ComplexArray] | None:
-    """Point-charge energy of a planar chain of rigid links and its joint gradient, fused.
+    """Point-charge energy of a planar chain of rigid links and its joint gradient (NumPy).
+
+    The reference of the compiled :func:`ps_rigid_planar` (and its test oracle).
 
     The chain's nodes are ``z`` (``(n + 1,)`` complex: joint origins, then the tip), joint ``j``
     sits at ``z[j]`` and moves the nodes after it by ``axes[j] (z_k - z_j)`` per radian
@@ -403,6 +411,70 @@ def ps_rigid_planar(
     return value, np.negative(lever.real), rv
 
 
+def ps_rigid_planar(
+    z: ComplexArray,
+    axes: ComplexArray,
+    p: ComplexArray,
+    chain: RigidChain,
+    coefficients: FloatArray,
+    gradient: bool,
+) -> tuple[float, FloatArray | None, ComplexArray] | None:
+    """:func:`ps_rigid_planar_reference` compiled: the same closed forms in one pass.
+
+    One loop over the (link, point) pairs gives the energy and the two complex sums per link;
+    one backward loop gives the suffix sums and the joint gradient. ``coefficients`` is not
+    needed here (the reference's matrix form of the sums); the returns are the reference's.
+    """
+    n, m = axes.shape[0], p.shape[0]
+    rv = np.empty((n + 1, m), dtype=np.complex128)
+    grad = np.empty(n)
+    ok, value = _rigid_planar_pass(
+        z, axes, p, chain.length, chain.energy_weights, chain.force_scale, chain.point_charge,
+        gradient, rv, grad,
+    )  # fmt: skip
+    if not ok:
+        return None
+    return value, grad if gradient else None, rv
+
+
+@kernel((C1, C1, C1, F2, F2, F1, F1, BOOL, C2, F1))
+def _rigid_planar_pass(z, axes, p, length, weights, force, charge, gradient, rv, grad):
+    """The compiled loops of :func:`ps_rigid_planar`: ``(ok, value)``, ``rv`` and ``grad`` filled.
+
+    ``ok`` is false when some pair may be within the contact tolerance (as the reference).
+    """
+    n, m = axes.shape[0], p.shape[0]
+    for k in range(n + 1):
+        for j in range(m):
+            rv[k, j] = z[k] - p[j]
+    value = 0.0
+    sum_qp = np.zeros(n, dtype=np.complex128)  # sum_m q_m p_m / h_sm
+    sum_q = np.zeros(n, dtype=np.complex128)  # sum_m q_m / h_sm
+    for s in range(n):
+        for j in range(m):
+            a, b = rv[s, j], rv[s + 1, j]
+            ra, rb = abs(a), abs(b)
+            h = a * rb + b * ra
+            h2 = h.real * h.real + h.imag * h.imag
+            if not h2 > 0.0:  # exact contact (or nan)
+                return False, 0.0
+            phi = (ra * rb / h2) * (2.0 * length[s, j]) * (ra + rb + length[s, j])
+            if not phi < PHI_CONTACT:  # also false for inf and nan (h = 0: exact contact)
+                return False, 0.0
+            value += weights[s, j] * math.log1p(phi)
+            if gradient:
+                y = h.conjugate() / h2
+                sum_qp[s] += charge[j] * p[j] * y
+                sum_q[s] += charge[j] * y
+    if gradient:
+        pair_p, pair_q = 0.0j, 0.0j
+        for s in range(n - 1, -1, -1):
+            pair_p += force[s] * sum_qp[s]
+            pair_q += force[s] * sum_q[s]
+            grad[s] = -((pair_p - z[s] * pair_q) * axes[s]).real
+    return True, value
+
+
 def ps_planar_min_distance(z: ComplexArray, rv: ComplexArray, length: FloatArray) -> float:
     """Smallest link-point distance from :func:`ps_rigid_planar`'s node-minus-point ``rv``.
 
@@ -439,7 +511,7 @@ def spatial_point_coefficients(p: FloatArray, qp: FloatArray) -> FloatArray:
     return c
 
 
-def ps_rigid_spatial(
+def ps_rigid_spatial_reference(
     xt: FloatArray,
     axes: FloatArray,
     origins: FloatArray,
@@ -448,7 +520,9 @@ def ps_rigid_spatial(
     coefficients: FloatArray,
     gradient: bool,
 ) -> tuple[float, FloatArray | None, FloatArray] | None:
-    """:func:`ps_rigid_planar` in space: rigid links, revolute joints, point charges.
+    """:func:`ps_rigid_planar_reference` in space: rigid links, revolute joints, point charges.
+
+    The NumPy reference of the compiled :func:`ps_rigid_spatial` (and its test oracle).
 
     ``xt`` is the ``(3, n + 1)`` chain nodes, ``pt`` the ``(3, M)`` points, ``axes`` and
     ``origins`` the ``(n, 3)`` world joint axes and origins. With ``h = r_b a + r_a b``, the
@@ -486,6 +560,78 @@ def ps_rigid_spatial(
     np.subtract(moment[:, 1], o2 * force[:, 0] - o0 * force[:, 2], out=lever[:, 1])
     np.subtract(moment[:, 2], o0 * force[:, 1] - o1 * force[:, 0], out=lever[:, 2])
     return value, np.negative(np.einsum("nd,nd->n", axes, lever)), rv
+
+
+def ps_rigid_spatial(
+    xt: FloatArray,
+    axes: FloatArray,
+    origins: FloatArray,
+    pt: FloatArray,
+    chain: RigidChain,
+    coefficients: FloatArray,
+    gradient: bool,
+) -> tuple[float, FloatArray | None, FloatArray] | None:
+    """:func:`ps_rigid_spatial_reference` compiled: the same closed forms in one pass.
+
+    ``coefficients`` is not needed here; the returns are the reference's.
+    """
+    n, m = axes.shape[0], pt.shape[1]
+    rv = np.empty((3, n + 1, m))
+    grad = np.empty(n)
+    ok, value = _rigid_spatial_pass(
+        xt, np.ascontiguousarray(axes), np.ascontiguousarray(origins), pt, chain.length,
+        chain.energy_weights, chain.force_scale, chain.point_charge, gradient, rv, grad,
+    )  # fmt: skip
+    if not ok:
+        return None
+    return value, grad if gradient else None, rv
+
+
+@kernel((F2, F2, F2, F2, F2, F2, F1, F1, BOOL, F3, F1))
+def _rigid_spatial_pass(xt, axes, origins, pt, length, weights, force, charge, gradient, rv, grad):
+    """The compiled loops of :func:`ps_rigid_spatial`: ``(ok, value)``; ``rv``, ``grad`` filled."""
+    n, m = axes.shape[0], pt.shape[1]
+    for d in range(3):
+        for k in range(n + 1):
+            for j in range(m):
+                rv[d, k, j] = xt[d, k] - pt[d, j]
+    value = 0.0
+    sums = np.zeros((n, 6))  # [sum_m q_m p_m x h/|h|², sum_m q_m h/|h|²] per link
+    for s in range(n):
+        for j in range(m):
+            ax, ay, az = rv[0, s, j], rv[1, s, j], rv[2, s, j]
+            bx, by, bz = rv[0, s + 1, j], rv[1, s + 1, j], rv[2, s + 1, j]
+            ra = math.sqrt(ax * ax + ay * ay + az * az)
+            rb = math.sqrt(bx * bx + by * by + bz * bz)
+            hx, hy, hz = ax * rb + bx * ra, ay * rb + by * ra, az * rb + bz * ra
+            h2 = hx * hx + hy * hy + hz * hz
+            if not h2 > 0.0:  # exact contact (or nan)
+                return False, 0.0
+            phi = (ra * rb / h2) * (2.0 * length[s, j]) * (ra + rb + length[s, j])
+            if not phi < PHI_CONTACT:  # also false for inf and nan
+                return False, 0.0
+            value += weights[s, j] * math.log1p(phi)
+            if gradient:
+                q = charge[j] / h2
+                hx, hy, hz = q * hx, q * hy, q * hz
+                px, py, pz = pt[0, j], pt[1, j], pt[2, j]
+                sums[s, 0] += py * hz - pz * hy
+                sums[s, 1] += pz * hx - px * hz
+                sums[s, 2] += px * hy - py * hx
+                sums[s, 3] += hx
+                sums[s, 4] += hy
+                sums[s, 5] += hz
+    if gradient:
+        acc = np.zeros(6)
+        for s in range(n - 1, -1, -1):
+            for c in range(6):
+                acc[c] += force[s] * sums[s, c]
+            ox, oy, oz = origins[s, 0], origins[s, 1], origins[s, 2]
+            lx = acc[0] - (oy * acc[5] - oz * acc[4])
+            ly = acc[1] - (oz * acc[3] - ox * acc[5])
+            lz = acc[2] - (ox * acc[4] - oy * acc[3])
+            grad[s] = -(axes[s, 0] * lx + axes[s, 1] * ly + axes[s, 2] * lz)
+    return True, value
 
 
 def ps_spatial_min_distance(xt: FloatArray, rv: FloatArray, length: FloatArray) -> float:
