@@ -418,7 +418,7 @@ class ClearanceLimit(RowLimit):
         Half thickness of the links (m): a real arm's links are modelled as capsules of this
         radius around the segments between joint origins.
     max_rows
-        Fixed number of rows ``K`` (default ``4 * (number of obstacles) + 8``, at most the
+        Fixed number of rows ``K`` (default ``2 * (number of obstacles) + 4``, at most the
         number of pairs).
     check_steps
         Check each solved step on the true distances (:meth:`check_step`); ``False`` gives the
@@ -466,7 +466,7 @@ class ClearanceLimit(RowLimit):
             isinstance(max_rows, bool) or not isinstance(max_rows, int | np.integer) or max_rows < 0
         ):
             raise ParameterError(f"max_rows must be an integer >= 0, got {max_rows!r}")
-        self.n_rows = int(min(pairs, 4 * n_obs + 8 if max_rows is None else max_rows))
+        self.n_rows = int(min(pairs, 2 * n_obs + 4 if max_rows is None else max_rows))
         self._G = np.zeros((self.n_rows, arm.nv))
         self._h = np.full(self.n_rows, np.inf)
         self._base = np.zeros(self.n_rows)
