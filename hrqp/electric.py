@@ -270,14 +270,11 @@ class _FieldKey(NamedTuple):
 
 
 class _RigidPlan(NamedTuple):
-    """The fused point kernel's constants, and the point coefficients of the obstacles' place."""
+    """The fused point kernel's constants, and what they were built for."""
 
     constants: tuple[bytes, bytes, float]
     """Point charges, link charges and ``k`` the chain was built for."""
-    obstacle_points: bytes
-    """Where the point obstacles were when the coefficients were computed."""
     chain: coulomb.RigidChain
-    coefficients: FloatArray | None
 
 
 class _Evaluation(NamedTuple):
@@ -366,32 +363,21 @@ class ElectricPotential(Potential):
         )
 
     def _rigid_plan(self, key: _FieldKey) -> _RigidPlan | None:
-        """The fused kernel's constants and point coefficients, or ``None``.
+        """The fused kernel's constants, or ``None``.
 
         The fused kernels (:func:`hrqp.coulomb.ps_rigid_planar`, ``ps_rigid_spatial``) need
         links of fixed, nonzero length: revolute joints only. Their constants are rebuilt only
-        when the charges or the number of point obstacles change, the coefficients only when
-        the point obstacles move.
+        when the charges or the number of point obstacles change.
         """
         if not self._rigid:
             return None
-        obs = self.obstacles
         plan = self._plan
         constants = (key.point_charges, key.link_charge, key.k)
         if plan is None or plan.constants != constants:
             chain = coulomb.RigidChain.build(
-                self._lengths, self.link_charge, self.k, obs.point_charges
+                self._lengths, self.link_charge, self.k, self.obstacles.point_charges
             )
-            plan = self._plan = _RigidPlan(constants, key.obstacle_points, chain, None)
-        if plan.obstacle_points != key.obstacle_points or plan.coefficients is None:
-            if self.arm.is_planar:
-                p = np.ascontiguousarray(obs.points).view(np.complex128).ravel()
-                coeff = coulomb.planar_point_coefficients(p, obs.point_charges)
-            else:
-                coeff = coulomb.spatial_point_coefficients(obs.points, obs.point_charges)
-            plan = self._plan = plan._replace(
-                obstacle_points=key.obstacle_points, coefficients=coeff
-            )
+            plan = self._plan = _RigidPlan(constants, chain)
         return plan
 
     def _evaluate(self, state: ChainState, gradient: bool) -> _Evaluation:
@@ -442,7 +428,6 @@ class ElectricPotential(Potential):
                 state.axes,
                 obs.points.view(np.complex128).ravel(),
                 plan.chain,
-                plan.coefficients,
                 gradient,
             )
         elif plan is not None:
@@ -452,7 +437,6 @@ class ElectricPotential(Potential):
                 state.origins,
                 np.ascontiguousarray(obs.points.T),
                 plan.chain,
-                plan.coefficients,
                 gradient,
             )
         if result is None:

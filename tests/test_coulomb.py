@@ -793,18 +793,18 @@ def test_compiled_rigid_planar_kernel_equals_the_reference(n, rng):
         charges = rng.uniform(0.2, 2.0, m)
         chain = cm.RigidChain.build(length, rng.uniform(0.5, 1.5, n), 0.7, charges)
         coefficients = cm.planar_point_coefficients(p, charges)
-        got = cm.ps_rigid_planar(z, axes, p, chain, coefficients, True)
+        got = cm.ps_rigid_planar(z, axes, p, chain, True)
         want = cm.point_segment.ps_rigid_planar_reference(z, axes, p, chain, coefficients, True)
         assert got[0] == pytest.approx(want[0], rel=1e-13)
         np.testing.assert_allclose(got[1], want[1], rtol=1e-11, atol=1e-11 * np.abs(want[1]).max())
         np.testing.assert_array_equal(got[2], want[2])
-        value_only = cm.ps_rigid_planar(z, axes, p, chain, coefficients, False)
+        value_only = cm.ps_rigid_planar(z, axes, p, chain, False)
         assert value_only[1] is None
         assert value_only[0] == got[0]
     p = np.array([0.5 * (z[1] + z[2])])  # exactly on a link: both say "maybe contact"
     chain = cm.RigidChain.build(length, np.ones(n), 1.0, np.ones(1))
     coefficients = cm.planar_point_coefficients(p, np.ones(1))
-    assert cm.ps_rigid_planar(z, axes, p, chain, coefficients, True) is None
+    assert cm.ps_rigid_planar(z, axes, p, chain, True) is None
     assert cm.point_segment.ps_rigid_planar_reference(z, axes, p, chain, coefficients, True) is None
 
 
@@ -826,13 +826,13 @@ def test_compiled_rigid_spatial_kernel_equals_the_reference(n, rng):
         length = np.linalg.norm(np.diff(state.points, axis=0), axis=1)
         chain = cm.RigidChain.build(length, rng.uniform(0.5, 1.5, n), 0.7, charges)
         coefficients = cm.spatial_point_coefficients(pt.T, charges)
-        args = (xt, state.axes, state.origins, pt, chain, coefficients, True)
-        got = cm.ps_rigid_spatial(*args)
-        want = cm.point_segment.ps_rigid_spatial_reference(*args)
+        args = (xt, state.axes, state.origins, pt, chain)
+        got = cm.ps_rigid_spatial(*args, True)
+        want = cm.point_segment.ps_rigid_spatial_reference(*args, coefficients, True)
         assert got[0] == pytest.approx(want[0], rel=1e-13)
         np.testing.assert_allclose(got[1], want[1], rtol=1e-11, atol=1e-11 * np.abs(want[1]).max())
         np.testing.assert_array_equal(got[2], want[2])
     pt = np.ascontiguousarray(0.5 * (xt[:, 1:2] + xt[:, 2:3]))  # exactly on a link
     chain = cm.RigidChain.build(length, np.ones(n), 1.0, np.ones(1))
     coefficients = cm.spatial_point_coefficients(pt.T, np.ones(1))
-    assert cm.ps_rigid_spatial(xt, state.axes, state.origins, pt, chain, coefficients, True) is None
+    assert cm.ps_rigid_spatial(xt, state.axes, state.origins, pt, chain, True) is None

@@ -416,14 +416,13 @@ def ps_rigid_planar(
     axes: ComplexArray,
     p: ComplexArray,
     chain: RigidChain,
-    coefficients: FloatArray,
     gradient: bool,
 ) -> tuple[float, FloatArray | None, ComplexArray] | None:
     """:func:`ps_rigid_planar_reference` compiled: the same closed forms in one pass.
 
     One loop over the (link, point) pairs gives the energy and the two complex sums per link;
-    one backward loop gives the suffix sums and the joint gradient. ``coefficients`` is not
-    needed here (the reference's matrix form of the sums); the returns are the reference's.
+    one backward loop gives the suffix sums and the joint gradient; the returns are the
+    reference's (which takes the matrix form of the sums, ``coefficients``, as well).
     """
     n, m = axes.shape[0], p.shape[0]
     rv = np.empty((n + 1, m), dtype=np.complex128)
@@ -568,12 +567,11 @@ def ps_rigid_spatial(
     origins: FloatArray,
     pt: FloatArray,
     chain: RigidChain,
-    coefficients: FloatArray,
     gradient: bool,
 ) -> tuple[float, FloatArray | None, FloatArray] | None:
     """:func:`ps_rigid_spatial_reference` compiled: the same closed forms in one pass.
 
-    ``coefficients`` is not needed here; the returns are the reference's.
+    The returns are the reference's (which takes ``coefficients`` as well).
     """
     n, m = axes.shape[0], pt.shape[1]
     rv = np.empty((3, n + 1, m))
