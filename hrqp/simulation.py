@@ -18,6 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from hrqp._validation import as_vector, positive
 from hrqp.arm import Arm
+from hrqp.errors import ParameterError
 from hrqp.kinematics import ChainState
 
 FloatArray = NDArray[np.float64]
@@ -144,6 +145,8 @@ def run_loop(
     """
     arm = controller.arm
     dt = positive(dt, "dt")
+    if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 0:
+        raise ParameterError(f"steps must be an integer >= 0, got {steps!r}")
     q = as_vector(q0, arm.nq, "q0").copy()
     for i in range(steps + 1):
         t = i * dt

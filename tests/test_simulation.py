@@ -89,7 +89,13 @@ def test_trajectory_of_an_empty_run_keeps_its_shapes():
     assert run.qdot.shape == (0, 2)
 
 
-def test_bad_tick_length_is_a_typed_error():
+@pytest.mark.parametrize(
+    ("dt", "steps", "q0", "named"),
+    [(-0.1, 3, np.zeros(2), "dt"), (0.1, -1, np.zeros(2), "steps"),
+     (0.1, 2.5, np.zeros(2), "steps"), (0.1, 3, np.zeros(3), "q0"),
+     (0.1, 3, [np.nan, 0.0], "q0")],
+)  # fmt: skip
+def test_bad_loop_input_is_a_typed_error_naming_the_argument(dt, steps, q0, named):
     arm = Arm.planar(2)
-    with pytest.raises(errors.ParameterError, match="dt"):
-        run_loop(_Scripted(arm, []), np.zeros(2), lambda t: (np.zeros(2), None), -0.1, 3)
+    with pytest.raises(errors.HrqpError, match=named):
+        run_loop(_Scripted(arm, []), q0, lambda t: (np.zeros(2), None), dt, steps)
