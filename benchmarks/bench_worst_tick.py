@@ -13,7 +13,10 @@ untimed ones, the scenes taking turns tick by tick, the tip on a 0.8 m circle, s
 approach and leave obstacles and rows come and go.
 
 The machine's own noise is measured the same way, in the same run: a fixed NumPy workload of
-about the tick's median, timed as often as the ticks.
+about the tick's median, timed once per round of the scenes' ticks (so in the same seconds as
+the ticks). The machine's speed also drifts over a run (on a shared 2-core machine by up to 2x
+for tens of seconds); the "local" column puts each tick over the median of its own scene's
+ticks within +-25 ticks of it, which takes the drift out and leaves the tick's own tail.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 from _timing import machine
+from numpy.lib.stride_tricks import sliding_window_view
 
 from hrqp.audit import ClutterScene, clutter_scene
 
@@ -34,6 +38,7 @@ KINDS = ["planar", "snake"]
 SCENES = 10
 TICKS = 300  # timed ticks per scene: 3000 per arm
 WARMUP = 20  # untimed ticks per scene (compilation, first workspaces)
+LOCAL = 25  # ticks either side of a tick whose median is its local reference
 
 
 def circle(x0: np.ndarray, i: int) -> np.ndarray:
@@ -51,6 +56,10 @@ class Run(NamedTuple):
     seconds: np.ndarray
     relative: np.ndarray
     """Each tick's time over its own scene's median."""
+    local: np.ndarray
+    """Each tick's time over the median of its scene's ticks within ``LOCAL`` of it."""
+    noise: np.ndarray
+    """The noise workload's times, one per round of ticks."""
     stages: collections.Counter
     codes: collections.Counter
     rows_changed: int
@@ -66,16 +75,27 @@ def run(kind: str, n: int, scenes: int, ticks: int) -> Run:
     for i in range(WARMUP):
         for loop in loops:
             loop.tick(i)
+    workload = Noise(np.median([loop.last for loop in loops]))
+    noise_times = np.empty(ticks)
     for i in range(WARMUP, WARMUP + ticks):
         for loop in loops:
             loop.tick(i, record=True)
+        noise_times[i - WARMUP] = workload.time()
     seconds = np.concatenate([loop.seconds for loop in loops])
     relative = np.concatenate([loop.seconds / np.median(loop.seconds) for loop in loops])
+    local = np.concatenate([loop.seconds / local_median(loop.seconds) for loop in loops])
     stages, codes = collections.Counter(), collections.Counter()
     for loop in loops:
         stages.update(loop.stages)
         codes.update(loop.codes)
-    return Run(seconds, relative, stages, codes, sum(loop.changed for loop in loops))
+    changed = sum(loop.changed for loop in loops)
+    return Run(seconds, relative, local, noise_times, stages, codes, changed)
+
+
+def local_median(seconds: np.ndarray) -> np.ndarray:
+    """The median of the ticks within ``LOCAL`` of each tick (fewer at the ends)."""
+    padded = np.pad(seconds, LOCAL, mode="reflect")
+    return np.median(sliding_window_view(padded, 2 * LOCAL + 1), axis=1)
 
 
 class _Loop:
@@ -88,6 +108,7 @@ class _Loop:
         self.stages: collections.Counter = collections.Counter()
         self.codes: collections.Counter = collections.Counter()
         self.changed, self.active = 0, -1
+        self.last = math.nan
 
     @property
     def seconds(self) -> np.ndarray:
@@ -97,7 +118,7 @@ class _Loop:
         target = circle(self.x0, i)
         start = time.perf_counter()
         qdot = self.ctrl.step(self.q, target, 0.01)
-        elapsed = time.perf_counter() - start
+        elapsed = self.last = time.perf_counter() - start
         self.q = self.arm.integrate(self.q, 0.01 * qdot)
         if not record:
             return
@@ -109,24 +130,27 @@ class _Loop:
         self.active = status.active_rows
 
 
-def noise(seconds_per_call: float, count: int) -> np.ndarray:
-    """Times of a fixed NumPy workload of about ``seconds_per_call``, ``count`` times."""
-    a = np.random.default_rng(0).normal(size=(64, 64))
-    b = a @ a.T + 64.0 * np.eye(64)
+class Noise:
+    """A fixed NumPy workload of about ``seconds_per_call``, timed call by call."""
 
-    def work(reps: int) -> None:
-        for _ in range(reps):
-            np.linalg.solve(b, a)
-
-    start = time.perf_counter()
-    work(50)
-    reps = max(1, round(seconds_per_call / ((time.perf_counter() - start) / 50)))
-    out = np.empty(count)
-    for i in range(count):
+    def __init__(self, seconds_per_call: float) -> None:
+        a = np.random.default_rng(0).normal(size=(64, 64))
+        self._a, self._b = a, a @ a.T + 64.0 * np.eye(64)
+        self._reps = 50
         start = time.perf_counter()
-        work(reps)
-        out[i] = time.perf_counter() - start
-    return out
+        self._work()
+        per_rep = (time.perf_counter() - start) / 50
+        self._reps = max(1, round(seconds_per_call / per_rep))
+
+    def _work(self) -> None:
+        for _ in range(self._reps):
+            np.linalg.solve(self._b, self._a)
+
+    def time(self) -> float:
+        """One call's time (s)."""
+        start = time.perf_counter()
+        self._work()
+        return time.perf_counter() - start
 
 
 def ratios(seconds: np.ndarray) -> tuple[float, float, float, float]:
@@ -176,23 +200,25 @@ def main() -> None:
     print(f"machine: {machine()}\n")
     print(
         "| arm | N | ticks | median (µs) | p99 / median | max / median | p99.9 / median "
-        "| per scene: p99 / max | noise: p99 / max | row-set changes | non-optimal ticks "
-        "| stages beyond one solve |"
+        "| per scene: p99 / max | local: p99 / max | noise: p99 / max | row-set changes "
+        "| non-optimal ticks | stages beyond one solve |"
     )
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     results = {}
     for kind in KINDS:
         for n in SIZES:
             r = results[kind, n] = run(kind, n, scenes, ticks)
             med, p99, worst, p999 = ratios(r.seconds)
-            _, n99, nmax, _ = ratios(noise(med * 1e-6, r.seconds.size))
+            _, n99, nmax, _ = ratios(r.noise)
             _, s99, smax, _ = ratios(r.relative)
+            _, l99, lmax, _ = ratios(r.local)
             other = sum(c for code, c in r.codes.items() if code != "optimal")
             extra = {s: c for s, c in r.stages.items() if s != "osqp"}
             shown = ", ".join(f"{s}: {c}" for s, c in sorted(extra.items(), key=lambda x: -x[1]))
             print(
                 f"| {kind} | {n} | {r.seconds.size} | {med:.0f} | {p99:.2f} | {worst:.1f} "
-                f"| {p999:.1f} | {s99:.2f} / {smax:.1f} | {n99:.2f} / {nmax:.1f} "
+                f"| {p999:.1f} | {s99:.2f} / {smax:.1f} | {l99:.2f} / {lmax:.1f} "
+                f"| {n99:.2f} / {nmax:.1f} "
                 f"| {r.rows_changed} | {other} "
                 f"| {shown[:160]} |"
             )

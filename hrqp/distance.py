@@ -20,10 +20,12 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from hrqp._numba import F2, I1, INT, kernel
+
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-__all__ = ["pair_distances", "point_segment", "segment_segment"]
+__all__ = ["min_link_distance", "pair_distances", "point_segment", "segment_segment"]
 
 PARALLEL = 1e-14
 """Relative size of ``|u x v|^2`` below which two segments are treated as parallel."""
@@ -137,3 +139,37 @@ def pair_distances(
             out[p] = point_segment(starts, k, ends, k, points, o)[0]
         else:
             out[p] = segment_segment(starts, k, ends, k, seg_starts, o - m, seg_ends, o - m)[0]
+
+
+@kernel((F2, I1, F2, INT))
+def min_link_distance(points: FloatArray, links: IntArray, rows: FloatArray, n_obs: int) -> float:
+    """Smallest centre-line distance of the links ``links`` from every obstacle (m).
+
+    Parameters
+    ----------
+    points
+        ``(n + 1, d)`` chain points; link ``k`` runs from ``points[k]`` to ``points[k + 1]``.
+    links
+        Indices of the links to measure.
+    rows
+        ``(M + 2 L, d)`` obstacle rows (:attr:`hrqp.obstacles.ObstacleSet.position_rows`: the
+        ``M`` points, the ``L`` segment starts, the ``L`` segment ends).
+    n_obs
+        ``M + L``.
+
+    Returns
+    -------
+    float
+        The distance, radii not subtracted; ``inf`` without links or obstacles.
+    """
+    segments = rows.shape[0] - n_obs
+    m = n_obs - segments
+    low = math.inf
+    for i in range(links.shape[0]):
+        k = links[i]
+        for o in range(m):
+            low = min(low, point_segment(points, k, points, k + 1, rows, o)[0])
+        for j in range(segments):
+            e = m + segments + j
+            low = min(low, segment_segment(points, k, points, k + 1, rows, m + j, rows, e)[0])
+    return low

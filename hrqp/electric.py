@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 from hrqp import coulomb
 from hrqp._validation import per_joint, positive
 from hrqp.arm import Arm
+from hrqp.distance import min_link_distance
 from hrqp.errors import ParameterError, ShapeError
 from hrqp.kinematics import ChainState
 from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge
@@ -278,12 +279,11 @@ class _RigidPlan(NamedTuple):
 
 
 class _Evaluation(NamedTuple):
-    """The last field evaluation (value, joint gradient, the general kernel's work array)."""
+    """The last field evaluation: its value and joint gradient."""
 
     key: _FieldKey
     value: float
     joint: FloatArray | None
-    work: FloatArray | None
 
 
 class ElectricPotential(Potential):
@@ -381,10 +381,10 @@ class ElectricPotential(Potential):
         return plan
 
     def _evaluate(self, state: ChainState, gradient: bool) -> _Evaluation:
-        """Energy, joint gradient and shared work arrays at ``state``, cached per state.
+        """Energy and joint gradient at ``state``, cached per state.
 
-        The control laws ask for the gradient, the value and the singular distance of the
-        same state in one tick; the last evaluation is kept and reused while the chain points,
+        The control laws ask for the gradient and the value of the same state in one tick;
+        the last evaluation is kept and reused while the chain points,
         the obstacles and the charges are unchanged. The obstacles' state is checked first:
         an edit in place (``obstacle.position[0] = nan``) raises here, at its first use.
         """
@@ -394,9 +394,9 @@ class ElectricPotential(Potential):
         if cache is not None and cache.key == key and (cache.joint is not None or not gradient):
             return cache
         obs = self.obstacles
-        energy, joint, grad, work = 0.0, None, None, None  # grad: on the chain points
+        energy, joint, grad = 0.0, None, None  # grad: on the chain points
         if obs.n_points:
-            energy, joint, grad, work = self._point_part(state, key, gradient)
+            energy, joint, grad = self._point_part(state, key, gradient)
         if obs.n_segments:
             value, g = self._segment_nodes(state, gradient)
             energy += value
@@ -407,13 +407,13 @@ class ElectricPotential(Potential):
             joint = torques if joint is None else joint + torques
         elif gradient and joint is None:
             joint = np.zeros(self.nv)
-        self._cache = _Evaluation(key, float(energy), joint, work)
+        self._cache = _Evaluation(key, float(energy), joint)
         return self._cache
 
     def _point_part(
         self, state: ChainState, key: _FieldKey, gradient: bool
-    ) -> tuple[float, FloatArray | None, FloatArray | None, FloatArray | None]:
-        """The point charges' energy, and their joint or chain-point gradient and work array.
+    ) -> tuple[float, FloatArray | None, FloatArray | None]:
+        """The point charges' energy, and their joint or chain-point gradient.
 
         The fused kernels (rigid chains) give the joint gradient directly; the general kernels
         (any chain, or a pair near contact, where the fused kernel raises ContactError) give
@@ -440,19 +440,16 @@ class ElectricPotential(Potential):
                 gradient,
             )
         if result is None:
-            energy, grad, work = self._point_nodes(state, gradient)
-            return energy, None, grad, work
-        energy, joint, fused_work = result
-        # kept on the state too: the laws ask for this state's singular distance after the
-        # null-space step control has evaluated the field at a probe state
-        state.memo["field", id(self)] = (key.obstacle_points, fused_work)
-        return energy, joint, None, None
+            energy, grad = self._point_nodes(state, gradient)
+            return energy, None, grad
+        energy, joint, _ = result
+        return energy, joint, None
 
     def _point_nodes(self, state: ChainState, gradient: bool) -> tuple:
         """The general point-charge kernel on the chain's nodes (any chain, exact contact test)."""
         obs = self.obstacles
         if not self.charged.size:
-            return 0.0, np.zeros_like(state.points) if gradient else None, None
+            return 0.0, np.zeros_like(state.points) if gradient else None
         return coulomb.ps_nodes(
             np.ascontiguousarray(state.points.T),
             *self._ends,
@@ -487,7 +484,7 @@ class ElectricPotential(Potential):
         obs = self.obstacles
         energy, grad = 0.0, np.zeros_like(state.points)
         if obs.n_points:
-            value, g, _ = self._point_nodes(state, True)
+            value, g = self._point_nodes(state, True)
             energy += value
             grad += g
         if obs.n_segments:
@@ -512,29 +509,8 @@ class ElectricPotential(Potential):
     def singular_distance(self, state: ChainState) -> float:
         """Smallest distance from a charged link to an obstacle's charge (radii not subtracted)."""
         obs = self.obstacles
-        distance = float("inf")
-        if obs.n_points:
-            cache = self._cache
-            fresh = cache is not None and cache.key == self._key(state)
-            fused = state.memo.get(("field", id(self)))
-            if fused is not None and fused[0] == obs.points.tobytes():
-                # reuse the node-minus-point array of this state's field evaluation
-                length = self._plan.chain.length
-                if self.arm.is_planar:
-                    z = state.points.view(np.complex128).ravel()
-                    d = coulomb.ps_planar_min_distance(z, fused[1], length)
-                else:
-                    xt = np.ascontiguousarray(state.points.T)
-                    d = coulomb.ps_spatial_min_distance(xt, fused[1], length)
-            elif fresh and cache.work is not None:
-                d = coulomb.ps_min_distance(cache.work, self._ends[0])
-            else:
-                d = float(_ps_raw(state, obs).distance[self._ends[0]].min(initial=np.inf))
-            distance = min(distance, d)
-        if obs.n_segments:
-            d = float(_ss_raw(state, obs).distance[self._ends[0]].min(initial=np.inf))
-            distance = min(distance, d)
-        return distance
+        n_obs = obs.n_points + obs.n_segments
+        return min_link_distance(state.points, self.charged, obs.position_rows, n_obs)
 
     def clearances(self, state: ChainState) -> ClearanceReport:
         """Link-to-obstacle clearances at ``q`` (obstacle radii subtracted)."""

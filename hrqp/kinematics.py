@@ -35,7 +35,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from hrqp._numba import C1, F1, F2, F3, kernel
+from hrqp._numba import B1, C1, F1, F2, F3, kernel
 from hrqp.errors import ParameterError, ShapeError
 
 FloatArray = NDArray[np.float64]
@@ -189,6 +189,13 @@ class ChainState:
             ``(nv,)`` joint velocity (rad/s, m/s).
         """
         return self._kernel.point_velocities(self, qdot)
+
+    def max_point_speed(self, qdot: FloatArray) -> float:
+        """``max_k |J_k qdot|``: the fastest chain point's speed under ``qdot`` (m/s), in O(N).
+
+        The largest row norm of :meth:`point_velocities`, in one compiled pass.
+        """
+        return self._kernel.max_point_speed(self, np.ascontiguousarray(qdot, dtype=np.float64))
 
     def point_gradients(self, index: NDArray[np.intp], vectors: FloatArray) -> FloatArray:
         """Rows ``J_k^T v`` for chain points ``k = index[p]`` and task vectors ``v = vectors[p]``.
@@ -353,6 +360,10 @@ class KinematicsKernel(Protocol):
         """``(n + 1, task_dim)`` chain-point velocities."""
         ...
 
+    def max_point_speed(self, state: ChainState, qdot: FloatArray) -> float:
+        """The largest chain-point speed under ``qdot``."""
+        ...
+
     def attached_point_gradients(
         self, state: ChainState, link: NDArray[np.intp], points: FloatArray, vectors: FloatArray
     ) -> FloatArray:
@@ -430,6 +441,63 @@ def _planar_forward(theta, sense, steps, slide, z, increments, slid) -> None:
         total += step
         increments[i] = step
         z[i] = total
+
+
+@kernel((C1, C1, C1, B1, F1))
+def _planar_max_speed(z, axes, origins, revolute, qdot) -> float:
+    """``max_k |v_k|``, ``v_k = z_k sum_{j<=k} w_j qdot_j - sum_{j<=k} w_j qdot_j o_j`` (+ slides).
+
+    ``axes`` are the joints' ``w_j`` (``i s_j`` for a revolute joint, the slide for a
+    prismatic one), ``origins`` their ``o_j``.
+    """
+    n = qdot.shape[0]
+    spin = 0.0 + 0.0j
+    moment = 0.0 + 0.0j
+    fastest = 0.0
+    for k in range(n + 1):
+        if k < n:
+            rate = axes[k] * qdot[k]
+            if revolute[k]:
+                spin += rate
+                moment += rate * origins[k]
+            else:
+                moment -= rate
+        v = z[k] * spin - moment
+        fastest = max(fastest, v.real * v.real + v.imag * v.imag)
+    return math.sqrt(fastest)
+
+
+@kernel((F2, F2, B1, F1))
+def _spatial_max_speed(points, axes, revolute, qdot) -> float:
+    """``max_k |v_k|``, ``v_k = (sum_{j<=k} w_j qdot_j) x p_k - sum_{j<=k} w_j qdot_j x o_j``.
+
+    The joint origins are the chain points ``o_j = p_j``; a prismatic joint adds its axis.
+    """
+    n = qdot.shape[0]
+    spin = np.zeros(3)
+    moment = np.zeros(3)
+    fastest = 0.0
+    for k in range(n + 1):
+        if k < n:
+            r0, r1, r2 = axes[k, 0] * qdot[k], axes[k, 1] * qdot[k], axes[k, 2] * qdot[k]
+            if revolute[k]:
+                o0, o1, o2 = points[k, 0], points[k, 1], points[k, 2]
+                spin[0] += r0
+                spin[1] += r1
+                spin[2] += r2
+                moment[0] += r1 * o2 - r2 * o1
+                moment[1] += r2 * o0 - r0 * o2
+                moment[2] += r0 * o1 - r1 * o0
+            else:
+                moment[0] -= r0
+                moment[1] -= r1
+                moment[2] -= r2
+        p0, p1, p2 = points[k, 0], points[k, 1], points[k, 2]
+        v0 = spin[1] * p2 - spin[2] * p1 - moment[0]
+        v1 = spin[2] * p0 - spin[0] * p2 - moment[1]
+        v2 = spin[0] * p1 - spin[1] * p0 - moment[2]
+        fastest = max(fastest, v0 * v0 + v1 * v1 + v2 * v2)
+    return math.sqrt(fastest)
 
 
 @kernel((F1, F3, F3, F3, F2, F2, F2, F2, F2, F2))
@@ -549,6 +617,11 @@ class PlanarKernel:
             z = state.points.view(np.complex128).ravel()
             v = z * np.cumsum(spin) - np.cumsum(moment)
         return v.view(np.float64).reshape(n + 1, 2)
+
+    def max_point_speed(self, state: ChainState, qdot: FloatArray) -> float:
+        """:meth:`point_velocities`' largest modulus, in one compiled pass."""
+        z = state.points.view(np.complex128).ravel()
+        return _planar_max_speed(z, state.axes, state.origins, self._revolute, qdot)
 
     def _columns(self, state: ChainState, point: complex) -> ComplexArray:
         if self._all_revolute:
@@ -748,6 +821,10 @@ class SpatialKernel:
             spin[:n] = np.where(rev, rate, 0.0)
             moment[:n] = np.where(rev, _cross(rate, state.origins), -rate)
         return _cross(np.cumsum(spin, axis=0), state.points) - np.cumsum(moment, axis=0)
+
+    def max_point_speed(self, state: ChainState, qdot: FloatArray) -> float:
+        """:meth:`point_velocities`' largest row norm, in one compiled pass."""
+        return _spatial_max_speed(state.points, state.axes, self._revolute, qdot)
 
     def _columns(self, state: ChainState) -> FloatArray:
         cols = _cross(state.axes, state.tip - state.origins)

@@ -26,6 +26,7 @@ from hrqp.arm import Arm
 from hrqp.errors import NonFiniteError, ParameterError, ShapeError
 from hrqp.kinematics import ChainState
 from hrqp.potentials import Potential
+from hrqp.pseudoinverse import damped_gram_solve, gradient_projection_terms, null_project
 
 FloatArray = NDArray[np.float64]
 
@@ -41,45 +42,6 @@ __all__ = [
     "damped_gram_solve",
     "kkt_step",
 ]
-
-
-def damped_gram_solve(
-    jacobian: FloatArray, rhs: FloatArray, eps: float, mu_max: float
-) -> FloatArray:
-    """Solve ``(J J^T + mu^2 I) y = rhs`` with singularity-adaptive damping ``mu``.
-
-    Parameters
-    ----------
-    jacobian
-        ``(m, n)`` task Jacobian.
-    rhs
-        ``(m,)`` right-hand side.
-    eps
-        Singular-value threshold below which damping starts (same units as ``J``).
-    mu_max
-        Damping at an exact singularity.
-    """
-    gram = jacobian @ jacobian.T
-    if gram.shape[0] == 2:
-        # Closed form for the planar case: numpy's LAPACK wrappers cost more than the math.
-        a, b, d = gram[0, 0], gram[0, 1], gram[1, 1]
-        half_tr = 0.5 * (a + d)
-        lam_min = half_tr - math.sqrt(max(half_tr * half_tr - (a * d - b * b), 0.0))
-        mu2 = mu_max * mu_max * (1.0 - lam_min / (eps * eps)) if lam_min < eps * eps else 0.0
-        a, d = a + mu2, d + mu2
-        det = a * d - b * b
-        if det > 1e-13 * (a + d) * (a + d):
-            r0, r1 = rhs[0], rhs[1]
-            return np.array([(d * r0 - b * r1) / det, (a * r1 - b * r0) / det])
-        # Undamped (mu_max = 0) at an exact singularity: the minimum-norm solution stays finite.
-        return np.linalg.lstsq(gram + mu2 * np.eye(2), rhs, rcond=1e-12)[0]
-    lam = np.linalg.eigvalsh(gram)
-    lam_min = float(lam[0])
-    mu2 = mu_max * mu_max * (1.0 - lam_min / (eps * eps)) if lam_min < eps * eps else 0.0
-    damped = gram + mu2 * np.eye(gram.shape[0])
-    if lam_min + mu2 > 1e-13 * float(lam[-1]):
-        return np.linalg.solve(damped, rhs)
-    return np.linalg.lstsq(damped, rhs, rcond=1e-12)[0]
 
 
 class ResolutionLaw(ABC):
@@ -198,8 +160,7 @@ class ResolutionLaw(ABC):
         allowed = self._allowed_travel(state)
         if allowed == math.inf:
             return math.inf
-        v = state.point_velocities(qdot)
-        travel = math.sqrt(float(np.max(np.einsum("kd,kd->k", v, v)))) * dt
+        travel = state.max_point_speed(qdot) * dt
         return allowed / travel if travel > 0.0 else math.inf
 
     def _allowed_travel(self, state: ChainState) -> float:
@@ -286,7 +247,7 @@ class NullStepControl:
 
     def project(self, jac: FloatArray, v: FloatArray) -> FloatArray:
         """``(I - J+ J) v`` with the law's damped pseudo-inverse."""
-        return v - jac.T @ damped_gram_solve(jac, jac @ v, self.singular_eps, self.damping)
+        return null_project(jac, v, self.singular_eps, self.damping)
 
     def estimate(self, state: ChainState, p: FloatArray | None = None) -> float:
         """``kappa``: one power-iteration step on the reduced Hessian at ``state``.
@@ -308,12 +269,11 @@ class NullStepControl:
         if not norm > 0.0:
             return 0.0
         u = u / norm
-        v = state.point_velocities(u)
-        speed = math.sqrt(float(np.max(np.einsum("kd,kd->k", v, v))))
+        speed = state.max_point_speed(u)
         if not speed > 0.0:
             return 0.0
         eps = 1e-6 / speed
-        probe = self.arm.kinematics(self.arm.configuration(state.theta + eps * u))
+        probe = self.arm.advance(state, eps * u)
         p2 = self.project(probe.tip_jacobian(), self.potential.gradient(probe))
         w = self.project(jac, (p2 - p) / eps)
         kappa = math.sqrt(float(w @ w))
@@ -501,18 +461,11 @@ class GradientProjection(NullSpaceLaw):
         grad = self.potential.gradient(state)
         ng = self.null_gain
         eps, mu = self.singular_eps, self.damping
-        if self.control is None or ng == 0.0:
-            y = damped_gram_solve(jac, xdot + ng * (jac @ grad), eps, mu)
-            qdot = jac.T @ y - ng * grad
-            self.null_scale = 1.0
-            self.rate = float(np.abs(qdot).max())
-            return qdot
-        # one solve for both right-hand sides: y[:, 0] = G^-1 (xdot + ng J g), y[:, 1] = G^-1 J g
-        jg = jac @ grad
-        y = damped_gram_solve(jac, np.column_stack([xdot + ng * jg, jg]), eps, mu)
-        qdot = jac.T @ y[:, 0] - ng * grad  # eq. 11, computed as the fixed-gain law does
+        qdot, p, y = gradient_projection_terms(jac, grad, xdot, ng, eps, mu)
         self.rate = float(np.abs(qdot).max())
-        p = grad - jac.T @ y[:, 1]
+        if self.control is None or ng == 0.0:
+            self.null_scale = 1.0
+            return qdot
         alpha = self.control.scale(state, p, ng, dt)
         self.null_scale = alpha
         if alpha == 1.0:

@@ -157,8 +157,13 @@ def _view(result: RunResult, margin: float = 0.7) -> tuple[FloatArray, FloatArra
 
 
 def animate_run(result: RunResult, path: str | Path, *, frames: int = 60, fps: int = 12) -> Path:
-    """A GIF of the run (Pillow writer)."""
-    from matplotlib.animation import FuncAnimation, PillowWriter
+    """A GIF of the run: the arm, the obstacles and the time at evenly spaced instants.
+
+    The static part (axes, grid, target path) is drawn once and each frame only draws the
+    arm, the obstacles and the title over a copy of it (matplotlib's blitting), which is what
+    makes a frame cheap: the axes' text is most of a full redraw.
+    """
+    from PIL import Image
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -171,27 +176,30 @@ def animate_run(result: RunResult, path: str | Path, *, frames: int = 60, fps: i
     ax.set(xlabel="x (m)", ylabel="y (m)")
     ax.grid(alpha=0.3)
     ax.plot(result.target[:, 0], result.target[:, 1], ":", color="0.6", lw=1)
-    (arm_line,) = ax.plot([], [], "o-", color="tab:blue", ms=2.5, lw=1.5)
-    title = ax.set_title("")
-    dynamic: list = []
-    idx = instants(len(result.t), frames)
-
-    def draw(i: int) -> list:
-        for artist in dynamic:
-            artist.remove()
-        dynamic.clear()
-        dynamic.extend(
-            _draw_obstacles(
-                ax, result.obstacle_points[i], result.obstacle_segments[i], point_r, seg_r
-            )
+    (arm_line,) = ax.plot([], [], "o-", color="tab:blue", ms=2.5, lw=1.5, animated=True)
+    title = ax.set_title(f"{result.scenario.name}  t = 0.00 s", animated=True)
+    canvas = fig.canvas
+    canvas.draw()
+    background = canvas.copy_from_bbox(fig.bbox)
+    images = []
+    for i in instants(len(result.t), frames):
+        canvas.restore_region(background)
+        dynamic = _draw_obstacles(
+            ax, result.obstacle_points[i], result.obstacle_segments[i], point_r, seg_r
         )
         arm_line.set_data(result.points[i][:, 0], result.points[i][:, 1])
         title.set_text(f"{result.scenario.name}  t = {result.t[i]:.2f} s")
-        return [arm_line, title, *dynamic]
-
-    anim = FuncAnimation(fig, draw, frames=idx, blit=False)
-    anim.save(path, writer=PillowWriter(fps=fps))
+        for artist in [*dynamic, arm_line, title]:
+            ax.draw_artist(artist)
+        canvas.blit(fig.bbox)
+        images.append(Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba()))
+        images[-1] = images[-1].convert("RGB")
+        for artist in dynamic:
+            artist.remove()
     plt.close(fig)
+    images[0].save(
+        path, save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0
+    )
     return path
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import real_arm
 
-from hrqp import Arm, GradientProjection, StiffnessPotential, rollout
+from hrqp import Arm, GradientProjection, ObstacleSet, PointCharge, StiffnessPotential, rollout
 from hrqp.qp import (
     ClearanceLimit,
     PositionLimit,
@@ -179,7 +179,11 @@ def test_clearance_rows_keep_the_closest_pairs_in_pair_order(rng):
     assert ranked[6] - ranked[5] > 1e-3  # ... and the choice is unambiguous
     chosen = np.sort(np.argsort(flat)[:6])
     link, obstacle = np.divmod(chosen, dist.shape[1])
-    np.testing.assert_allclose(h, 1.0 * (flat[chosen] - 0.02) / (0.5 - 0.02), rtol=1e-14)
+    assert limit.n_rows == 12  # six more for pairs the step check finds short, unused here
+    np.testing.assert_allclose(h[:6], 1.0 * (flat[chosen] - 0.02) / (0.5 - 0.02), rtol=1e-14)
+    assert np.all(h[6:] == np.inf)
+    assert np.all(G[6:] == 0.0)
+    G = G[:6]
     ref = -link_distances(state, obstacles).joint_gradient(state, link, obstacle)
     np.testing.assert_allclose(G, ref, rtol=0, atol=1e-14)
     step = 1e-6
@@ -305,6 +309,43 @@ def test_clearance_rows_match_the_numpy_distance_path(kind, rng):
         assert np.all(h[k:] == np.inf)
         used = max(used, k)
     assert used == 4  # the closest-K selection was exercised
+
+
+def test_a_pair_the_step_check_finds_short_gets_a_spare_row_and_keeps_it():
+    """With rows for the closest pair only, a second pair that the step would bring below
+    ``d_s`` gets a spare row (the first keeps its own), and holds it on the next tick."""
+    from hrqp.electric import link_distances
+
+    arm = Arm.planar(6, 0.5)
+    q = np.zeros(6)
+    obstacles = ObstacleSet(
+        [PointCharge([0.75, 0.06], 1.0), PointCharge([2.25, -0.07], 1.0)]
+    )  # 6 cm from link 1, 7 cm from link 4
+    limit = ClearanceLimit(arm, obstacles, max_rows=1)
+    assert (limit.n_select, limit.n_rows) == (1, 2)
+    state = arm.kinematics(q)
+    dt = 0.01
+    limit.compute_qp_inequalities(state, dt)
+    assert limit.last_active == 1
+    qdot = np.zeros(6)
+    qdot[3] = -4.0  # turns link 4 (75 cm from joint 3 to the obstacle's foot) 3 cm towards it
+    after = arm.points(arm.integrate(q, dt * qdot))
+    d = link_distances(state, obstacles).distance
+    end = link_distances(arm.kinematics(arm.integrate(q, dt * qdot)), obstacles).distance
+    assert end[4, 1] < 0.05  # the unrowed pair loses its clearance ...
+    assert end[1, 0] >= d[1, 0]  # ... and the rowed one does not
+    check = limit.check_step(state, after, qdot, dt)
+    assert check.corrected
+    assert check.violations == 1
+    assert limit.last_active == 2
+    G, h = limit.compute_qp_inequalities(state, dt)  # the next tick, the same state
+    assert limit.last_active == 2
+    np.testing.assert_allclose(
+        G[1],
+        -link_distances(state, obstacles).joint_gradient(state, np.array([4]), np.array([1]))[0],
+        atol=1e-12,
+    )
+    assert G[1] @ qdot > h[1]  # the row forbids the step that fell short
 
 
 # ------------------------------------------------------------------------------- real arms

@@ -646,7 +646,7 @@ def test_chain_kernel_matches_public_kernels(dim):
     qs, qp = rng.uniform(0.5, 2.0, 12), rng.uniform(0.5, 2.0, 6)
     ref = cm.point_segment_energy(nodes[:-1], nodes[1:], qs, pts, qp, 1.7)
     pair = cm.point_segment_pair_energies(nodes[:-1], nodes[1:], qs, pts, qp, 1.7)
-    value, grad, work = cm.ps_nodes(
+    value, grad = cm.ps_nodes(
         np.ascontiguousarray(nodes.T), slice(0, 12), slice(1, 13), pts, qp, qs, 1.7, True
     )
     assert value == pytest.approx(ref.value, rel=1e-13)
@@ -655,8 +655,6 @@ def test_chain_kernel_matches_public_kernels(dim):
     expect[:-1] += ref.grad_start
     expect[1:] += ref.grad_end
     np.testing.assert_allclose(grad, expect, rtol=0, atol=1e-12 * np.abs(expect).max())
-    dmin = cm.point_segment_distances(nodes[:-1], nodes[1:], pts).distance.min()
-    assert cm.ps_min_distance(work, slice(0, 12)) == pytest.approx(dmin, rel=1e-12)
 
 
 def test_chain_kernel_keeps_safety_checks():

@@ -176,6 +176,20 @@ def test_point_velocities_are_jacobian_times_qdot(name: str, rng: np.random.Gene
     np.testing.assert_allclose(arm.kinematics(q).point_velocities(qdot), jacs @ qdot, atol=1e-7)
 
 
+@pytest.mark.parametrize("name", ARMS)
+def test_max_point_speed_is_the_fastest_chain_point(name: str, rng: np.random.Generator) -> None:
+    arm = ARMS[name]
+    for _ in range(3):
+        q = arm.random_configuration(rng)
+        qdot = rng.normal(size=arm.nv)
+        jacs = _fd_jacobian(arm, q, arm.points)
+        speeds = np.linalg.norm(jacs @ qdot, axis=1)
+        state = arm.kinematics(q)
+        assert state.max_point_speed(qdot) == pytest.approx(speeds.max(), rel=1e-6)
+        assert state.max_point_speed(qdot[::-1].copy()[::-1]) == state.max_point_speed(qdot)
+    assert state.max_point_speed(np.zeros(arm.nv)) == 0.0
+
+
 def _attached_fd(arm: Arm, q: np.ndarray, link: np.ndarray, points: np.ndarray, h: float = 1e-6):
     """Finite-difference Jacobians ``(P, 2, nv)`` of points fixed in the bodies of ``link``."""
 

@@ -201,10 +201,8 @@ def ps_nodes(xt, ia, ib, p, qp, qs, k, gradient):
     points are computed once). Inputs must be finite; zero-length links raise
     :class:`ParameterError` and contact raises :class:`ContactError`, as in the public API.
 
-    Returns ``(value, grad, work)``: the total energy, the ``(n, d)`` gradient with respect to
-    the nodes (``None`` without ``gradient``) and ``work = (R, r, ab, L2)``, the ``(d, M, n)``
-    node-minus-point vectors, their lengths ``(M, n)``, the ``(d, S)`` link vectors and their
-    squared lengths, for :func:`ps_min_distance`.
+    Returns ``(value, grad)``: the total energy and the ``(n, d)`` gradient with respect to
+    the nodes (``None`` without ``gradient``).
     """
     rv = xt[:, None, :] - p.T[:, :, None]  # (d, M, n): node - point
     r = np.sqrt(np.einsum("dmn,dmn->mn", rv, rv))
@@ -236,9 +234,8 @@ def ps_nodes(xt, ia, ib, p, qp, qs, k, gradient):
     kql = (k * qs) / length
     es = (qp @ phi) * kql  # energy of each link
     value = float(es.sum())
-    work = (rv, r, ab, l2)
     if not gradient:
-        return value, None, work
+        return value, None
     # E = kQq φ/L with φ_S = -L/Δ, φ_L = S/Δ (S = ra + rb):
     #   dE/dA = -(kQq/Δ) a/ra - (kQq/L)(S/Δ - φ/L) e,  dE/dB = -(kQq/Δ) b/rb + (same) e
     w = np.multiply.outer((2.0 * k) * qp, qs)
@@ -254,7 +251,7 @@ def ps_nodes(xt, ia, ib, p, qp, qs, k, gradient):
     st = ab.T * t[:, None]
     grad[ia] -= st
     grad[ib] += st
-    return value, grad, work
+    return value, grad
 
 
 #: Above this value of ``L (S + L) / Δ`` (see :func:`ps_rigid_planar`) a pair may be within the
@@ -474,24 +471,6 @@ def _rigid_planar_pass(z, axes, p, length, weights, force, charge, gradient, rv,
     return True, value
 
 
-def ps_planar_min_distance(z: ComplexArray, rv: ComplexArray, length: FloatArray) -> float:
-    """Smallest link-point distance from :func:`ps_rigid_planar`'s node-minus-point ``rv``.
-
-    In the frame of link ``s`` (``x`` along the link from its start ``A``), ``w = (A - P)
-    conj(B - A) / L`` holds ``-x_P`` and the offset; the closest point is ``x`` clipped to
-    ``[0, L]``. ``length`` is the chain's ``(n, M)`` link-length array.
-    """
-    e = np.conj(z[1:] - z[:-1])
-    e /= length[:, 0]
-    w = rv[:-1] * e[:, None]
-    along = w.real
-    excess = np.negative(along)
-    np.maximum(excess, 0.0, out=excess)
-    np.minimum(excess, length, out=excess)
-    excess += along
-    return float(np.hypot(excess, w.imag).min())
-
-
 def spatial_point_coefficients(p: FloatArray, qp: FloatArray) -> FloatArray:
     """``(3, M, 6)`` matrices of the sums ``[sum_m q_m p_m x y_m, sum_m q_m y_m]``.
 
@@ -630,25 +609,3 @@ def _rigid_spatial_pass(xt, axes, origins, pt, length, weights, force, charge, g
             lz = acc[2] - (ox * acc[4] - oy * acc[3])
             grad[s] = -(axes[s, 0] * lx + axes[s, 1] * ly + axes[s, 2] * lz)
     return True, value
-
-
-def ps_spatial_min_distance(xt: FloatArray, rv: FloatArray, length: FloatArray) -> float:
-    """Smallest link-point distance from :func:`ps_rigid_spatial`'s ``(3, n + 1, M)`` ``rv``."""
-    a = rv[:, :-1]  # start - point
-    ab = xt[:, 1:] - xt[:, :-1]  # (3, n)
-    u = np.einsum("dnm,dn->nm", a, ab)
-    u /= -(length * length)
-    np.clip(u, 0.0, 1.0, out=u)
-    diff = a + u * ab[:, :, None]
-    return float(np.sqrt(np.einsum("dnm,dnm->nm", diff, diff).min()))
-
-
-def ps_min_distance(work, ia) -> float:
-    """Smallest link-point distance from the ``work`` arrays of :func:`ps_nodes`."""
-    rv, _, ab, l2 = work
-    ra = rv[:, :, ia]  # start - point
-    u = np.einsum("dms,ds->ms", ra, ab)
-    u /= -l2
-    np.clip(u, 0.0, 1.0, out=u)
-    diff = ra + u * ab[:, None, :]
-    return float(np.sqrt(np.einsum("dms,dms->ms", diff, diff).min()))

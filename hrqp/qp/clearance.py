@@ -63,6 +63,16 @@ shortfall alone tends to fall just short again and cost one more solve."""
 MEMORY_FACTOR = 1.25
 """The last tick's shortfall of a pair, times this, pre-tightens the pair's next row."""
 
+_TINY = float(np.finfo(float).tiny)
+
+SPARE_ROWS = 2
+"""Rows held per row of the closeness budget: the rest go to pairs the step check finds short.
+
+With rows for the closest pairs only, a crowded scene (more pairs near ``d_s`` than rows) can
+starve: a row given to a short pair is taken from another, which then falls short in turn, and
+the arm brakes to a stop and stays. Spare rows are unused (``h = +inf``) until needed, and a
+pair that fell short keeps its row on the next tick (:func:`_select_pairs`)."""
+
 
 # ---------------------------------------------------------------------------------- kernels
 # Obstacles travel as one (M + 2 L, d) array of rows (ObstacleSet.position_rows: the M points,
@@ -134,13 +144,19 @@ def _closest(points, obs, vel, n_obs, k, o, x, c, v) -> float:
 
 
 @numba.njit(cache=True)
-def _select_pairs(dist, d_i, n_rows, out) -> int:
-    """The closest ``n_rows`` pairs with ``d < d_i``, in pair order, into ``out``; their count."""
+def _select_pairs(dist, d_i, select, memory, out) -> int:
+    """Pairs with ``d < d_i`` into ``out`` (in pair order); their count.
+
+    The closest ``select`` of them, then those that fell short on the last tick (``memory > 0``),
+    closest first, while ``out`` has room: a pair the step check had to give a row keeps one.
+    """
     flat = dist.ravel()
     close = np.flatnonzero(flat < d_i)
-    if close.size > n_rows:
-        order = np.argsort(flat[close], kind="mergesort")[:n_rows]
-        close = np.sort(close[order])
+    if close.size > select:
+        order = close[np.argsort(flat[close], kind="mergesort")]
+        rest = order[select:]
+        short = rest[memory[rest] > 0.0][: out.shape[0] - select]
+        close = np.sort(np.concatenate((order[:select], short)))
     out[: close.size] = close
     return close.size
 
@@ -218,19 +234,19 @@ def _fill_rows(
         h[r] = ahead if base[r] < 0.0 else max(ahead, 0.0)
 
 
-@kernel((F2, F2, B1, BOOL, F2, F2, F2, LIMITS, FLOAT, F1, INT, I1, I1, F2, F1, F1))
+@kernel((F2, F2, B1, BOOL, F2, F2, F2, LIMITS, FLOAT, F1, INT, INT, I1, I1, F2, F1, F1))
 def _build_rows(
-    points, axes, revolute, planar, obs, vel, dist, limits, dt, memory, used, pairs, row_index, G,
-    h, base,
+    points, axes, revolute, planar, obs, vel, dist, limits, dt, memory, select, used, pairs,
+    row_index, G, h, base,
 ):  # fmt: skip
-    """Select the closest pairs within ``d_i`` and write their rows; the number of rows.
+    """Select the pairs within ``d_i`` (:func:`_select_pairs`), write their rows; their number.
 
     Rows from the count to ``used`` (the last tick's count) go back to zero with ``h = inf``;
     ``row_index`` maps each pair to its row (``-1`` for none).
     """
     for r in range(used):
         row_index[pairs[r]] = -1
-    count = _select_pairs(dist, limits[1], pairs.shape[0], pairs)
+    count = _select_pairs(dist, limits[1], select, memory, pairs)
     for r in range(count, used):
         G[r, :] = 0.0
         h[r] = math.inf
@@ -389,8 +405,9 @@ class ClearanceLimit(RowLimit):
 
     ``d`` is the surface distance of link ``k`` (segment ``points[k] -> points[k + 1]``, a point
     when the two coincide) from an obstacle (point or segment, minus the obstacle's and the
-    link's radius). Each pair with ``d < d_i`` gets one row (at most ``max_rows``, the closest
-    first, in pair order; the rest zero with ``h = +inf``)::
+    link's radius). Each pair with ``d < d_i`` gets one row: the ``max_rows`` closest, and
+    those the step check found short on the last tick, up to :data:`SPARE_ROWS` times
+    ``max_rows`` (in pair order; the rest zero with ``h = +inf``)::
 
         -grad_q d . qdot <= xi (d - d_s) / (d_i - d_s) + d_dot_obstacle
 
@@ -418,14 +435,19 @@ class ClearanceLimit(RowLimit):
         Half thickness of the links (m): a real arm's links are modelled as capsules of this
         radius around the segments between joint origins.
     max_rows
-        Fixed number of rows ``K`` (default ``2 * (number of obstacles) + 4``, at most the
-        number of pairs).
+        Rows for the closest pairs (default ``2 * (number of obstacles) + 4``); the limit
+        holds ``K = SPARE_ROWS * max_rows`` rows (at most the number of pairs), the spares for
+        pairs the step check finds short.
     check_steps
         Check each solved step on the true distances (:meth:`check_step`); ``False`` gives the
         first-order rows only.
 
     Attributes
     ----------
+    n_select
+        Rows given to the closest pairs each tick.
+    n_rows
+        ``K``: rows held (the closest pairs' and the spares).
     last_active
         Rows in use after the last call.
     last_min_distance
@@ -466,7 +488,8 @@ class ClearanceLimit(RowLimit):
             isinstance(max_rows, bool) or not isinstance(max_rows, int | np.integer) or max_rows < 0
         ):
             raise ParameterError(f"max_rows must be an integer >= 0, got {max_rows!r}")
-        self.n_rows = int(min(pairs, 2 * n_obs + 4 if max_rows is None else max_rows))
+        self.n_select = int(min(pairs, 2 * n_obs + 4 if max_rows is None else max_rows))
+        self.n_rows = int(min(pairs, SPARE_ROWS * self.n_select))
         self._G = np.zeros((self.n_rows, arm.nv))
         self._h = np.full(self.n_rows, np.inf)
         self._base = np.zeros(self.n_rows)
@@ -545,7 +568,8 @@ class ClearanceLimit(RowLimit):
             self.last_active = _build_rows(
                 state.points, self._axes(state), state.revolute, self._planar,
                 obs.position_rows, velocities, self._distance, self._limits(), dt, self._memory,
-                self.last_active, self._pairs, self._row_index, self._G, self._h, self._base,
+                self.n_select, self.last_active, self._pairs, self._row_index, self._G, self._h,
+                self._base,
             )  # fmt: skip
         return self._G, self._h
 
@@ -612,7 +636,8 @@ class ClearanceLimit(RowLimit):
         approach = self._base[r] - (d - need) / tick.dt
         predicted = d + tick.dt * (approach - float(self._G[r] @ qdot))
         shortfall = max(0.0, predicted - end)
-        self._gathered[pair] = max(self._gathered[pair], shortfall)
+        # A positive memory also marks the pair as short for the next tick's selection.
+        self._gathered[pair] = max(self._gathered[pair], shortfall, _TINY)
         self._h[r] = self._base[r] - (CORRECTION_FACTOR * shortfall + CORRECTION_TOL) / tick.dt
         return True
 

@@ -1,0 +1,145 @@
+"""The laws' damped pseudo-inverse, through the small ``task_dim x task_dim`` system ``J J^T``.
+
+``J+ = J^T (J J^T + mu^2 I)^-1`` with ``mu^2 = mu_max^2 (1 - (sigma_min/eps)^2)`` when the smallest
+singular value ``sigma_min`` of ``J`` falls below ``eps`` and ``mu = 0`` otherwise (never an
+``nv x nv`` matrix). The kernels are compiled: a tick projects several vectors onto the task's
+null space, and as chains of NumPy calls on a ``2 x 20`` Jacobian their call overhead, not their
+arithmetic, would be the time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from hrqp._numba import A2, F1, F2, FLOAT, kernel
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["damped_gram_solve", "gradient_projection_terms", "null_project"]
+
+SINGULAR = 1e-13
+"""Relative size of the damped Gram matrix's smallest eigenvalue below which it is singular
+(solved in the least-squares sense, minimum norm)."""
+
+
+@numba.njit(cache=True)
+def _solve(jac, rhs, eps, mu_max):
+    """``(J J^T + mu^2 I)^-1 rhs`` for the ``(m, k)`` right-hand sides ``rhs``."""
+    m, n = jac.shape
+    gram = np.zeros((m, m))
+    for a in range(m):
+        for b in range(a, m):
+            total = 0.0
+            for j in range(n):
+                total += jac[a, j] * jac[b, j]
+            gram[a, b] = total
+            gram[b, a] = total
+    if m == 2:
+        # Closed form in the plane: LAPACK's call overhead exceeds the arithmetic.
+        a, b, d = gram[0, 0], gram[0, 1], gram[1, 1]
+        half_tr = 0.5 * (a + d)
+        lam_min = half_tr - math.sqrt(max(half_tr * half_tr - (a * d - b * b), 0.0))
+        mu2 = mu_max * mu_max * (1.0 - lam_min / (eps * eps)) if lam_min < eps * eps else 0.0
+        a, d = a + mu2, d + mu2
+        det = a * d - b * b
+        if det > SINGULAR * (a + d) * (a + d):
+            out = np.empty_like(rhs)
+            for c in range(rhs.shape[1]):
+                r0, r1 = rhs[0, c], rhs[1, c]
+                out[0, c] = (d * r0 - b * r1) / det
+                out[1, c] = (a * r1 - b * r0) / det
+            return out
+        gram[0, 0] = a
+        gram[1, 1] = d
+        return np.ascontiguousarray(np.linalg.lstsq(gram, rhs, rcond=1e-12)[0])
+    lam = np.linalg.eigvalsh(gram)
+    lam_min = lam[0]
+    mu2 = mu_max * mu_max * (1.0 - lam_min / (eps * eps)) if lam_min < eps * eps else 0.0
+    for a in range(m):
+        gram[a, a] += mu2
+    if lam_min + mu2 > SINGULAR * lam[-1]:
+        return np.ascontiguousarray(np.linalg.solve(gram, rhs))
+    return np.ascontiguousarray(np.linalg.lstsq(gram, rhs, rcond=1e-12)[0])
+
+
+@kernel((A2, F2, FLOAT, FLOAT))
+def _solve_kernel(jac, rhs, eps, mu_max):
+    return _solve(jac, rhs, eps, mu_max)
+
+
+def damped_gram_solve(
+    jacobian: FloatArray, rhs: FloatArray, eps: float, mu_max: float
+) -> FloatArray:
+    """Solve ``(J J^T + mu^2 I) y = rhs`` with singularity-adaptive damping ``mu``.
+
+    Parameters
+    ----------
+    jacobian
+        ``(m, n)`` task Jacobian.
+    rhs
+        ``(m,)`` or ``(m, k)`` right-hand sides.
+    eps
+        Singular-value threshold below which damping starts (same units as ``J``).
+    mu_max
+        Damping at an exact singularity.
+    """
+    columns = np.ascontiguousarray(np.reshape(rhs, (rhs.shape[0], -1)), dtype=np.float64)
+    y = _solve_kernel(np.asarray(jacobian, dtype=np.float64), columns, eps, mu_max)
+    return y.reshape(np.shape(rhs))
+
+
+@numba.njit(cache=True, inline="always")
+def _minus_jt(v, jac, y, c, scale, out) -> None:
+    """``out = v - scale J^T y[:, c]``."""
+    m, n = jac.shape
+    for j in range(n):
+        total = 0.0
+        for a in range(m):
+            total += jac[a, j] * y[a, c]
+        out[j] = v[j] - scale * total
+
+
+@kernel((A2, F1, FLOAT, FLOAT))
+def null_project(jac, v, eps, mu_max):
+    """``(I - J+ J) v``: ``v`` projected onto the task's null space (damped ``J+``)."""
+    m, n = jac.shape
+    jv = np.zeros((m, 1))
+    for a in range(m):
+        for j in range(n):
+            jv[a, 0] += jac[a, j] * v[j]
+    y = _solve(jac, jv, eps, mu_max)
+    out = np.empty(n)
+    _minus_jt(v, jac, y, 0, 1.0, out)
+    return out
+
+
+@kernel((A2, F1, F1, FLOAT, FLOAT, FLOAT))
+def gradient_projection_terms(jac, grad, xdot, gain, eps, mu_max):
+    """Eq. 11's command and its null-space term, from one solve with two right-hand sides.
+
+    Returns ``(qdot, p, y)``: ``qdot = J+ xdot - gain (I - J+ J) grad``, computed as
+    ``J^T y_0 - gain grad``; the projected gradient ``p = (I - J+ J) grad = grad - J^T y_1``;
+    and ``y`` ``(m, 2)``, ``y_0 = G^-1 (xdot + gain J grad)``, ``y_1 = G^-1 J grad`` with the
+    damped ``G = J J^T + mu^2 I``.
+    """
+    m, n = jac.shape
+    rhs = np.zeros((m, 2))
+    for a in range(m):
+        total = 0.0
+        for j in range(n):
+            total += jac[a, j] * grad[j]
+        rhs[a, 0] = xdot[a] + gain * total
+        rhs[a, 1] = total
+    y = _solve(jac, rhs, eps, mu_max)
+    zeros = np.zeros(n)
+    qdot = np.empty(n)
+    _minus_jt(zeros, jac, y, 0, -1.0, qdot)
+    for j in range(n):
+        qdot[j] -= gain * grad[j]
+    p = np.empty(n)
+    _minus_jt(grad, jac, y, 1, 1.0, p)
+    return qdot, p, y

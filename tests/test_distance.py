@@ -1,0 +1,66 @@
+"""The compiled closest-point kernels of :mod:`hrqp.distance` against independent oracles."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import hrqp.coulomb as cm
+from hrqp.distance import min_link_distance, pair_distances
+
+
+def _sampled(a, b, c, d, samples=401):
+    """Brute-force distance of segments ``a-b`` and ``c-d`` on a grid of both parameters."""
+    s = np.linspace(0.0, 1.0, samples)
+    x = a + s[:, None] * (b - a)
+    y = c + s[:, None] * (d - c)
+    return np.sqrt(((x[:, None, :] - y[None, :, :]) ** 2).sum(-1)).min()
+
+
+def _scene(rng, dim, n=9, points=4, segments=3):
+    chain = np.cumsum(rng.normal(scale=0.4, size=(n + 1, dim)), axis=0)
+    chain[4] = chain[3]  # a zero-length link (coincident joint origins): a point
+    pts = rng.uniform(-1.5, 1.5, size=(points, dim))
+    starts = rng.uniform(-1.5, 1.5, size=(segments, dim))
+    ends = starts + rng.normal(scale=0.5, size=(segments, dim))
+    ends[0] = starts[0]  # a degenerate segment obstacle
+    ends[1] = starts[1] + 0.3 * (chain[6] - chain[5])  # parallel to a link
+    return chain, pts, starts, ends
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_pair_distances_match_sampling_and_the_vectorised_distances(dim, rng):
+    chain, pts, starts, ends = _scene(rng, dim)
+    n, m, segs = len(chain) - 1, len(pts), len(starts)
+    link, obstacle = (g.ravel() for g in np.meshgrid(np.arange(n), np.arange(m + segs)))
+    out = np.empty(link.size)
+    pair_distances(chain[:-1], chain[1:], pts, starts, ends, link, obstacle, out)
+    ps = cm.point_segment_distances(chain[:-1], chain[1:], pts).distance
+    ss = cm.segment_segment_distances(chain[:-1], chain[1:], starts, ends).distance
+    vectorised = np.concatenate([ps, ss], axis=1)[link, obstacle]
+    np.testing.assert_allclose(out, vectorised, rtol=1e-12, atol=1e-12)
+    for p in range(0, link.size, 5):
+        k, o = link[p], obstacle[p]
+        c, d = (pts[o], pts[o]) if o < m else (starts[o - m], ends[o - m])
+        sampled = _sampled(chain[k], chain[k + 1], c, d)
+        assert out[p] <= sampled + 1e-12  # the exact minimum is never above a sample ...
+        assert out[p] == pytest.approx(sampled, abs=5e-3)  # ... and close to the grid's
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_min_link_distance_is_the_smallest_pair_distance_of_the_chosen_links(dim, rng):
+    for _ in range(5):
+        chain, pts, starts, ends = _scene(rng, dim)
+        rows = np.concatenate([pts, starts, ends])
+        n_obs = len(pts) + len(starts)
+        ps = cm.point_segment_distances(chain[:-1], chain[1:], pts).distance
+        ss = cm.segment_segment_distances(chain[:-1], chain[1:], starts, ends).distance
+        every = np.concatenate([ps, ss], axis=1)
+        links = np.array([0, 2, 3, 5, 8])
+        got = min_link_distance(chain, links, rows, n_obs)
+        assert got == pytest.approx(every[links].min(), rel=1e-12)
+        assert min_link_distance(chain, links, pts.copy(), len(pts)) == pytest.approx(
+            ps[links].min(), rel=1e-12
+        )  # point obstacles only
+    assert min_link_distance(chain, np.array([], dtype=np.int64), rows, n_obs) == np.inf
+    assert min_link_distance(chain, links, np.empty((0, dim)), 0) == np.inf

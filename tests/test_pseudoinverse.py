@@ -1,0 +1,70 @@
+"""The compiled damped pseudo-inverse (:mod:`hrqp.pseudoinverse`) against NumPy's linear algebra."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hrqp.pseudoinverse import damped_gram_solve, gradient_projection_terms, null_project
+
+EPS, MU = 1e-3, 1e-2
+
+
+def _reference(jac: np.ndarray, rhs: np.ndarray, eps: float, mu_max: float) -> np.ndarray:
+    """``(J J^T + mu^2 I)^-1 rhs`` with the documented damping, by SVD and lstsq."""
+    sigma_min = np.linalg.svd(jac, compute_uv=False).min()
+    lam = sigma_min**2
+    mu2 = mu_max**2 * (1.0 - lam / eps**2) if lam < eps**2 else 0.0
+    damped = jac @ jac.T + mu2 * np.eye(jac.shape[0])
+    return np.linalg.lstsq(damped, rhs, rcond=1e-12)[0]
+
+
+def _jacobian(rng, m, n, kind):
+    jac = rng.normal(size=(m, n))
+    if kind == "near_singular":  # damped: sigma_min well below eps
+        jac[1] = jac[0] + 1e-5 * rng.normal(size=n)
+    elif kind == "singular":  # rank deficient, mu_max = 0: the minimum-norm solution
+        jac[1] = 2.0 * jac[0]
+    return jac
+
+
+@pytest.mark.parametrize("m", [2, 3, 6])
+@pytest.mark.parametrize("kind", ["regular", "near_singular", "singular"])
+def test_damped_gram_solve_matches_the_reference(m, kind, rng):
+    jac = _jacobian(rng, m, 20, kind)
+    mu = 0.0 if kind == "singular" else MU
+    for rhs in (rng.normal(size=m), rng.normal(size=(m, 3))):
+        got = damped_gram_solve(jac, rhs, EPS, mu)
+        want = _reference(jac, rhs, EPS, mu)
+        assert got.shape == rhs.shape
+        assert np.isfinite(got).all()
+        # the damped systems are ill-conditioned by design: compare the residuals' scale too
+        tol = 1e-9 if kind == "regular" else 1e-5
+        np.testing.assert_allclose(got, want, rtol=tol, atol=tol * np.abs(want).max())
+    transposed = np.asfortranarray(jac)  # a strided Jacobian (the planar kernel's layout)
+    np.testing.assert_allclose(
+        damped_gram_solve(transposed, rhs, EPS, mu), damped_gram_solve(jac, rhs, EPS, mu)
+    )
+
+
+@pytest.mark.parametrize("m", [2, 3])
+def test_null_project_removes_the_task_component(m, rng):
+    jac = _jacobian(rng, m, 15, "regular")
+    v = rng.normal(size=15)
+    p = null_project(jac, v, EPS, MU)
+    np.testing.assert_allclose(jac @ p, 0.0, atol=1e-12 * np.abs(v).max())
+    np.testing.assert_allclose(p, v - np.linalg.pinv(jac) @ (jac @ v), atol=1e-12)
+    np.testing.assert_allclose(null_project(jac, p, EPS, MU), p, atol=1e-12)  # idempotent
+
+
+@pytest.mark.parametrize("m", [2, 3])
+def test_gradient_projection_terms_are_eq_11(m, rng):
+    jac = _jacobian(rng, m, 12, "regular")
+    grad, xdot, gain = rng.normal(size=12), rng.normal(size=m), 0.7
+    qdot, p, y = gradient_projection_terms(jac, grad, xdot, gain, EPS, MU)
+    pinv = np.linalg.pinv(jac)
+    np.testing.assert_allclose(qdot, pinv @ xdot - gain * (grad - pinv @ (jac @ grad)), atol=1e-12)
+    np.testing.assert_allclose(p, grad - pinv @ (jac @ grad), atol=1e-12)
+    np.testing.assert_allclose(jac @ qdot, xdot, atol=1e-12)  # the task is met exactly
+    gram = jac @ jac.T
+    np.testing.assert_allclose(gram @ y[:, 1], jac @ grad, atol=1e-12)
