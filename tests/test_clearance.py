@@ -348,6 +348,34 @@ def test_a_pair_the_step_check_finds_short_gets_a_spare_row_and_keeps_it():
     assert G[1] @ qdot > h[1]  # the row forbids the step that fell short
 
 
+def test_a_pairs_memory_never_asks_more_than_its_own_recovery():
+    """A pair just inside ``d_s`` whose last candidate fell far short keeps its own recovery
+    row on the next tick: the memory of a violent candidate must not demand a retreat faster
+    than the arm can go (that made the QP infeasible, tick after tick, and the arm stood)."""
+    from hrqp.electric import link_distances
+
+    arm = Arm.planar(6, 0.5)
+    q = np.zeros(6)
+    obstacles = ObstacleSet([PointCharge([2.25, -0.049], 1.0)])  # 1 mm inside d_s of link 4
+    limit = ClearanceLimit(arm, obstacles)
+    state = arm.kinematics(q)
+    dt = 0.01
+    G, h = limit.compute_qp_inequalities(state, dt)
+    d = link_distances(state, obstacles).distance[4, 0]
+    assert limit.last_active == 3  # links 3, 4 and 5, in pair order: link 4 has row 1
+    row = 1
+    gradient = link_distances(state, obstacles).joint_gradient(state, np.array([4]), np.array([0]))
+    np.testing.assert_allclose(G[row], -gradient[0], atol=1e-12)
+    recovery = limit.rate * (d - 0.05)  # < 0: the row asks for a retreat
+    assert h[row] == pytest.approx(recovery, rel=1e-9)
+    qdot = np.zeros(6)
+    qdot[3] = -4.0  # 3 cm into the obstacle in one tick
+    after = arm.points(arm.integrate(q, dt * qdot))
+    assert limit.check_step(state, after, qdot, dt).corrected
+    G, h = limit.compute_qp_inequalities(state, dt)  # the next tick, the same state
+    assert h[row] == pytest.approx(recovery, rel=1e-9)
+
+
 # ------------------------------------------------------------------------------- real arms
 def _capsule_box_distance(a: np.ndarray, b: np.ndarray, radius: float, centre, side) -> float:
     """coal's distance from the capsule ``a -> b`` of ``radius`` to a solid cube (m)."""

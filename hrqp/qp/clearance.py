@@ -227,11 +227,14 @@ def _fill_rows(
             G[r, j] = -G[r, j]
         d = dist[k, o]
         base[r] = (d - _required(d, d_s, d_i, rate * dt)) / dt + approach
-        # The pre-tightening keeps standing still feasible (a row that allows an approach is
-        # tightened to 0 at most), so that the tick's QP is never made infeasible by memory;
-        # the step check's corrections tighten in full.
+        # The pre-tightening never asks more than the row's own demand or standing still,
+        # whichever is more (a row that allows an approach is tightened to 0 at most, one that
+        # asks for a retreat not at all), so that memory never makes the tick's QP infeasible:
+        # a large shortfall of a violent candidate (the elastic QP's) would otherwise demand a
+        # retreat faster than the arm can go, tick after tick. The step check's corrections
+        # tighten in full.
         ahead = base[r] - MEMORY_FACTOR * memory[p] / dt
-        h[r] = ahead if base[r] < 0.0 else max(ahead, 0.0)
+        h[r] = max(ahead, min(base[r], 0.0))
 
 
 @kernel((F2, F2, B1, BOOL, F2, F2, F2, LIMITS, FLOAT, F1, INT, INT, I1, I1, F2, F1, F1))
