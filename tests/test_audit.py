@@ -69,3 +69,39 @@ def test_the_scenes_cover_what_they_claim():
     assert any(len(s.points) for s in scenes)
     again = random_scene(17)
     np.testing.assert_array_equal(again.points, random_scene(17).points)  # seeded
+
+
+def _longest_run(flags: list[bool]) -> int:
+    longest = run = 0
+    for flag in flags:
+        run = run + 1 if flag else 0
+        longest = max(longest, run)
+    return longest
+
+
+def test_a_crowded_arm_keeps_moving_instead_of_standing_in_safe_stop():
+    """Liveness in clutter: a planar N = 100 arm among 12 obstacles, ten seeded scenes.
+
+    The arm must not stand at ``d_s`` in ``SAFE_STOP`` tick after tick while its tip is asked
+    to move: three defects did exactly that (rows taken from a short pair to give another, a
+    pair's memory asking a row for an impossible retreat, corrections stopped as soon as one
+    moved the shortfall to another pair), each in its own scenes of this set.
+    """
+    from hrqp.audit import clutter_scene
+
+    stops, longest = 0, 0
+    for seed in range(10):
+        scene = clutter_scene("planar", 100, seed)
+        ctrl, q = scene.controller(), scene.q0
+        x0 = scene.arm.tip_position(q)
+        flags = []
+        for i in range(320):
+            t = 0.007 * i
+            target = x0 + 0.8 * np.array([np.cos(t) - 1.0, np.sin(t)])
+            qdot = ctrl.step(q, target, 0.01)
+            q = scene.arm.integrate(q, 0.01 * qdot)
+            flags.append(ctrl.status.code.value == "safe_stop")
+        stops += sum(flags)
+        longest = max(longest, _longest_run(flags))
+    assert stops <= 32  # at most 1 % of the 3200 ticks
+    assert longest <= 5

@@ -213,6 +213,13 @@ class _Tick:
         return late
 
 
+
+def _better(check: StepCheck, than: StepCheck) -> bool:
+    """Whether a step's check beats another's: a safe step first, then the larger clearance."""
+    if check.safe != than.safe:
+        return check.safe
+    return check.min_distance > than.min_distance
+
 class QPController(NullSpaceLaw):
     """Resolved-rate control as a QP with limits: the laws' ``step`` contract.
 
@@ -605,9 +612,12 @@ class QPController(NullSpaceLaw):
     def _solve_checked(self, state: ChainState, dt: float, tick: _Tick) -> _Outcome:
         """Solve, check the step, and solve again while the check tightens rows.
 
-        A correction that leaves the step worse (its smallest distance lower) shows that the
-        step is beyond the rows' first order (a far joint swinging far in one tick): the better
-        step is kept, and shortening it is left to :meth:`_shrink`.
+        The corrections go on (at most :data:`MAX_CORRECTIONS`) until a step passes, even when
+        one leaves the smallest distance lower: among many pairs near ``d_s`` a correction for
+        one pair may move the shortfall to another, which the next correction takes in (stopping
+        there left an arm pressed against an obstacle standing in ``SAFE_STOP``, tick after
+        tick). The best step seen is returned (:func:`_better`); shortening an unsafe one is
+        left to :meth:`_shrink`.
         """
         form = self.formulation
         best: _Outcome | None = None
@@ -619,11 +629,12 @@ class QPController(NullSpaceLaw):
                 return best or solved
             found = self._capped_solve(state, solved, dt, tick)
             found = found._replace(check=self._check(state, found.qdot, dt))
-            if best is not None and found.check.min_distance < best.check.min_distance:
+            if best is None or _better(found.check, best.check):
+                best = found
+            if found.check.safe or not found.check.corrected:
                 return best
-            best = found
-            if not found.check.corrected or attempt == MAX_CORRECTIONS or tick.late():
-                return found
+            if attempt == MAX_CORRECTIONS or tick.late():
+                return best
             tick.stages.append("corrected")
             form.write_rows(*self._current_rows())
         raise AssertionError("unreachable")
