@@ -181,6 +181,7 @@ class _Tick:
     __slots__ = (
         "box_scale",
         "budget_spent",
+        "corrected",
         "deadline",
         "demand_scaled",
         "iterations",
@@ -200,6 +201,7 @@ class _Tick:
         self.budget_spent = False
         self.box_scale = 1.0  # the travel cap's box shrink, once the rows needed one
         self.demand_scaled = False  # whether the travel cap scaled the demands this tick
+        self.corrected = False  # whether the step check tightened rows this tick
 
     def record(self, result: BackendResult, name: str) -> None:
         self.stages.append(name if result.x is not None else f"{name}:{result.status.value}")
@@ -213,12 +215,12 @@ class _Tick:
         return late
 
 
-
 def _better(check: StepCheck, than: StepCheck) -> bool:
     """Whether a step's check beats another's: a safe step first, then the larger clearance."""
     if check.safe != than.safe:
         return check.safe
     return check.min_distance > than.min_distance
+
 
 class QPController(NullSpaceLaw):
     """Resolved-rate control as a QP with limits: the laws' ``step`` contract.
@@ -418,9 +420,10 @@ class QPController(NullSpaceLaw):
         arm pulled fast near obstacles, tick after tick, is solved once per tick. If the rows
         themselves demand the travel (a retreat from an obstacle that closes in), the QP is
         solved once more in its box shrunk by the factor towards its point nearest zero. Within
-        a tick the demands are scaled once; after that (a correction's tighter rows) only the
-        box shrinks, and it stays shrunk for the tick's later solves. When a capped QP has no
-        solution, the uncapped one stands. A capped tick's task is relaxed.
+        a tick the demands are scaled once. After a correction (tighter rows, solved in the
+        full box) the step itself is shortened by the factor towards the box's point nearest
+        zero, for the step check to judge, instead of a solve in a shrunk box. When a capped
+        QP has no solution, the uncapped one stands. A capped tick's task is relaxed.
         """
         room = self.step_room(state, solved.qdot, dt)
         if room >= 1.0:
@@ -438,7 +441,13 @@ class QPController(NullSpaceLaw):
             if room >= 1.0 or tick.late():
                 return solved
         # The demands scaled, the travel is the rows' (or, after a correction, the tighter
-        # rows'): only a smaller box caps it.
+        # rows'): only a smaller box caps it. After a correction a shrunk box can leave the
+        # tightened rows no step (an infeasible QP, which OSQP certifies only after most of its
+        # budget): the step itself is shortened instead.
+        if tick.corrected:
+            base = self._safe_command(self._lower, self._upper)
+            tick.stages.append("scaled")
+            return solved._replace(qdot=base + room * (solved.qdot - base))
         tick.box_scale *= room
         return self._solve_capped(solved, tick, tick.box_scale)
 
@@ -612,18 +621,19 @@ class QPController(NullSpaceLaw):
     def _solve_checked(self, state: ChainState, dt: float, tick: _Tick) -> _Outcome:
         """Solve, check the step, and solve again while the check tightens rows.
 
-        The corrections go on (at most :data:`MAX_CORRECTIONS`) until a step passes, even when
-        one leaves the smallest distance lower: among many pairs near ``d_s`` a correction for
-        one pair may move the shortfall to another, which the next correction takes in (stopping
-        there left an arm pressed against an obstacle standing in ``SAFE_STOP``, tick after
-        tick). The best step seen is returned (:func:`_better`); shortening an unsafe one is
-        left to :meth:`_shrink`.
+        The corrections go on (at most :data:`MAX_CORRECTIONS`) until a step passes, past one
+        correction that leaves the step worse (its smallest distance lower): among many pairs
+        near ``d_s`` a correction for one pair may move the shortfall to another, which the
+        next correction takes in (stopping there left an arm pressed against an obstacle
+        standing in ``SAFE_STOP``, tick after tick). A second worse step shows the step is
+        beyond the rows' first order (a far joint swinging far in one tick), and more solves
+        would only lengthen the tick. The best step seen is returned (:func:`_better`);
+        shortening an unsafe one is left to :meth:`_shrink`.
         """
         form = self.formulation
         best: _Outcome | None = None
+        worse = 0
         for attempt in range(MAX_CORRECTIONS + 1):
-            # A correction tightens rows: where the rows already drove the travel past the cap
-            # (the box was shrunk), they still do, so the shrunk box is kept.
             solved = self._solve_in_box(tick.box_scale, tick)
             if solved.qdot is None:
                 return best or solved
@@ -631,11 +641,18 @@ class QPController(NullSpaceLaw):
             found = found._replace(check=self._check(state, found.qdot, dt))
             if best is None or _better(found.check, best.check):
                 best = found
-            if found.check.safe or not found.check.corrected:
+            else:
+                worse += 1
+            if found.check.safe or not found.check.corrected or worse > 1:
                 return best
             if attempt == MAX_CORRECTIONS or tick.late():
                 return best
             tick.stages.append("corrected")
+            tick.corrected = True
+            # The tightened rows are solved in the full box (a shrunk one can leave them no
+            # step: an infeasible QP, which OSQP certifies only after most of its budget); the
+            # travel cap then shortens the step itself (:meth:`_capped_solve`).
+            tick.box_scale = 1.0
             form.write_rows(*self._current_rows())
         raise AssertionError("unreachable")
 
