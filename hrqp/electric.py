@@ -347,6 +347,7 @@ class ElectricPotential(Potential):
         self._rigid = bool(arm.revolute.all()) and every
         self._lengths: FloatArray | None = lengths if self._rigid else None
         self._plan: _RigidPlan | None = None
+        self._near = np.zeros(self.charged.size, dtype=bool)  # links the far rule leaves out
 
     def _key(self, state: ChainState) -> _FieldKey:
         """Everything an evaluation depends on (obstacles move in place, so compare contents)."""
@@ -461,20 +462,35 @@ class ElectricPotential(Potential):
         )
 
     def _segment_nodes(self, state: ChainState, gradient: bool) -> tuple:
-        """The segment-segment chain kernel: per chain point work shared by its two links."""
+        """Line obstacles: far pairs by Gauss-Legendre, the links of the others in closed form.
+
+        :func:`hrqp.coulomb.far_field.ss_far_chain` takes every pair it can meet its proven
+        error bound for; the links with a pair closer than that (about two link lengths) go to
+        the closed-form kernel (:func:`hrqp.coulomb.ss_nodes`) against every obstacle.
+        """
         obs = self.obstacles
+        points = state.points
+        grad = np.zeros_like(points)
         if not self.charged.size:
-            return 0.0, np.zeros_like(state.points) if gradient else None
-        return coulomb.ss_nodes(
-            np.ascontiguousarray(state.points.T),
-            *self._ends,
-            obs.seg_starts,
-            obs.seg_ends,
-            self.link_charge[self.charged],
-            obs.seg_charges,
-            self.k,
-            gradient,
+            return 0.0, grad if gradient else None
+        starts, ends = obs.seg_starts, obs.seg_ends
+        q1, q2 = self.link_charge[self.charged], np.ascontiguousarray(obs.seg_charges)
+        near = self._near
+        value = coulomb.ss_far_chain(
+            points, self.charged, starts, ends, q1, q2, self.k, gradient, grad, near
         )
+        if near.any():
+            links = self.charged[near]
+            s = links.size
+            xt = np.ascontiguousarray(np.concatenate([points[links], points[links + 1]]).T)
+            close, g = coulomb.ss_nodes(
+                xt, slice(0, s), slice(s, 2 * s), starts, ends, q1[near], q2, self.k, gradient
+            )
+            value += close
+            if gradient:
+                grad[links] += g[:s]
+                grad[links + 1] += g[s:]
+        return value, grad if gradient else None
 
     def point_forces(self, state: ChainState) -> tuple[float, FloatArray]:
         """Energy (J) and its gradient with respect to the chain points ``(n + 1, task_dim)``.

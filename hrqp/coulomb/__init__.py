@@ -13,20 +13,24 @@ obstacle is a point charge ``q`` (eqs. 12-15) or another uniform line charge. Wi
 
       E = k (Q1/L1) (Q2/L2) ∫_0^L1 ∫_0^L2 ds dt / |P(s) - Q(t)|
 
-Every kernel is exact (closed form, no quadrature), vectorised over all link/obstacle pairs by
-broadcasting, and returns the gradient with respect to the link end points with the *total* charge
-of each segment held fixed (so stretching a link lowers its density). Units: lengths in whatever
-unit the coordinates use, charges in charge units, energies in units of ``k * charge² / length``,
+Every kernel is exact (closed form, no quadrature) but the far-field rule of line-charge pairs
+(Gauss-Legendre over the link of the obstacle's closed-form potential, with a proven error
+bound of 1e-15 of the pair's energy and field scales, where the closed form loses digits).
+They are vectorised over all link/obstacle pairs by broadcasting, or compiled, and return the
+gradient with respect to the link end points with the *total* charge of each segment held
+fixed (so stretching a link lowers its density). Units: lengths in whatever unit the
+coordinates use, charges in charge units, energies in units of ``k * charge² / length``,
 gradients in energy per length. The stable forms, the degenerate cases and the correction of the
 paper's eq. 14 are described in ``docs/coulomb.md``.
 
 Modules: :mod:`~hrqp.coulomb.point_segment` (point charges against line charges, and the chain
 kernels for them), :mod:`~hrqp.coulomb.segment_segment` (line against line),
-:mod:`~hrqp.coulomb.chain` (the segment chain kernels), :mod:`~hrqp.coulomb.distances`
+:mod:`~hrqp.coulomb.chain` (the segment chain kernels), :mod:`~hrqp.coulomb.far_field` (far
+line-charge pairs by Gauss-Legendre with a proven error bound), :mod:`~hrqp.coulomb.distances`
 (exact distances) and :mod:`~hrqp.coulomb.common` (what they share).
 """
 
-from hrqp.coulomb import chain, common, distances, point_segment, segment_segment
+from hrqp.coulomb import chain, common, distances, far_field, point_segment, segment_segment
 from hrqp.coulomb.chain import ss_nodes
 from hrqp.coulomb.common import CONTACT_TOL, Distances, EnergyGradient
 from hrqp.coulomb.distances import (
@@ -35,6 +39,7 @@ from hrqp.coulomb.distances import (
     segment_segment_distances,
     ss_distances,
 )
+from hrqp.coulomb.far_field import ss_far_chain
 from hrqp.coulomb.point_segment import (
     RigidChain,
     planar_point_coefficients,
@@ -55,6 +60,7 @@ __all__ = [
     "chain",
     "common",
     "distances",
+    "far_field",
     "planar_point_coefficients",
     "point_segment",
     "point_segment_distances",
@@ -70,5 +76,6 @@ __all__ = [
     "segment_segment_pair_energies",
     "spatial_point_coefficients",
     "ss_distances",
+    "ss_far_chain",
     "ss_nodes",
 ]

@@ -1,0 +1,209 @@
+"""Line-charge pairs far apart: Gauss-Legendre over the link of the obstacle's exact potential.
+
+For a link ``A -> B`` (total charge ``q1``, length ``L1``) and an obstacle segment ``C -> D``
+(``q2``, ``L2``) the energy is a single integral over the link of the obstacle's closed-form
+potential ``φ2(X) = ∫_0^L2 dt / |X - y(t)| = log1p(L2 (S + L2) / δ)`` (``S = ra + rb``,
+``δ = ra rb (1 + cos γ)``, :func:`~hrqp.coulomb.common.end_potential`)::
+
+    E = k q1 (q2 / L2) ∫_0^1 φ2(A + u (B - A)) du,
+    dE/dA = k q1 q2 ∫_0^1 (1 - u) (ua + ub) / δ du,   dE/dB = k q1 q2 ∫_0^1 u (ua + ub) / δ du
+
+(``ua``, ``ub`` the unit vectors from the point to ``C`` and ``D``; the total link charge held
+fixed, as everywhere in :mod:`hrqp.coulomb`). Nothing in the integrand cancels at any distance
+or angle, unlike the closed form of the double integral far from the link.
+
+**The error bound** (:func:`nodes_needed`). Let ``R`` be the distance between the two segments
+and ``Rmax`` the largest distance of their end points (so ``E >= k q1 q2 / Rmax``). Along the
+link, ``1/|x(u) - y(t)|`` is analytic in ``u`` except at two complex points at distance
+``r / L1`` from the real ``u`` (``r = |x(u) - y(t)|``), so Cauchy's estimate on a circle of
+radius ``(k / (k + 1)) r / L1`` bounds its ``k``-th ``u``-derivative by
+``k! e (k + 1) L1^k / r^(k+1)``. With the n-point rule's remainder
+``(n!)^4 / ((2n + 1) ((2n)!)^3) max |f^(2n)|`` this gives, for the energy,
+
+    |E - E_n| <= k q1 q2 e (L1 / R)^(2n) / (R C(2n, n)^2),
+
+and for each component of the gradient (the integrand ``(y - x)/r^3``, its Cauchy radius
+``(k / (k + 3)) r / L1``, times ``1 - u`` or ``u``)
+
+    |dE/dA - (dE/dA)_n| <= k q1 q2 (2 e^3 / 27) (L1 / R)^(2n) ((2n + 3)^3 + (2n + 2)^3 R / L1)
+                           / ((2n + 1) C(2n, n)^2 R^2).
+
+A pair is evaluated with the fewest nodes (at most :data:`MAX_NODES`) for which the energy's
+bound is below :data:`TOLERANCE` times ``k q1 q2 / Rmax`` and the gradient's below
+:data:`TOLERANCE` times ``k q1 q2 / Rmax^2`` (the field's scale); pairs for which no rule does
+(closer than about two link lengths) are left to the closed form. The tests check the bounds
+against a 60-node reference at the smallest distances each rule is taken for.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from hrqp._numba import B1, BOOL, F1, F2, FLOAT, I1, kernel
+from hrqp.distance import segment_segment
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["MAX_NODES", "TOLERANCE", "error_bounds", "nodes_needed", "ss_far_chain"]
+
+TOLERANCE = 1e-15
+"""Bound on a far pair's error, relative to its energy and field scales ``k q1 q2 / Rmax^(1,2)``."""
+
+MAX_NODES = 12
+"""Most Gauss-Legendre nodes a far pair is given; a pair that needs more is near."""
+
+_NODES = np.zeros((MAX_NODES + 1, MAX_NODES))
+_WEIGHTS = np.zeros((MAX_NODES + 1, MAX_NODES))
+for _n in range(1, MAX_NODES + 1):
+    _x, _w = np.polynomial.legendre.leggauss(_n)
+    _NODES[_n, :_n] = 0.5 * (_x + 1.0)
+    _WEIGHTS[_n, :_n] = 0.5 * _w
+_CENTRAL = np.array([float(math.comb(2 * n, n)) ** 2 for n in range(MAX_NODES + 1)])
+
+
+@numba.njit(cache=True, inline="always")
+def _bounds(n, ratio, spread, central) -> tuple[float, float]:
+    """The energy's and the gradient's bounds over their scales, ``n`` nodes, ``ratio = R / L1``.
+
+    ``spread = Rmax / R``; ``central[n] = C(2n, n)^2``.
+    """
+    decay = ratio ** (-2.0 * n)
+    energy = math.e * spread * decay / central[n]
+    shape = (2 * n + 3) ** 3 + (2 * n + 2) ** 3 * ratio
+    grad = (2.0 * math.e**3 / 27.0) * spread * spread * decay * shape / ((2 * n + 1) * central[n])
+    return energy, grad
+
+
+@numba.njit(cache=True, inline="always")
+def _nodes_for(ratio, spread, central, tolerance) -> int:
+    """Fewest nodes whose bounds are below ``tolerance``; 0 when none up to ``MAX_NODES``.
+
+    The same bounds as :func:`_bounds`, with ``ratio^(-2n)`` built up by multiplication.
+    """
+    if ratio <= 1.0:
+        return 0
+    step = 1.0 / (ratio * ratio)
+    decay = step
+    energy_scale = math.e * spread
+    grad_scale = (2.0 * math.e**3 / 27.0) * spread * spread
+    for n in range(2, central.shape[0]):
+        decay *= step
+        shape = (2 * n + 3) ** 3 + (2 * n + 2) ** 3 * ratio
+        if (
+            energy_scale * decay <= tolerance * central[n]
+            and grad_scale * decay * shape <= tolerance * (2 * n + 1) * central[n]
+        ):
+            return n
+    return 0
+
+
+def error_bounds(n: int, distance: float, spread: float, link_length: float) -> tuple[float, float]:
+    """The n-node rule's error bounds over ``k q1 q2 / Rmax`` (energy) and ``/ Rmax^2`` (gradient).
+
+    ``distance`` is ``R``, ``spread`` is ``Rmax / R``, ``link_length`` is ``L1``.
+    """
+    return _bounds(int(n), distance / link_length, spread, _CENTRAL)
+
+
+def nodes_needed(distance: float, spread: float, link_length: float) -> int:
+    """Nodes :func:`ss_far_chain` gives a pair (0: near, left to the closed form)."""
+    return int(_nodes_for(distance / link_length, spread, _CENTRAL, TOLERANCE))
+
+
+@numba.njit(cache=True, inline="always")
+def _spread(points, k, starts, ends, j, distance) -> float:
+    """``Rmax / R``: the largest end-point distance of link ``k`` and obstacle ``j`` over ``R``."""
+    dim = points.shape[1]
+    far = 0.0
+    for a in (k, k + 1):
+        for other in (starts, ends):
+            total = 0.0
+            for c in range(dim):
+                diff = points[a, c] - other[j, c]
+                total += diff * diff
+            far = max(far, total)
+    return math.sqrt(far) / distance
+
+
+@numba.njit(cache=True, inline="always")
+def _pair(points, k, starts, ends, j, n, weight, gradient, grad, x, ua, ub) -> float:
+    """One far pair by ``n`` nodes: its energy over ``k q1 q2``, gradients added to ``grad``.
+
+    ``weight`` is ``k q1 q2``; ``x``, ``ua``, ``ub`` are scratch vectors.
+    """
+    dim = points.shape[1]
+    l2 = 0.0
+    for c in range(dim):
+        l2 += (ends[j, c] - starts[j, c]) ** 2
+    l2 = math.sqrt(l2)
+    nodes, weights = _NODES, _WEIGHTS
+    total = 0.0
+    for i in range(n):
+        u, w = nodes[n, i], weights[n, i]
+        ra, rb = 0.0, 0.0
+        for c in range(dim):
+            x[c] = points[k, c] + u * (points[k + 1, c] - points[k, c])
+            ua[c] = starts[j, c] - x[c]
+            ub[c] = ends[j, c] - x[c]
+            ra += ua[c] * ua[c]
+            rb += ub[c] * ub[c]
+        ra, rb = math.sqrt(ra), math.sqrt(rb)
+        half = 0.0
+        for c in range(dim):
+            ua[c] = ua[c] / ra + ub[c] / rb  # ua + ub
+            half += ua[c] * ua[c]
+        delta = 0.5 * ra * rb * half
+        total += w * math.log1p(l2 * (ra + rb + l2) / delta)
+        if gradient:
+            for c in range(dim):
+                field = weight * w * ua[c] / delta
+                grad[k, c] += (1.0 - u) * field
+                grad[k + 1, c] += u * field
+    return total / l2
+
+
+@kernel((F2, I1, F2, F2, F1, F1, FLOAT, BOOL, F2, B1))
+def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near) -> float:
+    """Energy of the far pairs of chain links and line obstacles; gradients added to ``grad``.
+
+    Link ``links[s]`` runs from ``points[links[s]]`` to the next point and carries ``q1[s]``;
+    obstacle ``j`` from ``starts[j]`` to ``ends[j]`` with ``q2[j]``. ``near[s]`` is set for a
+    link with any pair that no rule of at most :data:`MAX_NODES` nodes meets the bound for:
+    all of that link's pairs are left out (for the closed form), so none is counted twice.
+    ``grad`` is ``(n + 1, d)``, with respect to the chain points.
+    """
+    n_obs = starts.shape[0]
+    n_links = links.shape[0]
+    plan = np.zeros((n_links, n_obs), dtype=np.int64)
+    for s in range(n_links):
+        a = links[s]
+        length = 0.0
+        for c in range(points.shape[1]):
+            length += (points[a + 1, c] - points[a, c]) ** 2
+        length = math.sqrt(length)
+        near[s] = False
+        for j in range(n_obs):
+            distance = segment_segment(points, a, points, a + 1, starts, j, ends, j)[0]
+            nodes = 0
+            if distance > 0.0:
+                spread = _spread(points, a, starts, ends, j, distance)
+                nodes = _nodes_for(distance / length, spread, _CENTRAL, TOLERANCE)
+            plan[s, j] = nodes
+            if nodes == 0:
+                near[s] = True
+    dim = points.shape[1]
+    x, ua, ub = np.empty(dim), np.empty(dim), np.empty(dim)
+    value = 0.0
+    for s in range(n_links):
+        if near[s]:
+            continue
+        for j in range(n_obs):
+            scale = k * q1[s] * q2[j]
+            value += scale * _pair(
+                points, links[s], starts, ends, j, plan[s, j], scale, gradient, grad, x, ua, ub
+            )
+    return value

@@ -1,0 +1,162 @@
+"""The far-field rule of line-charge pairs (:mod:`hrqp.coulomb.far_field`): mpmath, its bound."""
+
+from __future__ import annotations
+
+import mpmath as mp
+import numpy as np
+import pytest
+
+import hrqp.coulomb as cm
+from hrqp.coulomb.far_field import TOLERANCE, error_bounds, nodes_needed, ss_far_chain
+
+EPS = float(np.finfo(float).eps)
+
+
+def _rule(a, b, c, d, n):
+    """The n-node rule in NumPy: energy and gradients per ``k q1 q2`` (an independent copy)."""
+    x, w = np.polynomial.legendre.leggauss(n)
+    u, w = 0.5 * (x + 1.0), 0.5 * w
+    p = a + u[:, None] * (b - a)
+    va, vb = c - p, d - p
+    ra, rb = np.linalg.norm(va, axis=1), np.linalg.norm(vb, axis=1)
+    s = va / ra[:, None] + vb / rb[:, None]
+    delta = 0.5 * ra * rb * (s * s).sum(1)
+    l2 = np.linalg.norm(d - c)
+    energy = w @ np.log1p(l2 * (ra + rb + l2) / delta) / l2
+    field = s / delta[:, None]
+    return energy, (w * (1.0 - u)) @ field, (w * u) @ field
+
+
+def _mpmath(a, b, c, d):
+    """Energy and start gradient per ``k q1 q2``: the double integral, 30 digits."""
+    mp.mp.dps = 30
+    a, b, c, d = ([mp.mpf(float(v)) for v in p] for p in (a, b, c, d))
+    dim = len(a)
+
+    def gap(u, v):
+        return [(a[i] + u * (b[i] - a[i])) - (c[i] + v * (d[i] - c[i])) for i in range(dim)]
+
+    def r(u, v):
+        return mp.sqrt(sum(g * g for g in gap(u, v)))
+
+    energy = mp.quad(lambda u, v: 1 / r(u, v), [0, 1], [0, 1])
+    grad = [
+        -mp.quad(lambda u, v, i=i: (1 - u) * gap(u, v)[i] / r(u, v) ** 3, [0, 1], [0, 1])
+        for i in range(dim)
+    ]
+    return float(energy), np.array([float(g) for g in grad])
+
+
+def _far_pair(rng, dim, ratio):
+    """A link of length 0.1 and an obstacle segment about ``ratio`` link lengths from it."""
+    a = rng.normal(size=dim)
+    b = a + 0.1 * _unit(rng, dim)
+    c = a + ratio * 0.1 * _unit(rng, dim) + 0.05 * rng.normal(size=dim)
+    d = c + rng.uniform(0.05, 0.4) * _unit(rng, dim)
+    return a, b, c, d
+
+
+def _unit(rng, dim):
+    v = rng.normal(size=dim)
+    return v / np.linalg.norm(v)
+
+
+def _one(a, b, c, d):
+    """:func:`ss_far_chain` on one link and one obstacle, unit charges and k."""
+    points = np.ascontiguousarray(np.stack([a, b]))
+    grad, near = np.zeros_like(points), np.zeros(1, dtype=bool)
+    value = ss_far_chain(
+        points, np.array([0]), c[None].copy(), d[None].copy(), np.ones(1), np.ones(1), 1.0,
+        True, grad, near,
+    )  # fmt: skip
+    return value, grad, bool(near[0])
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_far_pairs_match_mpmath_to_the_last_digits(dim, rng):
+    for ratio in (3.0, 40.0):
+        a, b, c, d = _far_pair(rng, dim, ratio)
+        value, grad, near = _one(a, b, c, d)
+        if near:
+            continue
+        energy, grad_a = _mpmath(a, b, c, d)
+        r_max = max(np.linalg.norm(p - o) for p in (a, b) for o in (c, d))
+        assert value == pytest.approx(energy, rel=5e-15)
+        np.testing.assert_allclose(grad[0], grad_a, rtol=0, atol=5e-15 / r_max**2)
+
+
+def test_the_bounds_hold_where_the_rule_is_chosen_and_where_it_is_not(rng):
+    """At the distance where ``n`` nodes first meet the tolerance, and for fewer nodes."""
+    for dim in (2, 3):
+        for _ in range(6):
+            a, b, c0, d0 = _far_pair(rng, dim, 1.0)
+            axis = _unit(rng, dim)
+            for ratio in np.geomspace(2.5, 200.0, 9):
+                c, d = c0 + ratio * 0.1 * axis, d0 + ratio * 0.1 * axis
+                dist = cm.segment_segment_distances(a[None], b[None], c[None], d[None])
+                big_r = float(dist.distance[0, 0])
+                r_max = max(np.linalg.norm(p - o) for p in (a, b) for o in (c, d))
+                spread = r_max / big_r
+                n = nodes_needed(big_r, spread, 0.1)
+                exact = _rule(a, b, c, d, 60)
+                for m in range(2, (n or 12) + 1):
+                    e_bound, g_bound = error_bounds(m, big_r, spread, 0.1)
+                    got = _rule(a, b, c, d, m)
+                    err_e = abs(got[0] - exact[0]) * r_max
+                    err_g = max(np.abs(got[1] - exact[1]).max(), np.abs(got[2] - exact[2]).max())
+                    # the bound is on the rule; the sums themselves round by a few ulp
+                    rounding_e = 16 * EPS * exact[0] * r_max
+                    rounding_g = 16 * EPS * np.abs(np.stack(exact[1:])).max() * r_max**2
+                    assert err_e <= e_bound + rounding_e
+                    assert err_g * r_max**2 <= g_bound + rounding_g
+                if n:
+                    assert max(error_bounds(n, big_r, spread, 0.1)) <= TOLERANCE
+                    value, grad, near = _one(a, b, c, d)
+                    assert not near
+                    rule = _rule(a, b, c, d, n)
+                    assert value == pytest.approx(rule[0], rel=1e-14)
+                    np.testing.assert_allclose(grad, np.stack(rule[1:]), rtol=1e-13, atol=0)
+
+
+def test_close_pairs_are_left_to_the_closed_form():
+    a, b = np.array([0.0, 0.0]), np.array([1.0, 0.0])
+    c, d = np.array([0.2, 0.5]), np.array([0.8, 0.6])  # half a link length away
+    assert nodes_needed(0.5, 2.0, 1.0) == 0
+    value, grad, near = _one(a, b, c, d)
+    assert near
+    assert value == 0.0
+    assert not grad.any()
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_field_splits_far_and_close_pairs_without_counting_one_twice(dim, rng):
+    """ElectricPotential's line-charge energy and gradient against the closed form, on chains
+    with links both close to and far from the obstacles (where the closed form is accurate)."""
+    from hrqp import Arm, ElectricPotential
+    from hrqp.obstacles import LineCharge
+
+    arm = Arm.planar(12, 0.25) if dim == 2 else Arm.snake(12, 0.25)
+    q = arm.random_configuration(rng, margin=0.5) * 0.3
+    pts = arm.points(q)
+    lines = [
+        LineCharge(pts[2] + 0.1 * _unit(rng, dim), pts[3] + 0.1 * _unit(rng, dim), 1.3),
+        LineCharge(pts[11] + 2.0 * _unit(rng, dim), pts[11] + 2.4 * _unit(rng, dim), 0.7),
+    ]
+    field = ElectricPotential(arm, lines, link_charge=0.4, k=0.9)
+    state = arm.kinematics(q)
+    energy, grad = field.point_forces(state)
+    starts = np.array([o.start for o in lines])
+    ends = np.array([o.end for o in lines])
+    dist = cm.segment_segment_distances(pts[:-1], pts[1:], starts, ends).distance
+    spread = 2.0  # (a lower bound of Rmax / R: a pair with no rule at 2 has none)
+    rules = np.array([[nodes_needed(r, spread, 0.25) for r in row] for row in dist])
+    assert (rules == 0).any()  # links close to the first obstacle: the closed form
+    assert (rules[:, 1] > 0).sum() >= 6  # most pairs with the far obstacle: the far rule
+    ref = cm.segment_segment_energy(
+        pts[:-1], pts[1:], np.full(12, 0.4), starts, ends, np.array([1.3, 0.7]), 0.9
+    )
+    expect = np.zeros_like(pts)
+    expect[:-1] += ref.grad_start
+    expect[1:] += ref.grad_end
+    assert energy == pytest.approx(ref.value, rel=1e-12)
+    np.testing.assert_allclose(grad, expect, rtol=0, atol=1e-9 * np.abs(expect).max())
