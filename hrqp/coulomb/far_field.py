@@ -130,39 +130,51 @@ def _spread(points, k, starts, ends, j, distance) -> float:
 
 
 @numba.njit(cache=True, inline="always")
-def _pair(points, k, starts, ends, j, n, weight, gradient, grad, x, ua, ub) -> float:
+def _pair(points, k, starts, ends, j, l2, n, weight, gradient, grad) -> float:
     """One far pair by ``n`` nodes: its energy over ``k q1 q2``, gradients added to ``grad``.
 
-    ``weight`` is ``k q1 q2``; ``x``, ``ua``, ``ub`` are scratch vectors.
+    ``weight`` is ``k q1 q2``, ``l2`` the obstacle's length. The third coordinate is zero in
+    the plane, which keeps the node loop free of arrays.
     """
-    dim = points.shape[1]
-    l2 = 0.0
-    for c in range(dim):
-        l2 += (ends[j, c] - starts[j, c]) ** 2
-    l2 = math.sqrt(l2)
-    nodes, weights = _NODES, _WEIGHTS
+    spatial = points.shape[1] == 3
+    a0, a1 = points[k, 0], points[k, 1]
+    e0, e1 = points[k + 1, 0] - a0, points[k + 1, 1] - a1
+    c0, c1 = starts[j, 0], starts[j, 1]
+    d0, d1 = ends[j, 0], ends[j, 1]
+    a2 = e2 = c2 = d2 = 0.0
+    if spatial:
+        a2, e2 = points[k, 2], points[k + 1, 2] - points[k, 2]
+        c2, d2 = starts[j, 2], ends[j, 2]
     total = 0.0
+    ga0 = ga1 = ga2 = gb0 = gb1 = gb2 = 0.0
     for i in range(n):
-        u, w = nodes[n, i], weights[n, i]
-        ra, rb = 0.0, 0.0
-        for c in range(dim):
-            x[c] = points[k, c] + u * (points[k + 1, c] - points[k, c])
-            ua[c] = starts[j, c] - x[c]
-            ub[c] = ends[j, c] - x[c]
-            ra += ua[c] * ua[c]
-            rb += ub[c] * ub[c]
-        ra, rb = math.sqrt(ra), math.sqrt(rb)
-        half = 0.0
-        for c in range(dim):
-            ua[c] = ua[c] / ra + ub[c] / rb  # ua + ub
-            half += ua[c] * ua[c]
-        delta = 0.5 * ra * rb * half
+        u, w = _NODES[n, i], _WEIGHTS[n, i]
+        x0, x1, x2 = a0 + u * e0, a1 + u * e1, a2 + u * e2
+        p0, p1, p2 = c0 - x0, c1 - x1, c2 - x2
+        q0, q1, q2 = d0 - x0, d1 - x1, d2 - x2
+        ra = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+        rb = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
+        ia, ib = 1.0 / ra, 1.0 / rb
+        s0, s1, s2 = p0 * ia + q0 * ib, p1 * ia + q1 * ib, p2 * ia + q2 * ib  # ua + ub
+        delta = 0.5 * ra * rb * (s0 * s0 + s1 * s1 + s2 * s2)
         total += w * math.log1p(l2 * (ra + rb + l2) / delta)
         if gradient:
-            for c in range(dim):
-                field = weight * w * ua[c] / delta
-                grad[k, c] += (1.0 - u) * field
-                grad[k + 1, c] += u * field
+            f = w / delta
+            fa, fb = (1.0 - u) * f, u * f
+            ga0 += fa * s0
+            ga1 += fa * s1
+            ga2 += fa * s2
+            gb0 += fb * s0
+            gb1 += fb * s1
+            gb2 += fb * s2
+    if gradient:
+        grad[k, 0] += weight * ga0
+        grad[k, 1] += weight * ga1
+        grad[k + 1, 0] += weight * gb0
+        grad[k + 1, 1] += weight * gb1
+        if spatial:
+            grad[k, 2] += weight * ga2
+            grad[k + 1, 2] += weight * gb2
     return total / l2
 
 
@@ -195,8 +207,12 @@ def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near) -
             plan[s, j] = nodes
             if nodes == 0:
                 near[s] = True
-    dim = points.shape[1]
-    x, ua, ub = np.empty(dim), np.empty(dim), np.empty(dim)
+    lengths = np.empty(n_obs)
+    for j in range(n_obs):
+        total = 0.0
+        for c in range(points.shape[1]):
+            total += (ends[j, c] - starts[j, c]) ** 2
+        lengths[j] = math.sqrt(total)
     value = 0.0
     for s in range(n_links):
         if near[s]:
@@ -204,6 +220,6 @@ def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near) -
         for j in range(n_obs):
             scale = k * q1[s] * q2[j]
             value += scale * _pair(
-                points, links[s], starts, ends, j, plan[s, j], scale, gradient, grad, x, ua, ub
+                points, links[s], starts, ends, j, lengths[j], plan[s, j], scale, gradient, grad
             )
     return value
