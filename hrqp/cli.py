@@ -69,7 +69,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_paper(args: argparse.Namespace) -> int:
     from hrqp.paper import reproduce
 
-    reproduce(args.out, experiments=args.experiments, quick=args.quick, gif=not args.no_gif)
+    reproduce(
+        args.out,
+        experiments=args.experiments,
+        quick=args.quick,
+        gif=not args.no_gif,
+        jobs=args.jobs,
+    )
     return 0
 
 
@@ -223,6 +229,12 @@ def _add_paper(sub: Any) -> None:
     )
     paper.add_argument("--quick", action="store_true", help="shortened runs (smoke test)")
     paper.add_argument("--no-gif", action="store_true", help="skip the animations")
+    paper.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="runs at a time, one process each (none: one per CPU core; 1: in this process)",
+    )
     paper.set_defaults(func=_cmd_paper)
 
 

@@ -20,12 +20,18 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from hrqp._numba import F2, I1, INT, kernel
+from hrqp._numba import F1, F2, FLOAT, I1, INT, kernel
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-__all__ = ["min_link_distance", "pair_distances", "point_segment", "segment_segment"]
+__all__ = [
+    "min_link_distance",
+    "min_surface_distance",
+    "pair_distances",
+    "point_segment",
+    "segment_segment",
+]
 
 PARALLEL = 1e-14
 """Relative size of ``|u x v|^2`` below which two segments are treated as parallel."""
@@ -173,3 +179,41 @@ def min_link_distance(points: FloatArray, links: IntArray, rows: FloatArray, n_o
             e = m + segments + j
             low = min(low, segment_segment(points, k, points, k + 1, rows, m + j, rows, e)[0])
     return low
+
+
+@kernel((F2, F2, F1, INT, FLOAT))
+def min_surface_distance(
+    points: FloatArray, rows: FloatArray, radii: FloatArray, n_obs: int, link_radius: float
+) -> float:
+    """Smallest surface distance of any link from any obstacle: the scene's clearance (m).
+
+    Parameters
+    ----------
+    points
+        ``(n + 1, d)`` chain points; link ``k`` runs from ``points[k]`` to ``points[k + 1]``.
+    rows
+        ``(M + 2 L, d)`` obstacle rows, as :func:`min_link_distance` takes them.
+    radii
+        ``(M + L,)`` obstacle radii.
+    n_obs
+        ``M + L``.
+    link_radius
+        Half thickness of the links.
+
+    Returns
+    -------
+    float
+        ``min (centre-line distance - radius - link_radius)``; ``inf`` without obstacles.
+    """
+    segments = rows.shape[0] - n_obs
+    m = n_obs - segments
+    low = math.inf
+    for k in range(points.shape[0] - 1):
+        for o in range(m):
+            d = point_segment(points, k, points, k + 1, rows, o)[0] - radii[o]
+            low = min(low, d)
+        for j in range(segments):
+            e = m + segments + j
+            d = segment_segment(points, k, points, k + 1, rows, m + j, rows, e)[0]
+            low = min(low, d - radii[m + j])
+    return low - link_radius

@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 from hrqp import coulomb
 from hrqp._validation import per_joint, positive
 from hrqp.arm import Arm
-from hrqp.distance import min_link_distance
+from hrqp.distance import min_link_distance, min_surface_distance
 from hrqp.errors import ParameterError, ShapeError
 from hrqp.kinematics import ChainState
 from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge
@@ -27,7 +27,14 @@ from hrqp.potentials import Potential
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["ClearanceReport", "ElectricPotential", "LinkDistances", "clearances", "link_distances"]
+__all__ = [
+    "ClearanceReport",
+    "ElectricPotential",
+    "LinkDistances",
+    "clearances",
+    "link_distances",
+    "min_clearance",
+]
 
 ZERO_LENGTH = 1e-12
 """Relative link length (of the longest) below which a link is a point and carries no charge."""
@@ -255,6 +262,12 @@ def clearances(state: ChainState, obstacles: ObstacleSet) -> ClearanceReport:
     """
     d = link_distances(state, obstacles).distance
     return ClearanceReport(d[:, : obstacles.n_points], d[:, obstacles.n_points :])
+
+
+def min_clearance(state: ChainState, obstacles: ObstacleSet) -> float:
+    """:func:`clearances`' minimum in one compiled pass, without the arrays (m; ``inf`` if none)."""
+    n_obs = obstacles.n_points + obstacles.n_segments
+    return min_surface_distance(state.points, obstacles.position_rows, obstacles.radii, n_obs, 0.0)
 
 
 class _FieldKey(NamedTuple):
@@ -534,4 +547,4 @@ class ElectricPotential(Potential):
 
     def clearance(self, state: ChainState) -> float:
         """Smallest link-to-obstacle clearance at ``q`` (m)."""
-        return self.clearances(state).minimum
+        return min_clearance(state, self.obstacles)

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hrqp.arm import Arm
-from hrqp.electric import clearances
+from hrqp.electric import min_clearance
 from hrqp.obstacles import ObstacleSet
 from hrqp.simulation import Sample
 
@@ -152,7 +152,7 @@ class MetricsRecorder:
         self._violations += int((over > LIMIT_TOL).sum())
         self._position_excess = max(self._position_excess, float(over.max(initial=0.0)))
         if self.obstacles is not None:
-            self._clearance = min(self._clearance, clearances(state, self.obstacles).minimum)
+            self._clearance = min(self._clearance, min_clearance(state, self.obstacles))
         if sample.qdot is None:
             return
         self._ticks.append(sample.tick_seconds)

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import json
+import os
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
-from hrqp.errors import ScenarioError
+from hrqp.errors import ParameterError, ScenarioError
 from hrqp.plotting import write_figures
 from hrqp.runner import run_scenario, write_outputs
-from hrqp.scenarios import load_scenario
+from hrqp.scenarios import Scenario, load_scenario
 
 __all__ = ["EXAMPLES", "reproduce"]
 
@@ -50,12 +52,56 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
+class _Job(NamedTuple):
+    """One run of the main job: a scenario with one controller, and where its files go."""
+
+    example: str
+    label: str
+    scenario: Scenario
+    folder: Path
+    gif: bool
+    progress: bool
+
+
+def _run(job: _Job) -> dict[str, Any]:
+    """Run one job, write its files; its row of the summary."""
+    result = run_scenario(job.scenario, progress=job.progress)
+    write_outputs(result, job.folder)
+    write_figures(result, job.folder, gif=job.gif)
+    return {"example": job.example, "variant": job.label, **result.summary()}
+
+
+def _jobs(
+    out: Path, experiments: str | Path | None, quick: bool, gif: bool, progress: bool
+) -> list[_Job]:
+    """Every example's runs: its own controller (with the GIF), then the variants."""
+    jobs = []
+    for name in EXAMPLES:
+        if experiments is None:
+            base = load_scenario(name)
+        else:
+            path = Path(experiments) / f"{name}.toml"
+            if not path.is_file():
+                raise ScenarioError(f"missing scenario file {path}")
+            base = load_scenario(path)
+        if quick:
+            base = base.shortened(0.25)
+        variants = ((base.controller.law, base.controller.solver), *VARIANTS[name])
+        for law, solver in variants:
+            label = law if law != "qp" else f"qp_{solver}"
+            own = gif and law == base.controller.law
+            scenario = base.with_controller(law, solver)
+            jobs.append(_Job(name, label, scenario, out / name / label, own, progress))
+    return jobs
+
+
 def reproduce(
     out: str | Path,
     *,
     experiments: str | Path | None = None,
     quick: bool = False,
     gif: bool = True,
+    jobs: int | None = None,
 ) -> list[dict[str, Any]]:
     """Run every example and variant; write ``out/<example>/<variant>/`` and ``out/summary.md``.
 
@@ -69,40 +115,41 @@ def reproduce(
         Run a quarter of each scenario (for smoke tests).
     gif
         Write the animations.
+    jobs
+        Runs at a time, each in its own process (``None``: one per CPU core; 1: one after the
+        other in this process). The runs are independent; their tick times are measured
+        while the others run, which on a loaded machine reads slower.
 
     Returns
     -------
     list of dict
-        The metrics of every run.
+        The metrics of every run, in the order of the examples and their variants.
     """
     out = Path(out)
-    rows: list[dict[str, Any]] = []
-    for name in EXAMPLES:
-        if experiments is None:
-            base = load_scenario(name)
-        else:
-            path = Path(experiments) / f"{name}.toml"
-            if not path.is_file():
-                raise ScenarioError(f"missing scenario file {path}")
-            base = load_scenario(path)
-        if quick:
-            base = base.shortened(0.25)
-        variants = ((base.controller.law, base.controller.solver), *VARIANTS[name])
-        for law, solver in variants:
-            scenario = base.with_controller(law, solver)
-            label = law if law != "qp" else f"qp_{solver}"
-            result = run_scenario(scenario, progress=True)
-            folder = out / name / label
-            write_outputs(result, folder)
-            write_figures(result, folder, gif=gif and law == base.controller.law)
-            rows.append({"example": name, "variant": label, **result.summary()})
-            print(
-                f"{name:18s} {label:20s} "
-                + "  ".join(f"{c}={_fmt(rows[-1].get(c))}" for c in _COLUMNS[:4])
-            )
+    workers = max(1, os.cpu_count() or 1) if jobs is None else int(jobs)
+    if workers < 1:
+        raise ParameterError(f"jobs must be >= 1, got {jobs!r}")
+    todo = _jobs(out, experiments, quick, gif, progress=workers == 1)
+    if workers == 1:
+        rows = [_report(_run(job)) for job in todo]
+    else:
+        # The animated runs are the longest: started first, they do not end the job alone.
+        order = sorted(range(len(todo)), key=lambda i: not todo[i].gif)
+        with ProcessPoolExecutor(min(workers, len(todo))) as pool:
+            futures = {i: pool.submit(_run, todo[i]) for i in order}
+            rows = [_report(futures[i].result()) for i in range(len(todo))]
     _write_summary(rows, out)
     print(f"summary in {out / 'summary.md'}")
     return rows
+
+
+def _report(row: dict[str, Any]) -> dict[str, Any]:
+    """Print one run's line (what the main job shows as it goes); the row."""
+    print(
+        f"{row['example']:18s} {row['variant']:20s} "
+        + "  ".join(f"{c}={_fmt(row.get(c))}" for c in _COLUMNS[:4])
+    )
+    return row
 
 
 def _write_summary(rows: list[dict[str, Any]], out: Path) -> None:

@@ -192,8 +192,10 @@ def animate_run(result: RunResult, path: str | Path, *, frames: int = 60, fps: i
         for artist in [*dynamic, arm_line, title]:
             ax.draw_artist(artist)
         canvas.blit(fig.bbox)
-        images.append(Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba()))
-        images[-1] = images[-1].convert("RGB")
+        frame = Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba())
+        # Fast octree quantisation: the figure has few colours, and Pillow's default
+        # (median cut) would take most of the GIF's time.
+        images.append(frame.convert("RGB").quantize(method=Image.Quantize.FASTOCTREE))
         for artist in dynamic:
             artist.remove()
     plt.close(fig)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from hrqp.electric import clearances
+from hrqp.electric import min_clearance
 from hrqp.metrics import MetricsRecorder, RunMetrics
 from hrqp.obstacles import ObstacleSet
 from hrqp.scenarios import Built, Scenario, build
@@ -104,7 +104,7 @@ class SceneRecorder:
         self.points.append(state.points.copy())
         self.obstacle_points.append(obstacles.points.copy())
         self.obstacle_segments.append(np.stack([obstacles.seg_starts, obstacles.seg_ends], 1))
-        self.clearance.append(clearances(state, obstacles).minimum if len(obstacles) else np.inf)
+        self.clearance.append(min_clearance(state, obstacles))
         status = sample.status
         if sample.qdot is not None and status is not None:
             self.statuses.append(str(status.code.value))

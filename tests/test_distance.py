@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import hrqp.coulomb as cm
-from hrqp.distance import min_link_distance, pair_distances
+from hrqp.distance import min_link_distance, min_surface_distance, pair_distances
 
 
 def _sampled(a, b, c, d, samples=401):
@@ -64,3 +64,24 @@ def test_min_link_distance_is_the_smallest_pair_distance_of_the_chosen_links(dim
         )  # point obstacles only
     assert min_link_distance(chain, np.array([], dtype=np.int64), rows, n_obs) == np.inf
     assert min_link_distance(chain, links, np.empty((0, dim)), 0) == np.inf
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_min_surface_distance_is_the_smallest_clearance(dim, rng):
+    from hrqp import Arm
+    from hrqp.electric import clearances, min_clearance
+    from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge
+
+    arm = Arm.planar(8, 0.3) if dim == 2 else Arm.snake(8, 0.3)
+    for _ in range(5):
+        obstacles = ObstacleSet(
+            [PointCharge(rng.uniform(-1, 1, dim), radius=r) for r in (0.0, 0.05)]
+            + [LineCharge(rng.uniform(-1, 1, dim), rng.uniform(-1, 1, dim), radius=0.02)]
+        )
+        state = arm.kinematics(arm.random_configuration(rng))
+        expect = clearances(state, obstacles).minimum
+        assert min_clearance(state, obstacles) == pytest.approx(expect, rel=1e-12, abs=1e-15)
+        rows, n_obs = obstacles.position_rows, len(obstacles)
+        got = min_surface_distance(state.points, rows, obstacles.radii, n_obs, 0.01)
+        assert got == pytest.approx(expect - 0.01, rel=1e-12, abs=1e-15)
+    assert min_clearance(state, ObstacleSet([])) == np.inf
