@@ -360,7 +360,7 @@ class ElectricPotential(Potential):
         self._rigid = bool(arm.revolute.all()) and every
         self._lengths: FloatArray | None = lengths if self._rigid else None
         self._plan: _RigidPlan | None = None
-        self._near = np.zeros((self.charged.size, 0), dtype=bool)  # pairs the far rule leaves
+        self._near = np.zeros(self.charged.size, dtype=bool)  # links the far rule leaves out
 
     def _key(self, state: ChainState) -> _FieldKey:
         """Everything an evaluation depends on (obstacles move in place, so compare contents)."""
@@ -475,11 +475,11 @@ class ElectricPotential(Potential):
         )
 
     def _segment_nodes(self, state: ChainState, gradient: bool) -> tuple:
-        """Line obstacles: far pairs by Gauss-Legendre, the others in closed form.
+        """Line obstacles: far pairs by Gauss-Legendre, the links of the others in closed form.
 
         :func:`hrqp.coulomb.far_field.ss_far_chain` takes every pair it can meet its proven
-        error bound for; the pairs closer than that (about two link lengths) go to the
-        closed-form kernel (:func:`hrqp.coulomb.ss_nodes`), obstacle by obstacle.
+        error bound for; the links with a pair closer than that (about two link lengths) go to
+        the closed-form kernel (:func:`hrqp.coulomb.ss_nodes`) against every obstacle.
         """
         obs = self.obstacles
         points = state.points
@@ -488,22 +488,18 @@ class ElectricPotential(Potential):
             return 0.0, grad if gradient else None
         starts, ends = obs.seg_starts, obs.seg_ends
         q1, q2 = self.link_charge[self.charged], np.ascontiguousarray(obs.seg_charges)
-        if self._near.shape[1] != len(q2):
-            self._near = np.zeros((self.charged.size, len(q2)), dtype=bool)
         near = self._near
         value = coulomb.ss_far_chain(
             points, self.charged, starts, ends, q1, q2, self.k, gradient, grad, near
         )
-        for j in np.flatnonzero(near.any(axis=0)):
-            close = near[:, j]
-            links = self.charged[close]
+        if near.any():
+            links = self.charged[near]
             s = links.size
             xt = np.ascontiguousarray(np.concatenate([points[links], points[links + 1]]).T)
-            part, g = coulomb.ss_nodes(
-                xt, slice(0, s), slice(s, 2 * s), starts[j : j + 1], ends[j : j + 1],
-                q1[close], q2[j : j + 1], self.k, gradient,
-            )  # fmt: skip
-            value += part
+            close, g = coulomb.ss_nodes(
+                xt, slice(0, s), slice(s, 2 * s), starts, ends, q1[near], q2, self.k, gradient
+            )
+            value += close
             if gradient:
                 grad[links] += g[:s]
                 grad[links + 1] += g[s:]

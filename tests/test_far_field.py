@@ -64,12 +64,12 @@ def _unit(rng, dim):
 def _one(a, b, c, d):
     """:func:`ss_far_chain` on one link and one obstacle, unit charges and k."""
     points = np.ascontiguousarray(np.stack([a, b]))
-    grad, near = np.zeros_like(points), np.zeros((1, 1), dtype=bool)
+    grad, near = np.zeros_like(points), np.zeros(1, dtype=bool)
     value = ss_far_chain(
         points, np.array([0]), c[None].copy(), d[None].copy(), np.ones(1), np.ones(1), 1.0,
         True, grad, near,
     )  # fmt: skip
-    return value, grad, bool(near[0, 0])
+    return value, grad, bool(near[0])
 
 
 @pytest.mark.parametrize("dim", [2, 3])

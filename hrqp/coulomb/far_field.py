@@ -31,8 +31,8 @@ and for each component of the gradient (the integrand ``(y - x)/r^3``, its Cauch
 A pair is evaluated with the fewest nodes (at most :data:`MAX_NODES`) for which the energy's
 bound is below :data:`TOLERANCE` times ``k q1 q2 / Rmax`` and the gradient's below
 :data:`TOLERANCE` times ``k q1 q2 / Rmax^2`` (the field's scale); pairs for which no rule does
-(closer than about two link lengths) are left to the closed form, pair by pair. The tests
-check the bounds against a 60-node reference at the smallest distances each rule is taken for.
+(closer than about two link lengths) are left to the closed form. The tests check the bounds
+against a 60-node reference at the smallest distances each rule is taken for.
 """
 
 from __future__ import annotations
@@ -41,15 +41,12 @@ import math
 
 import numba
 import numpy as np
-from numba import types
 from numpy.typing import NDArray
 
-from hrqp._numba import BOOL, F1, F2, FLOAT, I1, kernel
+from hrqp._numba import B1, BOOL, F1, F2, FLOAT, I1, kernel
 from hrqp.distance import segment_segment
 
 FloatArray = NDArray[np.float64]
-
-B2 = types.boolean[:, ::1]
 
 __all__ = ["MAX_NODES", "TOLERANCE", "error_bounds", "nodes_needed", "ss_far_chain"]
 
@@ -181,40 +178,48 @@ def _pair(points, k, starts, ends, j, l2, n, weight, gradient, grad) -> float:
     return total / l2
 
 
-@kernel((F2, I1, F2, F2, F1, F1, FLOAT, BOOL, F2, B2))
+@kernel((F2, I1, F2, F2, F1, F1, FLOAT, BOOL, F2, B1))
 def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near) -> float:
     """Energy of the far pairs of chain links and line obstacles; gradients added to ``grad``.
 
     Link ``links[s]`` runs from ``points[links[s]]`` to the next point and carries ``q1[s]``;
-    obstacle ``j`` from ``starts[j]`` to ``ends[j]`` with ``q2[j]``. ``near[s, j]`` is set for
-    a pair that no rule of at most :data:`MAX_NODES` nodes meets the bound for: it is left out
-    (for the closed form). ``grad`` is ``(n + 1, d)``, with respect to the chain points.
+    obstacle ``j`` from ``starts[j]`` to ``ends[j]`` with ``q2[j]``. ``near[s]`` is set for a
+    link with any pair that no rule of at most :data:`MAX_NODES` nodes meets the bound for:
+    all of that link's pairs are left out (for the closed form), so none is counted twice.
+    ``grad`` is ``(n + 1, d)``, with respect to the chain points.
     """
     n_obs = starts.shape[0]
-    dim = points.shape[1]
-    lengths = np.empty(n_obs)
-    for j in range(n_obs):
-        total = 0.0
-        for c in range(dim):
-            total += (ends[j, c] - starts[j, c]) ** 2
-        lengths[j] = math.sqrt(total)
-    value = 0.0
-    for s in range(links.shape[0]):
+    n_links = links.shape[0]
+    plan = np.zeros((n_links, n_obs), dtype=np.int64)
+    for s in range(n_links):
         a = links[s]
         length = 0.0
-        for c in range(dim):
+        for c in range(points.shape[1]):
             length += (points[a + 1, c] - points[a, c]) ** 2
         length = math.sqrt(length)
+        near[s] = False
         for j in range(n_obs):
             distance = segment_segment(points, a, points, a + 1, starts, j, ends, j)[0]
             nodes = 0
             if distance > 0.0:
                 spread = _spread(points, a, starts, ends, j, distance)
                 nodes = _nodes_for(distance / length, spread, _CENTRAL, TOLERANCE)
-            near[s, j] = nodes == 0
-            if nodes:
-                scale = k * q1[s] * q2[j]
-                value += scale * _pair(
-                    points, a, starts, ends, j, lengths[j], nodes, scale, gradient, grad
-                )
+            plan[s, j] = nodes
+            if nodes == 0:
+                near[s] = True
+    lengths = np.empty(n_obs)
+    for j in range(n_obs):
+        total = 0.0
+        for c in range(points.shape[1]):
+            total += (ends[j, c] - starts[j, c]) ** 2
+        lengths[j] = math.sqrt(total)
+    value = 0.0
+    for s in range(n_links):
+        if near[s]:
+            continue
+        for j in range(n_obs):
+            scale = k * q1[s] * q2[j]
+            value += scale * _pair(
+                points, links[s], starts, ends, j, lengths[j], plan[s, j], scale, gradient, grad
+            )
     return value
