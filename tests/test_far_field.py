@@ -7,7 +7,13 @@ import numpy as np
 import pytest
 
 import hrqp.coulomb as cm
-from hrqp.coulomb.far_field import TOLERANCE, error_bounds, nodes_needed, ss_far_chain
+from hrqp.coulomb.far_field import (
+    TOLERANCE,
+    error_bounds,
+    nodes_needed,
+    rule_for,
+    ss_far_chain,
+)
 
 EPS = float(np.finfo(float).eps)
 
@@ -28,8 +34,8 @@ def _rule(a, b, c, d, n):
 
 
 def _mpmath(a, b, c, d):
-    """Energy and start gradient per ``k q1 q2``: the double integral, 30 digits."""
-    mp.mp.dps = 30
+    """Energy and start gradient per ``k q1 q2``: the double integral, 20 digits."""
+    mp.mp.dps = 20
     a, b, c, d = ([mp.mpf(float(v)) for v in p] for p in (a, b, c, d))
     dim = len(a)
 
@@ -118,10 +124,42 @@ def test_the_bounds_hold_where_the_rule_is_chosen_and_where_it_is_not(rng):
                     np.testing.assert_allclose(grad, np.stack(rule[1:]), rtol=1e-13, atol=0)
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+def test_pairs_closer_than_a_link_length_split_the_link_and_match_mpmath(dim, rng):
+    for ratio in (0.08, 0.3, 1.2):
+        a = rng.normal(size=dim)
+        b = a + _unit(rng, dim)
+        foot = a + rng.uniform(0.2, 0.8) * (b - a)
+        side = _unit(rng, dim)
+        side -= side @ (b - a) * (b - a)  # perpendicular to the link
+        side /= np.linalg.norm(side)
+        c = foot + ratio * side
+        away = _unit(rng, dim)
+        away += (1.0 - away @ side) * side  # leaves the link behind: no crossing
+        d = c + rng.uniform(0.3, 1.5) * away / np.linalg.norm(away)
+        dist = cm.segment_segment_distances(a[None], b[None], c[None], d[None])
+        big_r = float(dist.distance[0, 0])
+        r_max = max(np.linalg.norm(p - o) for p in (a, b) for o in (c, d))
+        nodes, parts = rule_for(big_r, r_max / big_r, 1.0)
+        assert nodes
+        assert parts > 1
+        value, grad, near = _one(a, b, c, d)
+        assert not near
+        pair = cm.segment_segment_energy(a[None], b[None], [1.0], c[None], d[None], [1.0])
+        assert value == pytest.approx(pair.value, rel=1e-13)  # the closed form, exact here
+        np.testing.assert_allclose(grad[0], pair.grad_start[0], rtol=0, atol=1e-12 / r_max**2)
+        np.testing.assert_allclose(grad[1], pair.grad_end[0], rtol=0, atol=1e-12 / r_max**2)
+        if ratio == 0.3:  # mpmath on one (its quadrature is slow near the link)
+            energy, grad_a = _mpmath(a, b, c, d)
+            assert value == pytest.approx(energy, rel=5e-15)
+            np.testing.assert_allclose(grad[0], grad_a, rtol=0, atol=5e-15 / r_max**2)
+
+
 def test_close_pairs_are_left_to_the_closed_form():
     a, b = np.array([0.0, 0.0]), np.array([1.0, 0.0])
-    c, d = np.array([0.2, 0.5]), np.array([0.8, 0.6])  # half a link length away
-    assert nodes_needed(0.5, 2.0, 1.0) == 0
+    c, d = np.array([0.2, 0.02]), np.array([0.8, 0.03])  # 2 % of a link length away
+    assert nodes_needed(0.02, 2.0, 1.0) == 0
+    assert rule_for(0.02, 30.0, 1.0)[0] == 0
     value, grad, near = _one(a, b, c, d)
     assert near
     assert value == 0.0

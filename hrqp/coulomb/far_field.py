@@ -30,8 +30,10 @@ and for each component of the gradient (the integrand ``(y - x)/r^3``, its Cauch
 
 A pair is evaluated with the fewest nodes (at most :data:`MAX_NODES`) for which the energy's
 bound is below :data:`TOLERANCE` times ``k q1 q2 / Rmax`` and the gradient's below
-:data:`TOLERANCE` times ``k q1 q2 / Rmax^2`` (the field's scale); pairs for which no rule does
-(closer than about two link lengths) are left to the closed form. The tests check the bounds
+:data:`TOLERANCE` times ``k q1 q2 / Rmax^2`` (the field's scale), on the whole link or, for
+a pair closer than about two link lengths, on each of 2, 4, ..., :data:`MAX_PIECES` equal
+parts of it (:func:`rule_for`); pairs closer still (near contact) are left to the closed
+form. The tests check the bounds
 against a 60-node reference at the smallest distances each rule is taken for.
 """
 
@@ -48,13 +50,28 @@ from hrqp.distance import segment_segment
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["MAX_NODES", "TOLERANCE", "error_bounds", "nodes_needed", "ss_far_chain"]
+__all__ = [
+    "MAX_NODES",
+    "MAX_PIECES",
+    "TOLERANCE",
+    "error_bounds",
+    "nodes_needed",
+    "rule_for",
+    "ss_far_chain",
+]
 
 TOLERANCE = 1e-15
 """Bound on a far pair's error, relative to its energy and field scales ``k q1 q2 / Rmax^(1,2)``."""
 
 MAX_NODES = 12
-"""Most Gauss-Legendre nodes a far pair is given; a pair that needs more is near."""
+"""Most Gauss-Legendre nodes a pair is given on one part of its link."""
+
+MAX_PIECES = 64
+"""Most equal parts a link is split into for a pair closer than the whole link's rule allows.
+
+On a part of length ``L1 / m`` the bounds hold with ``L1 / m`` for ``L1`` (the parts' errors
+add up to the whole link's bound with the shorter length), so a pair at ``R >= L1 / 20`` or so
+is still evaluated by the rule; closer pairs (and contact) go to the closed form."""
 
 _NODES = np.zeros((MAX_NODES + 1, MAX_NODES))
 _WEIGHTS = np.zeros((MAX_NODES + 1, MAX_NODES))
@@ -110,8 +127,19 @@ def error_bounds(n: int, distance: float, spread: float, link_length: float) -> 
 
 
 def nodes_needed(distance: float, spread: float, link_length: float) -> int:
-    """Nodes :func:`ss_far_chain` gives a pair (0: near, left to the closed form)."""
+    """Nodes the rule needs on a link (or a part of one) of ``link_length`` (0: none suffices)."""
     return int(_nodes_for(distance / link_length, spread, _CENTRAL, TOLERANCE))
+
+
+def rule_for(distance: float, spread: float, link_length: float) -> tuple[int, int]:
+    """``(nodes, parts)`` :func:`ss_far_chain` gives a pair; ``(0, ...)``: the closed form's."""
+    pieces = 1
+    while pieces <= MAX_PIECES:
+        nodes = nodes_needed(distance, spread, link_length / pieces)
+        if nodes:
+            return nodes, pieces
+        pieces *= 2
+    return 0, pieces
 
 
 @numba.njit(cache=True, inline="always")
@@ -130,11 +158,12 @@ def _spread(points, k, starts, ends, j, distance) -> float:
 
 
 @numba.njit(cache=True, inline="always")
-def _pair(points, k, starts, ends, j, l2, n, weight, gradient, grad) -> float:
-    """One far pair by ``n`` nodes: its energy over ``k q1 q2``, gradients added to ``grad``.
+def _pair(points, k, starts, ends, j, l2, n, pieces, weight, gradient, grad) -> float:
+    """One pair by ``n`` nodes on each of ``pieces`` equal parts of the link.
 
-    ``weight`` is ``k q1 q2``, ``l2`` the obstacle's length. The third coordinate is zero in
-    the plane, which keeps the node loop free of arrays.
+    Returns its energy over ``k q1 q2``; the gradients are added to ``grad``. ``weight`` is
+    ``k q1 q2``, ``l2`` the obstacle's length. The third coordinate is zero in the plane,
+    which keeps the node loop free of arrays.
     """
     spatial = points.shape[1] == 3
     a0, a1 = points[k, 0], points[k, 1]
@@ -147,8 +176,10 @@ def _pair(points, k, starts, ends, j, l2, n, weight, gradient, grad) -> float:
         c2, d2 = starts[j, 2], ends[j, 2]
     total = 0.0
     ga0 = ga1 = ga2 = gb0 = gb1 = gb2 = 0.0
-    for i in range(n):
-        u, w = _NODES[n, i], _WEIGHTS[n, i]
+    width = 1.0 / pieces
+    for i in range(n * pieces):
+        u = (i // n + _NODES[n, i % n]) * width
+        w = _WEIGHTS[n, i % n] * width
         x0, x1, x2 = a0 + u * e0, a1 + u * e1, a2 + u * e2
         p0, p1, p2 = c0 - x0, c1 - x1, c2 - x2
         q0, q1, q2 = d0 - x0, d1 - x1, d2 - x2
@@ -191,6 +222,7 @@ def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near) -
     n_obs = starts.shape[0]
     n_links = links.shape[0]
     plan = np.zeros((n_links, n_obs), dtype=np.int64)
+    split = np.ones((n_links, n_obs), dtype=np.int64)
     for s in range(n_links):
         a = links[s]
         length = 0.0
@@ -200,11 +232,15 @@ def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near) -
         near[s] = False
         for j in range(n_obs):
             distance = segment_segment(points, a, points, a + 1, starts, j, ends, j)[0]
-            nodes = 0
+            nodes, pieces = 0, 1
             if distance > 0.0:
                 spread = _spread(points, a, starts, ends, j, distance)
-                nodes = _nodes_for(distance / length, spread, _CENTRAL, TOLERANCE)
+                while nodes == 0 and pieces <= MAX_PIECES:
+                    nodes = _nodes_for(pieces * distance / length, spread, _CENTRAL, TOLERANCE)
+                    if nodes == 0:
+                        pieces *= 2
             plan[s, j] = nodes
+            split[s, j] = pieces
             if nodes == 0:
                 near[s] = True
     lengths = np.empty(n_obs)
@@ -220,6 +256,7 @@ def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near) -
         for j in range(n_obs):
             scale = k * q1[s] * q2[j]
             value += scale * _pair(
-                points, links[s], starts, ends, j, lengths[j], plan[s, j], scale, gradient, grad
-            )
+                points, links[s], starts, ends, j, lengths[j], plan[s, j], split[s, j], scale,
+                gradient, grad,
+            )  # fmt: skip
     return value
