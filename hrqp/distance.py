@@ -147,6 +147,22 @@ def pair_distances(
             out[p] = segment_segment(starts, k, ends, k, seg_starts, o - m, seg_ends, o - m)[0]
 
 
+@numba.njit(cache=True, inline="always")
+def _link_min(points, k, rows, radii, n_obs) -> float:
+    """Smallest distance of link ``k`` from every obstacle, less its radius (``radii`` empty: 0)."""
+    segments = rows.shape[0] - n_obs
+    m = n_obs - segments
+    sized = radii.shape[0] > 0
+    low = math.inf
+    for o in range(n_obs):
+        if o < m:
+            d = point_segment(points, k, points, k + 1, rows, o)[0]
+        else:  # segment o - m runs from row o to row o + L
+            d = segment_segment(points, k, points, k + 1, rows, o, rows, o + segments)[0]
+        low = min(low, d - radii[o] if sized else d)
+    return low
+
+
 @kernel((F2, I1, F2, INT))
 def min_link_distance(points: FloatArray, links: IntArray, rows: FloatArray, n_obs: int) -> float:
     """Smallest centre-line distance of the links ``links`` from every obstacle (m).
@@ -168,16 +184,10 @@ def min_link_distance(points: FloatArray, links: IntArray, rows: FloatArray, n_o
     float
         The distance, radii not subtracted; ``inf`` without links or obstacles.
     """
-    segments = rows.shape[0] - n_obs
-    m = n_obs - segments
+    no_radii = np.empty(0)
     low = math.inf
     for i in range(links.shape[0]):
-        k = links[i]
-        for o in range(m):
-            low = min(low, point_segment(points, k, points, k + 1, rows, o)[0])
-        for j in range(segments):
-            e = m + segments + j
-            low = min(low, segment_segment(points, k, points, k + 1, rows, m + j, rows, e)[0])
+        low = min(low, _link_min(points, links[i], rows, no_radii, n_obs))
     return low
 
 
@@ -205,15 +215,7 @@ def min_surface_distance(
     float
         ``min (centre-line distance - radius - link_radius)``; ``inf`` without obstacles.
     """
-    segments = rows.shape[0] - n_obs
-    m = n_obs - segments
     low = math.inf
     for k in range(points.shape[0] - 1):
-        for o in range(m):
-            d = point_segment(points, k, points, k + 1, rows, o)[0] - radii[o]
-            low = min(low, d)
-        for j in range(segments):
-            e = m + segments + j
-            d = segment_segment(points, k, points, k + 1, rows, m + j, rows, e)[0]
-            low = min(low, d - radii[m + j])
+        low = min(low, _link_min(points, k, rows, radii, n_obs))
     return low - link_radius

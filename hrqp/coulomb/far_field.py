@@ -133,9 +133,18 @@ def nodes_needed(distance: float, spread: float, link_length: float) -> int:
 
 def rule_for(distance: float, spread: float, link_length: float) -> tuple[int, int]:
     """``(nodes, parts)`` :func:`ss_far_chain` gives a pair; ``(0, ...)``: the closed form's."""
+    return _rule(distance / link_length, spread, _CENTRAL, TOLERANCE)
+
+
+@numba.njit(cache=True)
+def _rule(ratio, spread, central, tolerance) -> tuple[int, int]:
+    """Nodes per part and parts (1, 2, 4, ... up to :data:`MAX_PIECES`) for ``ratio = R / L1``.
+
+    On a part of ``L1 / m`` the bounds are :func:`_nodes_for`'s with ``m R / L1``.
+    """
     pieces = 1
     while pieces <= MAX_PIECES:
-        nodes = nodes_needed(distance, spread, link_length / pieces)
+        nodes = _nodes_for(pieces * ratio, spread, central, tolerance)
         if nodes:
             return nodes, pieces
         pieces *= 2
@@ -235,10 +244,7 @@ def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near) -
             nodes, pieces = 0, 1
             if distance > 0.0:
                 spread = _spread(points, a, starts, ends, j, distance)
-                while nodes == 0 and pieces <= MAX_PIECES:
-                    nodes = _nodes_for(pieces * distance / length, spread, _CENTRAL, TOLERANCE)
-                    if nodes == 0:
-                        pieces *= 2
+                nodes, pieces = _rule(distance / length, spread, _CENTRAL, TOLERANCE)
             plan[s, j] = nodes
             split[s, j] = pieces
             if nodes == 0:
