@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hrqp._numba import F1, F2, FLOAT, I1, INT, kernel
+from hrqp.errors import ShapeError
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -148,6 +149,14 @@ def pair_distances(
 
 
 @numba.njit(cache=True, inline="always")
+def _check_rows(rows, n_obs) -> None:
+    """Raise :class:`ShapeError` unless ``rows`` holds points and segment ends of ``n_obs``."""
+    segments = rows.shape[0] - n_obs
+    if n_obs < 0 or segments < 0 or segments > n_obs:
+        raise ShapeError("rows must hold M points and 2 L segment ends with M + L = n_obs")
+
+
+@numba.njit(cache=True, inline="always")
 def _link_min(points, k, rows, radii, n_obs) -> float:
     """Smallest distance of link ``k`` from every obstacle, less its radius (``radii`` empty: 0)."""
     segments = rows.shape[0] - n_obs
@@ -184,9 +193,12 @@ def min_link_distance(points: FloatArray, links: IntArray, rows: FloatArray, n_o
     float
         The distance, radii not subtracted; ``inf`` without links or obstacles.
     """
+    _check_rows(rows, n_obs)
     no_radii = np.empty(0)
     low = math.inf
     for i in range(links.shape[0]):
+        if not 0 <= links[i] < points.shape[0] - 1:
+            raise ShapeError("links must index the links of points (0 <= k < len(points) - 1)")
         low = min(low, _link_min(points, links[i], rows, no_radii, n_obs))
     return low
 
@@ -215,6 +227,9 @@ def min_surface_distance(
     float
         ``min (centre-line distance - radius - link_radius)``; ``inf`` without obstacles.
     """
+    _check_rows(rows, n_obs)
+    if radii.shape[0] != n_obs:
+        raise ShapeError("radii must have one value per obstacle (n_obs)")
     low = math.inf
     for k in range(points.shape[0] - 1):
         low = min(low, _link_min(points, k, rows, radii, n_obs))

@@ -195,7 +195,10 @@ class ChainState:
 
         The largest row norm of :meth:`point_velocities`, in one compiled pass.
         """
-        return self._kernel.max_point_speed(self, np.ascontiguousarray(qdot, dtype=np.float64))
+        qdot = np.ascontiguousarray(qdot, dtype=np.float64)
+        if qdot.shape != self.theta.shape:
+            raise ShapeError(f"qdot must have shape {self.theta.shape}, got {qdot.shape}")
+        return self._kernel.max_point_speed(self, qdot)
 
     def point_gradients(self, index: NDArray[np.intp], vectors: FloatArray) -> FloatArray:
         """Rows ``J_k^T v`` for chain points ``k = index[p]`` and task vectors ``v = vectors[p]``.

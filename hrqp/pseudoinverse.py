@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hrqp._numba import A2, F1, F2, FLOAT, kernel
+from hrqp.errors import ShapeError
 
 FloatArray = NDArray[np.float64]
 
@@ -68,6 +69,8 @@ def _solve(jac, rhs, eps, mu_max):
 
 @kernel((A2, F2, FLOAT, FLOAT))
 def _solve_kernel(jac, rhs, eps, mu_max):
+    if rhs.shape[0] != jac.shape[0]:
+        raise ShapeError("rhs must have as many rows as the Jacobian")
     return _solve(jac, rhs, eps, mu_max)
 
 
@@ -107,6 +110,8 @@ def _minus_jt(v, jac, y, c, scale, out) -> None:
 def null_project(jac, v, eps, mu_max):
     """``(I - J+ J) v``: ``v`` projected onto the task's null space (damped ``J+``)."""
     m, n = jac.shape
+    if v.shape[0] != n:
+        raise ShapeError("v must have one value per column of the Jacobian")
     jv = np.zeros((m, 1))
     for a in range(m):
         for j in range(n):
@@ -127,6 +132,8 @@ def gradient_projection_terms(jac, grad, xdot, gain, eps, mu_max):
     damped ``G = J J^T + mu^2 I``.
     """
     m, n = jac.shape
+    if grad.shape[0] != n or xdot.shape[0] != m:
+        raise ShapeError("grad must have one value per column of the Jacobian, xdot one per row")
     rhs = np.zeros((m, 2))
     for a in range(m):
         total = 0.0

@@ -85,3 +85,17 @@ def test_min_surface_distance_is_the_smallest_clearance(dim, rng):
         got = min_surface_distance(state.points, rows, obstacles.radii, n_obs, 0.01)
         assert got == pytest.approx(expect - 0.01, rel=1e-12, abs=1e-15)
     assert min_clearance(state, ObstacleSet([])) == np.inf
+
+
+def test_bad_shapes_raise_shape_errors():
+    from hrqp.errors import ShapeError
+
+    chain = np.zeros((4, 2))
+    chain[:, 0] = np.arange(4)
+    rows = np.array([[0.5, 1.0], [2.0, 1.0], [2.5, 1.0]])  # one point, one segment
+    with pytest.raises(ShapeError, match="links"):
+        min_link_distance(chain, np.array([3]), rows, 2)  # only links 0..2
+    with pytest.raises(ShapeError, match="rows"):
+        min_link_distance(chain, np.array([0]), rows, 1)  # 3 rows cannot be 1 obstacle
+    with pytest.raises(ShapeError, match="radii"):
+        min_surface_distance(chain, rows, np.zeros(1), 2, 0.0)

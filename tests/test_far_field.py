@@ -198,3 +198,31 @@ def test_the_field_splits_far_and_close_pairs_without_counting_one_twice(dim, rn
     expect[1:] += ref.grad_end
     assert energy == pytest.approx(ref.value, rel=1e-12)
     np.testing.assert_allclose(grad, expect, rtol=0, atol=1e-9 * np.abs(expect).max())
+
+
+def test_bad_shapes_raise_shape_errors():
+    from hrqp.errors import ShapeError
+
+    points = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
+    starts, ends = np.array([[0.0, 5.0]]), np.array([[1.0, 5.0]])
+    grad, near = np.zeros_like(points), np.zeros(2, dtype=bool)
+
+    good = {"links": np.array([0, 1]), "q1": np.ones(2), "q2": np.ones(1), "e": ends, "g": grad}
+
+    def call(**bad):
+        a = {**good, **bad}
+        return ss_far_chain(
+            points, a["links"], starts, a["e"], a["q1"], a["q2"], 1.0, True, a["g"], near
+        )
+
+    assert call() > 0.0
+    with pytest.raises(ShapeError, match="links"):
+        call(links=np.array([0, 2]))
+    with pytest.raises(ShapeError, match="q1"):
+        call(q1=np.ones(3))
+    with pytest.raises(ShapeError, match="q2"):
+        call(q2=np.ones(2))
+    with pytest.raises(ShapeError, match="grad"):
+        call(g=np.zeros((2, 2)))
+    with pytest.raises(ShapeError, match="ends"):
+        call(e=np.array([[1.0, 5.0], [2.0, 5.0]]))

@@ -188,6 +188,10 @@ def test_max_point_speed_is_the_fastest_chain_point(name: str, rng: np.random.Ge
         assert state.max_point_speed(qdot) == pytest.approx(speeds.max(), rel=1e-6)
         assert state.max_point_speed(qdot[::-1].copy()[::-1]) == state.max_point_speed(qdot)
     assert state.max_point_speed(np.zeros(arm.nv)) == 0.0
+    from hrqp.errors import ShapeError
+
+    with pytest.raises(ShapeError, match="qdot"):
+        state.max_point_speed(np.zeros(arm.nv + 1))
 
 
 def _attached_fd(arm: Arm, q: np.ndarray, link: np.ndarray, points: np.ndarray, h: float = 1e-6):

@@ -68,3 +68,15 @@ def test_gradient_projection_terms_are_eq_11(m, rng):
     np.testing.assert_allclose(jac @ qdot, xdot, atol=1e-12)  # the task is met exactly
     gram = jac @ jac.T
     np.testing.assert_allclose(gram @ y[:, 1], jac @ grad, atol=1e-12)
+
+
+def test_bad_shapes_raise_shape_errors():
+    from hrqp.errors import ShapeError
+
+    jac = np.ones((2, 5))
+    with pytest.raises(ShapeError, match="v"):
+        null_project(jac, np.ones(4), EPS, MU)
+    with pytest.raises(ShapeError, match="grad"):
+        gradient_projection_terms(jac, np.ones(5), np.ones(3), 1.0, EPS, MU)
+    with pytest.raises(ShapeError, match="rhs"):
+        damped_gram_solve(jac, np.ones(3), EPS, MU)

@@ -47,6 +47,7 @@ from numpy.typing import NDArray
 
 from hrqp._numba import B1, BOOL, F1, F2, FLOAT, I1, kernel
 from hrqp.distance import segment_segment
+from hrqp.errors import ShapeError
 
 FloatArray = NDArray[np.float64]
 
@@ -230,6 +231,13 @@ def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near) -
     """
     n_obs = starts.shape[0]
     n_links = links.shape[0]
+    if ends.shape != starts.shape or q2.shape[0] != n_obs or starts.shape[1] != points.shape[1]:
+        raise ShapeError("starts, ends and q2 must describe the same obstacles, in the chain's dim")
+    if q1.shape[0] != n_links or near.shape[0] != n_links or grad.shape != points.shape:
+        raise ShapeError("q1 and near need one value per link, grad the shape of points")
+    for s in range(n_links):
+        if not 0 <= links[s] < points.shape[0] - 1:
+            raise ShapeError("links must index the links of points (0 <= k < len(points) - 1)")
     plan = np.zeros((n_links, n_obs), dtype=np.int64)
     split = np.ones((n_links, n_obs), dtype=np.int64)
     for s in range(n_links):
