@@ -2,7 +2,8 @@
 
 Data flows one way: the arm model (:mod:`hrqp.arm`, :mod:`hrqp.kinematics`) feeds the potentials
 (:mod:`hrqp.potentials`), which feed the control laws (:mod:`hrqp.laws`) and the QP controller,
-which produce the joint-velocity command.
+which produce the joint-velocity command. Tasks on any frame (:mod:`hrqp.tasks`) with strict
+priorities (:mod:`hrqp.priorities`, :mod:`hrqp.qp.hierarchy`) extend the tip-position task.
 """
 
 import importlib.metadata as _metadata
@@ -15,8 +16,10 @@ from hrqp.kinematics import ChainState
 from hrqp.laws import GradientProjection, ImpedanceExtrapolation, PseudoInverse, ResolutionLaw
 from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge, box, polygon, wall
 from hrqp.potentials import Field, Potential, StiffnessPotential
-from hrqp.qp import QPController, QPStatus, QPStatusCode
+from hrqp.priorities import PriorityProjection
+from hrqp.qp import HierarchicalQP, QPController, QPStatus, QPStatusCode
 from hrqp.simulation import Rollout, rollout
+from hrqp.tasks import PoseTask, PositionTask, Task
 
 try:
     __version__ = _metadata.version("hrqp")
@@ -31,11 +34,15 @@ __all__ = [
     "EquilibriumResult",
     "Field",
     "GradientProjection",
+    "HierarchicalQP",
     "ImpedanceExtrapolation",
     "LineCharge",
     "ObstacleSet",
     "PointCharge",
+    "PoseTask",
+    "PositionTask",
     "Potential",
+    "PriorityProjection",
     "PseudoInverse",
     "QPController",
     "QPStatus",
@@ -43,6 +50,7 @@ __all__ = [
     "ResolutionLaw",
     "Rollout",
     "StiffnessPotential",
+    "Task",
     "__version__",
     "box",
     "equilibrium",

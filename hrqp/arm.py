@@ -8,9 +8,11 @@ tip (its reduced model). The resulting chain's constant geometry is handed to a
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 import xml.etree.ElementTree as ET
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -18,8 +20,9 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from hrqp import urdf as urdf_gen
-from hrqp._validation import as_array, as_vector
-from hrqp.errors import ModelError, ParameterError, UnknownFrameError, URDFError
+from hrqp._validation import as_array, as_vector, real_number
+from hrqp.errors import ModelError, ParameterError, ShapeError, UnknownFrameError, URDFError
+from hrqp.frames import ChainFrame, FramePose, frame_pose
 from hrqp.kinematics import ChainDescription, ChainState, PlanarKernel, SpatialKernel
 
 FloatArray = NDArray[np.float64]
@@ -106,6 +109,45 @@ def _build_model(text: str) -> tuple[pin.Model, ET.Element]:
     if root.tag != "robot":
         raise URDFError(f"URDF root element must be <robot>, got <{root.tag}>")
     return _parse_on_large_stack(text, sum(1 for _ in root.iter("joint"))), root
+
+
+def _joints_above(model: pin.Model, root: str | None, path: set[int]) -> set[int]:
+    """The joints above the one that moves the link ``root`` (all locked); none without one."""
+    if root is None:
+        return set()
+    if not model.existFrame(root):
+        raise UnknownFrameError(f"root: no link or frame named {root!r} in the URDF")
+    joint = int(model.frames[model.getFrameId(root)].parentJoint)
+    above = {int(j) for j in model.supports[joint]} - {0, joint}
+    if joint != 0 and joint not in path:
+        raise ParameterError(f"root {root!r} is not on the path from the URDF's root to the tip")
+    return above
+
+
+def _locked_values(model: pin.Model, locked: Mapping[str, float]) -> tuple[FloatArray, set[int]]:
+    """The configuration the locked joints are fixed at, and those joints' ids."""
+    reference = np.asarray(pin.neutral(model), dtype=float).copy()
+    ids: set[int] = set()
+    for name, value in locked.items():
+        if not isinstance(name, str) or not model.existJointName(name):
+            raise ParameterError(f"locked: no joint named {name!r} in the URDF")
+        jid = int(model.getJointId(name))
+        joint = model.joints[jid]
+        v = real_number(value, f"locked[{name!r}]")
+        if not math.isfinite(v):
+            raise ParameterError(f"locked[{name!r}] must be finite, got {v!r}")
+        if joint.nq == 2:  # continuous: (cos, sin)
+            reference[joint.idx_q : joint.idx_q + 2] = math.cos(v), math.sin(v)
+        else:
+            low = float(model.lowerPositionLimit[joint.idx_q])
+            high = float(model.upperPositionLimit[joint.idx_q])
+            if not low - 1e-12 <= v <= high + 1e-12:
+                raise ParameterError(
+                    f"locked[{name!r}] = {v:g} is outside the joint's limits [{low:g}, {high:g}]"
+                )
+            reference[joint.idx_q] = v
+        ids.add(jid)
+    return reference, ids
 
 
 def _default_tip(model: pin.Model) -> int:
@@ -227,6 +269,8 @@ class Arm:
         tip: str | None = None,
         *,
         task_dim: int | None = None,
+        root: str | None = None,
+        locked: Mapping[str, float] | None = None,
     ) -> Arm:
         """Load a serial chain from a URDF file path or URDF text.
 
@@ -241,6 +285,13 @@ class Arm:
         task_dim
             2 (plane coordinates) or 3 (world coordinates). Default: 2 when the chain's motion
             lies in one plane (all revolute axes parallel, origins in the perpendicular plane).
+        root
+            The chain's first link (the body its first joint moves): the joints above that
+            joint are locked (at their ``locked`` values, else at zero), so the chain's base is
+            posed where those values put it.
+        locked
+            ``{joint name: value}`` (rad or m): joints locked at these values (a torso lift, a
+            wrist held fixed), on the path to the tip or above ``root``.
 
         Raises
         ------
@@ -251,9 +302,12 @@ class Arm:
         ModelError
             A branching tree without ``tip``, a floating base or other unsupported joint, or no
             joint between the root and the tip.
+        ParameterError
+            ``locked`` names no joint of the URDF, or a value that is not a finite number or is
+            outside the joint's limits; ``root`` is not above ``tip``.
         """
         text = _read_source(source)
-        model, root = _build_model(text)
+        model, xml_root = _build_model(text)
         if tip is not None:
             if not model.existFrame(tip):
                 raise UnknownFrameError(f"no link or frame named {tip!r} in the URDF")
@@ -271,10 +325,13 @@ class Arm:
                     "floating bases and multi-dof joints are not supported"
                 )
         path = set(int(j) for j in model.supports[parent])
-        _check_joints(root, {str(model.names[j]) for j in path})
-        locked = [j for j in range(1, model.njoints) if j not in path]
-        if locked:
-            model = pin.buildReducedModel(model, locked, pin.neutral(model))
+        above = _joints_above(model, root, path)
+        reference, fixed = _locked_values(model, locked or {})
+        path -= above | fixed
+        _check_joints(xml_root, {str(model.names[j]) for j in path})
+        to_lock = [j for j in range(1, model.njoints) if j not in path]
+        if to_lock:
+            model = pin.buildReducedModel(model, to_lock, reference)
         if not _is_chain(model):  # cannot happen after locking, kept as a guard
             raise ModelError("the path to the tip is not a serial chain")
         return cls(model, tip_name, task_dim, text)
@@ -520,6 +577,67 @@ class Arm:
         """``Gamma = sum_i lambda_i d^2 f_i/dq dq`` for an end-effector force (eq. 7)."""
         force = as_vector(force, self._task_dim, "force")
         return self.kinematics(q).tip_hessian_contraction(force)
+
+    def frame(self, spec: str | int, offset: ArrayLike | None = None) -> ChainFrame:
+        """A frame fixed to a body of the chain, for tasks on any frame.
+
+        Parameters
+        ----------
+        spec
+            A URDF link or frame name (``"tip"`` or the tip's own name: the end-effector), or
+            a chain point index ``k``: joint ``k``'s frame (its origin is chain point ``k``)
+            for ``0 <= k < nv``, the tip frame for ``k = nv``.
+        offset
+            ``(3,)`` translation (m) in the frame's own axes: a point fixed to the frame (a
+            tool centre point, a point along a link).
+
+        Raises
+        ------
+        UnknownFrameError
+            No such link, frame or chain point.
+        ParameterError
+            The frame is fixed to the base (no joint moves it).
+        """
+        chain, model = self._chain, self._model
+        if isinstance(spec, bool) or not isinstance(spec, str | int | np.integer):
+            raise UnknownFrameError(
+                f"frame must be a link/frame name or a chain point, got {spec!r}"
+            )
+        if isinstance(spec, str) and spec in ("tip", self._tip):
+            spec = self.nv
+        if isinstance(spec, str):
+            if not model.existFrame(spec):
+                raise UnknownFrameError(f"no link or frame named {spec!r} on the chain")
+            info = model.frames[model.getFrameId(spec)]
+            joint = int(info.parentJoint) - 1
+            if joint < 0:
+                raise ParameterError(f"frame {spec!r} is fixed to the base: no joint moves it")
+            name = spec
+            rotation = np.array(info.placement.rotation)
+            translation = np.array(info.placement.translation)
+        else:
+            k = int(spec)
+            if not 0 <= k <= self.nv:
+                raise UnknownFrameError(f"chain point {k} does not exist (0 to {self.nv})")
+            name, joint = ("tip", self.nv - 1) if k == self.nv else (f"joint {k}", k)
+            rotation = chain.tip_rotation.copy() if k == self.nv else np.eye(3)
+            translation = chain.tip_translation.copy() if k == self.nv else np.zeros(3)
+        if offset is not None:
+            shift = as_vector(offset, 3, "offset")
+            translation = translation + rotation @ shift
+        return ChainFrame(name, joint, rotation, translation)
+
+    def frame_pose(self, frame: ChainFrame, state: ChainState) -> FramePose:
+        """World pose and world-aligned ``(6, nv)`` Jacobian of ``frame`` at ``state``; O(joint)."""
+        if not 0 <= frame.joint < self.nv:
+            raise ShapeError(
+                f"frame {frame.name!r} is on joint {frame.joint}; this arm has {self.nv}"
+            )
+        chain = self._chain
+        return frame_pose(
+            frame, state.theta, chain.placement_rotation, chain.placement_translation,
+            chain.axis, chain.revolute,
+        )  # fmt: skip
 
     def point_jacobians(self, q: ArrayLike) -> FloatArray:
         """``(nv + 1, task_dim, nv)`` Jacobians of all chain points (O(N^2): for checks only)."""

@@ -16,6 +16,8 @@ Layout of a file (every table but ``[arm]`` and ``[task]`` is optional)::
     links = 20
     link_length = 0.5         # m
     # urdf = "../robots/planar20.urdf"   (kind = "urdf"; relative to this file)  tip = "tip"
+    # root = "r_shoulder_pan_link"        (kind = "urdf": the chain's first link)
+    # locked = { torso_lift_joint = 0.168 }   (kind = "urdf": joints held at these values)
     lower = -3.14             # rad
     upper = 3.14
     velocity = 2.0            # rad/s
@@ -190,6 +192,8 @@ class ArmSpec:
     link_length: float = 0.5
     urdf: Path | None = None
     tip: str | None = None
+    root: str | None = None
+    locked: Mapping[str, float] | None = None
     lower: float | None = None
     upper: float | None = None
     velocity: float | None = None
@@ -276,6 +280,17 @@ class Scenario:
         return replace(self, duration=self.duration * factor, task=task, obstacles=obstacles)
 
 
+def _read_locked(table: _Table) -> dict[str, float] | None:
+    """``[arm].locked``: a table of joint names and the values they are held at."""
+    raw = table._get("locked", None)
+    if raw is None:
+        return None
+    locked = _Table(raw, f"{table.where}.locked")
+    values = {str(name): locked.number(name, _REQUIRED) for name in raw}
+    locked.done()
+    return values
+
+
 def _read_arm(table: _Table, base: Path) -> ArmSpec:
     kind = table.text("kind", _REQUIRED, ("planar", "snake", "urdf"))
     urdf = None
@@ -292,12 +307,16 @@ def _read_arm(table: _Table, base: Path) -> ArmSpec:
         link_length=table.number("link_length", 0.5, low=0.0, strict_low=True),
         urdf=urdf,
         tip=table.text("tip"),
+        root=table.text("root"),
+        locked=_read_locked(table),
         lower=table.number("lower"),
         upper=table.number("upper"),
         velocity=table.number("velocity", None, low=0.0, strict_low=True),
         initial=table.scalar_or_array("initial", 0.0),
         settle=table.boolean("settle", False),
     )
+    if kind != "urdf" and (spec.root is not None or spec.locked is not None):
+        raise ScenarioError("[arm]: root and locked apply to kind = 'urdf' only")
     if spec.lower is not None and spec.upper is not None and spec.lower >= spec.upper:
         raise ScenarioError("[arm]: lower must be < upper")
     table.done()
@@ -478,7 +497,7 @@ def _make_arm(spec: ArmSpec) -> Arm:
         return Arm.snake(spec.links, spec.link_length, **limits)
     if limits:
         raise ScenarioError("[arm]: limits come from the URDF for kind = 'urdf'")
-    return Arm.from_urdf(spec.urdf, tip=spec.tip)
+    return Arm.from_urdf(spec.urdf, tip=spec.tip, root=spec.root, locked=spec.locked)
 
 
 def _interpolator(times: FloatArray, points: FloatArray) -> Callable[[float], tuple]:

@@ -15,6 +15,7 @@ from hrqp.qp.backends import (
 from hrqp.qp.clearance import ClearanceLimit
 from hrqp.qp.controller import QPController, QPStatus, QPStatusCode
 from hrqp.qp.formulation import QPProblem, SparseFormulation, dense_problem
+from hrqp.qp.hierarchy import HierarchicalQP, HierarchyStatus, LevelOutcome
 from hrqp.qp.limits import (
     AccelerationLimit,
     BoxLimit,
@@ -34,6 +35,9 @@ __all__ = [
     "BoxLimit",
     "ClarabelBackend",
     "ClearanceLimit",
+    "HierarchicalQP",
+    "HierarchyStatus",
+    "LevelOutcome",
     "OSQPBackend",
     "PositionLimit",
     "QPBackend",

@@ -1,0 +1,165 @@
+"""Strict task priorities by recursive null-space projection (Siciliano and Slotine, 1991).
+
+Levels ``1..L`` of tasks (within a level, the tasks' rows stacked and weighted); the potential
+``V`` (stiffness plus field) in the null space of all of them (the paper's eq. 11 with many
+tasks):
+
+    qdot_0 = 0,   P_0 = I,
+    qdot_k = qdot_(k-1) + (J_k P_(k-1))^+ (xdot_k - J_k qdot_(k-1)),
+    P_k    = P_(k-1) - (J_k P_(k-1))^+ (J_k P_(k-1)),
+    qdot   = qdot_L - alpha P_L grad V.
+
+``P_k`` is never formed (an ``nv x nv`` matrix would make the tick O(nv^2)): it is kept as an
+orthonormal basis ``Q`` of the rows it removes, ``P v = v - Q (Q^T v)``, grown by each level's
+right singular vectors, so a tick costs O(nv m^2) for ``m`` task rows in all. Each level's
+pseudo-inverse is damped adaptively, singular value by singular value (Nakamura and
+Hanafusa's damping, per direction): ``sigma / (sigma^2 + lambda^2)`` with ``lambda^2 =
+lambda_max^2 (1 - (sigma / epsilon)^2)`` for ``sigma < epsilon`` (in the null space of the
+levels above), so only the weak directions near a singularity are damped and the others stay
+exact. Directions with ``sigma <= rank_tol`` get no motion and are not added to ``Q``: a level
+with more rows than the freedom left to it (a conflict, not a singularity) is met in least
+squares, its other directions free for the levels below.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from hrqp._validation import as_vector, positive
+from hrqp.arm import Arm
+from hrqp.errors import NonFiniteError, ParameterError
+from hrqp.kinematics import ChainState
+from hrqp.potentials import Potential
+from hrqp.tasks import Task, stack_level
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["LevelReport", "PriorityProjection", "PriorityResult", "prioritized_velocity"]
+
+
+class LevelReport(NamedTuple):
+    """One level's outcome in a tick."""
+
+    sigma_min: float
+    """Smallest singular value of the level's weighted Jacobian in the null space above."""
+    damping: float
+    """Largest ``lambda`` the level's directions were damped with (0: undamped)."""
+    residual: float
+    """``|W^(1/2) (J qdot - xdot)|`` of the level after the whole command (m/s, rad/s)."""
+
+
+class PriorityResult(NamedTuple):
+    """The prioritized command and what each level got."""
+
+    qdot: FloatArray
+    levels: tuple[LevelReport, ...]
+    basis: FloatArray
+    """``(nv, r)`` orthonormal rows the levels took; ``v - basis (basis^T v)`` is ``P_L v``."""
+
+
+def prioritized_velocity(
+    levels: Sequence[Sequence[Task]],
+    state: ChainState,
+    *,
+    epsilon: float = 1e-2,
+    max_damping: float = 1e-2,
+    rank_tol: float = 1e-9,
+) -> PriorityResult:
+    """The recursive projection of the module docstring, without the potential term."""
+    nv = state.theta.shape[0]
+    qdot = np.zeros(nv)
+    basis = np.zeros((nv, 0))
+    reports, stacks = [], []
+    for tasks in levels:
+        jac, xdot = stack_level(tasks, state)
+        stacks.append((jac, xdot))
+        projected = jac - (jac @ basis) @ basis.T
+        u, sigma, vt = np.linalg.svd(projected, full_matrices=False)
+        keep = sigma > rank_tol
+        lam2 = np.where(sigma < epsilon, max_damping**2 * (1.0 - (sigma / epsilon) ** 2), 0.0)
+        inverse = np.zeros_like(sigma)
+        inverse[keep] = sigma[keep] / (sigma[keep] ** 2 + lam2[keep])
+        qdot = qdot + vt.T @ (inverse * (u.T @ (xdot - jac @ qdot)))
+        basis = np.hstack([basis, vt[keep].T])
+        low = float(sigma.min()) if sigma.size else 0.0
+        damped = lam2[keep & (lam2 > 0.0)]
+        reports.append((low, float(np.sqrt(damped.max())) if damped.size else 0.0))
+    done = tuple(
+        LevelReport(low, lam, float(np.linalg.norm(jac @ qdot - xdot)))
+        for (low, lam), (jac, xdot) in zip(reports, stacks, strict=True)
+    )
+    return PriorityResult(qdot, done, basis)
+
+
+class PriorityProjection:
+    """Strict priorities plus the potential in the null space of all levels: ``step(q, dt)``.
+
+    Parameters
+    ----------
+    arm
+        The arm.
+    levels
+        Levels of tasks, highest priority first (each a sequence of :class:`~hrqp.tasks.Task`;
+        their targets are the tasks' own, reassigned by the caller between ticks).
+    potential
+        ``V`` (stiffness plus field); ``None`` for none.
+    alpha
+        Null-space gain (eq. 11's ``alpha``).
+    epsilon, max_damping
+        The adaptive damping's threshold and largest ``lambda`` (module docstring).
+
+    Attributes
+    ----------
+    last
+        The last tick's :class:`PriorityResult` (``levels`` reports ``sigma_min`` per level).
+
+    Notes
+    -----
+    Like :class:`~hrqp.laws.GradientProjection` this law ignores joint limits and clearance
+    rows (the QP controller is the constrained law).
+    """
+
+    def __init__(
+        self,
+        arm: Arm,
+        levels: Sequence[Sequence[Task]],
+        potential: Potential | None = None,
+        *,
+        alpha: float = 1.0,
+        epsilon: float = 1e-2,
+        max_damping: float = 1e-2,
+    ) -> None:
+        if not levels or any(not level for level in levels):
+            raise ParameterError("levels must be a non-empty list of non-empty task lists")
+        self.arm = arm
+        self.levels = [list(level) for level in levels]
+        self.potential = potential
+        self.alpha = positive(alpha, "alpha", allow_zero=True)
+        self.epsilon = positive(epsilon, "epsilon")
+        self.max_damping = positive(max_damping, "max_damping", allow_zero=True)
+        self.last: PriorityResult | None = None
+
+    def command(self, state: ChainState) -> FloatArray:
+        """``qdot`` (rad/s) at ``state``: the levels, then ``-alpha P_L grad V``."""
+        result = prioritized_velocity(
+            self.levels, state, epsilon=self.epsilon, max_damping=self.max_damping
+        )
+        qdot = result.qdot
+        if self.potential is not None and self.alpha > 0.0:
+            grad = self.potential.gradient(state)
+            basis = result.basis
+            qdot = qdot - self.alpha * (grad - basis @ (basis.T @ grad))
+        if not np.all(np.isfinite(qdot)):
+            raise NonFiniteError("the prioritized command is not finite (a task target or gain)")
+        self.last = result._replace(qdot=qdot)
+        return qdot
+
+    def step(self, q: ArrayLike, dt: float) -> FloatArray:
+        """One tick at configuration ``q`` (``dt`` in s, checked positive)."""
+        positive(dt, "dt")
+        q = as_vector(q, self.arm.nq, "q")
+        return self.command(self.arm.kinematics(q))
