@@ -61,6 +61,10 @@ class RunMetrics:
         Ticks per status code (``{"optimal": 1200, ...}``; empty for the laws).
     iterations_median, iterations_max
         Solver iterations per tick (NaN where the controller does not report them).
+    max_orientation_error
+        Largest orientation error of a pose task over the samples (rad; ``None``: no pose task).
+    max_path_deviation
+        Largest deviation of the body from a follow-the-leader path (m; ``None``: no such task).
     """
 
     ticks: int
@@ -79,6 +83,8 @@ class RunMetrics:
     status_counts: dict[str, int]
     iterations_median: float
     iterations_max: float
+    max_orientation_error: float | None = None
+    max_path_deviation: float | None = None
 
     @classmethod
     def empty(cls) -> RunMetrics:
@@ -122,12 +128,23 @@ class MetricsRecorder:
         Whose clearance is measured at each sample (``None``: no obstacles).
     return_to_start
         Whether the task returns to its start (then :attr:`RunMetrics.final_config_error`).
+    measures
+        The controller of a task scenario (:class:`hrqp.tasking.TaskController`), whose
+        ``orientation_error(q)`` and ``path_deviation(q)`` are recorded at each sample.
     """
 
     def __init__(
-        self, arm: Arm, obstacles: ObstacleSet | None = None, *, return_to_start: bool = False
+        self,
+        arm: Arm,
+        obstacles: ObstacleSet | None = None,
+        *,
+        return_to_start: bool = False,
+        measures: Any = None,
     ) -> None:
         self.arm = arm
+        self.measures = measures
+        self._orientation: float | None = None
+        self._deviation: float | None = None
         self.obstacles = obstacles if obstacles is not None and len(obstacles) else None
         self.return_to_start = return_to_start
         self._errors: list[float] = []
@@ -143,7 +160,10 @@ class MetricsRecorder:
     def record(self, sample: Sample) -> None:
         """Take one sample's measures."""
         state, arm = sample.state, self.arm
-        self._errors.append(float(np.linalg.norm(state.tip_position - sample.target)))
+        target = sample.target[: state.tip_position.shape[0]]  # a pose's position part
+        self._errors.append(float(np.linalg.norm(state.tip_position - target)))
+        if self.measures is not None:
+            self._record_measures(sample.q)
         theta = state.theta
         if self._theta_first is None:
             self._theta_first = theta.copy()
@@ -163,6 +183,14 @@ class MetricsRecorder:
         if status is not None:
             self._codes[status.code.value] += 1
             self._iterations.append(int(status.iterations))
+
+    def _record_measures(self, q: FloatArray) -> None:
+        orientation = self.measures.orientation_error(q)
+        if orientation is not None:
+            self._orientation = max(self._orientation or 0.0, orientation)
+        deviation = self.measures.path_deviation(q)
+        if deviation is not None:
+            self._deviation = max(self._deviation or 0.0, deviation)
 
     def result(self) -> RunMetrics:
         """The run's metrics so far."""
@@ -191,4 +219,6 @@ class MetricsRecorder:
             status_counts=dict(self._codes),
             iterations_median=float(np.median(its)) if reported else nan,
             iterations_max=float(its.max()) if reported else nan,
+            max_orientation_error=self._orientation,
+            max_path_deviation=self._deviation,
         )

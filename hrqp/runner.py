@@ -123,7 +123,12 @@ def run_scenario(scenario: Scenario, *, progress: bool = False) -> RunResult:
     built = build(scenario)
     arm, obstacles = built.arm, built.obstacles
     trajectory, scene = Trajectory(), SceneRecorder(obstacles)
-    metrics = MetricsRecorder(arm, obstacles, return_to_start=scenario.task.return_to_start)
+    metrics = MetricsRecorder(
+        arm,
+        obstacles,
+        return_to_start=scenario.task.return_to_start,
+        measures=built.measures,
+    )
     recorders: list = [trajectory, scene, metrics]
     with ExitStack() as stack:
         if progress:
@@ -155,7 +160,10 @@ def run_metrics(scenario: Scenario) -> RunMetrics:
     """Run ``scenario`` from start to end and keep only its metrics (no time series)."""
     built = build(scenario)
     metrics = MetricsRecorder(
-        built.arm, built.obstacles, return_to_start=scenario.task.return_to_start
+        built.arm,
+        built.obstacles,
+        return_to_start=scenario.task.return_to_start,
+        measures=built.measures,
     )
     run_built(built, scenario, [metrics])
     return metrics.result()

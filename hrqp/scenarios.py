@@ -57,6 +57,7 @@ Layout of a file (every table but ``[arm]`` and ``[task]`` is optional)::
 
 from __future__ import annotations
 
+import importlib.metadata
 import importlib.resources
 import math
 import tomllib
@@ -212,13 +213,36 @@ class ObstacleSpec:
 
 
 @dataclass(frozen=True)
+class LevelSpec:
+    """A task of a level below the main task (``[[task.levels]]``)."""
+
+    kind: str
+    frame: str | int
+    target: FloatArray
+    weight: float = 1.0
+    gain: float = 1.0
+
+
+@dataclass(frozen=True)
 class TaskSpec:
-    """End-effector task: piecewise-smooth waypoints, or hold the initial tip position."""
+    """The main task and the levels below it.
+
+    ``waypoints``: the tip position through piecewise-smooth waypoints; ``hold``: the tip where
+    it starts; ``pose``: a frame's pose through waypoints (:mod:`hrqp.tasking`'s vectors);
+    ``follow``: the body follows the leader along ``path`` at ``speed``.
+    """
 
     kind: str
     waypoints: FloatArray | None = None
     times: FloatArray | None = None
     return_to_start: bool = False
+    frame: str | int = "tip"
+    position_weight: float = 1.0
+    orientation_weight: float = 1.0
+    path: FloatArray | None = None
+    spline: bool = True
+    speed: float = 0.1
+    levels: tuple[LevelSpec, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -280,6 +304,25 @@ class Scenario:
         return replace(self, duration=self.duration * factor, task=task, obstacles=obstacles)
 
 
+ROBOT_DATA = "example-robot-data:"
+"""``[arm].urdf`` prefix naming a URDF of the ``example-robot-data`` package (its ``robots/``)."""
+
+
+def _urdf_path(text: str, base: Path) -> Path:
+    """``[arm].urdf``: relative to the scenario file, or ``example-robot-data:<robots path>``."""
+    if not text.startswith(ROBOT_DATA):
+        return (base / text).resolve()
+    try:
+        package = importlib.metadata.distribution("example-robot-data")
+    except importlib.metadata.PackageNotFoundError as exc:
+        raise ScenarioError(
+            f"[arm].urdf {text!r} needs the example-robot-data package "
+            "(pip install example-robot-data)"
+        ) from exc
+    robots = Path(str(package.locate_file("cmeel.prefix/share/example-robot-data/robots")))
+    return robots / text[len(ROBOT_DATA) :]
+
+
 def _read_locked(table: _Table) -> dict[str, float] | None:
     """``[arm].locked``: a table of joint names and the values they are held at."""
     raw = table._get("locked", None)
@@ -296,7 +339,7 @@ def _read_arm(table: _Table, base: Path) -> ArmSpec:
     urdf = None
     links = None
     if kind == "urdf":
-        urdf = (base / table.text("urdf", _REQUIRED)).resolve()
+        urdf = _urdf_path(table.text("urdf", _REQUIRED), base)
         if not urdf.is_file():
             raise ScenarioError(f"[arm].urdf: file not found: {urdf}")
     else:
@@ -358,15 +401,54 @@ def _read_obstacle(table: _Table) -> ObstacleSpec:
     return ObstacleSpec(kind, params, path, times)
 
 
+def _frame(table: _Table, key: str) -> str | int:
+    value = table._get(key, "tip")
+    if isinstance(value, bool) or not isinstance(value, str | int):
+        raise ScenarioError(f"{table.where}.{key} must be a frame name or a chain point index")
+    return value
+
+
+def _read_level(table: _Table) -> LevelSpec:
+    spec = LevelSpec(
+        kind=table.text("kind", "position", ("position",)),
+        frame=_frame(table, "frame"),
+        target=table.array("target", _REQUIRED),
+        weight=table.number("weight", 1.0, low=0.0, strict_low=True),
+        gain=table.number("gain", 1.0, low=0.0, strict_low=True),
+    )
+    table.done()
+    return spec
+
+
 def _read_task(table: _Table) -> TaskSpec:
-    kind = table.text("kind", _REQUIRED, ("waypoints", "hold"))
-    waypoints = times = None
-    if kind == "waypoints":
+    kind = table.text("kind", _REQUIRED, ("waypoints", "hold", "pose", "follow"))
+    waypoints = times = path = None
+    if kind in ("waypoints", "pose"):
         waypoints = table.array("waypoints", _REQUIRED, ndim=2)
         times = table.array("times", _REQUIRED)
         if len(times) != len(waypoints) or np.any(np.diff(times) <= 0) or times[0] != 0:
             raise ScenarioError("[task]: times must match waypoints, start at 0 and increase")
-    spec = TaskSpec(kind, waypoints, times, table.boolean("return_to_start", False))
+    if kind == "follow":
+        path = table.array("path", _REQUIRED, ndim=2)
+    raw_levels = table._get("levels", [])
+    if not isinstance(raw_levels, list):
+        raise ScenarioError("[task].levels must be an array of tables ([[task.levels]])")
+    spec = TaskSpec(
+        kind,
+        waypoints,
+        times,
+        table.boolean("return_to_start", False),
+        frame=_frame(table, "frame"),
+        position_weight=table.number("position_weight", 1.0, low=0.0, strict_low=True),
+        orientation_weight=table.number("orientation_weight", 1.0, low=0.0, strict_low=True),
+        path=path,
+        spline=table.boolean("spline", True),
+        speed=table.number("speed", 0.1, low=0.0, strict_low=True),
+        levels=tuple(
+            _read_level(_Table(level, f"[[task.levels]] #{i + 1}"))
+            for i, level in enumerate(raw_levels)
+        ),
+    )
     table.done()
     return spec
 
@@ -483,6 +565,8 @@ class Built:
     obstacles: ObstacleSet
     controller: Any
     reference: Callable[[float], tuple[FloatArray, FloatArray | None]]
+    measures: Any = None
+    """A task scenario's controller, which measures its tasks (``None`` otherwise)."""
 
 
 def _make_arm(spec: ArmSpec) -> Arm:
@@ -570,8 +654,14 @@ def _build(scenario: Scenario) -> Built:
     if len(obstacles):
         terms.append(ElectricPotential(arm, obstacles, scenario.link_charge, scenario.electric_k))
     potential = Field(terms) if len(terms) > 1 else terms[0]
-    start = arm.tip_position(q_init)
     task = scenario.task
+    spec = scenario.controller
+    if task.kind in ("pose", "follow") or task.levels:
+        if scenario.arm.settle:
+            raise ScenarioError("[arm].settle applies to tip-position tasks only")
+        controller, reference = _task_controller(arm, potential, obstacles, scenario, q_init)
+        return Built(arm, q_init, potential, obstacles, controller, reference, controller)
+    start = arm.tip_position(q_init)
     if task.kind == "hold":
         reference = lambda t: (start, None)  # noqa: E731
     else:
@@ -579,13 +669,73 @@ def _build(scenario: Scenario) -> Built:
         if waypoints.shape[1] != arm.task_dim:
             raise ScenarioError(f"[task].waypoints must be {arm.task_dim}-D for this arm")
         reference = _interpolator(task.times, waypoints)
-    spec = scenario.controller
     if scenario.arm.settle:
         obstacles.update(0.0)
         q_init = _settle(arm, potential, reference(0.0)[0], q_init, scenario.dt, spec)
 
     controller = make_controller(arm, potential, obstacles, spec)
     return Built(arm, q_init, potential, obstacles, controller, reference)
+
+
+def _main_task(arm: Arm, task: TaskSpec, gain: float) -> Any:
+    """The main task of a task scenario, and how its reference vectors are sized."""
+    from hrqp.follow import FollowTheLeader, GuidePath
+    from hrqp.tasks import PoseTask, PositionTask
+
+    if task.kind == "follow":
+        if task.path.shape[1] != arm.task_dim:
+            raise ScenarioError(f"[task].path must be {arm.task_dim}-D for this arm")
+        path = GuidePath(task.path, "spline" if task.spline else "polyline")
+        return FollowTheLeader(arm, path, gain=gain)
+    if task.kind == "pose":
+        size = 3 if arm.is_planar else 6
+        if task.waypoints.shape[1] != size:
+            raise ScenarioError(f"[task].waypoints must have {size} columns for a pose task")
+        return PoseTask(
+            arm,
+            task.frame,
+            gain=gain,
+            position_weight=task.position_weight,
+            orientation_weight=task.orientation_weight,
+        )
+    return PositionTask(arm, task.frame, gain=gain)
+
+
+def _task_controller(
+    arm: Arm, potential: Potential, obstacles: ObstacleSet, scenario: Scenario, q: FloatArray
+) -> tuple[Any, Callable[[float], tuple]]:
+    """The hierarchical controller of a task scenario and its reference."""
+    from hrqp.priorities import PriorityProjection
+    from hrqp.qp.hierarchy import HierarchicalQP
+    from hrqp.tasking import TaskController
+    from hrqp.tasks import PositionTask
+
+    task, spec = scenario.task, scenario.controller
+    main = _main_task(arm, task, spec.task_gain)
+    levels: list[list[Any]] = [[main]]
+    for level in task.levels:
+        if level.target.shape != (arm.task_dim,):
+            raise ScenarioError(f"[[task.levels]].target must be {arm.task_dim}-D for this arm")
+        below = PositionTask(arm, level.frame, level.target, gain=level.gain, weight=level.weight)
+        levels.append([below])
+    if spec.law == "gradient_projection":
+        law: Any = PriorityProjection(arm, levels, potential, alpha=spec.null_gain)
+    elif spec.law == "qp":
+        if spec.solver not in ("clarabel", "osqp"):
+            raise ScenarioError("[controller].solver must be clarabel or osqp for task levels")
+        limits = _make_limits(arm, obstacles, spec)
+        law = HierarchicalQP(
+            arm, levels, potential, limits, alpha=spec.null_gain, solver=spec.solver
+        )
+    else:
+        raise ScenarioError("task levels run with law = 'gradient_projection' or 'qp'")
+    if task.kind == "follow":
+        path = main.path
+        reference = lambda t: (path.point(task.speed * t), None)  # noqa: E731
+        return TaskController(arm, law, main, speed=task.speed), reference
+    if task.kind == "pose":
+        return TaskController(arm, law, main), _interpolator(task.times, task.waypoints)
+    raise ScenarioError("[[task.levels]] need a pose or follow main task")
 
 
 def _settle(
@@ -657,7 +807,17 @@ def make_controller(
         return GradientProjection(arm, potential, null_gain=spec.null_gain, **common)
     if spec.law == "impedance":
         return ImpedanceExtrapolation(arm, potential, task_gain=spec.task_gain)
-    from hrqp.qp import ClearanceLimit, PositionLimit, QPController, VelocityLimit
+    from hrqp.qp import QPController
+
+    limits = _make_limits(arm, obstacles, spec)
+    return QPController(
+        arm, potential, spec.solver, limits, null_gain=spec.null_gain, fallback=fallback, **common
+    )
+
+
+def _make_limits(arm: Arm, obstacles: ObstacleSet, spec: ControllerSpec) -> list[Any]:
+    """The QP's limits: the URDF's speed and position limits, the clearance rows if asked."""
+    from hrqp.qp import ClearanceLimit, PositionLimit, VelocityLimit
 
     limits: list[Any] = [VelocityLimit(arm), PositionLimit(arm)]
     if spec.d_safe is not None and len(obstacles):
@@ -670,6 +830,4 @@ def make_controller(
                 gain=spec.xi,
             )
         )
-    return QPController(
-        arm, potential, spec.solver, limits, null_gain=spec.null_gain, fallback=fallback, **common
-    )
+    return limits

@@ -51,10 +51,13 @@ class Task(ABC):
         Rows of the error and the Jacobian.
     gain
         ``1/s``: the rate at which a law drives the error to zero (``xdot = gain e``).
+    feedforward
+        ``(dim,)`` the target's own velocity, added to the task velocity (``None``: none).
     """
 
     dim: int
     gain: float
+    feedforward: FloatArray | None = None
 
     def __init__(self, arm: Arm, frame: str | int | ChainFrame, gain: float) -> None:
         self.arm = arm
@@ -75,8 +78,9 @@ class Task(ABC):
         """``(dim, nv)`` Jacobian of the frame's current value (rows as the error's)."""
 
     def velocity(self, state: ChainState) -> FloatArray:
-        """The task velocity a law asks for: ``gain * e``."""
-        return self.gain * self.compute_error(state)
+        """The task velocity a law asks for: ``gain * e`` plus the feed-forward."""
+        command = self.gain * self.compute_error(state)
+        return command if self.feedforward is None else command + self.feedforward
 
     def _pose(self, state: ChainState) -> FramePose:
         # One evaluation per state serves the error and the Jacobian of the same tick.
