@@ -62,17 +62,18 @@ class FramePose(NamedTuple):
 
 @numba.njit(cache=True, inline="always")
 def _turn(rot, axis, angle, out) -> None:
-    """``out = rot @ exp([axis]x angle)`` (Rodrigues; ``axis`` a unit vector)."""
+    """``out = rot @ exp([axis]x angle)`` (Rodrigues; ``axis`` a unit vector), in registers."""
     s, c = math.sin(angle), math.cos(angle)
     v = 1.0 - c
     x, y, z = axis[0], axis[1], axis[2]
-    e = np.empty((3, 3))
-    e[0, 0], e[0, 1], e[0, 2] = c + v * x * x, v * x * y - s * z, v * x * z + s * y
-    e[1, 0], e[1, 1], e[1, 2] = v * x * y + s * z, c + v * y * y, v * y * z - s * x
-    e[2, 0], e[2, 1], e[2, 2] = v * x * z - s * y, v * y * z + s * x, c + v * z * z
+    e00, e01, e02 = c + v * x * x, v * x * y - s * z, v * x * z + s * y
+    e10, e11, e12 = v * x * y + s * z, c + v * y * y, v * y * z - s * x
+    e20, e21, e22 = v * x * z - s * y, v * y * z + s * x, c + v * z * z
     for i in range(3):
-        for j in range(3):
-            out[i, j] = rot[i, 0] * e[0, j] + rot[i, 1] * e[1, j] + rot[i, 2] * e[2, j]
+        r0, r1, r2 = rot[i, 0], rot[i, 1], rot[i, 2]
+        out[i, 0] = r0 * e00 + r1 * e10 + r2 * e20
+        out[i, 1] = r0 * e01 + r1 * e11 + r2 * e21
+        out[i, 2] = r0 * e02 + r1 * e12 + r2 * e22
 
 
 @kernel((F1, F3, F2, F2, B1, INT, F2, F1, F2, F1, F2))

@@ -23,22 +23,71 @@ squares, its other directions free for the levels below.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from hrqp._numba import F1, F2, FLOAT, I1, kernel
 from hrqp._validation import as_vector, positive
 from hrqp.arm import Arm
 from hrqp.errors import NonFiniteError, ParameterError
 from hrqp.kinematics import ChainState
 from hrqp.potentials import Potential
+from hrqp.pseudoinverse import thin_svd
 from hrqp.tasks import Task, stack_level
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["LevelReport", "PriorityProjection", "PriorityResult", "prioritized_velocity"]
+__all__ = [
+    "LevelReport",
+    "LevelSplit",
+    "PriorityProjection",
+    "PriorityResult",
+    "prioritized_velocity",
+    "split_level",
+]
+
+
+class LevelSplit(NamedTuple):
+    """A level's weighted rows in the null space of the levels above, decomposed."""
+
+    u: FloatArray
+    sigma: FloatArray
+    vt: FloatArray
+    keep: NDArray[np.bool_]
+    """The directions the level moves and passes down (``sigma > rank_tol``)."""
+    damping: FloatArray
+    """``lambda_i`` per direction (zero where ``sigma >= epsilon``)."""
+
+    @property
+    def sigma_min(self) -> float:
+        """The smallest singular value (0 for a level with no rows)."""
+        return float(self.sigma.min()) if self.sigma.size else 0.0
+
+    @property
+    def max_damping(self) -> float:
+        """The largest ``lambda`` of a direction the level moves."""
+        return float(self.damping[self.keep].max(initial=0.0))
+
+
+def split_level(
+    jac: FloatArray,
+    basis: FloatArray,
+    epsilon: float = 1e-2,
+    max_damping: float = 1e-2,
+    rank_tol: float = 1e-9,
+) -> LevelSplit:
+    """SVD of ``jac (I - basis basis^T)`` and each direction's adaptive damping."""
+    projected = jac - (jac @ basis) @ basis.T if basis.shape[1] else jac
+    if projected.shape[0] <= projected.shape[1]:
+        u, sigma, vt = thin_svd(projected)
+    else:
+        u, sigma, vt = np.linalg.svd(projected, full_matrices=False)
+    lam = max_damping * np.sqrt(np.clip(1.0 - (sigma / epsilon) ** 2, 0.0, 1.0))
+    return LevelSplit(u, sigma, vt, sigma > rank_tol, lam)
 
 
 class LevelReport(NamedTuple):
@@ -61,6 +110,51 @@ class PriorityResult(NamedTuple):
     """``(nv, r)`` orthonormal rows the levels took; ``v - basis (basis^T v)`` is ``P_L v``."""
 
 
+@kernel((F2, F1, I1, FLOAT, FLOAT, FLOAT, F1, F2, F2))
+def _recursion(jac, xdot, ends, epsilon, max_damping, rank_tol, qdot, rows, report) -> int:
+    """The recursion over the stacked levels (level ``k`` is rows ``ends[k-1]:ends[k]``).
+
+    ``qdot`` gets the command, ``rows`` the orthonormal rows the levels took (their count is
+    returned), ``report[k]`` the level's smallest singular value, largest damping, residual.
+    """
+    n = jac.shape[1]
+    taken = 0
+    start = 0
+    qdot[:] = 0.0
+    for level in range(ends.shape[0]):
+        stop = ends[level]
+        block = jac[start:stop].copy()
+        for i in range(block.shape[0]):  # in the null space of the levels above
+            for b in range(taken):
+                dot = 0.0
+                for c in range(n):
+                    dot += block[i, c] * rows[b, c]
+                for c in range(n):
+                    block[i, c] -= dot * rows[b, c]
+        u, sigma, vt = thin_svd(block) if block.shape[0] <= n else np.linalg.svd(block, False)
+        miss = xdot[start:stop] - jac[start:stop] @ qdot
+        report[level, 0] = sigma.min() if sigma.size else 0.0
+        report[level, 1] = 0.0
+        for d in range(sigma.shape[0]):
+            if sigma[d] <= rank_tol:
+                continue
+            lam2 = max_damping**2 * max(0.0, 1.0 - (sigma[d] / epsilon) ** 2)
+            report[level, 1] = max(report[level, 1], math.sqrt(lam2))
+            gain = sigma[d] / (sigma[d] ** 2 + lam2) * (u[:, d] @ miss)
+            for c in range(n):
+                qdot[c] += gain * vt[d, c]
+                rows[taken, c] = vt[d, c]
+            taken += 1
+        start = stop
+    start = 0
+    for level in range(ends.shape[0]):
+        stop = ends[level]
+        miss = jac[start:stop] @ qdot - xdot[start:stop]
+        report[level, 2] = math.sqrt(miss @ miss)
+        start = stop
+    return taken
+
+
 def prioritized_velocity(
     levels: Sequence[Sequence[Task]],
     state: ChainState,
@@ -69,30 +163,22 @@ def prioritized_velocity(
     max_damping: float = 1e-2,
     rank_tol: float = 1e-9,
 ) -> PriorityResult:
-    """The recursive projection of the module docstring, without the potential term."""
-    nv = state.theta.shape[0]
-    qdot = np.zeros(nv)
-    basis = np.zeros((nv, 0))
-    reports, stacks = [], []
-    for tasks in levels:
-        jac, xdot = stack_level(tasks, state)
-        stacks.append((jac, xdot))
-        projected = jac - (jac @ basis) @ basis.T
-        u, sigma, vt = np.linalg.svd(projected, full_matrices=False)
-        keep = sigma > rank_tol
-        lam2 = np.where(sigma < epsilon, max_damping**2 * (1.0 - (sigma / epsilon) ** 2), 0.0)
-        inverse = np.zeros_like(sigma)
-        inverse[keep] = sigma[keep] / (sigma[keep] ** 2 + lam2[keep])
-        qdot = qdot + vt.T @ (inverse * (u.T @ (xdot - jac @ qdot)))
-        basis = np.hstack([basis, vt[keep].T])
-        low = float(sigma.min()) if sigma.size else 0.0
-        damped = lam2[keep & (lam2 > 0.0)]
-        reports.append((low, float(np.sqrt(damped.max())) if damped.size else 0.0))
-    done = tuple(
-        LevelReport(low, lam, float(np.linalg.norm(jac @ qdot - xdot)))
-        for (low, lam), (jac, xdot) in zip(reports, stacks, strict=True)
-    )
-    return PriorityResult(qdot, done, basis)
+    """The recursive projection of the module docstring, without the potential term.
+
+    One compiled pass over the stacked levels (:func:`split_level`'s decomposition and damping,
+    level after level).
+    """
+    stacks = [stack_level(tasks, state) for tasks in levels]
+    jac = np.ascontiguousarray(np.vstack([s[0] for s in stacks]))
+    xdot = np.concatenate([s[1] for s in stacks])
+    ends = np.cumsum([s[0].shape[0] for s in stacks]).astype(np.int64)
+    nv = jac.shape[1]
+    qdot = np.empty(nv)
+    rows = np.empty((jac.shape[0], nv))
+    report = np.empty((len(stacks), 3))
+    taken = _recursion(jac, xdot, ends, epsilon, max_damping, rank_tol, qdot, rows, report)
+    done = tuple(LevelReport(*map(float, r)) for r in report)
+    return PriorityResult(qdot, done, rows[:taken].T)
 
 
 class PriorityProjection:

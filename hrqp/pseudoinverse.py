@@ -20,7 +20,7 @@ from hrqp.errors import ShapeError
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["damped_gram_solve", "gradient_projection_terms", "null_project"]
+__all__ = ["damped_gram_solve", "gradient_projection_terms", "null_project", "thin_svd"]
 
 SINGULAR = 1e-13
 """Relative size of the damped Gram matrix's smallest eigenvalue below which it is singular
@@ -150,3 +150,57 @@ def gradient_projection_terms(jac, grad, xdot, gain, eps, mu_max):
     p = np.empty(n)
     _minus_jt(grad, jac, y, 1, 1.0, p)
     return qdot, p, y
+
+
+REORTHOGONALIZE = 0.7
+"""A Gram-Schmidt pass is repeated while it shrinks the column below this fraction of its norm
+before the pass (Kahan and Parlett's "twice is enough" test)."""
+
+DEPENDENT = 1e-12
+"""A column whose part orthogonal to the others is below this fraction of its norm is taken as
+dependent (its ``Q`` column zero): its direction is noise at that size."""
+
+
+@kernel((A2,))
+def thin_svd(a):
+    """``(u, sigma, vt)`` of a wide ``(m, n)`` matrix (``m <= n``), ``a = u diag(sigma) vt``.
+
+    ``a^T = Q R`` by Gram-Schmidt with reorthogonalization (O(n m^2), backward stable: ``Q``
+    orthonormal to rounding), then the SVD of the small ``R^T = U S W^T``, so ``a = U S (Q W)^T``.
+    For the few task rows of a long chain this is several times LAPACK's SVD of ``a`` itself,
+    with the same accuracy (singular values to rounding of ``|a|``).
+    """
+    m, n = a.shape
+    if m > n:
+        raise ShapeError("thin_svd needs a wide matrix (rows <= columns)")
+    qt = np.zeros((m, n))  # Q^T: its columns as rows, for contiguous passes
+    r = np.zeros((m, m))
+    column = np.empty(n)
+    for k in range(m):
+        norm0 = 0.0
+        for i in range(n):
+            column[i] = a[k, i]
+            norm0 += column[i] * column[i]
+        norm0 = math.sqrt(norm0)
+        before = norm0
+        for _ in range(4):
+            for j in range(k):
+                dot = 0.0
+                for i in range(n):
+                    dot += qt[j, i] * column[i]
+                r[j, k] += dot
+                for i in range(n):
+                    column[i] -= dot * qt[j, i]
+            after = 0.0
+            for i in range(n):
+                after += column[i] * column[i]
+            after = math.sqrt(after)
+            if after >= REORTHOGONALIZE * before:
+                break
+            before = after
+        if after > DEPENDENT * norm0:
+            r[k, k] = after
+            for i in range(n):
+                qt[k, i] = column[i] / after
+    u, sigma, wt = np.linalg.svd(r.T)
+    return u, sigma, wt @ qt

@@ -34,12 +34,18 @@ def _scene(kind: str, rng):
 def test_without_active_limits_the_hierarchy_is_the_projection_law(kind, solver, rng):
     arm, _q, state, levels, potential = _scene(kind, rng)
     free = [VelocityLimit(arm, np.full(arm.nv, 1e3))]
-    qp = HierarchicalQP(arm, levels, potential, free, alpha=0.5, solver=solver)
+    qp = HierarchicalQP(
+        arm, levels, potential, free, alpha=0.5, solver=solver, projection_first=False
+    )
     law = PriorityProjection(arm, levels, potential, alpha=0.5, epsilon=1e-9)
     qdot = qp.command(state, 0.01)
+    assert "QP hierarchy" in qp.status.message  # the QPs ran
     expected = law.command(state)
     assert all(r.damping == 0.0 for r in law.last.levels)
     np.testing.assert_allclose(qdot, expected, atol=1e-6)
+    quick = HierarchicalQP(arm, levels, potential, free, alpha=0.5, solver=solver)
+    np.testing.assert_allclose(quick.command(state, 0.01), qdot, atol=1e-6)
+    assert "projection" in quick.status.message  # no limit binds: the QPs were not needed
     assert qp.status.relaxed == () or (kind == "snake" and qp.status.relaxed == (2,))
 
 
@@ -50,6 +56,7 @@ def test_speed_limits_hold_and_the_levels_below_give_way_first(rng):
     limit = np.full(arm.nv, 0.3)
     qp = HierarchicalQP(arm, levels, potential, [VelocityLimit(arm, limit)])
     qdot = qp.command(state, 0.01)
+    assert "QP hierarchy" in qp.status.message
     assert np.all(np.abs(qdot) <= limit + 1e-12)
     unlimited = PriorityProjection(arm, levels, potential, epsilon=1e-9).command(state)
     assert np.abs(unlimited).max() > 0.3  # the limits are active

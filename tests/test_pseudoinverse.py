@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hrqp.errors import ShapeError
 from hrqp.pseudoinverse import damped_gram_solve, gradient_projection_terms, null_project
 
 EPS, MU = 1e-3, 1e-2
@@ -80,3 +81,29 @@ def test_bad_shapes_raise_shape_errors():
         gradient_projection_terms(jac, np.ones(5), np.ones(3), 1.0, EPS, MU)
     with pytest.raises(ShapeError, match="rhs"):
         damped_gram_solve(jac, np.ones(3), EPS, MU)
+
+
+@pytest.mark.parametrize(("m", "n"), [(1, 5), (3, 1000), (6, 1000), (9, 20), (4, 4)])
+def test_thin_svd_matches_lapack(m, n, rng):
+    from hrqp.pseudoinverse import thin_svd
+
+    a = rng.normal(size=(m, n)) * rng.uniform(0.1, 10.0, size=(m, 1))
+    u, sigma, vt = thin_svd(a)
+    expected = np.linalg.svd(a, compute_uv=False)
+    np.testing.assert_allclose(sigma, expected, rtol=0, atol=1e-13 * expected[0])
+    np.testing.assert_allclose(vt @ vt.T, np.eye(m), atol=1e-14)
+    np.testing.assert_allclose((u * sigma) @ vt, a, atol=1e-13 * expected[0])
+
+
+def test_thin_svd_finds_dependent_and_zero_rows(rng):
+    from hrqp.pseudoinverse import thin_svd
+
+    a = rng.normal(size=(6, 300))
+    a[3] = a[0] - 2.0 * a[1]
+    a[5] = 0.0
+    _, sigma, vt = thin_svd(a)
+    assert np.count_nonzero(sigma > 1e-9) == 4
+    kept = vt[sigma > 1e-9]
+    np.testing.assert_allclose(kept @ kept.T, np.eye(4), atol=1e-14)
+    with pytest.raises(ShapeError, match="wide"):
+        thin_svd(np.ones((3, 2)))

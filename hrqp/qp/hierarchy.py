@@ -39,6 +39,7 @@ from hrqp.arm import Arm
 from hrqp.errors import ParameterError
 from hrqp.kinematics import ChainState
 from hrqp.potentials import Potential
+from hrqp.priorities import prioritized_velocity, split_level
 from hrqp.qp.limits import BoxLimit, RowLimit, combine_bounds, default_limits, split_limits
 from hrqp.tasks import Task, stack_level
 
@@ -96,6 +97,9 @@ class HierarchicalQP:
     epsilon, max_damping
         The adaptive damping of each level's weak directions, as in
         :class:`~hrqp.priorities.PriorityProjection` (so both laws agree near singularities).
+    projection_first
+        Try the projection law first and keep its command when no limit binds (the same
+        solution, :meth:`command`); ``False`` solves the QPs every tick.
     """
 
     def __init__(
@@ -111,6 +115,7 @@ class HierarchicalQP:
         tolerance: float = 1e-6,
         epsilon: float = 1e-2,
         max_damping: float = 1e-2,
+        projection_first: bool = True,
     ) -> None:
         if not levels or any(not level for level in levels):
             raise ParameterError("levels must be a non-empty list of non-empty task lists")
@@ -126,6 +131,7 @@ class HierarchicalQP:
         self.tolerance = positive(tolerance, "tolerance")
         self.epsilon = positive(epsilon, "epsilon")
         self.max_damping = positive(max_damping, "max_damping", allow_zero=True)
+        self.projection_first = bool(projection_first)
         self.status: HierarchyStatus | None = None
         self._qdot_prev: FloatArray | None = None
 
@@ -145,30 +151,45 @@ class HierarchicalQP:
         )
 
     def command(self, state: ChainState, dt: float) -> FloatArray:
-        """``qdot`` (rad/s) at ``state`` for a tick of ``dt`` s."""
-        nv = self.arm.nv
+        """``qdot`` (rad/s) at ``state`` for a tick of ``dt`` s.
+
+        The projection law first: where its command keeps every limit, no inequality is
+        active and it *is* the hierarchy's solution (each level's unconstrained optimum is
+        feasible, hence its constrained one), so the QPs run only when a limit binds.
+        """
         lower, upper, G, h = self._constraints(state, dt)
-        basis = np.zeros((nv, 0))
+        grad = None
+        if self.potential is not None and self.alpha > 0.0:
+            grad = self.potential.gradient(state)
+        free = prioritized_velocity(
+            self.levels, state, epsilon=self.epsilon, max_damping=self.max_damping
+        )
+        qdot = free.qdot
+        if grad is not None:
+            qdot = qdot - self.alpha * (grad - free.basis @ (free.basis.T @ grad))
+        solved_by = "projection (no limit active)"
+        if not self.projection_first or not _within(qdot, lower, upper, G, h):
+            qdot = self._hierarchy(state, grad, lower, upper, G, h)
+            solved_by = "QP hierarchy"
+        self._qdot_prev = qdot
+        self.status = self._report(state, free.levels, qdot, solved_by)
+        return qdot
+
+    def _hierarchy(self, state, grad, lower, upper, G, h) -> FloatArray:
+        """The levels' QPs and the potential's, when a limit binds."""
+        basis = np.zeros((self.arm.nv, 0))
         x = np.clip(0.0, lower, upper)
-        stacks = []
         for tasks in self.levels:
             jac, xdot = stack_level(tasks, state)
             # The level's Jacobian in the null space of the levels above: its weak directions
             # are damped, its others held for the levels below (as an orthonormal basis).
-            projected = jac - (jac @ basis) @ basis.T
-            _, sigma, vt = np.linalg.svd(projected, full_matrices=False)
-            keep = sigma > RANK_TOL
-            lam = self.max_damping * np.sqrt(np.clip(1.0 - (sigma / self.epsilon) ** 2, 0.0, 1.0))
-            weak = keep & (lam > 0.0)
-            damping = lam[weak, None] * vt[weak]
-            stacks.append((jac, xdot, float(sigma.min()), float(lam[weak].max(initial=0.0))))
+            split = split_level(jac, basis, self.epsilon, self.max_damping, RANK_TOL)
+            weak = split.keep & (split.damping > 0.0)
+            damping = split.damping[weak, None] * split.vt[weak]
             x = self._level(jac, xdot, damping, basis, x, lower, upper, G, h)
-            basis = np.hstack([basis, vt[keep].T])
-        qdot = self._null(state, basis, x, lower, upper, G, h)
-        qdot = np.minimum(np.maximum(qdot, lower), upper)  # exact box: no solver tolerance
-        self._qdot_prev = qdot
-        self.status = self._report(stacks, qdot)
-        return qdot
+            basis = np.hstack([basis, split.vt[split.keep].T])
+        qdot = self._null(grad, basis, x, lower, upper, G, h)
+        return np.minimum(np.maximum(qdot, lower), upper)  # exact box: no solver tolerance
 
     def _level(self, jac, xdot, damping, basis, x, lower, upper, G, h) -> FloatArray:
         """One level's QP in ``(qdot, s, t)``; the previous ``x`` if it fails.
@@ -201,12 +222,10 @@ class HierarchicalQP:
         )
         return x if solution is None else solution[:nv]
 
-    def _null(self, state, basis, x, lower, upper, G, h) -> FloatArray:
+    def _null(self, grad, basis, x, lower, upper, G, h) -> FloatArray:
         """The potential's QP in what the levels left; the last level's ``x`` if it fails."""
         nv = self.arm.nv
-        target = np.zeros(nv)
-        if self.potential is not None and self.alpha > 0.0:
-            target = -self.alpha * self.potential.gradient(state)
+        target = np.zeros(nv) if grad is None else -self.alpha * grad
         A = sp.csc_matrix(basis.T) if basis.shape[1] else None
         b = basis.T @ x if basis.shape[1] else None
         solution = self._solve(
@@ -221,11 +240,13 @@ class HierarchicalQP:
         )
         return x if solution is None else solution
 
-    def _report(self, stacks, qdot) -> HierarchyStatus:
+    def _report(self, state, levels, qdot, solved_by) -> HierarchyStatus:
         outcomes = []
-        for jac, xdot, low, lam in stacks:
+        for tasks, level in zip(self.levels, levels, strict=True):
+            jac, xdot = stack_level(tasks, state)
             residual = float(np.linalg.norm(jac @ qdot - xdot))
-            outcomes.append(LevelOutcome(residual, residual <= self.tolerance, low, lam))
+            met = residual <= self.tolerance
+            outcomes.append(LevelOutcome(residual, met, level.sigma_min, level.damping))
         relaxed = tuple(i + 1 for i, o in enumerate(outcomes) if not o.met)
         message = (
             "all levels met"
@@ -233,7 +254,7 @@ class HierarchicalQP:
             else "relaxed: "
             + ", ".join(f"level {i} ({outcomes[i - 1].residual:.3g})" for i in relaxed)
         )
-        return HierarchyStatus(tuple(outcomes), relaxed, message)
+        return HierarchyStatus(tuple(outcomes), relaxed, f"{message}; {solved_by}")
 
     def step(self, q: ArrayLike, dt: float) -> FloatArray:
         """One tick at configuration ``q`` (``dt`` in s, checked positive)."""
@@ -246,3 +267,10 @@ _SETTINGS = {
     "clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10},
     "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True, "max_iter": 20000},
 }
+
+
+def _within(qdot, lower, upper, G, h) -> bool:
+    """Whether ``qdot`` keeps the box and the rows (exactly: no tolerance)."""
+    if np.any(qdot < lower) or np.any(qdot > upper):
+        return False
+    return G is None or bool(np.all(G @ qdot <= h))
