@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 from hrqp import urdf as urdf_gen
 from hrqp._validation import as_array, as_vector, real_number
 from hrqp.errors import ModelError, ParameterError, ShapeError, UnknownFrameError, URDFError
-from hrqp.frames import ChainFrame, FramePose, frame_pose
+from hrqp.frames import ChainFrame, FramePose
 from hrqp.kinematics import ChainDescription, ChainState, PlanarKernel, SpatialKernel
 
 FloatArray = NDArray[np.float64]
@@ -633,11 +633,7 @@ class Arm:
             raise ShapeError(
                 f"frame {frame.name!r} is on joint {frame.joint}; this arm has {self.nv}"
             )
-        chain = self._chain
-        return frame_pose(
-            frame, state.theta, chain.placement_rotation, chain.placement_translation,
-            chain.axis, chain.revolute,
-        )  # fmt: skip
+        return state.frame_pose(frame)
 
     def point_jacobians(self, q: ArrayLike) -> FloatArray:
         """``(nv + 1, task_dim, nv)`` Jacobians of all chain points (O(N^2): for checks only)."""

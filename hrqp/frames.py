@@ -27,7 +27,7 @@ from hrqp._numba import B1, F1, F2, F3, INT, kernel
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["ChainFrame", "FramePose", "frame_pose"]
+__all__ = ["ChainFrame", "FramePose", "frame_pose", "frame_pose_from_rotations"]
 
 
 class ChainFrame(NamedTuple):
@@ -76,6 +76,42 @@ def _turn(rot, axis, angle, out) -> None:
         out[i, 2] = r0 * e02 + r1 * e12 + r2 * e22
 
 
+@numba.njit(cache=True, inline="always")
+def _place(rot, origin, frame_rotation, frame_translation, rotation, position) -> None:
+    """A frame placed in a joint frame (``rot``, ``origin``): its world rotation and origin."""
+    for r in range(3):
+        position[r] = origin[r]
+        for c in range(3):
+            rotation[r, c] = (
+                rot[r, 0] * frame_rotation[0, c]
+                + rot[r, 1] * frame_rotation[1, c]
+                + rot[r, 2] * frame_rotation[2, c]
+            )
+        position[r] += (
+            rot[r, 0] * frame_translation[0]
+            + rot[r, 1] * frame_translation[1]
+            + rot[r, 2] * frame_translation[2]
+        )
+
+
+@numba.njit(cache=True, inline="always")
+def _fill_jacobian(omegas, origins, revolute, joint, position, jacobian) -> None:
+    """``[omega_j x (p - o_j); omega_j]`` (revolute) or ``[omega_j; 0]`` for ``j <= joint``."""
+    jacobian[:, :] = 0.0
+    for i in range(joint + 1):
+        w0, w1, w2 = omegas[i, 0], omegas[i, 1], omegas[i, 2]
+        if revolute[i]:
+            d0 = position[0] - origins[i, 0]
+            d1 = position[1] - origins[i, 1]
+            d2 = position[2] - origins[i, 2]
+            jacobian[0, i] = w1 * d2 - w2 * d1
+            jacobian[1, i] = w2 * d0 - w0 * d2
+            jacobian[2, i] = w0 * d1 - w1 * d0
+            jacobian[3, i], jacobian[4, i], jacobian[5, i] = w0, w1, w2
+        else:
+            jacobian[0, i], jacobian[1, i], jacobian[2, i] = w0, w1, w2
+
+
 @kernel((F1, F3, F2, F2, B1, INT, F2, F1, F2, F1, F2))
 def _frame_pose(
     theta, placement_rotation, placement_translation, axis, revolute, joint, frame_rotation,
@@ -110,32 +146,8 @@ def _frame_pose(
             rot[:, :] = nxt
             for r in range(3):
                 pos[r] += omegas[i, r] * theta[i]
-    for r in range(3):
-        position[r] = pos[r]
-        for c in range(3):
-            rotation[r, c] = (
-                rot[r, 0] * frame_rotation[0, c]
-                + rot[r, 1] * frame_rotation[1, c]
-                + rot[r, 2] * frame_rotation[2, c]
-            )
-        position[r] += (
-            rot[r, 0] * frame_translation[0]
-            + rot[r, 1] * frame_translation[1]
-            + rot[r, 2] * frame_translation[2]
-        )
-    jacobian[:, :] = 0.0
-    for i in range(joint + 1):
-        w0, w1, w2 = omegas[i, 0], omegas[i, 1], omegas[i, 2]
-        if revolute[i]:
-            d0 = position[0] - origins[i, 0]
-            d1 = position[1] - origins[i, 1]
-            d2 = position[2] - origins[i, 2]
-            jacobian[0, i] = w1 * d2 - w2 * d1
-            jacobian[1, i] = w2 * d0 - w0 * d2
-            jacobian[2, i] = w0 * d1 - w1 * d0
-            jacobian[3, i], jacobian[4, i], jacobian[5, i] = w0, w1, w2
-        else:
-            jacobian[0, i], jacobian[1, i], jacobian[2, i] = w0, w1, w2
+    _place(rot, pos, frame_rotation, frame_translation, rotation, position)
+    _fill_jacobian(omegas, origins, revolute, joint, position, jacobian)
 
 
 def frame_pose(
@@ -155,6 +167,38 @@ def frame_pose(
     jacobian = np.empty((6, theta.shape[0]))
     _frame_pose(
         theta, placement_rotation, placement_translation, axis, revolute, frame.joint,
+        np.ascontiguousarray(frame.rotation, dtype=np.float64),
+        np.ascontiguousarray(frame.translation, dtype=np.float64), rotation, position, jacobian,
+    )  # fmt: skip
+    return FramePose(rotation, position, jacobian)
+
+
+@kernel((F3, F2, F2, B1, INT, F2, F1, F2, F1, F2))
+def _pose_from_rotations(
+    rotations, axes, points, revolute, joint, frame_rotation, frame_translation, rotation,
+    position, jacobian,
+) -> None:  # fmt: skip
+    """:func:`_frame_pose` from a forward pass's joint rotations, axes and origins."""
+    _place(rotations[joint], points[joint], frame_rotation, frame_translation, rotation, position)
+    _fill_jacobian(axes, points, revolute, joint, position, jacobian)
+
+
+def frame_pose_from_rotations(
+    frame: ChainFrame,
+    rotations: FloatArray,
+    axes: FloatArray,
+    points: FloatArray,
+    revolute: NDArray[np.bool_],
+) -> FramePose:
+    """:func:`frame_pose` without the walk, from what a forward pass of the chain computed.
+
+    ``rotations`` ``(n, 3, 3)``, world ``axes`` ``(n, 3)`` and joint origins ``points``
+    ``(n + 1, 3)``.
+    """
+    rotation, position = np.empty((3, 3)), np.empty(3)
+    jacobian = np.empty((6, axes.shape[0]))
+    _pose_from_rotations(
+        rotations, axes, points, revolute, frame.joint,
         np.ascontiguousarray(frame.rotation, dtype=np.float64),
         np.ascontiguousarray(frame.translation, dtype=np.float64), rotation, position, jacobian,
     )  # fmt: skip

@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 
 from hrqp._numba import B1, C1, F1, F2, F3, kernel
 from hrqp.errors import ParameterError, ShapeError
+from hrqp.frames import ChainFrame, FramePose, frame_pose, frame_pose_from_rotations
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
@@ -118,6 +119,9 @@ class ChainState:
         motions, the ``(n,)`` joint origins, the tip, and the ``(n,)`` link vectors
         ``points[k + 1] - points[k]`` (the increments that the kinematics summed, so equal to
         those differences up to rounding).
+    rotations
+        ``(n, 3, 3)`` world rotations of the joint frames (after each joint's motion), from the
+        spatial kernel's running product; ``None`` in the plane.
     """
 
     __slots__ = (
@@ -128,6 +132,7 @@ class ChainState:
         "memo",
         "origins",
         "points",
+        "rotations",
         "theta",
         "tip",
     )
@@ -141,8 +146,10 @@ class ChainState:
         origins: FloatArray | ComplexArray,
         tip: FloatArray | ComplexArray,
         links: FloatArray | ComplexArray,
+        rotations: FloatArray | None = None,
     ) -> None:
         self._kernel = kernel
+        self.rotations = rotations
         self.theta = theta
         self.points = points
         self.axes = axes
@@ -304,6 +311,10 @@ class ChainState:
             raise ParameterError(f"link indices must be in [0, {self.axes.shape[0]})")
         return self._kernel.attached_point_gradients(self, link, points, vectors)
 
+    def frame_pose(self, frame: ChainFrame) -> FramePose:
+        """World pose and world-aligned ``(6, nv)`` Jacobian of a frame fixed to the chain."""
+        return self._kernel.frame_pose(self, frame)
+
     def tip_hessian_contraction(self, force: FloatArray) -> FloatArray:
         """``Gamma_jk = sum_i lambda_i d^2 f_i / dq_j dq_k`` for an end-effector force (eq. 7).
 
@@ -371,6 +382,10 @@ class KinematicsKernel(Protocol):
         self, state: ChainState, link: NDArray[np.intp], points: FloatArray, vectors: FloatArray
     ) -> FloatArray:
         """``(P, nv)`` rows ``J^T v`` of points fixed in link ``link[p]`` (revolute chains)."""
+        ...
+
+    def frame_pose(self, state: ChainState, frame: ChainFrame) -> FramePose:
+        """World pose and world-aligned Jacobian of ``frame`` (:mod:`hrqp.frames`)."""
         ...
 
 
@@ -503,14 +518,14 @@ def _spatial_max_speed(points, axes, revolute, qdot) -> float:
     return math.sqrt(fastest)
 
 
-@kernel((F1, F3, F3, F3, F2, F2, F2, F2, F2, F2))
+@kernel((F1, F3, F3, F3, F2, F2, F2, F2, F2, F2, F3))
 def _spatial_forward(
-    theta, rot_const, rot_sin, rot_vers, steps, slide, axis, points, increments, axes
+    theta, rot_const, rot_sin, rot_vers, steps, slide, axis, points, increments, axes, rotations
 ) -> None:
     """Chain points of a spatial chain by the running product ``W_i = W_{i-1} R_P_i R(theta_i)``.
 
-    Writes the ``(n + 1, 3)`` chain points, the increments between them and the ``(n, 3)``
-    world joint axes.
+    Writes the ``(n + 1, 3)`` chain points, the increments between them, the ``(n, 3)`` world
+    joint axes and the ``(n, 3, 3)`` rotations ``W_i``.
     """
     n = theta.shape[0]
     w = np.eye(3)
@@ -531,6 +546,7 @@ def _spatial_forward(
             for b in range(3):
                 nxt[a, b] = w[a, 0] * r[0, b] + w[a, 1] * r[1, b] + w[a, 2] * r[2, b]
         w[:, :] = nxt
+        rotations[i] = nxt
         for c in range(3):
             step[c] = steps[i + 1, c] + (slide[i + 1, c] * theta[i + 1] if i + 1 < n else 0.0)
         for a in range(3):
@@ -574,6 +590,7 @@ class PlanarKernel:
         self._unit_sense = bool(np.all(self._sense == 1.0))
         self._offset = float(origins[1] @ normal)  # plane offset along the normal, metres
         self._n = n
+        self._chain = chain
         # Increments and slides that points_at computes and drops.
         self._scratch = (np.empty(n + 1, dtype=np.complex128), np.empty(n, dtype=np.complex128))
 
@@ -748,6 +765,13 @@ class PlanarKernel:
         """``(n, n)`` lower-triangular ones, built on first use."""
         return np.tril(np.ones((self._n, self._n)))
 
+    def frame_pose(self, state: ChainState, frame: ChainFrame) -> FramePose:
+        """One walk of the joints up to the frame (:func:`hrqp.frames.frame_pose`)."""
+        c = self._chain
+        return frame_pose(
+            frame, state.theta, c.placement_rotation, c.placement_translation, c.axis, c.revolute
+        )
+
     def tip_hessian_contraction(self, state: ChainState, force: FloatArray) -> FloatArray:
         """``Gamma_jk = lambda . (omega_u x J_D)``, ``u = min(j, k)``, ``D = max(j, k)``."""
         lam = complex(force[0], force[1])
@@ -783,7 +807,11 @@ class SpatialKernel:
         self.all_revolute = self._all_revolute
         self._n = chain.n_joints
         # Increments and axes that points_at computes and drops.
-        self._scratch = (np.empty((self._n + 1, 3)), np.empty((self._n, 3)))
+        self._scratch = (
+            np.empty((self._n + 1, 3)),
+            np.empty((self._n, 3)),
+            np.empty((self._n, 3, 3)),
+        )
 
     @functools.cached_property
     def _joint_ids(self) -> NDArray[np.intp]:
@@ -795,11 +823,14 @@ class SpatialKernel:
         n = self._n
         out = np.empty((3 * n + 2, 3))  # one allocation for the three results
         points, increments, axes = out[: n + 1], out[n + 1 : 2 * n + 2], out[2 * n + 2 :]
+        rotations = np.empty((n, 3, 3))
         _spatial_forward(
             theta, self._rot_const, self._rot_sin, self._rot_vers, self._steps, self._slide,
-            self._axis, points, increments, axes,
+            self._axis, points, increments, axes, rotations,
         )  # fmt: skip
-        return ChainState(self, theta, points, axes, points[:n], points[n], increments[1:])
+        return ChainState(
+            self, theta, points, axes, points[:n], points[n], increments[1:], rotations
+        )
 
     def points_at(self, theta: FloatArray) -> FloatArray:
         """``(n + 1, 3)`` chain points at ``theta``, without the rest of a state."""
@@ -873,6 +904,12 @@ class SpatialKernel:
         rows = _cross(points, v) @ state.axes.T
         rows -= v @ _cross(state.axes, state.origins).T
         return _zero_later_joints(self._joint_ids, rows, link)
+
+    def frame_pose(self, state: ChainState, frame: ChainFrame) -> FramePose:
+        """From the forward pass's joint rotations, world axes and origins (no walk)."""
+        return frame_pose_from_rotations(
+            frame, state.rotations, state.axes, state.points, self._revolute
+        )
 
     def tip_hessian_contraction(self, state: ChainState, force: FloatArray) -> FloatArray:
         """``Gamma_jk = (lambda x omega_u) . J_D``, ``u = min(j, k)``, ``D = max(j, k)``."""

@@ -37,7 +37,7 @@ from hrqp.errors import NonFiniteError, ParameterError
 from hrqp.kinematics import ChainState
 from hrqp.potentials import Potential
 from hrqp.pseudoinverse import thin_svd
-from hrqp.tasks import Task, stack_level
+from hrqp.tasks import Task, stack_levels
 
 FloatArray = NDArray[np.float64]
 
@@ -124,13 +124,9 @@ def _recursion(jac, xdot, ends, epsilon, max_damping, rank_tol, qdot, rows, repo
     for level in range(ends.shape[0]):
         stop = ends[level]
         block = jac[start:stop].copy()
-        for i in range(block.shape[0]):  # in the null space of the levels above
-            for b in range(taken):
-                dot = 0.0
-                for c in range(n):
-                    dot += block[i, c] * rows[b, c]
-                for c in range(n):
-                    block[i, c] -= dot * rows[b, c]
+        if taken:  # in the null space of the levels above
+            above = rows[:taken]
+            block -= (block @ above.T) @ above
         u, sigma, vt = thin_svd(block) if block.shape[0] <= n else np.linalg.svd(block, False)
         miss = xdot[start:stop] - jac[start:stop] @ qdot
         report[level, 0] = sigma.min() if sigma.size else 0.0
@@ -168,14 +164,11 @@ def prioritized_velocity(
     One compiled pass over the stacked levels (:func:`split_level`'s decomposition and damping,
     level after level).
     """
-    stacks = [stack_level(tasks, state) for tasks in levels]
-    jac = np.ascontiguousarray(np.vstack([s[0] for s in stacks]))
-    xdot = np.concatenate([s[1] for s in stacks])
-    ends = np.cumsum([s[0].shape[0] for s in stacks]).astype(np.int64)
+    jac, xdot, ends = stack_levels(levels, state)
     nv = jac.shape[1]
     qdot = np.empty(nv)
     rows = np.empty((jac.shape[0], nv))
-    report = np.empty((len(stacks), 3))
+    report = np.empty((len(levels), 3))
     taken = _recursion(jac, xdot, ends, epsilon, max_damping, rank_tol, qdot, rows, report)
     done = tuple(LevelReport(*map(float, r)) for r in report)
     return PriorityResult(qdot, done, rows[:taken].T)

@@ -184,17 +184,11 @@ def thin_svd(a):
         norm0 = math.sqrt(norm0)
         before = norm0
         for _ in range(4):
-            for j in range(k):
-                dot = 0.0
-                for i in range(n):
-                    dot += qt[j, i] * column[i]
-                r[j, k] += dot
-                for i in range(n):
-                    column[i] -= dot * qt[j, i]
-            after = 0.0
-            for i in range(n):
-                after += column[i] * column[i]
-            after = math.sqrt(after)
+            if k:  # classical Gram-Schmidt against the columns so far, as two BLAS passes
+                dots = qt[:k] @ column
+                r[:k, k] += dots
+                column -= dots @ qt[:k]
+            after = math.sqrt(column @ column)
             if after >= REORTHOGONALIZE * before:
                 break
             before = after

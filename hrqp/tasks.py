@@ -39,7 +39,7 @@ from hrqp.kinematics import ChainState
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["PoseTask", "PositionTask", "Task", "pose_target", "stack_level"]
+__all__ = ["PoseTask", "PositionTask", "Task", "pose_target", "stack_level", "stack_levels"]
 
 
 class Task(ABC):
@@ -261,9 +261,31 @@ class PoseTask(Task):
 
 def stack_level(tasks: Sequence[Task], state: ChainState) -> tuple[FloatArray, FloatArray]:
     """A level's weighted rows: ``W^(1/2) J`` and ``W^(1/2) xdot``, its tasks stacked."""
-    rows, rhs = [], []
-    for task in tasks:
-        root = np.sqrt(task.weights)
-        rows.append(root[:, None] * task.compute_jacobian(state))
-        rhs.append(root * task.velocity(state))
-    return np.vstack(rows), np.concatenate(rhs)
+    return stack_levels([tasks], state)[:2]
+
+
+def stack_levels(
+    levels: Sequence[Sequence[Task]], state: ChainState
+) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
+    """All levels' weighted rows in one ``(M, nv)`` array, their velocities, each level's end.
+
+    Level ``k`` is rows ``ends[k - 1]:ends[k]``; the rows are written in place (one array for
+    the whole tick), unit weights skipped.
+    """
+    sizes = [sum(task.dim for task in level) for level in levels]
+    ends = np.cumsum(sizes, dtype=np.int64)
+    jac = np.empty((int(ends[-1]), state.theta.shape[0]))
+    xdot = np.empty(int(ends[-1]))
+    row = 0
+    for level in levels:
+        for task in level:
+            rows = slice(row, row + task.dim)
+            jac[rows] = task.compute_jacobian(state)
+            xdot[rows] = task.velocity(state)
+            weights = task.weights
+            if np.any(weights != 1.0):
+                root = np.sqrt(weights)
+                jac[rows] *= root[:, None]
+                xdot[rows] *= root
+            row += task.dim
+    return jac, xdot, ends

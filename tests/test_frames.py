@@ -66,3 +66,42 @@ def test_bad_frames_get_typed_errors_naming_the_argument():
         arm.frame(1.5)
     with pytest.raises(ShapeError, match="offset"):
         arm.frame(2, offset=[1.0, 2.0])
+
+
+@pytest.mark.parametrize("make", [Arm.planar, Arm.snake])
+def test_the_walk_and_the_forward_passs_rotations_give_the_same_frames(make, rng):
+    """Two implementations: the planar kernel walks the joints, the spatial one reads the
+    forward pass's rotations; both against Pinocchio, and against each other in space."""
+    from hrqp.frames import frame_pose
+
+    arm = make(9, 0.3)
+    q = arm.configuration(rng.uniform(-0.8, 0.8, arm.nv))
+    state = arm.kinematics(q)
+    model, data = arm.model, arm.model.createData()
+    pin.computeJointJacobians(model, data, q)
+    pin.updateFramePlacements(model, data)
+    for k in (0, 4, arm.nv):
+        frame = arm.frame(k, offset=[0.05, 0.02, -0.01])
+        pose = arm.frame_pose(frame, state)
+        parent = pin.SE3(frame.rotation, frame.translation)
+        expected = data.oMi[frame.joint + 1] * parent
+        np.testing.assert_allclose(pose.rotation, expected.rotation, atol=1e-12)
+        np.testing.assert_allclose(pose.position, expected.translation, atol=1e-12)
+        walked = frame_pose(
+            frame,
+            state.theta,
+            np.array([model.jointPlacements[i].rotation for i in range(1, model.njoints)]),
+            np.array([model.jointPlacements[i].translation for i in range(1, model.njoints)]),
+            np.array([_axis(model.joints[i]) for i in range(1, model.njoints)]),
+            np.ones(arm.nv, dtype=bool),
+        )
+        np.testing.assert_allclose(walked.jacobian, pose.jacobian, atol=1e-12)
+        np.testing.assert_allclose(walked.rotation, pose.rotation, atol=1e-12)
+
+
+def _axis(joint) -> np.ndarray:
+    """A revolute joint's unit axis in its own frame (Pinocchio's RX/RY/RZ or unaligned)."""
+    name = joint.shortname()
+    if name.startswith("JointModelR") and name[-1] in "XYZ" and "Unaligned" not in name:
+        return np.eye(3)["XYZ".index(name[-1])]
+    return np.asarray(joint.axis, dtype=float)
