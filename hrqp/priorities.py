@@ -31,12 +31,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hrqp._numba import F1, F2, FLOAT, I1, kernel
-from hrqp._validation import as_vector, positive
+from hrqp._validation import all_finite, positive
 from hrqp.arm import Arm
 from hrqp.errors import NonFiniteError, ParameterError
 from hrqp.kinematics import ChainState
 from hrqp.potentials import Potential
-from hrqp.pseudoinverse import thin_svd
+from hrqp.pseudoinverse import gram_schmidt, thin_svd
 from hrqp.tasks import Task, stack_levels
 
 FloatArray = NDArray[np.float64]
@@ -127,10 +127,23 @@ def _recursion(jac, xdot, ends, epsilon, max_damping, rank_tol, qdot, rows, repo
         if taken:  # in the null space of the levels above
             above = rows[:taken]
             block -= (block @ above.T) @ above
-        u, sigma, vt = thin_svd(block) if block.shape[0] <= n else np.linalg.svd(block, False)
         miss = xdot[start:stop] - jac[start:stop] @ qdot
-        report[level, 0] = sigma.min() if sigma.size else 0.0
         report[level, 1] = 0.0
+        if block.shape[0] <= n:
+            qt, r = gram_schmidt(block)
+            u, sigma, wt = np.linalg.svd(r.T)
+            report[level, 0] = sigma.min() if sigma.size else 0.0
+            if sigma.size and sigma.min() >= max(epsilon, rank_tol):
+                # Undamped and of full rank: (block)^+ = Q R^-T, and Q's rows are its basis.
+                qdot += np.linalg.solve(r.T, miss) @ qt
+                rows[taken : taken + qt.shape[0]] = qt
+                taken += qt.shape[0]
+                start = stop
+                continue
+            vt = wt @ qt
+        else:
+            u, sigma, vt = np.linalg.svd(block, False)
+            report[level, 0] = sigma.min() if sigma.size else 0.0
         for d in range(sigma.shape[0]):
             if sigma[d] <= rank_tol:
                 continue
@@ -230,15 +243,19 @@ class PriorityProjection:
         qdot = result.qdot
         if self.potential is not None and self.alpha > 0.0:
             grad = self.potential.gradient(state)
-            basis = result.basis
-            qdot = qdot - self.alpha * (grad - basis @ (basis.T @ grad))
-        if not np.all(np.isfinite(qdot)):
+            _add_null_term(qdot, grad, result.basis.T, self.alpha)
+        if not all_finite(qdot):
             raise NonFiniteError("the prioritized command is not finite (a task target or gain)")
-        self.last = result._replace(qdot=qdot)
+        self.last = result
         return qdot
 
     def step(self, q: ArrayLike, dt: float) -> FloatArray:
-        """One tick at configuration ``q`` (``dt`` in s, checked positive)."""
+        """One tick at configuration ``q`` (checked by the kinematics); ``dt`` in s."""
         positive(dt, "dt")
-        q = as_vector(q, self.arm.nq, "q")
         return self.command(self.arm.kinematics(q))
+
+
+@kernel((F1, F1, F2, FLOAT))
+def _add_null_term(qdot, grad, rows, alpha) -> None:
+    """``qdot -= alpha (grad - rows^T (rows grad))``: the potential in the levels' null space."""
+    qdot -= alpha * (grad - (rows @ grad) @ rows)

@@ -20,7 +20,13 @@ from hrqp.errors import ShapeError
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["damped_gram_solve", "gradient_projection_terms", "null_project", "thin_svd"]
+__all__ = [
+    "damped_gram_solve",
+    "gradient_projection_terms",
+    "gram_schmidt",
+    "null_project",
+    "thin_svd",
+]
 
 SINGULAR = 1e-13
 """Relative size of the damped Gram matrix's smallest eigenvalue below which it is singular
@@ -161,14 +167,12 @@ DEPENDENT = 1e-12
 dependent (its ``Q`` column zero): its direction is noise at that size."""
 
 
-@kernel((A2,))
-def thin_svd(a):
-    """``(u, sigma, vt)`` of a wide ``(m, n)`` matrix (``m <= n``), ``a = u diag(sigma) vt``.
+@numba.njit(cache=True)
+def gram_schmidt(a):
+    """``(Q^T, R)`` with ``a^T = Q R`` for a wide ``(m, n)`` matrix (``m <= n``).
 
-    ``a^T = Q R`` by Gram-Schmidt with reorthogonalization (O(n m^2), backward stable: ``Q``
-    orthonormal to rounding), then the SVD of the small ``R^T = U S W^T``, so ``a = U S (Q W)^T``.
-    For the few task rows of a long chain this is several times LAPACK's SVD of ``a`` itself,
-    with the same accuracy (singular values to rounding of ``|a|``).
+    Classical Gram-Schmidt with reorthogonalization (O(n m^2) on BLAS, backward stable: ``Q``
+    orthonormal to rounding); a dependent row gets a zero ``Q`` column and ``R`` diagonal.
     """
     m, n = a.shape
     if m > n:
@@ -177,14 +181,12 @@ def thin_svd(a):
     r = np.zeros((m, m))
     column = np.empty(n)
     for k in range(m):
-        norm0 = 0.0
-        for i in range(n):
-            column[i] = a[k, i]
-            norm0 += column[i] * column[i]
-        norm0 = math.sqrt(norm0)
+        column[:] = a[k]
+        norm0 = math.sqrt(column @ column)
         before = norm0
+        after = norm0
         for _ in range(4):
-            if k:  # classical Gram-Schmidt against the columns so far, as two BLAS passes
+            if k:  # against the columns so far, as two BLAS passes
                 dots = qt[:k] @ column
                 r[:k, k] += dots
                 column -= dots @ qt[:k]
@@ -194,7 +196,18 @@ def thin_svd(a):
             before = after
         if after > DEPENDENT * norm0:
             r[k, k] = after
-            for i in range(n):
-                qt[k, i] = column[i] / after
+            qt[k] = column / after
+    return qt, r
+
+
+@kernel((A2,))
+def thin_svd(a):
+    """``(u, sigma, vt)`` of a wide ``(m, n)`` matrix (``m <= n``), ``a = u diag(sigma) vt``.
+
+    ``a^T = Q R`` (:func:`gram_schmidt`), then the SVD of the small ``R^T = U S W^T``, so
+    ``a = U S (Q W)^T``. For the few task rows of a long chain this is several times LAPACK's
+    SVD of ``a`` itself, with the same accuracy (singular values to rounding of ``|a|``).
+    """
+    qt, r = gram_schmidt(a)
     u, sigma, wt = np.linalg.svd(r.T)
     return u, sigma, wt @ qt

@@ -141,7 +141,8 @@ class PositionTask(Task):
 
     def compute_jacobian(self, state: ChainState) -> FloatArray:
         """``(task_dim, nv)``: the origin's velocity in task coordinates per joint rate."""
-        return self._basis.T @ self._pose(state).jacobian[:3]
+        linear = self._pose(state).jacobian[:3]
+        return self._basis.T @ linear if self.dim == 2 else linear  # world axes in space
 
 
 def pose_target(target: Any) -> tuple[FloatArray, FloatArray]:
