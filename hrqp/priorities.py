@@ -109,6 +109,14 @@ class PriorityResult(NamedTuple):
     basis: FloatArray
     """``(nv, r)`` orthonormal rows the levels took; ``v - basis (basis^T v)`` is ``P_L v``."""
 
+    def relaxed(self, tolerance: float = 1e-6) -> tuple[int, ...]:
+        """The levels (1-based) whose residual is above ``tolerance``: not met.
+
+        A level is not met where it conflicts with the levels above or a singular direction
+        of it is damped.
+        """
+        return tuple(i + 1 for i, level in enumerate(self.levels) if level.residual > tolerance)
+
 
 @kernel((F2, F1, I1, FLOAT, FLOAT, FLOAT, F1, F2, F2))
 def _recursion(jac, xdot, ends, epsilon, max_damping, rank_tol, qdot, rows, report) -> int:

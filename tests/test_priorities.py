@@ -38,6 +38,7 @@ def test_two_conflicting_levels_match_the_explicit_null_space_solution(kind, rng
     np.testing.assert_allclose(j1 @ result.qdot, v1, atol=1e-9)  # level 1 met exactly
     np.testing.assert_allclose(result.qdot, _oracle(j1, v1, j2, v2), atol=1e-9)
     assert result.levels[1].residual > 0.1  # the conflict is real: level 2 is not met
+    assert result.relaxed() == (2,)
 
 
 def test_the_potential_acts_in_the_null_space_of_all_levels(rng):
