@@ -95,24 +95,31 @@ class GuidePath:
     def back_by_chord(self, s: float, chord: float) -> float:
         """The ``s' < s`` with ``|c(s') - c(s)| = chord`` nearest ``s``; -inf if it leaves the path.
 
-        The arc from ``s'`` to ``s`` is at least the chord, so ``s' <= s - chord``; the search
-        steps back a chord at a time until the distance exceeds it, then bisects (the distance
-        grows as ``s'`` moves back wherever the path turns by less than a half turn per link).
+        The polyline's vertices behind ``s`` are measured at once; the last piece whose far end
+        is a chord away or more holds the answer, exactly (the root of a quadratic along it).
+        The nearest crossing is taken: the distance need not grow monotonically along a path
+        that turns back on itself.
         """
+        s = min(max(float(s), 0.0), self.length)
         here = self.point(s)
-        high = s - chord
-        low = high
-        while np.linalg.norm(self.point(low) - here) < chord:
-            if low <= 0.0:
-                return -math.inf
-            low = max(low - chord, 0.0)
-        for _ in range(60):
-            mid = 0.5 * (low + high)
-            if np.linalg.norm(self.point(mid) - here) > chord:
-                low = mid
-            else:
-                high = mid
-        return 0.5 * (low + high)
+        top = int(np.searchsorted(self.s, s, side="left"))  # vertices [0, top) lie behind s
+        behind = np.linalg.norm(self.vertices[:top] - here, axis=1)
+        out = np.flatnonzero(behind >= chord)
+        if out.size == 0:
+            return -math.inf
+        i = int(out[-1])  # vertex i is a chord away or more, vertices i+1 .. top-1 are not
+        a = self.vertices[i]
+        b = self.point(s) if i + 1 >= top else self.vertices[i + 1]
+        end = s if i + 1 >= top else self.s[i + 1]
+        # |a + u (b - a) - here| = chord: the largest root in [0, 1] (the crossing nearest s;
+        # the distance is >= chord at u = 0 and < chord at u = 1, so one lies there).
+        d, f = b - a, a - here
+        qa, qb, qc = d @ d, 2.0 * (d @ f), f @ f - chord * chord
+        root = math.sqrt(max(qb * qb - 4.0 * qa * qc, 0.0))
+        roots = [(-qb + root) / (2.0 * qa), (-qb - root) / (2.0 * qa)] if qa > 0 else [0.0]
+        inside = [u for u in roots if -1e-12 <= u <= 1.0 + 1e-12]
+        u = min(max(max(inside, default=0.0), 0.0), 1.0)
+        return float(self.s[i] + u * (end - self.s[i]))
 
     def distance(self, points: ArrayLike) -> FloatArray:
         """Distance of each point (``(P, d)``) to the path (m)."""
@@ -169,11 +176,12 @@ class FollowTheLeader(Task):
             raise ShapeError(f"path is {path.dim}-D, the arm's task space is {arm.task_dim}-D")
         self.path = path
         self.dim = (arm.nv + 2) * arm.task_dim
-        self._weights = np.full(self.dim, positive(weight, "weight"))
+        self._set_weights(np.full(self.dim, positive(weight, "weight")))
         self._frames = [arm.frame(k) for k in range(arm.nv + 1)]
         self._lengths = arm.link_lengths()
         self.progress = 0.0
         self.rate = 0.0
+        self._places: tuple[float, FloatArray] | None = None
 
     @property
     def weights(self) -> FloatArray:
@@ -181,13 +189,19 @@ class FollowTheLeader(Task):
         return self._weights
 
     def places(self) -> FloatArray:
-        """``(n + 1,)`` each chain point's arc length on the path (``-inf``: not yet in)."""
+        """``(n + 1,)`` each chain point's arc length on the path (``-inf``: not yet in).
+
+        Found once per progress (the error, velocity and Jacobian of a tick share them).
+        """
+        if self._places is not None and self._places[0] == self.progress:
+            return self._places[1]
         s = np.full(self.arm.nv + 1, -math.inf)
         s[-1] = self.progress
         for k in range(self.arm.nv - 1, -1, -1):
             if s[k + 1] == -math.inf:
                 break
             s[k] = self.path.back_by_chord(s[k + 1], self._lengths[k])
+        self._places = (self.progress, s)
         return s
 
     def _entry(

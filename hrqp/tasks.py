@@ -53,11 +53,20 @@ class Task(ABC):
         ``1/s``: the rate at which a law drives the error to zero (``xdot = gain e``).
     feedforward
         ``(dim,)`` the target's own velocity, added to the task velocity (``None``: none).
+    row_scale
+        ``sqrt(weights)``, or ``None`` where every weight is 1 (the rows go unscaled).
     """
 
     dim: int
     gain: float
     feedforward: FloatArray | None = None
+    row_scale: FloatArray | None = None
+
+    def _set_weights(self, weights: FloatArray) -> None:
+        """Fix the rows' weights (read-only from then on) and their square roots."""
+        weights.setflags(write=False)
+        self._weights = weights
+        self.row_scale = None if np.all(weights == 1.0) else np.sqrt(weights)
 
     def __init__(self, arm: Arm, frame: str | int | ChainFrame, gain: float) -> None:
         self.arm = arm
@@ -119,7 +128,7 @@ class PositionTask(Task):
     ) -> None:
         super().__init__(arm, frame, gain)
         self.dim = arm.task_dim
-        self._weights = np.full(self.dim, positive(weight, "weight"))
+        self._set_weights(np.full(self.dim, positive(weight, "weight")))
         self._basis = arm.task_basis
         self._origin = arm.task_origin
         self.target = (
@@ -204,7 +213,7 @@ class PoseTask(Task):
         w_o = positive(orientation_weight, "orientation_weight")
         if self.planar:
             self.dim = 3
-            self._weights = np.array([w_p, w_p, w_o])
+            self._set_weights(np.array([w_p, w_p, w_o]))
             self._normal = np.cross(self._basis[:, 0], self._basis[:, 1])
             # The frame's axis that stays in the plane (its projection on the normal is
             # constant under rotations about the normal): the one most perpendicular to it.
@@ -212,7 +221,7 @@ class PoseTask(Task):
             self._axis = int(np.argmin(np.abs(self._normal @ rest)))
         else:
             self.dim = 6
-            self._weights = np.array([w_p] * 3 + [w_o] * 3)
+            self._set_weights(np.array([w_p] * 3 + [w_o] * 3))
         self.target = target if target is not None else self._default_target()
 
     def _default_target(self) -> Any:
@@ -283,9 +292,8 @@ def stack_levels(
             rows = slice(row, row + task.dim)
             jac[rows] = task.compute_jacobian(state)
             xdot[rows] = task.velocity(state)
-            weights = task.weights
-            if np.any(weights != 1.0):
-                root = np.sqrt(weights)
+            root = task.row_scale
+            if root is not None:
                 jac[rows] *= root[:, None]
                 xdot[rows] *= root
             row += task.dim

@@ -167,12 +167,16 @@ class HierarchicalQP:
         qdot = free.qdot
         if grad is not None:
             qdot = qdot - self.alpha * (grad - free.basis @ (free.basis.T @ grad))
+        # The projection's own residuals stand for its command: the potential's term lies in
+        # the null space of every level.
+        residuals = [level.residual for level in free.levels]
         solved_by = "projection (no limit active)"
         if not self.projection_first or not _within(qdot, lower, upper, G, h):
             qdot = self._hierarchy(state, grad, lower, upper, G, h)
             solved_by = "QP hierarchy"
+            residuals = [_residual(tasks, state, qdot) for tasks in self.levels]
         self._qdot_prev = qdot
-        self.status = self._report(state, free.levels, qdot, solved_by)
+        self.status = self._report(free.levels, residuals, solved_by)
         return qdot
 
     def _hierarchy(self, state, grad, lower, upper, G, h) -> FloatArray:
@@ -240,13 +244,11 @@ class HierarchicalQP:
         )
         return x if solution is None else solution
 
-    def _report(self, state, levels, qdot, solved_by) -> HierarchyStatus:
-        outcomes = []
-        for tasks, level in zip(self.levels, levels, strict=True):
-            jac, xdot = stack_level(tasks, state)
-            residual = float(np.linalg.norm(jac @ qdot - xdot))
-            met = residual <= self.tolerance
-            outcomes.append(LevelOutcome(residual, met, level.sigma_min, level.damping))
+    def _report(self, levels, residuals, solved_by) -> HierarchyStatus:
+        outcomes = [
+            LevelOutcome(residual, residual <= self.tolerance, level.sigma_min, level.damping)
+            for level, residual in zip(levels, residuals, strict=True)
+        ]
         relaxed = tuple(i + 1 for i, o in enumerate(outcomes) if not o.met)
         message = (
             "all levels met"
@@ -274,3 +276,9 @@ def _within(qdot, lower, upper, G, h) -> bool:
     if np.any(qdot < lower) or np.any(qdot > upper):
         return False
     return G is None or bool(np.all(G @ qdot <= h))
+
+
+def _residual(tasks: Sequence[Task], state: ChainState, qdot: FloatArray) -> float:
+    """``|W^(1/2) (J qdot - xdot)|`` of one level."""
+    jac, xdot = stack_level(tasks, state)
+    return float(np.linalg.norm(jac @ qdot - xdot))
