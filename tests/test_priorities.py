@@ -131,3 +131,42 @@ def test_pose_tracking_on_the_panda_matches_pink_along_a_closed_path():
         worst_rotation = max(worst_rotation, np.linalg.norm(turn))
     assert worst_position < 1e-4
     assert worst_rotation < 1e-3
+
+
+def _wrist_urdf() -> str:
+    """A z-y-z wrist (gimbal lock at the middle joint's zero) with a 10 cm tool."""
+
+    def joint(name: str, parent: str, child: str, axis: str) -> str:
+        return (
+            f'<joint name="{name}" type="revolute"><parent link="{parent}"/>'
+            f'<child link="{child}"/><origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="{axis}"/>'
+            '<limit lower="-3" upper="3" effort="1" velocity="2"/></joint>'
+        )
+
+    return (
+        '<robot name="wrist"><link name="base"/><link name="a"/><link name="b"/>'
+        '<link name="c"/><link name="tool"/>'
+        + joint("j1", "base", "a", "0 0 1")
+        + joint("j2", "a", "b", "0 1 0")
+        + joint("j3", "b", "c", "0 0 1")
+        + '<joint name="t" type="fixed"><parent link="c"/><child link="tool"/>'
+        '<origin xyz="0 0 0.1" rpy="0 0 0"/></joint></robot>'
+    )
+
+
+def test_an_orientation_task_at_a_wrist_singularity_gets_a_bounded_command():
+    """The wrist 1e-5 rad from gimbal lock, asked to turn about the axis it has lost: the
+    damped command stays below 1 rad/s where the undamped one asks for ~1e5 rad/s."""
+    arm = Arm.from_urdf(_wrist_urdf(), tip="tool")
+    state = arm.kinematics(arm.configuration([0.3, 1e-5, -0.2]))
+    pose = arm.frame_pose(arm.frame("tip"), state)
+    lost = np.cross([0.0, 0.0, 1.0], pose.rotation @ [0.0, 1.0, 0.0])
+    goal = pin.SE3(pin.exp3(0.2 * lost) @ pose.rotation, pose.position)
+    task = PoseTask(arm, "tip", goal, gain=5.0, position_weight=1e-6)
+    damped = prioritized_velocity([[task]], state)
+    assert damped.levels[0].sigma_min < 1e-4
+    assert damped.levels[0].damping > 0.0
+    assert np.abs(damped.qdot).max() < 1.0
+    assert damped.relaxed() == (1,)  # and the status says the level is not met
+    undamped = prioritized_velocity([[task]], state, epsilon=1e-12)
+    assert np.abs(undamped.qdot).max() > 1e4
