@@ -96,3 +96,44 @@ def test_bad_hierarchies_are_refused():
         HierarchicalQP(arm, [])
     with pytest.raises(ParameterError, match="solver"):
         HierarchicalQP(arm, [[PositionTask(arm)]], solver="quadprog")
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_the_hierarchy_keeps_the_clearance_after_the_step(seed):
+    """Seeded scenes: two levels pull a planar arm's tip and midpoint past point and line
+    obstacles; every tick's true clearance after the step (the link_distances oracle) stays
+    >= min(before, d_s) - 1e-6, as the QP controller's does (docs/qp.md)."""
+    from hrqp.electric import link_distances
+    from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge
+    from hrqp.qp import ClearanceLimit
+
+    rng = np.random.default_rng(seed)
+    arm = Arm.planar(10, 0.3, velocity=3.0)
+    q = arm.configuration(rng.uniform(-0.3, 0.3, 10))
+    points = arm.points(q)
+    goal = points[-1] + rng.uniform(-0.8, 0.8, 2)
+    centre = 0.5 * (points[-1] + goal) + rng.normal(scale=0.03, size=2)  # in the tip's way
+    obstacles = ObstacleSet(
+        [
+            PointCharge(centre, 1.0, radius=0.03),
+            LineCharge(points[6] + [0.0, 0.25], points[6] + [0.3, 0.35], 1.0, radius=0.02),
+        ]
+    )
+    clearance = ClearanceLimit(arm, obstacles, safety_distance=0.05, influence_distance=0.3)
+    tip = PositionTask(arm, "tip", goal, gain=20.0)
+    middle = PositionTask(arm, 6, points[6] + [0.0, 0.3], gain=10.0)  # into the line
+    qp = HierarchicalQP(
+        arm, [[tip], [middle]], StiffnessPotential(0.5, arm.joint_coordinates(q), arm),
+        [VelocityLimit(arm), clearance],
+    )  # fmt: skip
+
+    def lowest(q):  # surface distances, the obstacles' radii taken off
+        return float(link_distances(arm.kinematics(q), obstacles).distance.min())
+
+    before = lowest(q)
+    for _ in range(150):
+        qdot = qp.step(q, 0.01)
+        q = arm.integrate(q, 0.01 * qdot)
+        after = lowest(q)
+        assert after >= min(before, 0.05) - 1e-6
+        before = after

@@ -50,7 +50,7 @@ from hrqp.qp.limits import (
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["MAX_CORRECTIONS", "QPController", "QPStatus", "QPStatusCode"]
+__all__ = ["MAX_CORRECTIONS", "SHRINK_FACTORS", "QPController", "QPStatus", "QPStatusCode"]
 
 MAX_CORRECTIONS = 3
 """Re-solves per tick after the post-step check tightened rows."""

@@ -40,6 +40,7 @@ from hrqp.errors import ParameterError
 from hrqp.kinematics import ChainState
 from hrqp.potentials import Potential
 from hrqp.priorities import prioritized_velocity, split_level
+from hrqp.qp.controller import MAX_CORRECTIONS, SHRINK_FACTORS
 from hrqp.qp.limits import BoxLimit, RowLimit, combine_bounds, default_limits, split_limits
 from hrqp.tasks import Task, stack_level
 
@@ -134,16 +135,53 @@ class HierarchicalQP:
         self.projection_first = bool(projection_first)
         self.status: HierarchyStatus | None = None
         self._qdot_prev: FloatArray | None = None
+        self._row_arrays: list[tuple[FloatArray, FloatArray]] = []
 
     def _constraints(self, state: ChainState, dt: float):
         lower, upper = combine_bounds(
             [b.compute_bounds(state, dt, self._qdot_prev) for b in self._boxes]
         )
-        parts = [r.compute_qp_inequalities(state, dt) for r in self._rows]
-        parts = [(G[np.isfinite(h)], h[np.isfinite(h)]) for G, h in parts]
+        # The limits' own arrays: a step check tightens them in place (_rows_in_use).
+        self._row_arrays = [r.compute_qp_inequalities(state, dt) for r in self._rows]
+        return (lower, upper, *self._rows_in_use())
+
+    def _rows_in_use(self) -> tuple[FloatArray | None, FloatArray | None]:
+        """The row limits' rows now (unused rows have ``h = inf``), stacked."""
+        parts = [(G[np.isfinite(h)], h[np.isfinite(h)]) for G, h in self._row_arrays]
         if not parts or sum(p[1].size for p in parts) == 0:
-            return lower, upper, None, None
-        return lower, upper, np.vstack([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+            return None, None
+        return np.vstack([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+    def _checked(self, state, dt, qdot, grad, lower, upper) -> tuple[FloatArray, str]:
+        """The clearance rows' check of the true step, as in :class:`~hrqp.qp.QPController`.
+
+        While :meth:`RowLimit.check_step` tightens rows, the QPs run again (at most
+        ``MAX_CORRECTIONS`` times); a step that still falls short is shortened towards the
+        box's point nearest zero, and failing that the arm stops (that point).
+        """
+        checking = [r for r in self._rows if r.checks_steps]
+        if not checking:
+            return qdot, ""
+        for _ in range(MAX_CORRECTIONS):
+            checks = self._check(checking, state, qdot, dt)
+            if all(c.safe for c in checks) or not any(c.corrected for c in checks):
+                break
+            G, h = self._rows_in_use()
+            qdot = self._hierarchy(state, grad, lower, upper, G, h)
+        else:
+            checks = self._check(checking, state, qdot, dt)
+        if all(c.safe for c in checks):
+            return qdot, ""
+        base = np.clip(0.0, lower, upper)
+        for alpha in SHRINK_FACTORS:
+            shorter = base + alpha * (qdot - base)
+            if all(c.safe for c in self._check(checking, state, shorter, dt)):
+                return shorter, "; step shortened for clearance"
+        return base, "; stopped: no step keeps the clearance"
+
+    def _check(self, checking, state, qdot, dt):
+        after = self.arm.advanced_points(state, dt * qdot)
+        return [limit.check_step(state, after, qdot, dt) for limit in checking]
 
     def _solve(self, P, q, G, h, A, b, lower, upper) -> FloatArray | None:
         return qpsolvers.solve_qp(
@@ -174,6 +212,9 @@ class HierarchicalQP:
         if not self.projection_first or not _within(qdot, lower, upper, G, h):
             qdot = self._hierarchy(state, grad, lower, upper, G, h)
             solved_by = "QP hierarchy"
+        qdot, checked = self._checked(state, dt, qdot, grad, lower, upper)
+        solved_by += checked
+        if solved_by != "projection (no limit active)":
             residuals = [_residual(tasks, state, qdot) for tasks in self.levels]
         self._qdot_prev = qdot
         self.status = self._report(free.levels, residuals, solved_by)
