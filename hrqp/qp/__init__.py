@@ -25,6 +25,7 @@ from hrqp.qp.limits import (
     VelocityLimit,
     combine_bounds,
 )
+from hrqp.qp.self_clearance import SelfClearanceLimit
 
 __all__ = [
     "CLARABEL_SETTINGS",
@@ -47,6 +48,7 @@ __all__ = [
     "QPStatusCode",
     "QpsolversBackend",
     "RowLimit",
+    "SelfClearanceLimit",
     "SolveStatus",
     "SparseFormulation",
     "StepCheck",

@@ -40,7 +40,7 @@ from hrqp.qp.limits import RowLimit, StepCheck
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-__all__ = ["CORRECTION_TOL", "GUARANTEE_TOL", "ClearanceLimit"]
+__all__ = ["CORRECTION_TOL", "GUARANTEE_TOL", "ClearanceLimit", "Damper"]
 
 GUARANTEE_TOL = 1e-6
 """Largest shortfall (m) below ``d_s`` that a checked step may leave (the stated guarantee)."""
@@ -72,6 +72,30 @@ With rows for the closest pairs only, a crowded scene (more pairs near ``d_s`` t
 starve: a row given to a short pair is taken from another, which then falls short in turn, and
 the arm brakes to a stop and stays. Spare rows are unused (``h = +inf``) until needed, and a
 pair that fell short keeps its row on the next tick (:func:`_select_pairs`)."""
+
+
+class Damper(NamedTuple):
+    """A velocity damper's settings, checked once for every kind of clearance row.
+
+    ``d_s``, ``d_i`` (m, surface to surface), ``xi`` (m/s) and the links' half thickness (m).
+    """
+
+    safety_distance: float
+    influence_distance: float
+    gain: float
+    link_radius: float
+
+    @classmethod
+    def checked(
+        cls, safety_distance: float, influence_distance: float, gain: float, link_radius: float
+    ) -> Damper:
+        """The settings, each checked (finite, positive, ``d_i > d_s``), or a typed error."""
+        d_s = positive(safety_distance, "safety_distance", allow_zero=True)
+        d_i = positive(influence_distance, "influence_distance")
+        if d_i <= d_s:
+            raise ParameterError("influence_distance must exceed safety_distance")
+        r = positive(link_radius, "link_radius", allow_zero=True)
+        return cls(d_s, d_i, positive(gain, "gain"), r)
 
 
 # ---------------------------------------------------------------------------------- kernels
@@ -476,12 +500,8 @@ class ClearanceLimit(RowLimit):
             raise ShapeError(
                 f"obstacles are {self.obstacles.dim}-D, the arm's task space is {arm.task_dim}-D"
             )
-        self.safety_distance = positive(safety_distance, "safety_distance", allow_zero=True)
-        self.influence_distance = positive(influence_distance, "influence_distance")
-        if self.influence_distance <= self.safety_distance:
-            raise ParameterError("influence_distance must exceed safety_distance")
-        self.gain = positive(gain, "gain")
-        self.link_radius = positive(link_radius, "link_radius", allow_zero=True)
+        damper = Damper.checked(safety_distance, influence_distance, gain, link_radius)
+        self.safety_distance, self.influence_distance, self.gain, self.link_radius = damper
         self.checks_steps = bool(check_steps)
         self.nv = arm.nv
         self._planar = arm.is_planar
