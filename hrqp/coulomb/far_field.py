@@ -43,6 +43,7 @@ import math
 
 import numba
 import numpy as np
+from numba import types
 from numpy.typing import NDArray
 
 from hrqp._numba import B1, BOOL, F1, F2, FLOAT, I1, kernel
@@ -59,7 +60,10 @@ __all__ = [
     "nodes_needed",
     "rule_for",
     "ss_far_chain",
+    "ss_far_pairs",
 ]
+
+I2 = types.int64[:, ::1]
 
 TOLERANCE = 1e-15
 """Bound on a far pair's error, relative to its energy and field scales ``k q1 q2 / Rmax^(1,2)``."""
@@ -274,3 +278,46 @@ def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near) -
                 gradient, grad,
             )  # fmt: skip
     return value
+
+
+@kernel((F2, I2, F1, F1, FLOAT, BOOL, F2, F1, B1))
+def ss_far_pairs(points, pairs, q, weight, k, gradient, grad, energies, near) -> float:
+    """Energy of the chain's link pairs ``pairs[p] = (i, j)`` by the far-field rule, weighted.
+
+    Pair ``p`` counts ``weight[p] k q[i] q[j]`` times its integral; its gradient with respect
+    to both links' end points is added to ``grad`` (each link in turn on the rule's nodes, the
+    other's closed-form potential fixed: the two halves of the symmetric pair). ``energies[p]``
+    gets the unweighted energy. A pair that no rule of :data:`MAX_NODES` nodes meets the bound
+    for (closer than about a twentieth of a link) is flagged in ``near`` and left out.
+    """
+    ends = points[1:]
+    total = 0.0
+    for p in range(pairs.shape[0]):
+        i, j = pairs[p, 0], pairs[p, 1]
+        distance = segment_segment(points, i, points, i + 1, points, j, points, j + 1)[0]
+        li, lj = 0.0, 0.0
+        for c in range(points.shape[1]):
+            li += (points[i + 1, c] - points[i, c]) ** 2
+            lj += (points[j + 1, c] - points[j, c]) ** 2
+        li, lj = math.sqrt(li), math.sqrt(lj)
+        near[p] = True
+        energies[p] = 0.0
+        if distance <= 0.0 or li <= 0.0 or lj <= 0.0:
+            continue
+        ni, pi = _rule(
+            distance / li, _spread(points, i, points, ends, j, distance), _CENTRAL, TOLERANCE
+        )
+        nj, pj = _rule(
+            distance / lj, _spread(points, j, points, ends, i, distance), _CENTRAL, TOLERANCE
+        )
+        if ni == 0 or nj == 0:
+            continue
+        near[p] = False
+        scale = k * q[i] * q[j]
+        energies[p] = scale * _pair(
+            points, i, points, ends, j, lj, ni, pi, weight[p] * scale, gradient, grad
+        )
+        if gradient:
+            _pair(points, j, points, ends, i, li, nj, pj, weight[p] * scale, True, grad)
+        total += weight[p] * energies[p]
+    return total
