@@ -821,9 +821,9 @@ class SpatialKernel:
     def forward(self, theta: FloatArray) -> ChainState:
         """Chain state at ``theta``: one pass of the joint rotations' running product."""
         n = self._n
-        out = np.empty((3 * n + 2, 3))  # one allocation for the three results
-        points, increments, axes = out[: n + 1], out[n + 1 : 2 * n + 2], out[2 * n + 2 :]
-        rotations = np.empty((n, 3, 3))
+        out = np.empty((6 * n + 2, 3))  # one allocation for the four results
+        points, increments = out[: n + 1], out[n + 1 : 2 * n + 2]
+        axes, rotations = out[2 * n + 2 : 3 * n + 2], out[3 * n + 2 :].reshape(n, 3, 3)
         _spatial_forward(
             theta, self._rot_const, self._rot_sin, self._rot_vers, self._steps, self._slide,
             self._axis, points, increments, axes, rotations,

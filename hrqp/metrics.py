@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from hrqp.arm import Arm
 from hrqp.electric import min_clearance
+from hrqp.kinematics import ChainState
 from hrqp.obstacles import ObstacleSet
 from hrqp.simulation import Sample
 
@@ -130,7 +131,8 @@ class MetricsRecorder:
         Whether the task returns to its start (then :attr:`RunMetrics.final_config_error`).
     measures
         The controller of a task scenario (:class:`hrqp.tasking.TaskController`), whose
-        ``orientation_error(q)`` and ``path_deviation(q)`` are recorded at each sample.
+        ``orientation_error(state)`` and ``path_deviation(state)`` are recorded at each sample
+        (on the sample's own state).
     """
 
     def __init__(
@@ -163,7 +165,7 @@ class MetricsRecorder:
         target = sample.target[: state.tip_position.shape[0]]  # a pose's position part
         self._errors.append(float(np.linalg.norm(state.tip_position - target)))
         if self.measures is not None:
-            self._record_measures(sample.q)
+            self._record_measures(state)
         theta = state.theta
         if self._theta_first is None:
             self._theta_first = theta.copy()
@@ -184,11 +186,11 @@ class MetricsRecorder:
             self._codes[status.code.value] += 1
             self._iterations.append(int(status.iterations))
 
-    def _record_measures(self, q: FloatArray) -> None:
-        orientation = self.measures.orientation_error(q)
+    def _record_measures(self, state: ChainState) -> None:
+        orientation = self.measures.orientation_error(state)
         if orientation is not None:
             self._orientation = max(self._orientation or 0.0, orientation)
-        deviation = self.measures.path_deviation(q)
+        deviation = self.measures.path_deviation(state)
         if deviation is not None:
             self._deviation = max(self._deviation or 0.0, deviation)
 

@@ -46,6 +46,7 @@ __all__ = [
     "LevelSplit",
     "PriorityProjection",
     "PriorityResult",
+    "add_null_term",
     "prioritized_velocity",
     "split_level",
 ]
@@ -186,6 +187,8 @@ def prioritized_velocity(
     level after level).
     """
     jac, xdot, ends = stack_levels(levels, state)
+    if not all_finite(xdot):
+        raise NonFiniteError("a task velocity is not finite (a target or a gain overflowed)")
     nv = jac.shape[1]
     qdot = np.empty(nv)
     rows = np.empty((jac.shape[0], nv))
@@ -251,7 +254,7 @@ class PriorityProjection:
         qdot = result.qdot
         if self.potential is not None and self.alpha > 0.0:
             grad = self.potential.gradient(state)
-            _add_null_term(qdot, grad, result.basis.T, self.alpha)
+            add_null_term(qdot, grad, result.basis.T, self.alpha)
         if not all_finite(qdot):
             raise NonFiniteError("the prioritized command is not finite (a task target or gain)")
         self.last = result
@@ -264,6 +267,6 @@ class PriorityProjection:
 
 
 @kernel((F1, F1, F2, FLOAT))
-def _add_null_term(qdot, grad, rows, alpha) -> None:
+def add_null_term(qdot, grad, rows, alpha) -> None:
     """``qdot -= alpha (grad - rows^T (rows grad))``: the potential in the levels' null space."""
     qdot -= alpha * (grad - (rows @ grad) @ rows)

@@ -32,7 +32,7 @@ from hrqp.coulomb.far_field import ss_far_pairs
 from hrqp.errors import ParameterError
 from hrqp.kinematics import ChainState
 from hrqp.potentials import Potential
-from hrqp.selfcollision import close_pairs
+from hrqp.selfcollision import state_pairs
 
 FloatArray = NDArray[np.float64]
 
@@ -93,7 +93,7 @@ class SelfRepulsion(Potential):
 
     def _evaluate(self, state: ChainState, gradient: bool) -> tuple[float, FloatArray | None]:
         points = np.ascontiguousarray(state.points)
-        found = close_pairs(points, self.cutoff, self.min_gap)
+        found = state_pairs(state, self.cutoff, self.min_gap)
         self.last_pairs = len(found.pairs)
         forces = np.zeros_like(points)
         if not self.last_pairs:
@@ -157,5 +157,5 @@ class SelfRepulsion(Potential):
 
     def singular_distance(self, state: ChainState) -> float:
         """The closest two links of a pair come (m; ``inf`` without a pair in the cut-off)."""
-        found = close_pairs(state.points, self.cutoff, self.min_gap)
+        found = state_pairs(state, self.cutoff, self.min_gap)
         return float(found.distance.min()) if len(found.pairs) else math.inf

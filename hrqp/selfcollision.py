@@ -24,11 +24,12 @@ from numpy.typing import NDArray
 from hrqp._numba import F1, F2, FLOAT, INT, kernel
 from hrqp.distance import segment_segment
 from hrqp.errors import ParameterError, ShapeError
+from hrqp.kinematics import ChainState
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-__all__ = ["SelfPairs", "close_pairs"]
+__all__ = ["SelfPairs", "close_pairs", "state_pairs"]
 
 I2 = types.int64[:, ::1]
 
@@ -50,8 +51,8 @@ class SelfPairs(NamedTuple):
 
 
 @numba.njit(cache=True)
-def _cell_keys(points, h, keys, cells) -> None:
-    """Each link's cell (of its midpoint) and a collision-free key for it."""
+def _cell_keys(points, h, keys, cells):
+    """Each link's cell (of its midpoint) and a collision-free key for it; the keys' spans."""
     n, dim = points.shape[0] - 1, points.shape[1]
     low = np.full(dim, np.inf)
     for k in range(n):
@@ -69,6 +70,7 @@ def _cell_keys(points, h, keys, cells) -> None:
         for c in range(dim):
             key = key * span[c] + cells[k, c]
         keys[k] = key
+    return span
 
 
 @kernel((F2, INT, FLOAT, I2, F1, F1, F1))
@@ -86,13 +88,9 @@ def _close_pairs(points, min_gap, cutoff, out_pairs, out_d, out_s, out_t):
     h = cutoff + longest
     keys = np.empty(n, dtype=np.int64)
     cells = np.empty((n, dim), dtype=np.int64)
-    _cell_keys(points, h, keys, cells)
+    span = _cell_keys(points, h, keys, cells)
     order = np.argsort(keys, kind="mergesort")
     sorted_keys = keys[order]
-    span = np.zeros(dim, dtype=np.int64)
-    for k in range(n):
-        for c in range(dim):
-            span[c] = max(span[c], cells[k, c] + 2)
     count = candidates = 0
     capacity = out_pairs.shape[0]
     offsets = 3**dim
@@ -145,3 +143,16 @@ def close_pairs(points: FloatArray, cutoff: float, min_gap: int = 2) -> SelfPair
         if count <= capacity:
             return SelfPairs(pairs[:count], d[:count], s[:count], t[:count], int(candidates))
         capacity = count
+
+
+def state_pairs(state: ChainState, cutoff: float, min_gap: int = 2) -> SelfPairs:
+    """:func:`close_pairs` of a tick's chain state, found once per state and cut-off.
+
+    The tick's consumers (the self-repulsion's gradient and step control, the self-clearance
+    rows) share the broadphase through the state's memo.
+    """
+    key = ("close_pairs", float(cutoff), int(min_gap))
+    found = state.memo.get(key)
+    if found is None:
+        found = state.memo[key] = close_pairs(state.points, cutoff, min_gap)
+    return found  # type: ignore[return-value]

@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from hrqp.arm import Arm
 from hrqp.follow import FollowTheLeader
+from hrqp.kinematics import ChainState
 from hrqp.tasks import PoseTask, Task
 
 FloatArray = NDArray[np.float64]
@@ -81,27 +82,15 @@ class TaskController:
         self._set_target(q, np.asarray(target, dtype=float), rate, dt)
         return self.law.step(q, dt)
 
-    def orientation_error(self, q: FloatArray) -> float | None:
-        """The main pose task's orientation error at ``q`` (rad); ``None`` for other tasks."""
+    def orientation_error(self, state: ChainState) -> float | None:
+        """The main pose task's orientation error at ``state`` (rad); ``None`` for others."""
         if not isinstance(self.main, PoseTask):
             return None
-        error = self.main.compute_error(self.arm.kinematics(q))
+        error = self.main.compute_error(state)
         return float(abs(error[2])) if self.main.planar else float(np.linalg.norm(error[3:]))
 
-    def path_deviation(self, q: FloatArray) -> float | None:
-        """The body's largest deviation from the leader's path at ``q`` (m); ``None`` else."""
+    def path_deviation(self, state: ChainState) -> float | None:
+        """The body's largest deviation from the leader's path at ``state`` (m); ``None`` else."""
         if not isinstance(self.main, FollowTheLeader):
             return None
-        return self.main.deviation(self.arm.kinematics(q))
-
-
-def tip_target(arm: Arm, main: Task, q: FloatArray) -> FloatArray:
-    """The main task's starting target vector (the reference's first value when holding)."""
-    state = arm.kinematics(q)
-    if isinstance(main, FollowTheLeader):
-        return main.path.point(0.0)
-    pose = arm.frame_pose(main.frame, state)
-    if arm.is_planar:
-        heading = main.heading(state) if isinstance(main, PoseTask) else 0.0
-        return np.array([*((pose.position - arm.task_origin) @ arm.task_basis), heading])
-    return np.concatenate([pose.position, np.zeros(3)])
+        return self.main.deviation(state)

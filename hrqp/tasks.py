@@ -131,9 +131,16 @@ class PositionTask(Task):
         self._set_weights(np.full(self.dim, positive(weight, "weight")))
         self._basis = arm.task_basis
         self._origin = arm.task_origin
-        self.target = (
-            np.zeros(self.dim) if target is None else as_vector(target, self.dim, "target")
-        )
+        self.target = np.zeros(self.dim) if target is None else target
+
+    @property
+    def target(self) -> FloatArray:
+        """``(task_dim,)`` target position (m), checked finite when assigned."""
+        return self._target
+
+    @target.setter
+    def target(self, value: ArrayLike) -> None:
+        self._target = as_vector(value, self.dim, "target")
 
     @property
     def weights(self) -> FloatArray:

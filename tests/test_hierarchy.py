@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hrqp.arm import Arm
-from hrqp.errors import ParameterError
+from hrqp.errors import NonFiniteError, ParameterError
 from hrqp.potentials import StiffnessPotential
 from hrqp.priorities import PriorityProjection
 from hrqp.qp import VelocityLimit
@@ -137,3 +137,15 @@ def test_the_hierarchy_keeps_the_clearance_after_the_step(seed):
         after = lowest(q)
         assert after >= min(before, 0.05) - 1e-6
         before = after
+
+
+def test_an_overflowing_task_gives_a_typed_error_never_a_nan_command():
+    """A gain that overflows the task velocity: both laws raise instead of commanding inf/NaN
+    (the hierarchy's limit test alone would let NaN through: NaN compares false)."""
+    arm = Arm.planar(5, 0.3)
+    q = arm.configuration(np.full(5, 0.2))
+    task = PositionTask(arm, "tip", arm.tip_position(q) + 100.0, gain=1e308)  # xdot = inf
+    with pytest.raises(NonFiniteError, match="not finite"):
+        HierarchicalQP(arm, [[task]]).step(q, 0.01)
+    with pytest.raises(NonFiniteError, match="not finite"):
+        PriorityProjection(arm, [[task]]).step(q, 0.01)

@@ -8,7 +8,7 @@ import pytest
 from conftest import real_arm
 
 from hrqp.arm import Arm
-from hrqp.errors import ParameterError, ShapeError
+from hrqp.errors import NonFiniteError, ParameterError, ShapeError
 from hrqp.tasks import PoseTask, PositionTask, pose_target
 
 
@@ -86,6 +86,12 @@ def test_planar_heading_error_wraps_to_the_short_way():
 
 def test_bad_targets_and_weights_get_typed_errors_naming_the_argument():
     arm = Arm.snake(4, 0.3)
+    task = PositionTask(arm, "tip")
+    with pytest.raises(NonFiniteError, match="target"):
+        task.target = [np.nan, 0.0, 0.0]  # checked when assigned, not only at construction
+    pose = PoseTask(arm, "tip")
+    with pytest.raises(NonFiniteError, match="target"):
+        pose.target = ([np.inf, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])
     with pytest.raises(ShapeError, match="4x4"):
         pose_target(np.eye(3))
     with pytest.raises(ParameterError, match="rotation"):

@@ -43,6 +43,7 @@ from hrqp.qp.limits import (
     BoxLimit,
     RowLimit,
     StepCheck,
+    check_step_all,
     combine_bounds,
     default_limits,
     split_limits,
@@ -668,16 +669,7 @@ class QPController(NullSpaceLaw):
             return _NO_CHECK
         displacement = dt * qdot
         after = self.arm.advanced_points(state, displacement)
-        if len(checking) == 1:
-            check = checking[0].check_step(state, after, qdot, dt)
-        else:
-            checks = [limit.check_step(state, after, qdot, dt) for limit in checking]
-            check = StepCheck(
-                all(c.safe for c in checks),
-                any(c.corrected for c in checks),
-                min(c.min_distance for c in checks),
-                sum(c.violations for c in checks),
-            )
+        check = check_step_all(checking, state, after, qdot, dt)
         if check.safe and self._brakes:
             after_state = self.arm.advance(state, displacement)
             if not self._braking_clear(after_state, qdot, dt):

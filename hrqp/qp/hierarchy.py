@@ -34,14 +34,22 @@ import qpsolvers
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
-from hrqp._validation import as_vector, positive
+from hrqp._validation import all_finite, as_vector, positive
 from hrqp.arm import Arm
-from hrqp.errors import ParameterError
+from hrqp.errors import NonFiniteError, ParameterError
 from hrqp.kinematics import ChainState
 from hrqp.potentials import Potential
-from hrqp.priorities import prioritized_velocity, split_level
+from hrqp.priorities import add_null_term, prioritized_velocity, split_level
 from hrqp.qp.controller import MAX_CORRECTIONS, SHRINK_FACTORS
-from hrqp.qp.limits import BoxLimit, RowLimit, combine_bounds, default_limits, split_limits
+from hrqp.qp.limits import (
+    BoxLimit,
+    RowLimit,
+    StepCheck,
+    check_step_all,
+    combine_bounds,
+    default_limits,
+    split_limits,
+)
 from hrqp.tasks import Task, stack_level
 
 FloatArray = NDArray[np.float64]
@@ -126,6 +134,7 @@ class HierarchicalQP:
         self.levels = [list(level) for level in levels]
         self.potential = potential
         self._boxes, self._rows = split_limits(default_limits(arm) if limits is None else limits)
+        self._checking = [limit for limit in self._rows if limit.checks_steps]
         self.alpha = positive(alpha, "alpha", allow_zero=True)
         self.solver = solver
         self.regularization = positive(regularization, "regularization")
@@ -159,29 +168,28 @@ class HierarchicalQP:
         ``MAX_CORRECTIONS`` times); a step that still falls short is shortened towards the
         box's point nearest zero, and failing that the arm stops (that point).
         """
-        checking = [r for r in self._rows if r.checks_steps]
-        if not checking:
+        if not self._checking:
             return qdot, ""
         for _ in range(MAX_CORRECTIONS):
-            checks = self._check(checking, state, qdot, dt)
-            if all(c.safe for c in checks) or not any(c.corrected for c in checks):
+            check = self._check(state, qdot, dt)
+            if check.safe or not check.corrected:
                 break
             G, h = self._rows_in_use()
             qdot = self._hierarchy(state, grad, lower, upper, G, h)
         else:
-            checks = self._check(checking, state, qdot, dt)
-        if all(c.safe for c in checks):
+            check = self._check(state, qdot, dt)
+        if check.safe:
             return qdot, ""
         base = np.clip(0.0, lower, upper)
         for alpha in SHRINK_FACTORS:
             shorter = base + alpha * (qdot - base)
-            if all(c.safe for c in self._check(checking, state, shorter, dt)):
+            if self._check(state, shorter, dt).safe:
                 return shorter, "; step shortened for clearance"
         return base, "; stopped: no step keeps the clearance"
 
-    def _check(self, checking, state, qdot, dt):
+    def _check(self, state: ChainState, qdot: FloatArray, dt: float) -> StepCheck:
         after = self.arm.advanced_points(state, dt * qdot)
-        return [limit.check_step(state, after, qdot, dt) for limit in checking]
+        return check_step_all(self._checking, state, after, qdot, dt)
 
     def _solve(self, P, q, G, h, A, b, lower, upper) -> FloatArray | None:
         return qpsolvers.solve_qp(
@@ -204,7 +212,7 @@ class HierarchicalQP:
         )
         qdot = free.qdot
         if grad is not None:
-            qdot = qdot - self.alpha * (grad - free.basis @ (free.basis.T @ grad))
+            add_null_term(qdot, grad, free.basis.T, self.alpha)
         # The projection's own residuals stand for its command: the potential's term lies in
         # the null space of every level.
         residuals = [level.residual for level in free.levels]
@@ -212,6 +220,10 @@ class HierarchicalQP:
         if not self.projection_first or not _within(qdot, lower, upper, G, h):
             qdot = self._hierarchy(state, grad, lower, upper, G, h)
             solved_by = "QP hierarchy"
+        if not all_finite(qdot):
+            raise NonFiniteError(
+                "the hierarchy's command is not finite (a task target, gain or the potential)"
+            )
         qdot, checked = self._checked(state, dt, qdot, grad, lower, upper)
         solved_by += checked
         if solved_by != "projection (no limit active)":

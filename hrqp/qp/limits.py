@@ -38,6 +38,7 @@ __all__ = [
     "RowLimit",
     "StepCheck",
     "VelocityLimit",
+    "check_step_all",
     "combine_bounds",
 ]
 
@@ -354,6 +355,24 @@ def _clip_into(interval: FloatArray, box: FloatArray) -> None:
     np.maximum(interval, box[0], out=interval)
     np.minimum(interval, box[1], out=interval)  # (into box itself would copy: they overlap)
     np.copyto(box, interval)
+
+
+def check_step_all(
+    limits: Sequence[RowLimit], state: ChainState, after: FloatArray, qdot: FloatArray, dt: float
+) -> StepCheck:
+    """Every checking row limit's :meth:`RowLimit.check_step` on one step, merged.
+
+    Safe if all are, corrected if any is; the smallest measure, the violations summed.
+    """
+    if len(limits) == 1:
+        return limits[0].check_step(state, after, qdot, dt)
+    checks = [limit.check_step(state, after, qdot, dt) for limit in limits]
+    return StepCheck(
+        all(c.safe for c in checks),
+        any(c.corrected for c in checks),
+        min(c.min_distance for c in checks),
+        sum(c.violations for c in checks),
+    )
 
 
 def default_limits(arm: Arm) -> list[BoxLimit | RowLimit]:

@@ -28,7 +28,7 @@ from hrqp.errors import ParameterError
 from hrqp.kinematics import ChainState
 from hrqp.qp.clearance import CORRECTION_FACTOR, CORRECTION_TOL, GUARANTEE_TOL, SLACK, Damper
 from hrqp.qp.limits import RowLimit, StepCheck
-from hrqp.selfcollision import close_pairs
+from hrqp.selfcollision import close_pairs, state_pairs
 
 FloatArray = NDArray[np.float64]
 
@@ -132,42 +132,43 @@ class SelfClearanceLimit(RowLimit):
                 f"self-clearance gain * dt = {self.gain * dt:g} m must be below d_i - d_s"
             )
         self._state, self._dt = state, dt
-        found = close_pairs(
-            state.points, self.influence_distance + 2.0 * self.link_radius, self.min_gap
-        )
+        found = state_pairs(state, self.influence_distance + 2.0 * self.link_radius, self.min_gap)
         surface = found.distance - 2.0 * self.link_radius
         self.last_min_distance = float(surface.min()) if surface.size else math.inf
         order = np.argsort(surface, kind="stable")
-        keys = [(int(found.pairs[p, 0]), int(found.pairs[p, 1])) for p in order]
-        chosen = keys[: self.n_select]
-        chosen += [k for k in keys[self.n_select :] if k in self._short][
-            : self.n_rows - len(chosen)
-        ]
+        pairs = [(int(found.pairs[p, 0]), int(found.pairs[p, 1])) for p in range(len(surface))]
+        short = [p for p in order[self.n_select :] if pairs[p] in self._short]
+        chosen = [*order[: self.n_select], *short[: self.n_rows - min(len(order), self.n_select)]]
         self._short.clear()
         self._G[:] = 0.0
         self._h[:] = np.inf
         self._rows = {}
-        for pair in chosen:
-            self._write_row(pair)
+        for p in chosen:  # the broadphase's closest points, not measured again
+            self._write_row(pairs[p], (found.distance[p], found.s[p], found.t[p]))
         self.last_active = len(self._rows)
         return self._G, self._h
 
-    def _pair_geometry(self, points: FloatArray, pair: tuple[int, int]):
-        """Surface distance, closest points and unit separation of ``pair`` at ``points``."""
+    def _pair_geometry(self, points: FloatArray, pair: tuple[int, int], measured=None):
+        """Surface distance, closest points and unit separation of ``pair`` at ``points``.
+
+        ``measured`` = (centre-line distance, s, t) where the broadphase has them.
+        """
         i, j = pair
-        d, s, t = segment_segment(points, i, points, i + 1, points, j, points, j + 1)
+        if measured is None:
+            measured = segment_segment(points, i, points, i + 1, points, j, points, j + 1)
+        d, s, t = measured
         x_i = points[i] + s * (points[i + 1] - points[i])
         x_j = points[j] + t * (points[j + 1] - points[j])
         normal = (x_i - x_j) / d if d > 1e-12 else np.zeros_like(x_i)
         return d - 2.0 * self.link_radius, x_i, x_j, normal
 
-    def _write_row(self, pair: tuple[int, int]) -> int:
+    def _write_row(self, pair: tuple[int, int], measured=None) -> int:
         """A row for ``pair`` in the next free slot; its index (-1 when none is free)."""
         r = len(self._rows)
         if r >= self.n_rows:
             return -1
         state = self._state
-        d, x_i, x_j, normal = self._pair_geometry(state.points, pair)
+        d, x_i, x_j, normal = self._pair_geometry(state.points, pair, measured)
         grad = state.attached_point_gradients(
             np.array(pair), np.array([x_i, x_j]), np.array([normal, -normal])
         ).sum(axis=0)
