@@ -20,6 +20,7 @@ from hrqp.metrics import MetricsRecorder, RunMetrics
 from hrqp.obstacles import ObstacleSet
 from hrqp.scenarios import Built, Scenario, build
 from hrqp.simulation import Recorder, RunEnd, Sample, Trajectory, run_loop
+from hrqp.solids import Solid
 
 FloatArray = NDArray[np.float64]
 
@@ -57,6 +58,10 @@ class RunResult:
         Per-tick status codes of the QP controller (empty for the laws).
     metrics
         The run's :class:`~hrqp.metrics.RunMetrics`.
+    solids
+        The scene's solid obstacles (:mod:`hrqp.solids`; static), included in ``clearance``.
+    link_radius
+        The links' half thickness (m), as the clearances take it.
     """
 
     scenario: Scenario
@@ -74,6 +79,8 @@ class RunResult:
     tick_seconds: FloatArray
     statuses: list[str]
     metrics: RunMetrics
+    solids: tuple[Solid, ...] = ()
+    link_radius: float = 0.0
 
     def summary(self) -> dict[str, object]:
         """What ran and its metrics, JSON-ready (``metrics.json``)."""

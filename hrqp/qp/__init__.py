@@ -26,6 +26,7 @@ from hrqp.qp.limits import (
     combine_bounds,
 )
 from hrqp.qp.self_clearance import SelfClearanceLimit
+from hrqp.qp.solid_clearance import SolidClearanceLimit
 
 __all__ = [
     "CLARABEL_SETTINGS",
@@ -49,6 +50,7 @@ __all__ = [
     "QpsolversBackend",
     "RowLimit",
     "SelfClearanceLimit",
+    "SolidClearanceLimit",
     "SolveStatus",
     "SparseFormulation",
     "StepCheck",
