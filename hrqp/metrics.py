@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -19,17 +19,90 @@ from hrqp.arm import Arm
 from hrqp.electric import min_clearance
 from hrqp.kinematics import ChainState
 from hrqp.obstacles import ObstacleSet
+from hrqp.selfcollision import close_pairs
 from hrqp.simulation import Sample
+from hrqp.solids import LinkGeometry, Solid, min_solid_distance
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["LIMIT_TOL", "MetricsRecorder", "RunMetrics"]
+__all__ = ["LIMIT_TOL", "Clearances", "MetricsRecorder", "RunMetrics", "SceneClearance"]
 
 LIMIT_TOL = 1e-9
 """Excess over a position (rad, m) or speed (rad/s, m/s) limit that counts as a violation."""
 
 TIMING_FIELDS = ("tick_us_median", "tick_us_p95", "tick_us_p99")
 """The fields that differ between identical runs (wall time)."""
+
+SELF_REACH = 0.5
+"""How far (m, surface to surface) the self-distance is measured; farther pairs read ``inf``."""
+
+
+class Clearances(NamedTuple):
+    """A chain state's smallest distances (m, surfaces; ``inf`` where nothing is near)."""
+
+    obstacles: float
+    """To the charged obstacles (points, lines)."""
+    solids: float
+    """To the solid obstacles (coal)."""
+    self_distance: float
+    """Between non-adjacent links (``inf`` when not measured or none within ``SELF_REACH``)."""
+    self_intersections: int
+    """Pairs of non-adjacent links that intersect (surface distance < 0)."""
+
+    @property
+    def minimum(self) -> float:
+        """The smallest clearance to anything outside the chain."""
+        return min(self.obstacles, self.solids)
+
+
+class SceneClearance:
+    """Measures a state's :class:`Clearances`: charges, solids and, if asked, the chain itself.
+
+    Parameters
+    ----------
+    arm
+        The arm.
+    obstacles
+        The charged obstacles (``None``: none).
+    solids
+        The solid obstacles.
+    link_radius
+        The links' half thickness (m), subtracted from every distance.
+    self_gap
+        Measure pairs of links ``j - i >= self_gap`` (``None``: the chain against itself is not
+        measured).
+    """
+
+    def __init__(
+        self,
+        arm: Arm,
+        obstacles: ObstacleSet | None = None,
+        solids: tuple[Solid, ...] = (),
+        link_radius: float = 0.0,
+        self_gap: int | None = None,
+    ) -> None:
+        self.obstacles = obstacles if obstacles is not None and len(obstacles) else None
+        self.solids = tuple(solids)
+        self.link_radius = float(link_radius)
+        self.self_gap = self_gap
+        self._geometry = LinkGeometry(arm.link_lengths(), link_radius) if solids else None
+
+    def measure(self, state: ChainState) -> Clearances:
+        """The state's clearances."""
+        r = self.link_radius
+        charged = math.inf
+        if self.obstacles is not None:
+            charged = min_clearance(state, self.obstacles) - r
+        solid = math.inf
+        if self._geometry is not None:
+            solid = min_solid_distance(state.points, self.solids, self._geometry)
+        own, crossing = math.inf, 0
+        if self.self_gap is not None:
+            near = close_pairs(state.points, SELF_REACH + 2.0 * r, self.self_gap)
+            surface = near.distance - 2.0 * r
+            own = float(surface.min()) if surface.size else math.inf
+            crossing = int((surface < 0.0).sum())
+        return Clearances(charged, solid, own, crossing)
 
 
 @dataclass(frozen=True)
@@ -66,6 +139,9 @@ class RunMetrics:
         Largest orientation error of a pose task over the samples (rad; ``None``: no pose task).
     max_path_deviation
         Largest deviation of the body from a follow-the-leader path (m; ``None``: no such task).
+    min_self_distance, self_intersections
+        Smallest distance between non-adjacent links (m, within ``SELF_REACH``) and the number
+        of (sample, pair) intersections (``None``: the chain against itself not measured).
     """
 
     ticks: int
@@ -86,6 +162,8 @@ class RunMetrics:
     iterations_max: float
     max_orientation_error: float | None = None
     max_path_deviation: float | None = None
+    min_self_distance: float | None = None
+    self_intersections: int | None = None
 
     @classmethod
     def empty(cls) -> RunMetrics:
@@ -133,6 +211,8 @@ class MetricsRecorder:
         The controller of a task scenario (:class:`hrqp.tasking.TaskController`), whose
         ``orientation_error(state)`` and ``path_deviation(state)`` are recorded at each sample
         (on the sample's own state).
+    scene
+        What the clearances are measured to (default: ``obstacles`` alone).
     """
 
     def __init__(
@@ -142,12 +222,15 @@ class MetricsRecorder:
         *,
         return_to_start: bool = False,
         measures: Any = None,
+        scene: SceneClearance | None = None,
     ) -> None:
         self.arm = arm
         self.measures = measures
         self._orientation: float | None = None
         self._deviation: float | None = None
-        self.obstacles = obstacles if obstacles is not None and len(obstacles) else None
+        self.scene = SceneClearance(arm, obstacles) if scene is None else scene
+        self._self_distance = math.inf
+        self._self_intersections = 0
         self.return_to_start = return_to_start
         self._errors: list[float] = []
         self._ticks: list[float] = []
@@ -173,8 +256,10 @@ class MetricsRecorder:
         over = np.maximum(theta - arm.position_upper, arm.position_lower - theta)
         self._violations += int((over > LIMIT_TOL).sum())
         self._position_excess = max(self._position_excess, float(over.max(initial=0.0)))
-        if self.obstacles is not None:
-            self._clearance = min(self._clearance, min_clearance(state, self.obstacles))
+        seen = self.scene.measure(state)
+        self._clearance = min(self._clearance, seen.minimum)
+        self._self_distance = min(self._self_distance, seen.self_distance)
+        self._self_intersections += seen.self_intersections
         if sample.qdot is None:
             return
         self._ticks.append(sample.tick_seconds)
@@ -223,4 +308,8 @@ class MetricsRecorder:
             iterations_max=float(its.max()) if reported else nan,
             max_orientation_error=self._orientation,
             max_path_deviation=self._deviation,
+            min_self_distance=self._self_distance if self.scene.self_gap is not None else None,
+            self_intersections=(
+                self._self_intersections if self.scene.self_gap is not None else None
+            ),
         )

@@ -206,11 +206,20 @@ def animate_run(result: RunResult, path: str | Path, *, frames: int = 60, fps: i
 
 
 def write_figures(result: RunResult, out: str | Path, *, gif: bool = True) -> list[Path]:
-    """The run's figure (``<scenario>.png``) and, with ``gif``, its animation, under ``out``."""
+    """The run's figure (``<scenario>.png``) and, with ``gif``, its animation, under ``out``.
+
+    A spatial run (3-D chain points) gets the 3-D figure and animation of
+    :mod:`hrqp.plotting3d`, the solids drawn as surfaces.
+    """
     out = Path(out)
-    written = [plot_run(result, out / f"{result.scenario.name}.png")]
+    plot, animate = plot_run, animate_run
+    if result.points.shape[2] == 3:
+        from hrqp import plotting3d  # lazily: it imports this module
+
+        plot, animate = plotting3d.plot_run_3d, plotting3d.animate_run_3d
+    written = [plot(result, out / f"{result.scenario.name}.png")]
     if gif:
-        written.append(animate_run(result, out / f"{result.scenario.name}.gif"))
+        written.append(animate(result, out / f"{result.scenario.name}.gif"))
     return written
 
 

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hrqp.electric import min_clearance
-from hrqp.metrics import MetricsRecorder, RunMetrics
+from hrqp.metrics import MetricsRecorder, RunMetrics, SceneClearance
 from hrqp.obstacles import ObstacleSet
 from hrqp.scenarios import Built, Scenario, build
 from hrqp.simulation import Recorder, RunEnd, Sample, Trajectory, run_loop
@@ -95,10 +95,14 @@ class RunResult:
 
 
 class SceneRecorder:
-    """Chain points, obstacle positions, clearance and status codes at every sample."""
+    """Chain points, obstacle positions, clearance and status codes at every sample.
 
-    def __init__(self, obstacles: ObstacleSet) -> None:
+    ``scene`` measures the clearance (default: to ``obstacles`` alone).
+    """
+
+    def __init__(self, obstacles: ObstacleSet, scene: SceneClearance | None = None) -> None:
         self.obstacles = obstacles
+        self.scene = scene
         self.points: list[FloatArray] = []
         self.obstacle_points: list[FloatArray] = []
         self.obstacle_segments: list[FloatArray] = []
@@ -111,7 +115,10 @@ class SceneRecorder:
         self.points.append(state.points.copy())
         self.obstacle_points.append(obstacles.points.copy())
         self.obstacle_segments.append(np.stack([obstacles.seg_starts, obstacles.seg_ends], 1))
-        self.clearance.append(min_clearance(state, obstacles))
+        if self.scene is None:
+            self.clearance.append(min_clearance(state, obstacles))
+        else:
+            self.clearance.append(self.scene.measure(state).minimum)
         status = sample.status
         if sample.qdot is not None and status is not None:
             self.statuses.append(str(status.code.value))
@@ -129,12 +136,12 @@ def run_scenario(scenario: Scenario, *, progress: bool = False) -> RunResult:
     """
     built = build(scenario)
     arm, obstacles = built.arm, built.obstacles
-    trajectory, scene = Trajectory(), SceneRecorder(obstacles)
+    trajectory, scene = Trajectory(), SceneRecorder(obstacles, built.scene)
     metrics = MetricsRecorder(
         arm,
-        obstacles,
         return_to_start=scenario.task.return_to_start,
         measures=built.measures,
+        scene=built.scene,
     )
     recorders: list = [trajectory, scene, metrics]
     with ExitStack() as stack:
@@ -160,6 +167,8 @@ def run_scenario(scenario: Scenario, *, progress: bool = False) -> RunResult:
         series.tick_seconds,
         scene.statuses,
         metrics.result(),
+        built.solids,
+        built.link_radius,
     )
 
 
@@ -168,9 +177,9 @@ def run_metrics(scenario: Scenario) -> RunMetrics:
     built = build(scenario)
     metrics = MetricsRecorder(
         built.arm,
-        built.obstacles,
         return_to_start=scenario.task.return_to_start,
         measures=built.measures,
+        scene=built.scene,
     )
     run_built(built, scenario, [metrics])
     return metrics.result()

@@ -67,15 +67,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 from numpy.typing import NDArray
 
 from hrqp.arm import Arm
 from hrqp.electric import ElectricPotential
 from hrqp.errors import HrqpError, ScenarioError
 from hrqp.laws import GradientProjection, ImpedanceExtrapolation, PseudoInverse
+from hrqp.metrics import SceneClearance
 from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge, box, polygon, wall
 from hrqp.potentials import Field, Potential, StiffnessPotential
+from hrqp.self_field import SelfRepulsion
 from hrqp.simulation import Sample, run_loop
+from hrqp.solids import Box, Capsule, Cylinder, Mesh, Solid, Sphere, pipe
 
 FloatArray = NDArray[np.float64]
 
@@ -84,6 +88,8 @@ __all__ = [
     "ControllerSpec",
     "ObstacleSpec",
     "Scenario",
+    "SelfCollisionSpec",
+    "SolidSpec",
     "TaskSpec",
     "build",
     "find_scenario",
@@ -200,6 +206,8 @@ class ArmSpec:
     velocity: float | None = None
     initial: float | FloatArray = 0.0
     settle: bool = False
+    radius: float = 0.0
+    """The links' half thickness (m): every clearance is to the links' surfaces."""
 
 
 @dataclass(frozen=True)
@@ -210,6 +218,29 @@ class ObstacleSpec:
     params: dict[str, Any]
     path: FloatArray | None = None
     times: FloatArray | None = None
+
+
+@dataclass(frozen=True)
+class SolidSpec:
+    """One solid obstacle (:mod:`hrqp.solids`) and the surface charge density of its field."""
+
+    type: str
+    params: dict[str, Any]
+    density: float = 1.0
+
+
+@dataclass(frozen=True)
+class SelfCollisionSpec:
+    """The chain against itself: the repulsion that joins ``V`` and the QP's rows."""
+
+    min_gap: int = 2
+    repulsion: bool = True
+    k: float = 1.0
+    link_charge: float = 1.0
+    cutoff: float = 0.3
+    rows: bool = True
+    d_safe: float = 0.02
+    d_influence: float = 0.15
 
 
 @dataclass(frozen=True)
@@ -274,6 +305,8 @@ class Scenario:
     electric_k: float = 1.0
     link_charge: float | FloatArray = 1.0
     obstacles: tuple[ObstacleSpec, ...] = ()
+    solids: tuple[SolidSpec, ...] = ()
+    self_collision: SelfCollisionSpec | None = None
     description: str = ""
     source: Path | None = field(default=None, compare=False)
 
@@ -357,6 +390,7 @@ def _read_arm(table: _Table, base: Path) -> ArmSpec:
         velocity=table.number("velocity", None, low=0.0, strict_low=True),
         initial=table.scalar_or_array("initial", 0.0),
         settle=table.boolean("settle", False),
+        radius=table.number("radius", 0.0, low=0.0),
     )
     if kind != "urdf" and (spec.root is not None or spec.locked is not None):
         raise ScenarioError("[arm]: root and locked apply to kind = 'urdf' only")
@@ -399,6 +433,56 @@ def _read_obstacle(table: _Table) -> ObstacleSpec:
         raise ScenarioError(f"{table.where}: only point obstacles take a path")
     table.done()
     return ObstacleSpec(kind, params, path, times)
+
+
+_SOLID_KEYS = {
+    "sphere": ("center", "radius"),
+    "box": ("center", "size", "rpy"),
+    "capsule": ("start", "end", "radius"),
+    "cylinder": ("start", "end", "radius"),
+    "pipe": ("axis", "radius", "sides"),
+    "mesh": ("file", "scale"),
+}
+
+
+def _read_solid(table: _Table, base: Path) -> SolidSpec:
+    kind = table.text("type", _REQUIRED, tuple(_SOLID_KEYS))
+    params: dict[str, Any] = {}
+    for key in _SOLID_KEYS[kind]:
+        if key == "radius":
+            params[key] = table.number(key, _REQUIRED, low=0.0, strict_low=True)
+        elif key == "scale":
+            params[key] = table.number(key, 1.0, low=0.0, strict_low=True)
+        elif key == "sides":
+            params[key] = table.integer(key, 16, low=3)
+        elif key == "file":
+            params[key] = (base / table.text(key, _REQUIRED)).resolve()
+            if not params[key].is_file():
+                raise ScenarioError(f"{table.where}.file: file not found: {params[key]}")
+        elif key == "rpy":
+            params[key] = table.array(key, [0.0, 0.0, 0.0], width=3)
+        else:
+            params[key] = table.array(key, _REQUIRED, ndim=2 if key == "axis" else 1, width=3)
+    density = table.number("density", 1.0, low=0.0)
+    table.done()
+    return SolidSpec(kind, params, density)
+
+
+def _read_self_collision(table: _Table) -> SelfCollisionSpec:
+    spec = SelfCollisionSpec(
+        min_gap=table.integer("min_gap", 2, low=2),
+        repulsion=table.boolean("repulsion", True),
+        k=table.number("k", 1.0, low=0.0, strict_low=True),
+        link_charge=table.number("link_charge", 1.0, low=0.0),
+        cutoff=table.number("cutoff", 0.3, low=0.0, strict_low=True),
+        rows=table.boolean("rows", True),
+        d_safe=table.number("d_safe", 0.02, low=0.0),
+        d_influence=table.number("d_influence", 0.15, low=0.0, strict_low=True),
+    )
+    if spec.d_safe >= spec.d_influence:
+        raise ScenarioError("[self_collision]: d_safe must be < d_influence")
+    table.done()
+    return spec
 
 
 def _frame(table: _Table, key: str) -> str | int:
@@ -535,6 +619,16 @@ def load_scenario(path: str | Path) -> Scenario:
     obstacles = tuple(
         _read_obstacle(_Table(o, f"[[obstacles]] #{i + 1}")) for i, o in enumerate(raw_obstacles)
     )
+    raw_solids = top._get("solids", [])
+    if not isinstance(raw_solids, list):
+        raise ScenarioError("solids must be an array of tables ([[solids]])")
+    solids = tuple(
+        _read_solid(_Table(s, f"[[solids]] #{i + 1}"), base) for i, s in enumerate(raw_solids)
+    )
+    raw_self = top._get("self_collision", None)
+    self_collision = None
+    if raw_self is not None:
+        self_collision = _read_self_collision(_Table(raw_self, "[self_collision]"))
     scenario = Scenario(
         name=top.text("name", path.stem),
         description=top.text("description", ""),
@@ -548,6 +642,8 @@ def load_scenario(path: str | Path) -> Scenario:
         electric_k=electric_k,
         link_charge=link_charge,
         obstacles=obstacles,
+        solids=solids,
+        self_collision=self_collision,
         source=path,
     )
     top.done()
@@ -567,6 +663,18 @@ class Built:
     reference: Callable[[float], tuple[FloatArray, FloatArray | None]]
     measures: Any = None
     """A task scenario's controller, which measures its tasks (``None`` otherwise)."""
+    solids: tuple[Solid, ...] = ()
+    """The solid obstacles (static)."""
+    link_radius: float = 0.0
+    """The links' half thickness (m)."""
+    self_collision: SelfCollisionSpec | None = None
+    """The chain against itself, if the scenario asks for it."""
+
+    @property
+    def scene(self) -> SceneClearance:
+        """What the run's clearances are measured to."""
+        gap = None if self.self_collision is None else self.self_collision.min_gap
+        return SceneClearance(self.arm, self.obstacles, self.solids, self.link_radius, gap)
 
 
 def _make_arm(spec: ArmSpec) -> Arm:
@@ -624,6 +732,40 @@ def _make_obstacles(specs: tuple[ObstacleSpec, ...]) -> ObstacleSet:
     return ObstacleSet(items)
 
 
+def _make_solids(specs: tuple[SolidSpec, ...]) -> list[Solid]:
+    """The solids, each with its spec (a pipe is several sections)."""
+    made: list[Solid] = []
+    for spec in specs:
+        p = spec.params
+        if spec.type == "sphere":
+            made.append(Sphere(p["center"], p["radius"]))
+        elif spec.type == "box":
+            made.append(Box(p["center"], p["size"], pin.rpy.rpyToMatrix(p["rpy"])))
+        elif spec.type in ("capsule", "cylinder"):
+            kind = Capsule if spec.type == "capsule" else Cylinder
+            made.append(kind(p["start"], p["end"], p["radius"]))
+        elif spec.type == "pipe":
+            made.extend(pipe(p["axis"], p["radius"], sides=p["sides"]))
+        else:
+            made.append(Mesh.load(p["file"], p["scale"]))
+    return made
+
+
+def _solid_charges(solids: list[Solid], specs: tuple[SolidSpec, ...]) -> ObstacleSet:
+    """The solids' charges (:meth:`hrqp.solids.Solid.charges`) at each spec's density."""
+    made = iter(solids)
+    charges: list[PointCharge | LineCharge] = []
+    for spec in specs:
+        count = 1
+        if spec.type == "pipe":
+            count = len(spec.params["axis"]) - 1
+        for _ in range(count):
+            solid = next(made)
+            if spec.density > 0.0:
+                charges.extend(solid.charges(spec.density))
+    return ObstacleSet(charges)
+
+
 def build(scenario: Scenario) -> Built:
     """Instantiate a scenario's arm, potentials, obstacles, controller and reference.
 
@@ -653,14 +795,26 @@ def _build(scenario: Scenario) -> Built:
     obstacles = _make_obstacles(scenario.obstacles)
     if len(obstacles):
         terms.append(ElectricPotential(arm, obstacles, scenario.link_charge, scenario.electric_k))
+    solids = _make_solids(scenario.solids)
+    if solids and arm.task_dim != 3:
+        raise ScenarioError("[[solids]] need a spatial arm (kind = 'snake' or a spatial URDF)")
+    charges = _solid_charges(solids, scenario.solids)
+    if len(charges):
+        terms.append(ElectricPotential(arm, charges, scenario.link_charge, scenario.electric_k))
+    own = scenario.self_collision
+    if own is not None and own.repulsion:
+        terms.append(
+            SelfRepulsion(arm, own.k, own.link_charge, cutoff=own.cutoff, min_gap=own.min_gap)
+        )
     potential = Field(terms) if len(terms) > 1 else terms[0]
+    extra = {"solids": tuple(solids), "link_radius": scenario.arm.radius, "self_collision": own}
     task = scenario.task
     spec = scenario.controller
     if task.kind in ("pose", "follow") or task.levels:
         if scenario.arm.settle:
             raise ScenarioError("[arm].settle applies to tip-position tasks only")
-        controller, reference = _task_controller(arm, potential, obstacles, scenario, q_init)
-        return Built(arm, q_init, potential, obstacles, controller, reference, controller)
+        controller, reference = _task_controller(arm, potential, obstacles, scenario, q_init, extra)
+        return Built(arm, q_init, potential, obstacles, controller, reference, controller, **extra)
     start = arm.tip_position(q_init)
     if task.kind == "hold":
         reference = lambda t: (start, None)  # noqa: E731
@@ -673,8 +827,8 @@ def _build(scenario: Scenario) -> Built:
         obstacles.update(0.0)
         q_init = _settle(arm, potential, reference(0.0)[0], q_init, scenario.dt, spec)
 
-    controller = make_controller(arm, potential, obstacles, spec)
-    return Built(arm, q_init, potential, obstacles, controller, reference)
+    controller = make_controller(arm, potential, obstacles, spec, **extra)
+    return Built(arm, q_init, potential, obstacles, controller, reference, **extra)
 
 
 def _main_task(arm: Arm, task: TaskSpec, gain: float) -> Any:
@@ -702,7 +856,12 @@ def _main_task(arm: Arm, task: TaskSpec, gain: float) -> Any:
 
 
 def _task_controller(
-    arm: Arm, potential: Potential, obstacles: ObstacleSet, scenario: Scenario, q: FloatArray
+    arm: Arm,
+    potential: Potential,
+    obstacles: ObstacleSet,
+    scenario: Scenario,
+    q: FloatArray,
+    extra: Mapping[str, Any],
 ) -> tuple[Any, Callable[[float], tuple]]:
     """The hierarchical controller of a task scenario and its reference."""
     from hrqp.priorities import PriorityProjection
@@ -723,7 +882,7 @@ def _task_controller(
     elif spec.law == "qp":
         if spec.solver not in ("clarabel", "osqp"):
             raise ScenarioError("[controller].solver must be clarabel or osqp for task levels")
-        limits = _make_limits(arm, obstacles, spec)
+        limits = _make_limits(arm, obstacles, spec, **extra)
         law = HierarchicalQP(
             arm, levels, potential, limits, alpha=spec.null_gain, solver=spec.solver
         )
@@ -798,8 +957,15 @@ def make_controller(
     spec: ControllerSpec,
     *,
     fallback: str | None = "clarabel",
+    solids: tuple[Solid, ...] = (),
+    link_radius: float = 0.0,
+    self_collision: SelfCollisionSpec | None = None,
 ) -> Any:
-    """The law or QP controller that ``spec`` names (``fallback``: the QP's second backend)."""
+    """The law or QP controller that ``spec`` names (``fallback``: the QP's second backend).
+
+    A QP's rows: the charged obstacles' and the solids' clearance (with ``spec.d_safe``) and
+    the chain's own (``self_collision.rows``), all to links ``link_radius`` thick.
+    """
     common = {"task_gain": spec.task_gain, "clearance_fraction": spec.clearance_fraction}
     if spec.law == "pseudo_inverse":
         return PseudoInverse(arm, task_gain=spec.task_gain)
@@ -809,25 +975,50 @@ def make_controller(
         return ImpedanceExtrapolation(arm, potential, task_gain=spec.task_gain)
     from hrqp.qp import QPController
 
-    limits = _make_limits(arm, obstacles, spec)
+    limits = _make_limits(arm, obstacles, spec, solids, link_radius, self_collision)
     return QPController(
         arm, potential, spec.solver, limits, null_gain=spec.null_gain, fallback=fallback, **common
     )
 
 
-def _make_limits(arm: Arm, obstacles: ObstacleSet, spec: ControllerSpec) -> list[Any]:
+def _make_limits(
+    arm: Arm,
+    obstacles: ObstacleSet,
+    spec: ControllerSpec,
+    solids: tuple[Solid, ...] = (),
+    link_radius: float = 0.0,
+    self_collision: SelfCollisionSpec | None = None,
+) -> list[Any]:
     """The QP's limits: the URDF's speed and position limits, the clearance rows if asked."""
-    from hrqp.qp import ClearanceLimit, PositionLimit, VelocityLimit
+    from hrqp.qp import (
+        ClearanceLimit,
+        PositionLimit,
+        SelfClearanceLimit,
+        SolidClearanceLimit,
+        VelocityLimit,
+    )
 
     limits: list[Any] = [VelocityLimit(arm), PositionLimit(arm)]
+    damper = {
+        "safety_distance": spec.d_safe,
+        "influence_distance": spec.d_influence,
+        "gain": spec.xi,
+        "link_radius": link_radius,
+    }
     if spec.d_safe is not None and len(obstacles):
+        limits.append(ClearanceLimit(arm, obstacles, **damper))
+    if spec.d_safe is not None and solids:
+        limits.append(SolidClearanceLimit(arm, solids, **damper))
+    if self_collision is not None and self_collision.rows:
+        own = self_collision
         limits.append(
-            ClearanceLimit(
+            SelfClearanceLimit(
                 arm,
-                obstacles,
-                safety_distance=spec.d_safe,
-                influence_distance=spec.d_influence,
+                safety_distance=own.d_safe,
+                influence_distance=own.d_influence,
                 gain=spec.xi,
+                link_radius=link_radius,
+                min_gap=own.min_gap,
             )
         )
     return limits

@@ -40,13 +40,28 @@ from hrqp.qp.limits import RowLimit, StepCheck
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-__all__ = ["CORRECTION_TOL", "GUARANTEE_TOL", "ClearanceLimit", "Damper"]
+__all__ = ["CORRECTION_TOL", "GUARANTEE_TOL", "ClearanceLimit", "Damper", "kept_distance"]
 
 GUARANTEE_TOL = 1e-6
 """Largest shortfall (m) below ``d_s`` that a checked step may leave (the stated guarantee)."""
 
+MEASURE_TOL = 1e-9
+"""Loss (m) of a pair's distance over a step that counts as none (the distances' rounding)."""
+
 CORRECTION_TOL = 1e-7
 """Shortfall (m) below a pair's required distance from which its row is corrected."""
+
+
+@numba.njit(cache=True, inline="always")
+def kept_distance(before: float, d_s: float) -> float:
+    """The distance a checked step must keep for a pair ``before`` (m) apart: the guarantee.
+
+    At or above ``d_s``: ``d_s - GUARANTEE_TOL``. Below it: no closer than before, and never
+    out of the band ``[d_s - GUARANTEE_TOL, d_s)`` once in it; so a pair cannot creep inwards
+    by a sub-tolerance loss tick after tick.
+    """
+    return min(before - MEASURE_TOL, d_s - GUARANTEE_TOL)
+
 
 CONTACT_SEPARATION = 1e-12
 """Centre-line separation (m) below which a pair has no direction (its row is zero)."""
@@ -356,7 +371,7 @@ def _check_step(
                 continue
             end = _pair_distance(after, k, moved, n_obs, o) - radii[o] - link_radius
             low = min(low, end)
-            if end < min(d, d_s) - GUARANTEE_TOL:
+            if end < kept_distance(d, d_s):
                 safe = False
             predicted = end
             if r >= 0:

@@ -32,7 +32,14 @@ from numpy.typing import NDArray
 from hrqp.arm import Arm
 from hrqp.errors import ParameterError
 from hrqp.kinematics import ChainState
-from hrqp.qp.clearance import CORRECTION_FACTOR, CORRECTION_TOL, GUARANTEE_TOL, SLACK, Damper
+from hrqp.qp.clearance import (
+    CORRECTION_FACTOR,
+    CORRECTION_TOL,
+    GUARANTEE_TOL,
+    SLACK,
+    Damper,
+    kept_distance,
+)
 from hrqp.qp.limits import RowLimit, StepCheck
 
 FloatArray = NDArray[np.float64]
@@ -185,7 +192,7 @@ class PairClearance(RowLimit):
         for pair in sorted(ends, key=repr):
             before, end = self._distance_before(pair), ends[pair].distance
             low = min(low, end)
-            if end < min(before, d_s) - GUARANTEE_TOL:
+            if end < kept_distance(before, d_s):
                 safe = False
             r = self._rows.get(pair, -1)
             slack = max(CORRECTION_TOL, SLACK * self.rate * dt * abs(before - d_s))
