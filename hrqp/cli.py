@@ -54,6 +54,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario).with_controller(args.controller, args.solver)
     if args.duration_factor != 1.0:
         scenario = scenario.shortened(args.duration_factor)
+    if args.self_collision == "off":
+        scenario = scenario.without_self_collision()
     from hrqp.plotting import write_figures
 
     result = run_scenario(scenario, progress=not args.quiet)
@@ -215,6 +217,12 @@ def _add_run(sub: Any) -> None:
         type=float,
         default=1.0,
         help="run this fraction of the scenario (times scaled alike)",
+    )
+    run.add_argument(
+        "--self-collision",
+        choices=("on", "off"),
+        default="on",
+        help="off: without the scenario's self-repulsion and self-clearance rows (still measured)",
     )
     run.add_argument("--no-gif", action="store_true", help="skip the animation")
     run.add_argument("--quiet", action="store_true", help="no progress bar")

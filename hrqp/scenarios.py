@@ -326,6 +326,16 @@ class Scenario:
             spec = replace(spec, solver=solver)
         return replace(self, controller=spec)
 
+    def without_self_collision(self) -> Scenario:
+        """A copy without the self-repulsion and self-clearance rows.
+
+        The chain is still measured against itself: the comparison run of a self-collision
+        scenario.
+        """
+        own = self.self_collision or SelfCollisionSpec()
+        off = replace(own, repulsion=False, rows=False)
+        return replace(self, name=f"{self.name}_no_self_collision", self_collision=off)
+
     def shortened(self, factor: float) -> Scenario:
         """A copy that runs ``factor`` of the duration with the task's times scaled alike."""
         task = self.task

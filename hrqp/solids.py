@@ -364,7 +364,9 @@ class Mesh(Solid):
             model = coal.MeshLoader().load(str(path), factor)
         except Exception as exc:  # coal raises its own exception types from C++
             raise ModelError(f"cannot read mesh {str(path)!r}: {exc}") from exc
-        return cls(np.array(model.vertices()), np.array(model.tri_indices(), dtype=np.int64))
+        faces = [model.tri_indices(i) for i in range(model.num_tris)]
+        faces = np.array([[t[0], t[1], t[2]] for t in faces], dtype=np.int64)
+        return cls(np.array(model.vertices()), faces)
 
     def charges(
         self, density: float = 1.0, spacing: float = DEFAULT_SPACING
@@ -567,6 +569,8 @@ class LinkGeometry:
 
     def distance(self, points: FloatArray, k: int, solid: Solid) -> SolidDistance:
         """Link ``k`` (the segment ``points[k]`` -> ``points[k + 1]``) against ``solid``."""
+        if points.shape[1] != 3:
+            raise ShapeError("solid obstacles need a spatial arm (3-D chain points)")
         _link_frame(points, k, self._frame)
         self._transform.setRotation(self._frame[:3])
         self._transform.setTranslation(self._frame[3])

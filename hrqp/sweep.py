@@ -1,8 +1,10 @@
 """Randomised cluttered scenes and a sweep runner: success rates of controllers, with CIs.
 
-:func:`generate_scene` draws one planar scene from a seed (arm size, obstacle count and kinds,
-target path) as an ordinary :class:`~hrqp.scenarios.Scenario`; the same seed always gives the
-same scene. :func:`run_sweep` runs several controllers on the same scenes and reports, per
+:func:`generate_scene` draws one scene from a seed (arm size, obstacle count and kinds, target
+path) as an ordinary :class:`~hrqp.scenarios.Scenario`; the same seed always gives the same
+scene. ``SceneConfig(dim=2)`` (the default) draws planar arms among charged points, walls and
+boxes; ``dim=3`` draws a spatial snake among solid boxes and capsules (:mod:`hrqp.solids`, exact
+coal distances). :func:`run_sweep` runs several controllers on the same scenes and reports, per
 controller, the success rate (target reached, no collision, no limit violation) with a 95 %
 Wilson score interval (Clopper-Pearson also given).
 
@@ -36,18 +38,30 @@ from hrqp.coulomb import point_segment_distances
 from hrqp.errors import ParameterError, SolverError
 from hrqp.metrics import RunMetrics
 from hrqp.obstacles import box, wall
-from hrqp.scenarios import LAWS, ArmSpec, ControllerSpec, ObstacleSpec, Scenario, TaskSpec
+from hrqp.scenarios import (
+    LAWS,
+    ArmSpec,
+    ControllerSpec,
+    ObstacleSpec,
+    Scenario,
+    SolidSpec,
+    TaskSpec,
+)
+from hrqp.solids import Box, Capsule, LinkGeometry, Solid, min_solid_distance
 
 FloatArray = NDArray[np.float64]
 
 __all__ = [
     "KINDS",
+    "KINDS_3D",
     "ControllerSummary",
     "EpisodeResult",
     "SceneConfig",
     "SweepResult",
     "clopper_pearson_interval",
     "generate_scene",
+    "generate_scene_3d",
+    "plot_sweep",
     "run_episode",
     "run_sweep",
     "wilson_interval",
@@ -55,7 +69,17 @@ __all__ = [
 ]
 
 KINDS = ("point", "wall", "box")
-"""Obstacle kinds the generator draws from."""
+"""Obstacle kinds the planar generator draws from."""
+
+KINDS_3D = ("box", "capsule")
+"""Solid kinds the 3-D generator draws from: boxes (random size and orientation) and capsules
+(beams)."""
+
+LINK_RADIUS_3D = 0.02
+"""The 3-D snake's link half thickness (m)."""
+
+D_SAFE_3D, D_INFLUENCE_3D = 0.03, 0.15
+"""The QP's clearance rows in 3-D scenes: safety and influence distances (m)."""
 
 _BLAS_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
 
@@ -68,13 +92,15 @@ class SceneConfig:
     Attributes
     ----------
     links
-        Links of the planar arm.
+        Links of the arm (planar; in 3-D a snake of alternating yaw/pitch joints, >= 3 links).
     total_length
-        Arm length (m); ``link_length = total_length / links``.
+        Arm length (m); ``link_length = total_length / links``. Default: 5 m in 2-D,
+        ``0.1 * links`` in 3-D.
     obstacles
         Obstacles per scene (fewer if they cannot be placed clear of the arm and the path).
     kinds
-        Obstacle kinds to draw from (:data:`KINDS`).
+        Obstacle kinds to draw from: :data:`KINDS` in 2-D, :data:`KINDS_3D` in 3-D (default:
+        all of them).
     duration
         Episode length (s): the tip moves for ``duration - hold`` s, then holds the goal.
     hold
@@ -86,31 +112,55 @@ class SceneConfig:
     velocity
         Joint speed limit (rad/s).
     margin
-        Least distance (m) of every obstacle from the initial arm, the target path and the goal.
+        Least distance (m) of every obstacle from the initial arm, the target path and the goal
+        (in 3-D surface to surface, the links :data:`LINK_RADIUS_3D` thick, and the path at
+        least ``margin + LINK_RADIUS_3D`` from every solid). Default: 0.2 m in 2-D,
+        ``2 * D_SAFE_3D`` = 0.06 m in 3-D (above the QP's ``d_s``).
     reach_tolerance
         Final tip error (m) below which the target counts as reached.
+    dim
+        2: planar scenes (the original generator, unchanged: same seed, same scene); 3: a
+        spatial snake among solids (:func:`generate_scene_3d`).
     """
 
     links: int = 10
-    total_length: float = 5.0
+    total_length: float | None = None
     obstacles: int = 4
-    kinds: tuple[str, ...] = KINDS
+    kinds: tuple[str, ...] | None = None
     duration: float = 3.0
     hold: float = 1.0
     dt: float = 0.01
     joint_limit: float = 1.2
     velocity: float = 2.0
-    margin: float = 0.2
+    margin: float | None = None
     reach_tolerance: float = 0.02
+    dim: int = 2
 
     def __post_init__(self) -> None:
-        if self.links < 1 or self.obstacles < 0:
-            raise ParameterError("links must be >= 1 and obstacles >= 0")
-        bad = set(self.kinds) - set(KINDS)
+        if self.dim not in (2, 3):
+            raise ParameterError(f"dim must be 2 or 3, got {self.dim!r}")
+        planar = self.dim == 2
+        defaults = {
+            "total_length": 5.0 if planar else 0.1 * self.links,
+            "kinds": KINDS if planar else KINDS_3D,
+            "margin": 0.2 if planar else 2.0 * D_SAFE_3D,
+        }
+        for name, value in defaults.items():
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, value)
+        object.__setattr__(self, "kinds", tuple(self.kinds))
+        if self.links < (1 if planar else 3) or self.obstacles < 0:
+            raise ParameterError("links must be >= 1 (>= 3 in 3-D) and obstacles >= 0")
+        allowed = KINDS if planar else KINDS_3D
+        bad = set(self.kinds) - set(allowed)
         if bad or not self.kinds:
-            raise ParameterError(f"obstacle kinds must be among {KINDS}, got {self.kinds}")
+            raise ParameterError(
+                f"obstacle kinds must be among {allowed} for dim = {self.dim}, got {self.kinds}"
+            )
         if not 0.0 <= self.hold < self.duration:
             raise ParameterError("need 0 <= hold < duration")
+        if self.total_length <= 0.0 or self.margin < 0.0:
+            raise ParameterError("need total_length > 0 and margin >= 0")
 
 
 def _polyline_samples(vertices: FloatArray, step: float) -> FloatArray:
@@ -198,11 +248,12 @@ def _place_obstacles(
 def generate_scene(config: SceneConfig, seed: int) -> Scenario:
     """One random cluttered scene, fully determined by ``config`` and ``seed``.
 
-    The arm (base at the origin, pointing up, a gentle random bend) moves its tip along a
-    minimum-jerk path through a random via point to a random goal inside the workspace, then
-    holds the goal. Obstacles (points, walls, boxes, all charged) are placed by rejection
-    sampling at least ``config.margin`` from the initial arm, the path and the goal; the QP
-    controller gets hard clearance rows for them (``d_s = 0.05``, ``d_i = 0.3`` m).
+    ``config.dim = 3``: :func:`generate_scene_3d`. Otherwise (planar) the arm (base at the
+    origin, pointing up, a gentle random bend) moves its tip along a minimum-jerk path through
+    a random via point to a random goal inside the workspace, then holds the goal. Obstacles
+    (points, walls, boxes, all charged) are placed by rejection sampling at least
+    ``config.margin`` from the initial arm, the path and the goal; the QP controller gets hard
+    clearance rows for them (``d_s = 0.05``, ``d_i = 0.3`` m).
 
     Parameters
     ----------
@@ -211,6 +262,8 @@ def generate_scene(config: SceneConfig, seed: int) -> Scenario:
     seed
         Seed of :func:`numpy.random.default_rng`.
     """
+    if config.dim == 3:
+        return generate_scene_3d(config, seed)
     rng = np.random.default_rng(seed)
     n, length = config.links, config.total_length
     link = length / n
@@ -244,6 +297,174 @@ def generate_scene(config: SceneConfig, seed: int) -> Scenario:
         stiffness=1.0,
         link_charge=5.0 / n,
         obstacles=tuple(specs),
+    )
+
+
+# ---------------------------------------------------------------------- 3-D scenes
+def _curved_start(rng: np.random.Generator, n: int, joint_limit: float) -> FloatArray:
+    """A gently curved snake configuration (rad): a random heading, then a bend in each plane.
+
+    The yaw joints (even) and the pitch joints (odd) each share a total bend of 0.8-1.8 rad
+    of random sign, with a little noise per joint: never straight (a straight snake is
+    singular for its tip along its axis).
+    """
+    theta = np.empty(n)
+    for first in (0, 1):
+        count = len(theta[first::2])
+        bend = rng.uniform(0.8, 1.8) * rng.choice([-1.0, 1.0])
+        theta[first::2] = bend / count + rng.normal(0.0, 0.03, count)
+    theta[0] = rng.uniform(-0.5, 0.5)  # heading (yaw) of the first link
+    theta[1] = rng.uniform(-0.3, 0.3)  # and its elevation (pitch)
+    return np.clip(theta, -joint_limit + 0.05, joint_limit - 0.05)
+
+
+def _unit(rng: np.random.Generator) -> FloatArray:
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v)
+
+
+def _random_path_3d(rng: np.random.Generator, start: FloatArray, length: float) -> FloatArray:
+    """Start, a via point off the straight line, and a reachable goal ahead of the base (m).
+
+    The goal is 0.45-0.85 of the snake's length from its base, or, one seed in four, at the
+    edge of its reach (0.88-0.95 of the length, the snake nearly straight there).
+    """
+    edge = rng.uniform() < 0.25
+    while True:
+        radius = (rng.uniform(0.88, 0.95) if edge else rng.uniform(0.45, 0.85)) * length
+        azimuth, elevation = rng.uniform(-1.0, 1.0), rng.uniform(-0.6, 0.6)
+        goal = radius * np.array(
+            [
+                math.cos(elevation) * math.cos(azimuth),
+                math.cos(elevation) * math.sin(azimuth),
+                math.sin(elevation),
+            ]
+        )
+        if np.linalg.norm(goal - start) > 0.2 * length:
+            break
+    along = (goal - start) / np.linalg.norm(goal - start)
+    side = _unit(rng)
+    side -= (side @ along) * along
+    side /= np.linalg.norm(side)
+    via = 0.5 * (start + goal) + side * rng.uniform(0.0, 0.15) * length
+    reach = float(np.linalg.norm(via))
+    if reach > 0.85 * length:  # keep the via point well inside the reach
+        via *= 0.85 * length / reach
+    return np.array([start, via, goal])
+
+
+def _random_solid(
+    rng: np.random.Generator, kind: str, center: FloatArray, length: float
+) -> SolidSpec:
+    """A box (random size and orientation) or a capsule (a beam) at ``center`` (m).
+
+    Sized to the snake's ``length`` (m).
+    """
+    if kind == "box":
+        size = rng.uniform(0.06, 0.25, 3) * length
+        rpy = rng.uniform(-math.pi, math.pi, 3)
+        return SolidSpec("box", {"center": center, "size": size, "rpy": rpy})
+    half = 0.5 * rng.uniform(0.3, 0.8) * length
+    axis = _unit(rng)
+    radius = rng.uniform(0.015, 0.04) * length
+    return SolidSpec(
+        "capsule", {"start": center - half * axis, "end": center + half * axis, "radius": radius}
+    )
+
+
+def _solid(spec: SolidSpec) -> Solid:
+    """The :mod:`hrqp.solids` object of a box or capsule spec (as :func:`hrqp.scenarios.build`)."""
+    import pinocchio as pin
+
+    p = spec.params
+    if spec.type == "box":
+        return Box(p["center"], p["size"], pin.rpy.rpyToMatrix(p["rpy"]))
+    return Capsule(p["start"], p["end"], p["radius"])
+
+
+def _place_solids(
+    rng: np.random.Generator, config: SceneConfig, arm: FloatArray, path: FloatArray
+) -> list[SolidSpec]:
+    """Up to ``config.obstacles`` solids by rejection sampling, near the arm and the path.
+
+    Each is centred a random 0.05-0.3 of the length from a random point of the initial arm
+    (``arm``, its chain points) or of the target path (``path``, its waypoints), and kept only
+    if it is more than ``config.margin`` from the arm (surfaces, exact) and more than
+    ``config.margin + LINK_RADIUS_3D`` from every point of the path.
+    """
+    length = config.total_length
+    arm_geometry = LinkGeometry(np.linalg.norm(np.diff(arm, axis=0), axis=1), LINK_RADIUS_3D)
+    path_geometry = LinkGeometry(np.linalg.norm(np.diff(path, axis=0), axis=1), 0.0)
+    anchors = (_polyline_samples(arm, 0.05 * length), _polyline_samples(path, 0.05 * length))
+    specs: list[SolidSpec] = []
+    for _ in range(100 * config.obstacles):
+        if len(specs) == config.obstacles:
+            break
+        kind = str(rng.choice(config.kinds))
+        near = anchors[int(rng.uniform() < 0.6)]
+        anchor = near[rng.integers(len(near))]
+        center = anchor + _unit(rng) * rng.uniform(0.05, 0.3) * length
+        spec = _random_solid(rng, kind, center, length)
+        solid = [_solid(spec)]
+        if (
+            min_solid_distance(arm, solid, arm_geometry) > config.margin
+            and min_solid_distance(path, solid, path_geometry) > config.margin + LINK_RADIUS_3D
+        ):
+            specs.append(spec)
+    return specs
+
+
+def generate_scene_3d(config: SceneConfig, seed: int) -> Scenario:
+    """One random 3-D scene of solids, fully determined by ``config`` and ``seed``.
+
+    A snake of ``config.links`` links (alternating yaw/pitch joints, base at the origin,
+    pointing along +x, links :data:`LINK_RADIUS_3D` thick) starts gently curved
+    (:func:`_curved_start`) and moves its tip along a minimum-jerk path through a random via
+    point to a reachable goal (one seed in four at the edge of the reach), then holds it.
+    ``config.obstacles`` solids, boxes of random size and orientation and capsules (beams),
+    are placed by rejection sampling near the arm and the path, clear of the initial arm and
+    of the whole path by ``config.margin`` (exact coal distances). Their surface charges join
+    the field; the QP gets hard clearance rows to them (``d_s`` = :data:`D_SAFE_3D`, ``d_i`` =
+    :data:`D_INFLUENCE_3D`).
+
+    Parameters
+    ----------
+    config
+        What to draw from (``config.dim`` is not checked: this is the 3-D generator).
+    seed
+        Seed of :func:`numpy.random.default_rng`.
+    """
+    rng = np.random.default_rng(seed)
+    n, length = config.links, config.total_length
+    link = length / n
+    theta = _curved_start(rng, n, config.joint_limit)
+    snake = Arm.snake(n, link)
+    arm_points = snake.points(snake.configuration(theta))
+    waypoints = _random_path_3d(rng, arm_points[-1], length)
+    move = config.duration - config.hold
+    times = np.array([0.0, 0.5 * move, move])
+    specs = _place_solids(rng, config, arm_points, waypoints)
+    return Scenario(
+        name=f"scene3d_{seed}",
+        description=f"random 3-D scene, seed {seed}, {n}-link snake, {len(specs)} solids",
+        dt=config.dt,
+        duration=config.duration,
+        arm=ArmSpec(
+            kind="snake",
+            links=n,
+            link_length=link,
+            lower=-config.joint_limit,
+            upper=config.joint_limit,
+            velocity=config.velocity,
+            initial=theta,
+            radius=LINK_RADIUS_3D,
+        ),
+        task=TaskSpec("waypoints", waypoints, times),
+        controller=ControllerSpec(d_safe=D_SAFE_3D, d_influence=D_INFLUENCE_3D, xi=1.0),
+        stiffness=0.5,
+        electric_k=0.002,
+        link_charge=1.0,
+        solids=tuple(specs),
     )
 
 
@@ -281,7 +502,7 @@ class EpisodeResult:
     seed, controller
         What ran.
     obstacles
-        Obstacles in the scene.
+        Obstacles in the scene (solids in a 3-D scene).
     reached
         Whether the final tip error was below the config's ``reach_tolerance``.
     error
@@ -343,16 +564,17 @@ def run_episode(config: SceneConfig, seed: int, controller: str) -> EpisodeResul
 
     law, solver = _parse_controller(controller)
     scene = generate_scene(config, seed).with_controller(law, solver)
+    count = len(scene.obstacles) + len(scene.solids)
     start = time.perf_counter()
     try:
         metrics = run_metrics(scene)
     except Exception as exc:  # a contact, a solver error: the episode failed
         error = f"{type(exc).__name__}: {exc}"
         seconds = time.perf_counter() - start
-        return EpisodeResult(seed, controller, len(scene.obstacles), False, error, None, seconds)
+        return EpisodeResult(seed, controller, count, False, error, None, seconds)
     reached = metrics.final_tracking_error < config.reach_tolerance
     seconds = time.perf_counter() - start
-    return EpisodeResult(seed, controller, len(scene.obstacles), reached, None, metrics, seconds)
+    return EpisodeResult(seed, controller, count, reached, None, metrics, seconds)
 
 
 @contextlib.contextmanager
@@ -702,3 +924,48 @@ def _error_lines(episodes: Sequence[EpisodeResult]) -> list[str]:
     if not failed:
         return []
     return ["Errors:", "", *(f"- seed {e.seed}, {e.controller}: {e.error}" for e in failed), ""]
+
+
+def plot_sweep(result: SweepResult, path: str | Path) -> Path:
+    """Save a figure of the sweep's success rates (95 % Wilson intervals) and failures.
+
+    The failures per controller: not reached, collisions, limit violations, errors. Returns the
+    path (matplotlib is imported here only, without pyplot).
+    """
+    from matplotlib.figure import Figure
+
+    names = [s.controller for s in result.summaries]
+    x = np.arange(len(names))
+    rates = np.array([s.rate for s in result.summaries])
+    low = rates - np.array([s.wilson[0] for s in result.summaries])
+    high = np.array([s.wilson[1] for s in result.summaries]) - rates
+    fig = Figure(figsize=(10.0, 3.8))
+    ax, bx = fig.subplots(1, 2)
+    ax.bar(x, rates, color="tab:blue", alpha=0.8)
+    ax.errorbar(x, rates, yerr=[low, high], fmt="none", ecolor="black", capsize=4)
+    for i, s in enumerate(result.summaries):
+        ax.text(i, 0.02, f"{s.successes}/{s.episodes}", ha="center", color="white", fontsize=8)
+    ax.set(ylim=(0.0, 1.05), ylabel="success rate", title="success (95 % Wilson interval)")
+    kinds = {
+        "not reached": [s.episodes - s.reached for s in result.summaries],
+        "collisions": [s.collisions for s in result.summaries],
+        "limit violations": [s.violations for s in result.summaries],
+        "errors": [s.errors for s in result.summaries],
+    }
+    width = 0.8 / len(kinds)
+    for k, (label, counts) in enumerate(kinds.items()):
+        bx.bar(x + (k - 1.5) * width, counts, width, label=label)
+    bx.set(ylabel="episodes", title="failures (an episode may count in several)")
+    bx.legend(fontsize=7)
+    for axis in (ax, bx):
+        axis.set_xticks(x, names, rotation=15, fontsize=8)
+    fig.suptitle(
+        f"{len(result.seeds)} scenes, {result.config.links} links, "
+        f"{result.config.obstacles} obstacles, dim {result.config.dim}",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+    return path
