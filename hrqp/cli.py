@@ -149,16 +149,17 @@ def _int_list(text: str, option: str) -> list[int]:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from hrqp.sweep import SceneConfig, run_sweep, write_sweep
+    from hrqp.sweep import SceneConfig, plot_sweep, run_sweep, write_sweep
 
     sizes = _int_list(args.links, "--links")
     for links in sizes:
         config = SceneConfig(
             links=links,
             obstacles=args.obstacles,
-            kinds=tuple(_split_list(args.kinds)),
+            kinds=None if args.kinds is None else tuple(_split_list(args.kinds)),
             duration=args.duration,
             hold=min(1.0, args.duration / 3) if args.hold is None else args.hold,
+            dim=args.dim,
         )
         seeds = range(args.seed, args.seed + args.scenes)
         result = run_sweep(
@@ -177,7 +178,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         )
         if args.out:
             out = Path(args.out) if len(sizes) == 1 else Path(args.out) / f"links{links}"
-            for path in write_sweep(result, out):
+            written = write_sweep(result, out)
+            if args.plot:
+                written.append(plot_sweep(result, out / "sweep.png"))
+            for path in written:
                 print(f"wrote {path}")
     return 0
 
@@ -288,17 +292,41 @@ def _add_compare(sub: Any) -> None:
 
 
 def _add_sweep(sub: Any) -> None:
+    from hrqp.sweep import KINDS_3D
+
     sweep = sub.add_parser(
-        "sweep", help="success rates of controllers on seeded random cluttered scenes"
+        "sweep",
+        help="success rates of controllers on seeded random cluttered scenes (2-D or 3-D)",
+        description=(
+            "Success rates (target reached, no collision, no limit violation) of controllers on "
+            "seeded random scenes, with 95 % Wilson and exact intervals. --dim 2 (default): a "
+            "planar arm of 5 m among charged points, walls and boxes. --dim 3: a spatial snake "
+            "(alternating yaw/pitch joints, 0.1 m links 2 cm thick, a gently curved start) "
+            "reaching for targets (some at the edge of its reach) among solid boxes of random "
+            "size and orientation and capsules (beams), placed near its body and the tip's path "
+            "but clear of both; the QP keeps d_s = 3 cm from them (exact coal distances). "
+            "Example: hrqp sweep --dim 3 --scenes 30 --links 12 --obstacles 6 --controllers "
+            "gradient_projection,qp:osqp,qp:clarabel,pseudo_inverse --out DIR --plot"
+        ),
     )
     sweep.add_argument("--scenes", type=int, default=20, help="number of scenes (seeds)")
     sweep.add_argument("--seed", type=int, default=0, help="first seed")
     sweep.add_argument(
+        "--dim",
+        type=int,
+        choices=(2, 3),
+        default=2,
+        help="2: planar arm among charged obstacles; 3: spatial snake among solids",
+    )
+    sweep.add_argument(
         "--links", default="10", help="comma-separated arm sizes (links), one sweep per size"
     )
-    sweep.add_argument("--obstacles", type=int, default=4, help="obstacles per scene")
+    sweep.add_argument("--obstacles", type=int, default=4, help="obstacles (solids) per scene")
     sweep.add_argument(
-        "--kinds", default=",".join(KINDS), help=f"obstacle kinds to draw from, among {KINDS}"
+        "--kinds",
+        default=None,
+        help=f"obstacle kinds to draw from, among {KINDS} (2-D) or {KINDS_3D} (3-D) "
+        "(none: all of the dimension's)",
     )
     sweep.add_argument("--duration", type=float, default=3.0, help="episode length, s")
     sweep.add_argument(
@@ -322,6 +350,9 @@ def _add_sweep(sub: Any) -> None:
     )
     sweep.add_argument(
         "--out", default=None, help="folder for sweep.json and sweep.md (per size if several)"
+    )
+    sweep.add_argument(
+        "--plot", action="store_true", help="also write sweep.png (success rates and failures)"
     )
     sweep.set_defaults(func=_cmd_sweep)
 

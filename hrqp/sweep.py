@@ -81,6 +81,12 @@ LINK_RADIUS_3D = 0.02
 D_SAFE_3D, D_INFLUENCE_3D = 0.03, 0.15
 """The QP's clearance rows in 3-D scenes: safety and influence distances (m)."""
 
+ELECTRIC_K_3D = 0.1
+"""Coulomb constant of the 3-D scenes' field (solids' surface density 1 C/m^2, link charge 1,
+stiffness 0.5): chosen on held-out seeds 1000-1011 (12 links, 6 solids), where it let gradient
+projection avoid more solids than the 0.002 of ``experiments/wreckage.toml`` without the speed
+violations that 1.0 brings; the QP's outcomes were the same for all of them."""
+
 _BLAS_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
 
 
@@ -141,7 +147,7 @@ class SceneConfig:
             raise ParameterError(f"dim must be 2 or 3, got {self.dim!r}")
         planar = self.dim == 2
         defaults = {
-            "total_length": 5.0 if planar else 0.1 * self.links,
+            "total_length": 5.0 if planar else self.links / 10,
             "kinds": KINDS if planar else KINDS_3D,
             "margin": 0.2 if planar else 2.0 * D_SAFE_3D,
         }
@@ -462,7 +468,7 @@ def generate_scene_3d(config: SceneConfig, seed: int) -> Scenario:
         task=TaskSpec("waypoints", waypoints, times),
         controller=ControllerSpec(d_safe=D_SAFE_3D, d_influence=D_INFLUENCE_3D, xi=1.0),
         stiffness=0.5,
-        electric_k=0.002,
+        electric_k=ELECTRIC_K_3D,
         link_charge=1.0,
         solids=tuple(specs),
     )
@@ -901,7 +907,7 @@ def write_sweep(result: SweepResult, out: str | Path) -> list[Path]:
     md.write_text(
         "\n".join(
             [
-                "# Sweep",
+                "# Sweep" if result.config.dim == 2 else "# Sweep: 3-D scenes",
                 "",
                 f"Scenes: {len(result.seeds)} (seeds {result.seeds[0]}..{result.seeds[-1]}), "
                 f"config: {asdict(result.config)}",
