@@ -357,6 +357,54 @@ def _add_sweep(sub: Any) -> None:
     sweep.set_defaults(func=_cmd_sweep)
 
 
+def _cmd_serve(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from hrqp.service.server import Service, ServiceConfig
+    from hrqp.service.servo import ServoConfig
+
+    servo = ServoConfig(
+        args.scenario,
+        rate_hz=args.rate,
+        mode=args.mode,
+        command_timeout=args.command_timeout,
+        robot_timeout=args.robot_timeout,
+    )
+    service = Service(ServiceConfig(servo, args.host, args.port, args.token, args.max_rate))
+
+    async def run() -> None:
+        ready = asyncio.Event()
+        task = asyncio.create_task(service.serve(ready))
+        await ready.wait()
+        print(f"hrqp: serving {args.scenario} at {args.rate:g} Hz ({args.mode})", flush=True)
+        print(f"  view: http://{args.host}:{service.port}/", flush=True)
+        print(f"  API:  ws://{args.host}:{service.port}/ws (docs/service.md)", flush=True)
+        await task
+
+    asyncio.run(run())
+    return 0
+
+
+def _add_serve(sub: Any) -> None:
+    serve = sub.add_parser(
+        "serve", help="run a scenario's controller as a service (WebSocket API, live view)"
+    )
+    serve.add_argument("scenario", help=_SCENARIO_HELP)
+    serve.add_argument("--rate", type=float, default=500.0, help="control rate, Hz")
+    serve.add_argument("--host", default="127.0.0.1", help="bind address (not loopback: --token)")
+    serve.add_argument("--port", type=int, default=8765, help="port (0: any free one)")
+    serve.add_argument("--mode", choices=("sim", "robot"), default="sim", help="who integrates")
+    serve.add_argument("--token", default=None, help="token every client must present")
+    serve.add_argument(
+        "--command-timeout", type=float, default=0.1, help="watchdog: s without a target"
+    )
+    serve.add_argument(
+        "--robot-timeout", type=float, default=0.05, help="robot mode: s to wait for joints"
+    )
+    serve.add_argument("--max-rate", type=float, default=500.0, help="messages/s per client")
+    serve.set_defaults(func=_cmd_serve)
+
+
 _SCENARIO_HELP = "scenario TOML file, or a shipped scenario's name (e.g. limits10)"
 
 
@@ -371,6 +419,7 @@ def build_parser() -> argparse.ArgumentParser:
     for add in (_add_urdf, _add_demo, _add_run, _add_paper, _add_compare_laws, _add_compare):
         add(sub)
     _add_sweep(sub)
+    _add_serve(sub)
     return parser
 
 

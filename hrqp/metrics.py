@@ -21,7 +21,7 @@ from hrqp.kinematics import ChainState
 from hrqp.obstacles import ObstacleSet
 from hrqp.selfcollision import close_pairs
 from hrqp.simulation import Sample
-from hrqp.solids import LinkGeometry, Solid, min_solid_distance
+from hrqp.solids import LinkGeometry, Solid, SolidBounds, min_solid_distance
 
 FloatArray = NDArray[np.float64]
 
@@ -86,6 +86,7 @@ class SceneClearance:
         self.link_radius = float(link_radius)
         self.self_gap = self_gap
         self._geometry = LinkGeometry(arm.link_lengths(), link_radius) if solids else None
+        self._bounds = SolidBounds.of(self.solids) if solids else None
 
     def measure(self, state: ChainState) -> Clearances:
         """The state's clearances."""
@@ -95,7 +96,7 @@ class SceneClearance:
             charged = min_clearance(state, self.obstacles) - r
         solid = math.inf
         if self._geometry is not None:
-            solid = min_solid_distance(state.points, self.solids, self._geometry)
+            solid = min_solid_distance(state.points, self.solids, self._geometry, self._bounds)
         own, crossing = math.inf, 0
         if self.self_gap is not None:
             near = close_pairs(state.points, SELF_REACH + 2.0 * r, self.self_gap)

@@ -39,10 +39,11 @@ from pathlib import Path
 from typing import NamedTuple
 
 import coal
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hrqp._numba import F1, F2, FLOAT, INT, kernel
+from hrqp._numba import F1, F2, F3, FLOAT, INT, kernel
 from hrqp._validation import as_array, positive
 from hrqp.distance import point_segment
 from hrqp.errors import ModelError, ParameterError, ShapeError
@@ -58,6 +59,7 @@ __all__ = [
     "LinkGeometry",
     "Mesh",
     "Solid",
+    "SolidBounds",
     "SolidDistance",
     "Sphere",
     "SurfaceMesh",
@@ -142,6 +144,9 @@ class Solid:
         The same placement as a ``coal.Transform3s``.
     center, bounding_radius
         A sphere that holds the solid (m): the clearance rows' broadphase.
+    half_extents
+        ``(3,)`` half sizes (m) of a box about :attr:`center`, along the columns of
+        :attr:`rotation`, that holds the solid: the broadphase's sharper bound.
     convex
         Whether the solid is a convex volume (a start inside it has a depth; see the module).
     area
@@ -153,6 +158,7 @@ class Solid:
     translation: FloatArray
     center: FloatArray
     bounding_radius: float
+    half_extents: FloatArray
     convex: bool = True
     area: float
 
@@ -188,6 +194,7 @@ class Sphere(Solid):
         self.shape = coal.Sphere(self.radius)
         self._place(np.eye(3), self.center)
         self.bounding_radius = self.radius
+        self.half_extents = np.full(3, self.radius)
         self.area = 4.0 * math.pi * self.radius**2
 
     def charges(self, density: float = 1.0) -> list[PointCharge | LineCharge]:
@@ -213,6 +220,7 @@ class Box(Solid):
         self.shape = coal.Box(*self.size)
         self._place(_rotation(rotation), self.center)
         self.bounding_radius = 0.5 * float(np.linalg.norm(self.size))
+        self.half_extents = 0.5 * self.size
         a, b, c = self.size
         self.area = 2.0 * (a * b + b * c + a * c)
 
@@ -286,6 +294,7 @@ class Capsule(_Axial):
         super().__init__(start, end, radius)
         self.shape = coal.Capsule(self.radius, self.length)
         self.bounding_radius = 0.5 * self.length + self.radius
+        self.half_extents = np.array([self.radius, self.radius, self.bounding_radius])
         self.area = 2.0 * math.pi * self.radius * self.length + 4.0 * math.pi * self.radius**2
 
     def surface(self) -> SurfaceMesh:
@@ -300,6 +309,7 @@ class Cylinder(_Axial):
         super().__init__(start, end, radius)
         self.shape = coal.Cylinder(self.radius, self.length)
         self.bounding_radius = math.hypot(0.5 * self.length, self.radius)
+        self.half_extents = np.array([self.radius, self.radius, 0.5 * self.length])
         self.area = 2.0 * math.pi * self.radius * (self.length + self.radius)
 
     def surface(self) -> SurfaceMesh:
@@ -347,6 +357,7 @@ class Mesh(Solid):
         low, high = v.min(axis=0), v.max(axis=0)
         self.center = 0.5 * (low + high)
         self.bounding_radius = float(np.linalg.norm(v - self.center, axis=1).max())
+        self.half_extents = 0.5 * (high - low)
         self.charge_lines = (
             None if charge_lines is None else as_array(charge_lines, (-1, 2, 3), "charge_lines")
         )
@@ -515,11 +526,28 @@ def _link_frame(points: FloatArray, k: int, out: FloatArray) -> None:
         out[3, c] = 0.5 * (points[k, c] + points[k + 1, c])
 
 
-@kernel((F2, F2, F1, FLOAT))
-def _sphere_bounds(points: FloatArray, centers: FloatArray, radii: FloatArray, cutoff: float):
-    """Pairs (link, solid) whose bounding sphere comes within ``cutoff`` of the link.
+@numba.njit(cache=True, inline="always")
+def _slab_gap(points, k, center, axes, half) -> float:
+    """A lower bound of link ``k``'s signed distance to a box: its widest gap along a box axis.
 
-    Also each pair's lower bound: the centre line's distance to the sphere.
+    Negative inside the box (no deeper than the true depth), so it bounds a penetration too.
+    """
+    gap = -math.inf
+    for c in range(3):
+        a = b = 0.0
+        for r in range(3):
+            a += (points[k, r] - center[r]) * axes[r, c]
+            b += (points[k + 1, r] - center[r]) * axes[r, c]
+        gap = max(gap, min(a, b) - half[c], -half[c] - max(a, b))
+    return gap
+
+
+@kernel((F2, F2, F1, F3, F2, FLOAT))
+def _bounds(points, centers, radii, axes, halves, cutoff):
+    """Pairs (link, solid) whose lower bound of distance is below ``cutoff``, and the bound.
+
+    The bound is the larger of the centre line's distance to the solid's bounding sphere and
+    its widest gap along an axis of the solid's bounding box (each alone a lower bound).
     """
     n, m = points.shape[0] - 1, centers.shape[0]
     links = np.empty(n * m, np.int64)
@@ -530,23 +558,42 @@ def _sphere_bounds(points: FloatArray, centers: FloatArray, radii: FloatArray, c
         for o in range(m):
             d = point_segment(points, k, points, k + 1, centers, o)[0] - radii[o]
             if d < cutoff:
+                d = max(d, _slab_gap(points, k, centers[o], axes[o], halves[o]))
+            if d < cutoff:
                 links[count], solids[count], bound[count] = k, o, d
                 count += 1
     return links[:count], solids[:count], bound[:count]
 
 
+class SolidBounds(NamedTuple):
+    """The solids' bounding spheres and boxes, packed for the broadphase."""
+
+    centers: FloatArray
+    radii: FloatArray
+    axes: FloatArray
+    halves: FloatArray
+
+    @classmethod
+    def of(cls, solids: Sequence[Solid]) -> SolidBounds:
+        """The bounds of ``solids`` (built once; solids are static)."""
+        return cls(
+            np.array([s.center for s in solids], dtype=float).reshape(-1, 3),
+            np.array([s.bounding_radius for s in solids], dtype=float),
+            np.array([s.rotation for s in solids], dtype=float).reshape(-1, 3, 3),
+            np.array([s.half_extents for s in solids], dtype=float).reshape(-1, 3),
+        )
+
+
 def candidate_pairs(
-    points: FloatArray, solids: Sequence[Solid], cutoff: float
+    points: FloatArray, bounds: SolidBounds, cutoff: float
 ) -> tuple[IntArray, IntArray, FloatArray]:
     """The (link, solid) pairs that may be closer than ``cutoff`` (m, centre line to surface).
 
-    A broadphase by bounding spheres: a pair is kept unless the link's centre line is
-    ``cutoff`` or more from the solid's bounding sphere. Returns the links, the solids' indices
-    and each pair's lower bound of the distance. O(n m) compiled tests.
+    A broadphase by bounding spheres and boxes: a pair is kept unless a bound shows the link's
+    centre line ``cutoff`` or more from the solid. Returns the links, the solids' indices and
+    each pair's lower bound of the distance. O(n m) compiled tests.
     """
-    centers = np.array([s.center for s in solids]).reshape(-1, 3)
-    radii = np.array([s.bounding_radius for s in solids], dtype=float)
-    return _sphere_bounds(np.ascontiguousarray(points, dtype=float), centers, radii, cutoff)
+    return _bounds(np.ascontiguousarray(points, dtype=float), *bounds, cutoff)
 
 
 class LinkGeometry:
@@ -594,16 +641,20 @@ class LinkGeometry:
 
 
 def min_solid_distance(
-    points: FloatArray, solids: Sequence[Solid], geometry: LinkGeometry
+    points: FloatArray,
+    solids: Sequence[Solid],
+    geometry: LinkGeometry,
+    bounds: SolidBounds | None = None,
 ) -> float:
     """The smallest link-to-solid distance (m, surfaces), exact (``inf`` without solids).
 
-    Pairs are measured in order of their bounding-sphere lower bound, until the bound passes
-    the smallest distance found.
+    Pairs are measured in order of their broadphase lower bound, until the bound passes the
+    smallest distance found. ``bounds``: the solids' :class:`SolidBounds`, if kept.
     """
     if not solids:
         return math.inf
-    links, index, bound = candidate_pairs(points, solids, math.inf)
+    bounds = SolidBounds.of(solids) if bounds is None else bounds
+    links, index, bound = candidate_pairs(points, bounds, math.inf)
     best = math.inf
     for p in np.argsort(bound):
         if bound[p] - geometry.radius >= best:

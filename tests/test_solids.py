@@ -17,6 +17,7 @@ from hrqp.solids import (
     Cylinder,
     LinkGeometry,
     Mesh,
+    SolidBounds,
     Sphere,
     candidate_pairs,
     min_solid_distance,
@@ -129,7 +130,7 @@ def test_the_broadphase_keeps_every_pair_within_the_cutoff(rng):
     solids += [Capsule(*rng.normal(size=(2, 3)), 0.05) for _ in range(3)]
     points = np.cumsum(rng.normal(scale=0.1, size=(60, 3)), axis=0)
     geometry, cutoff = LinkGeometry(np.linalg.norm(np.diff(points, axis=0), axis=1), 0.0), 0.3
-    links, index, bound = candidate_pairs(points, solids, cutoff)
+    links, index, bound = candidate_pairs(points, SolidBounds.of(solids), cutoff)
     kept = set(zip(links.tolist(), index.tolist(), strict=True))
     all_pairs = [(k, o) for k in range(59) for o in range(len(solids))]
     exact = {p: geometry.distance(points, p[0], solids[p[1]]).distance for p in all_pairs}

@@ -9,7 +9,7 @@ come from coal (never from the solids' charges), and
 
 ``x`` the closest point on the link's centre line, ``n`` the unit direction from the solid to
 the link (the solid's closest point is held: for a convex solid that is the distance's exact
-first derivative). Candidates come from a bounding-sphere broadphase
+first derivative). Candidates come from a broadphase of bounding spheres and boxes
 (:func:`hrqp.solids.candidate_pairs`), so a tick measures only the links near a solid.
 
 Solids are static in the rows: a solid moved between ticks is seen where it is, without its
@@ -31,7 +31,7 @@ from hrqp.errors import InputTypeError, ShapeError
 from hrqp.kinematics import ChainState
 from hrqp.qp.clearance import Damper
 from hrqp.qp.pair_clearance import PairClearance, PairGeometry
-from hrqp.solids import LinkGeometry, Solid, candidate_pairs
+from hrqp.solids import LinkGeometry, Solid, SolidBounds, candidate_pairs
 
 FloatArray = NDArray[np.float64]
 
@@ -75,13 +75,14 @@ class SolidClearanceLimit(PairClearance):
         damper = Damper.checked(safety_distance, influence_distance, gain, link_radius)
         super().__init__(arm, damper, 2 * arm.nv if max_rows is None else max_rows)
         self.geometry = LinkGeometry(arm.link_lengths(), self.link_radius)
+        self._bounds = SolidBounds.of(self.solids)
 
     def _close(
         self, state: ChainState | None, points: FloatArray, cutoff: float
     ) -> tuple[list[tuple[int, int]], list[PairGeometry]]:
         if not self.solids:
             return [], []
-        links, index, _ = candidate_pairs(points, self.solids, cutoff + self.link_radius)
+        links, index, _ = candidate_pairs(points, self._bounds, cutoff + self.link_radius)
         pairs, found = [], []
         for k, o in zip(links.tolist(), index.tolist(), strict=True):
             geometry = self._measure(points, (k, o))
