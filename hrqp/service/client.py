@@ -51,6 +51,8 @@ class _Replies:
 
     def take(self, text: str, rid: int) -> dict[str, Any] | None:
         message = json.loads(text)
+        if message.get("type") == "state" and message.get("id") == rid:  # get_state's reply
+            return message
         if message.get("type") == "state":
             self.latest = message
             self.states += 1
@@ -76,7 +78,9 @@ class Client(_Replies):
     ) -> None:
         super().__init__()
         self.timeout = timeout
-        self.connection = connect(_url(host, port, token), max_size=None, compression=None)
+        self.connection = connect(
+            _url(host, port, token), max_size=None, compression=None, legacy=True
+        )
 
     def request(self, kind: str, **fields: Any) -> dict[str, Any]:
         """Send one request and wait for its reply (``ServiceError`` for an error reply)."""
@@ -92,27 +96,29 @@ class Client(_Replies):
                 return reply
 
     def state(self, timeout: float | None = None, *, fresh: bool = False) -> dict[str, Any]:
-        """The newest state frame (subscribe first); ``fresh``: wait for one after this call."""
-        seen = self.states
+        """The newest state frame of the stream (subscribe first).
+
+        ``fresh``: the service's next state instead (``get_state``; no subscription needed),
+        sent after this call.
+        """
+        if fresh:
+            return self.request("get_state")
+        self._drain()
         deadline = time.monotonic() + (self.timeout if timeout is None else timeout)
-        while self.latest is None or (fresh and self.states == seen) or self._pending():
+        while self.latest is None:
             left = deadline - time.monotonic()
             if left <= 0:
-                if self.latest is None or (fresh and self.states == seen):
-                    raise TimeoutError("no state frame")
-                break
-            try:
-                self.take(self.connection.recv(timeout=left), -1)
-            except TimeoutError:
-                break
+                raise TimeoutError("no state frame")
+            self.take(self.connection.recv(timeout=left), -1)
         return self.latest
 
-    def _pending(self) -> bool:
-        try:
-            self.take(self.connection.recv(timeout=0), -1)
-            return True
-        except TimeoutError:
-            return False
+    def _drain(self) -> None:
+        """Read every frame already received (keeping the newest state)."""
+        while True:
+            try:
+                self.take(self.connection.recv(timeout=0), -1)
+            except TimeoutError:
+                return
 
     def close(self) -> None:
         """Close the connection (the service's watchdog then brakes a streamed target)."""

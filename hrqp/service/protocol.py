@@ -7,9 +7,9 @@ problem; the server answers such an error with an ``error`` reply and changes no
 description, with examples, is docs/service.md.
 
 Requests: ``hello``, ``set_target``, ``add_obstacle``, ``move_obstacle``, ``remove_obstacle``,
-``set_gains``, ``pause``, ``resume``, ``reset``, ``get_config``, ``subscribe``, ``unsubscribe``,
-``measured`` (robot mode). Replies: ``welcome``, ``ok``, ``config``, ``error``, ``state``,
-``command``.
+``set_gains``, ``pause``, ``resume``, ``reset``, ``get_config``, ``get_state``, ``subscribe``,
+``unsubscribe``, ``measured`` (robot mode). Replies: ``welcome``, ``ok``, ``config``,
+``error``, ``state``, ``command``.
 """
 
 from __future__ import annotations
@@ -255,6 +255,7 @@ REQUEST_TYPES = (
     "resume",
     "reset",
     "get_config",
+    "get_state",
     "subscribe",
     "unsubscribe",
     "measured",
@@ -294,4 +295,4 @@ def parse_request(text: str | bytes, dims: Any) -> Request:
 
 
 def _no_constant(name: str) -> float:
-    raise ValueError(f"{name} is not a number in this protocol")
+    raise ProtocolError(ErrorCode.NOT_FINITE, f"{name} is not a number in this protocol")

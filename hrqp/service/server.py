@@ -48,6 +48,9 @@ from hrqp.service.servo import ServoConfig, run_servo
 
 __all__ = ["Service", "ServiceConfig", "is_loopback"]
 
+MIN_PUBLISH_HZ = 20.0
+"""The loop sends its state at least this often: ``get_state`` is answered with the next one."""
+
 FRAME_LIMIT = 1 << 20
 """Frames over this (bytes) close the connection (websockets' own limit); between
 MAX_MESSAGE_BYTES and this they get a ``too_large`` reply."""
@@ -113,7 +116,7 @@ class Service:
         self.config = config.checked()
         self._clients: dict[int, _Client] = {}
         self._ids = itertools.count(1)
-        self._latest: str | None = None
+        self._waiting: list[tuple[_Client, Any]] = []
         self._stopping = asyncio.Event()
         self._tasks: set[asyncio.Task] = set()
         self.port: int | None = None
@@ -131,16 +134,24 @@ class Service:
         kind, self.description, self.dims = self._replies.recv()  # blocks until built
         if kind != "ready":
             raise RuntimeError("the servo loop did not start")
+        self._publish_rate()
 
     def _on_loop_message(self) -> None:
         while self._replies.poll():
             message = self._replies.recv()
             if message[0] == "state":
+                self._answer_waiting(message[1])
                 self._fan_out(message[1])
             else:
                 client = self._clients.get(message[1])
                 if client is not None:
                     self._send(client, message[2])
+
+    def _answer_waiting(self, snapshot: dict[str, Any]) -> None:
+        waiting, self._waiting = self._waiting, []
+        for client, rid in waiting:
+            if client.id in self._clients:
+                self._send(client, encode("state", rid, **snapshot))
 
     def _fan_out(self, snapshot: dict[str, Any]) -> None:
         text = None
@@ -171,7 +182,8 @@ class Service:
 
     def _publish_rate(self) -> None:
         fastest = max((c.rate_hz for c in self._clients.values()), default=0.0)
-        every = 0 if fastest <= 0 else max(1, math.floor(self.config.servo.rate_hz / fastest))
+        fastest = max(fastest, MIN_PUBLISH_HZ)  # get_state's snapshot stays this fresh
+        every = max(1, math.floor(self.config.servo.rate_hz / fastest))
         self._requests.send((0, Request("_publish", None, {"every": every})))
 
     # ------------------------------------------------------------------ connections
@@ -217,6 +229,9 @@ class Service:
                 return
             if not client.authorized:
                 raise ProtocolError(ErrorCode.UNAUTHORIZED, "present the token first", request.id)
+            if request.type == "get_state":  # answered with the next snapshot
+                self._waiting.append((client, request.id))
+                return
             if request.type in ("subscribe", "unsubscribe"):
                 client.rate_hz = request.fields.get("rate_hz", 0.0)
                 client.next_due = 0.0
@@ -241,7 +256,7 @@ class Service:
         self._start_loop()
         loop = asyncio.get_running_loop()
         loop.add_reader(self._replies.fileno(), self._on_loop_message)
-        with contextlib.suppress(NotImplementedError, RuntimeError):
+        with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):  # not main thread
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.add_signal_handler(sig, self._stopping.set)
         async with serve(
