@@ -245,8 +245,11 @@ class Service:
             self._send(client, error_reply(exc))
 
     def _hello(self, client: _Client, request: Request) -> None:
-        if self.config.token and not self._token_ok(request.fields["token"]):
+        given = request.fields["token"]
+        if self.config.token and not client.authorized and not self._token_ok(given):
             raise ProtocolError(ErrorCode.UNAUTHORIZED, "wrong or missing token", request.id)
+        if self.config.token and given is not None and not self._token_ok(given):
+            raise ProtocolError(ErrorCode.UNAUTHORIZED, "wrong token", request.id)
         client.authorized = True
         self._send(client, encode("welcome", request.id, protocol=1, config=self.description))
 

@@ -109,6 +109,7 @@ class ServoCore:
         self._first_spare = len(scenario.obstacles)
         self.publish_every, self.stopping = 0, False
         self._slots = list(self.built.obstacles)
+        self._scene, self._solid = self.built.scene, bool(self.built.solids)  # parked: far
         self.reset()
 
     def _spares(self, scenario) -> tuple:
@@ -306,8 +307,6 @@ class ServoCore:
 
     def snapshot(self) -> dict[str, Any]:
         """The state the stream sends: joints, points, target, obstacles in use, clearance."""
-        from hrqp.electric import min_clearance
-
         state = self.arm.kinematics(self.q)
         obstacles = self.built.obstacles
         shown = [
@@ -321,7 +320,7 @@ class ServoCore:
             "target": self.target,
             "points": state.points,
             "obstacles": [_describe_obstacle(k, o) for k, o in shown],
-            "min_clearance": min_clearance(state, obstacles) if len(obstacles) else math.inf,
+            "min_clearance": self._scene.measure(state).minimum if shown or self._solid else None,
         }
 
 
