@@ -233,6 +233,14 @@ class ServoCore:
         return {}
 
     # ------------------------------------------------------------------ the tick
+    def warm_up(self, ticks: int = 20) -> None:
+        """Run a few ticks (first calls load compiled kernels and fill caches), then reset."""
+        now = time.perf_counter()
+        for _ in range(ticks):
+            self.tick(now)
+            self.snapshot()
+        self.reset()
+
     def tick(self, now: float, measured: FloatArray | None = None) -> TickRecord:
         """One control tick at wall time ``now`` (s, monotonic); ``measured``: robot joints."""
         start = time.perf_counter()
@@ -407,6 +415,7 @@ def run_servo(config: ServoConfig, requests, replies) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     core = ServoCore(config)
+    core.warm_up()
     replies.send(("ready", core.describe(), core.dims))
     clock, ticks, worst, stop_at = _Clock(config.rate_hz), 0, 0.0, math.inf
     while True:
