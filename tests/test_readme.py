@@ -46,9 +46,14 @@ def hrqp(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
     )
 
 
+SERVED = {"serve"}
+"""Table commands that run until stopped: their runs are tests/test_servo_example.py's and
+tests/test_service_view.py's (started, used, stopped by SIGINT)."""
+
+
 def test_the_readme_lists_every_command_here():
     table = re.findall(r"^\| `hrqp ([a-z-]+)", README.read_text(), flags=re.MULTILINE)
-    assert sorted(table) == sorted(COMMANDS)
+    assert set(table) == set(COMMANDS) | SERVED
 
 
 @pytest.mark.parametrize("name", list(COMMANDS))
