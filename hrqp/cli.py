@@ -369,6 +369,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         mode=args.mode,
         command_timeout=args.command_timeout,
         robot_timeout=args.robot_timeout,
+        spare_points=args.spare_points,
+        spare_lines=args.spare_lines,
     )
     service = Service(ServiceConfig(servo, args.host, args.port, args.token, args.max_rate))
 
@@ -402,6 +404,10 @@ def _add_serve(sub: Any) -> None:
         "--robot-timeout", type=float, default=0.05, help="robot mode: s to wait for joints"
     )
     serve.add_argument("--max-rate", type=float, default=500.0, help="messages/s per client")
+    serve.add_argument(
+        "--spare-points", type=int, default=4, help="point-obstacle slots for add_obstacle"
+    )
+    serve.add_argument("--spare-lines", type=int, default=2, help="line-obstacle slots")
     serve.set_defaults(func=_cmd_serve)
 
 

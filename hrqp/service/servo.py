@@ -62,7 +62,8 @@ class ServoConfig:
     brake_acceleration
         Deceleration (rad/s^2 on the fastest joint) of every braking stop.
     spare_points, spare_lines
-        Obstacle slots reserved for ``add_obstacle``.
+        Obstacle slots reserved for ``add_obstacle``. Each costs the field and the rows its
+        share of a tick even while parked (about 25 % more at N = 20 for 4 points and 2 lines).
     """
 
     scenario: str | Path
@@ -71,8 +72,8 @@ class ServoConfig:
     command_timeout: float = 0.1
     robot_timeout: float = 0.05
     brake_acceleration: float = 20.0
-    spare_points: int = 8
-    spare_lines: int = 4
+    spare_points: int = 4
+    spare_lines: int = 2
 
 
 class ArmDims(NamedTuple):
