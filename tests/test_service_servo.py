@@ -12,8 +12,9 @@ import time
 import numpy as np
 import pytest
 
-from hrqp.service.protocol import ErrorCode, ProtocolError, ServoCode, parse_request
+from hrqp.service.protocol import ErrorCode, ProtocolError, Request, ServoCode, parse_request
 from hrqp.service.servo import ServoConfig, ServoCore, run_servo
+from hrqp.service.slot import StateSlot
 
 RATE = 200.0
 
@@ -160,25 +161,23 @@ def test_the_process_ticks_at_its_rate_and_stops_after_braking():
     ctx = multiprocessing.get_context("spawn")
     loop_end, requests = ctx.Pipe(duplex=False)
     replies, reply_end = ctx.Pipe(duplex=False)
-    process = ctx.Process(
-        target=run_servo, args=(ServoConfig("wall10", rate_hz=RATE), loop_end, reply_end)
-    )
+    slot = StateSlot()
+    config = ServoConfig("wall10", rate_hz=RATE)
+    process = ctx.Process(target=run_servo, args=(config, loop_end, reply_end, slot.name))
     process.start()
     try:
         assert replies.poll(60)
-        kind = replies.recv()[0]
-        assert kind == "ready"
-        from hrqp.service.protocol import Request
-
+        assert replies.recv()[0] == "ready"
         requests.send((0, Request("_publish", None, {"every": 1})))
         states = []
         deadline = time.monotonic() + 1.0
         while time.monotonic() < deadline:
-            if replies.poll(0.1):
-                message = replies.recv()
-                if message[0] == "state":
-                    states.append(message[1])
+            snapshot = slot.read()
+            if snapshot is not None:
+                states.append(snapshot)
+            time.sleep(0.1 / RATE)
         assert len(states) >= 0.6 * RATE  # a state per tick, at about the rate
+        assert len({s["ticks"] for s in states}) == len(states)  # each read a new one
         assert states[-1]["deadline_misses"] <= 0.05 * states[-1]["ticks"]
         requests.send((0, None))
         process.join(10)
@@ -186,3 +185,4 @@ def test_the_process_ticks_at_its_rate_and_stops_after_braking():
     finally:
         if process.is_alive():
             process.kill()
+        slot.close()

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import hmac
 import ipaddress
 import itertools
@@ -45,6 +46,7 @@ from hrqp.service.protocol import (
     parse_request,
 )
 from hrqp.service.servo import ServoConfig, run_servo
+from hrqp.service.slot import StateSlot
 
 __all__ = ["Service", "ServiceConfig", "is_loopback"]
 
@@ -119,6 +121,7 @@ class Service:
         self._waiting: list[tuple[_Client, Any]] = []
         self._stopping = asyncio.Event()
         self._tasks: set[asyncio.Task] = set()
+        self._read_period = 1.0 / MIN_PUBLISH_HZ
         self.port: int | None = None
 
     # ------------------------------------------------------------------ the loop's process
@@ -127,8 +130,11 @@ class Service:
         loop_end, self._requests = ctx.Pipe(duplex=False)  # the loop reads, we write
         self._replies, reply_end = ctx.Pipe(duplex=False)  # we read, the loop writes
         self._loop_end, self._reply_end = loop_end, reply_end
+        self.slot = StateSlot()
         self.process = ctx.Process(
-            target=run_servo, args=(self.config.servo, loop_end, reply_end), daemon=True
+            target=run_servo,
+            args=(self.config.servo, loop_end, reply_end, self.slot.name),
+            daemon=True,
         )
         self.process.start()
         kind, self.description, self.dims = self._replies.recv()  # blocks until built
@@ -139,13 +145,18 @@ class Service:
     def _on_loop_message(self) -> None:
         while self._replies.poll():
             message = self._replies.recv()
-            if message[0] == "state":
-                self._answer_waiting(message[1])
-                self._fan_out(message[1])
-            else:
-                client = self._clients.get(message[1])
-                if client is not None:
-                    self._send(client, message[2])
+            client = self._clients.get(message[1])
+            if client is not None:
+                self._send(client, message[2])
+
+    async def _read_states(self) -> None:
+        """Take the loop's newest state from the slot at the publication rate, and pass it on."""
+        while True:
+            await asyncio.sleep(self._read_period)
+            snapshot = self.slot.read()
+            if snapshot is not None:
+                self._answer_waiting(snapshot)
+                self._fan_out(snapshot)
 
     def _answer_waiting(self, snapshot: dict[str, Any]) -> None:
         waiting, self._waiting = self._waiting, []
@@ -184,6 +195,7 @@ class Service:
         fastest = max((c.rate_hz for c in self._clients.values()), default=0.0)
         fastest = max(fastest, MIN_PUBLISH_HZ)  # get_state's snapshot stays this fresh
         every = max(1, math.floor(self.config.servo.rate_hz / fastest))
+        self._read_period = every / self.config.servo.rate_hz / 2.0  # twice per publication
         self._requests.send((0, Request("_publish", None, {"every": every})))
 
     # ------------------------------------------------------------------ connections
@@ -259,6 +271,9 @@ class Service:
         self._start_loop()
         loop = asyncio.get_running_loop()
         loop.add_reader(self._replies.fileno(), self._on_loop_message)
+        reader = asyncio.create_task(self._read_states())
+        gc.collect()
+        gc.freeze()
         with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):  # not main thread
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.add_signal_handler(sig, self._stopping.set)
@@ -274,11 +289,13 @@ class Service:
             if ready is not None:
                 ready.set()
             await self._stopping.wait()
+        reader.cancel()
         loop.remove_reader(self._replies.fileno())
         self._requests.send((0, None))  # the loop brakes to rest, then exits
         await loop.run_in_executor(None, self.process.join, 5.0)
         if self.process.is_alive():
             self.process.terminate()
+        self.slot.close()
 
     def stop(self) -> None:
         """Ask :meth:`serve` to stop (thread-safe from the serving loop only)."""

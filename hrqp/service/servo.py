@@ -16,6 +16,7 @@ never speeds up, never turns, and stops within ``|qdot|_inf / brake_acceleration
 
 from __future__ import annotations
 
+import gc
 import math
 import signal
 import time
@@ -349,7 +350,7 @@ class _Clock:
         self.period = 1.0 / rate_hz
         self.next = time.perf_counter()
         self.misses = 0
-        self.jitter: float = 0.0
+        self.jitter = self.worst_jitter = 0.0
 
     def wait(self) -> float:
         """Wait for the next deadline; the tick's start time.
@@ -365,6 +366,7 @@ class _Clock:
                 time.sleep(left - self.SPIN)
         start = time.perf_counter()
         self.jitter = start - self.next
+        self.worst_jitter = max(self.worst_jitter, self.jitter)
         if self.jitter > self.period:
             self.misses += 1
             self.next = start
@@ -401,22 +403,28 @@ def _drain(core: ServoCore, requests, replies, now: float) -> FloatArray | None:
     return measured
 
 
-def run_servo(config: ServoConfig, requests, replies) -> None:
+def run_servo(config: ServoConfig, requests, replies, slot_name: str) -> None:
     """The loop's process: tick ``config.rate_hz`` times a second until told to stop.
 
     ``requests`` yields ``(client, Request)``: ``Request("_publish", fields={"every": k})``
     sets the state's publication to every ``k`` ticks (0: none); ``(client, None)`` stops the
-    loop once the arm has braked to rest (at most ``STOP_SECONDS``). ``replies`` gets
-    ``("reply", client, text, t)``, ``("command", client, text, t)`` (robot mode) and
-    ``("state", snapshot)``.
+    loop once the arm has braked to rest (at most ``STOP_SECONDS``). ``replies`` gets the small
+    messages ``("reply", client, text, t)`` and ``("command", client, text, t)`` (robot mode);
+    the state goes to the shared :class:`~hrqp.service.slot.StateSlot` named ``slot_name``,
+    which never blocks.
     """
     from hrqp.service.protocol import encode
 
     # The service's process handles SIGINT/SIGTERM and stops this loop after braking.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    from hrqp.service.slot import StateSlot
+
     core = ServoCore(config)
     core.warm_up()
+    slot = StateSlot(slot_name)
+    gc.collect()
+    gc.freeze()  # what start-up made is never collected: no long collection in a tick
     replies.send(("ready", core.describe(), core.dims))
     clock, ticks, worst, stop_at = _Clock(config.rate_hz), 0, 0.0, math.inf
     while True:
@@ -442,11 +450,12 @@ def run_servo(config: ServoConfig, requests, replies) -> None:
                 tick_us=record.tick_seconds * 1e6,
                 worst_tick_us=worst * 1e6,
                 jitter_us=clock.jitter * 1e6,
+                worst_jitter_us=clock.worst_jitter * 1e6,
                 deadline_misses=clock.misses,
                 ticks=ticks,
                 applied_at=core.last_command,
             )
-            replies.send(("state", snap))
+            slot.write(snap)
 
 
 def _await_robot(core: ServoCore, requests, replies, clock: _Clock):
