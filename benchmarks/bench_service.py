@@ -142,17 +142,25 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / TICK_HZ
 
 
+PIN: list[str] = []
+"""Extra ``hrqp serve`` arguments of ``--pin``."""
+ALL_CPUS = frozenset(os.sched_getaffinity(0))
+
+
 class Service:
     """``hrqp serve`` in a subprocess: its port, its loop's process, its memory."""
 
     def __init__(self, scenario: Path, rate: float) -> None:
         self.command = [
             sys.executable, "-m", "hrqp.cli", "serve", str(scenario),
-            "--rate", f"{rate:g}", "--port", "0",
+            "--rate", f"{rate:g}", "--port", "0", *PIN,
         ]  # fmt: skip
+        os.sched_setaffinity(0, ALL_CPUS)  # the service pins itself (--pin)
         self.process = subprocess.Popen(
             self.command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
         )
+        if PIN:  # the clients keep off the loop's CPU too
+            os.sched_setaffinity(0, ALL_CPUS - {max(ALL_CPUS)})
         lines: queue.Queue[str | None] = queue.Queue()
 
         def read() -> None:
@@ -662,7 +670,14 @@ def main() -> None:
         action="store_true",
         help="one more subscriber at the loop's rate: every tick published, its jitter seen",
     )
+    parser.add_argument(
+        "--pin",
+        action="store_true",
+        help="the loop on the last CPU (hrqp serve --loop-cpu), server and clients on the rest",
+    )
     args = parser.parse_args()
+    if args.pin:
+        PIN.extend(["--loop-cpu", str(max(ALL_CPUS))])
     ladder = [float(x) for x in args.rates_1000.split(",")]
     if not (0 < args.seconds <= 3600 and 0 < args.seconds_1000 <= 600 and len(ladder) <= 8):
         parser.error("--seconds in (0, 3600], --seconds-1000 in (0, 600], at most 8 rates")

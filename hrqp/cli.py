@@ -371,6 +371,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         robot_timeout=args.robot_timeout,
         spare_points=args.spare_points,
         spare_lines=args.spare_lines,
+        cpu=args.loop_cpu,
     )
     service = Service(ServiceConfig(servo, args.host, args.port, args.token, args.max_rate))
 
@@ -408,6 +409,9 @@ def _add_serve(sub: Any) -> None:
         "--spare-points", type=int, default=4, help="point-obstacle slots for add_obstacle"
     )
     serve.add_argument("--spare-lines", type=int, default=2, help="line-obstacle slots")
+    serve.add_argument(
+        "--loop-cpu", type=int, default=None, help="pin the loop to this CPU (the server: the rest)"
+    )
     serve.set_defaults(func=_cmd_serve)
 
 

@@ -197,3 +197,8 @@ def test_robot_mode_against_a_simulated_robot():
             assert np.linalg.norm(arm.tip_position(q) - goal) < 0.05 * start
     finally:
         running.stop()
+
+
+def test_the_loop_cpu_must_be_one_this_process_may_use():
+    with pytest.raises(ParameterError, match="CPU"):
+        Service(ServiceConfig(ServoConfig("wall10", cpu=10_000)))

@@ -22,6 +22,7 @@ import ipaddress
 import itertools
 import math
 import multiprocessing
+import os
 import signal
 import time
 from dataclasses import dataclass
@@ -85,6 +86,9 @@ class ServiceConfig:
             raise ParameterError(
                 f"binding to {self.host} (not loopback) needs --token; every client presents it"
             )
+        cpu = self.servo.cpu
+        if cpu is not None and cpu not in os.sched_getaffinity(0):
+            raise ParameterError(f"loop CPU {cpu} is not one this process may use")
         if not 0 < self.port < 65536 and self.port != 0:
             raise ParameterError(f"port must be in 1..65535 (or 0: any), got {self.port}")
         return self
@@ -137,6 +141,11 @@ class Service:
             daemon=True,
         )
         self.process.start()
+        cpu = self.config.servo.cpu
+        if cpu is not None:  # the server keeps off the loop's CPU
+            others = os.sched_getaffinity(0) - {cpu}
+            if others:
+                os.sched_setaffinity(0, others)
         kind, self.description, self.dims = self._replies.recv()  # blocks until built
         if kind != "ready":
             raise RuntimeError("the servo loop did not start")

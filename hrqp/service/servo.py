@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import gc
 import math
+import os
 import signal
 import time
 from dataclasses import dataclass, replace
@@ -62,6 +63,9 @@ class ServoConfig:
         Seconds a robot-mode tick waits for the robot's measured joints.
     brake_acceleration
         Deceleration (rad/s^2 on the fastest joint) of every braking stop.
+    cpu
+        A CPU to pin the loop's process to (Linux; ``None``: the scheduler's choice). The
+        server then keeps to the other CPUs, so the network never preempts a tick.
     spare_points, spare_lines
         Obstacle slots reserved for ``add_obstacle``. Each costs the field and the rows its
         share of a tick even while parked (about 25 % more at N = 20 for 4 points and 2 lines).
@@ -75,6 +79,7 @@ class ServoConfig:
     brake_acceleration: float = 20.0
     spare_points: int = 4
     spare_lines: int = 2
+    cpu: int | None = None
 
 
 class ArmDims(NamedTuple):
@@ -418,6 +423,8 @@ def run_servo(config: ServoConfig, requests, replies, slot_name: str) -> None:
     # The service's process handles SIGINT/SIGTERM and stops this loop after braking.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    if config.cpu is not None:
+        os.sched_setaffinity(0, {config.cpu})
     from hrqp.service.slot import StateSlot
 
     core = ServoCore(config)
