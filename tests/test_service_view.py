@@ -7,6 +7,7 @@ when that browser is missing; in CI (``CI`` set) it fails instead.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -47,11 +48,11 @@ def _need_browser() -> None:
     pytest.skip(f"{CHROMIUM} is missing (apt-get install chromium); the live view is untested")
 
 
-@pytest.fixture
-def service_url():
-    """``hrqp serve wall10`` on a free loopback port (with a token); its page's URL."""
+@contextlib.contextmanager
+def _serve(scenario: str):
+    """``hrqp serve SCENARIO`` on a free loopback port (with a token); its page's URL."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "hrqp.cli", "serve", "wall10", "--host", "127.0.0.1"]
+        [sys.executable, "-m", "hrqp.cli", "serve", scenario, "--host", "127.0.0.1"]
         + ["--port", "0", "--token", TOKEN],
         cwd=REPO,
         stdout=subprocess.PIPE,
@@ -80,6 +81,13 @@ def service_url():
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
+
+
+@pytest.fixture
+def service_url():
+    """``hrqp serve wall10``'s page."""
+    with _serve("wall10") as url:
+        yield url
 
 
 @pytest.fixture
@@ -199,3 +207,31 @@ def _watchdog_fires(view_url: str, within: float = 3.0) -> bool:
             if message["type"] == "state" and message["status"]["code"] == "watchdog":
                 return True
     return False
+
+
+# The colour at the screen position of the wreckage's hull plate (its vertices' centroid).
+SOLID_JS = """() => new Promise((done) => requestAnimationFrame(() => {
+  const h = window.hrqp, plate = h.config.solids[0];
+  const n = plate.vertices.length;
+  const c = [0, 1, 2].map((i) => plate.vertices.reduce((s, v) => s + v[i], 0) / n);
+  const canvas = document.querySelector('[data-testid=view]'), ctx = canvas.getContext('2d');
+  const dpr = canvas.width / canvas.getBoundingClientRect().width, p = h.worldToScreen(c);
+  done(Array.from(ctx.getImageData(Math.round(p[0] * dpr), Math.round(p[1] * dpr), 1, 1).data));
+}))"""
+
+
+def test_live_view_draws_a_spatial_arm_among_its_solids(page):
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    with _serve("wreckage") as url:
+        page.goto(f"{url}?token={TOKEN}")
+        page.wait_for_function(
+            "() => window.hrqp && hrqp.connected && hrqp.lastState", timeout=20000
+        )
+        assert page.evaluate("() => hrqp.config.planar") is False
+        assert page.evaluate("() => hrqp.config.solids.length") == 7
+        assert len(page.evaluate("() => hrqp.lastState.points")) == 21
+        r, g, b, _ = page.evaluate(SOLID_JS)
+        assert r - b > 15, f"no solid drawn at the hull plate: {(r, g, b)}"
+        page.wait_for_timeout(300)
+    assert not errors

@@ -318,6 +318,7 @@ class ServoCore:
                 "points": self.config.spare_points,
                 "lines": self.config.spare_lines,
             },
+            "solids": [_describe_solid(s) for s in self.built.solids],
         }
 
     def snapshot(self) -> dict[str, Any]:
@@ -337,6 +338,16 @@ class ServoCore:
             "obstacles": [_describe_obstacle(k, o) for k, o in shown],
             "min_clearance": self._scene.measure(state).minimum if shown or self._solid else None,
         }
+
+
+def _describe_solid(solid) -> dict[str, Any]:
+    """A solid's surface triangles (static: sent once, with the configuration)."""
+    surface = solid.surface()
+    return {
+        "kind": type(solid).__name__.lower(),
+        "vertices": surface.vertices.round(5),
+        "faces": surface.faces,
+    }
 
 
 def _describe_obstacle(k: int, o) -> dict[str, Any]:
