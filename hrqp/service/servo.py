@@ -40,6 +40,8 @@ SINGULAR_SIGMA = 1e-3
 """Smallest singular value of the tip Jacobian below which the status says singularity."""
 BOUND_MARGIN = 1e-3
 """A joint within this (rad, m) of a position limit is at its bound."""
+SVD_EVERY = 10
+"""Ticks between two singularity checks (the tip Jacobian's singular values)."""
 STOP_SECONDS = 2.0
 """Longest the loop brakes before it ends when the service stops."""
 
@@ -144,6 +146,7 @@ class ServoCore:
         self.hold, self.paused = True, False
         self.last_command = -math.inf
         self.t = 0.0
+        self._ticks_to_svd, self._singular = 0, False
         self._used = set()
         for k, o in enumerate(built.obstacles):
             if k >= self._first_spare:
@@ -297,8 +300,12 @@ class ServoCore:
         )
         if at_bound.any():
             return ServoCode.JOINT_BOUND, f"joint {int(np.argmax(at_bound))} at its limit"
-        jac = self.arm.kinematics(self.q).tip_jacobian()
-        if np.linalg.svd(jac, compute_uv=False).min() < SINGULAR_SIGMA:
+        self._ticks_to_svd -= 1
+        if self._ticks_to_svd <= 0:  # an SVD is a tenth of a tick at N = 20: not every tick
+            self._ticks_to_svd = SVD_EVERY
+            jac = self.arm.kinematics(self.q).tip_jacobian()
+            self._singular = np.linalg.svd(jac, compute_uv=False).min() < SINGULAR_SIGMA
+        if self._singular:
             return ServoCode.SINGULARITY, "the tip Jacobian is singular"
         return ServoCode.OK, text or "ok"
 
