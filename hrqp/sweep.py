@@ -289,20 +289,28 @@ def generate_scene(config: SceneConfig, seed: int) -> Scenario:
         description=f"random scene, seed {seed}, {n} links, {len(specs)} obstacles",
         dt=config.dt,
         duration=config.duration,
-        arm=ArmSpec(
-            kind="planar",
-            links=n,
-            link_length=link,
-            lower=-config.joint_limit,
-            upper=config.joint_limit,
-            velocity=config.velocity,
-            initial=theta,
-        ),
+        arm=_arm_spec("planar", n, link, theta, config),
         task=TaskSpec("waypoints", waypoints, times),
         controller=ControllerSpec(d_safe=0.05, d_influence=0.3, xi=1.0),
         stiffness=1.0,
         link_charge=5.0 / n,
         obstacles=tuple(specs),
+    )
+
+
+def _arm_spec(
+    kind: str, n: int, link: float, theta: FloatArray, config: SceneConfig, radius: float = 0.0
+) -> ArmSpec:
+    """A scene's arm: ``n`` links of ``link`` m starting at ``theta``, the config's limits."""
+    return ArmSpec(
+        kind=kind,
+        links=n,
+        link_length=link,
+        lower=-config.joint_limit,
+        upper=config.joint_limit,
+        velocity=config.velocity,
+        initial=theta,
+        radius=radius,
     )
 
 
@@ -455,16 +463,7 @@ def generate_scene_3d(config: SceneConfig, seed: int) -> Scenario:
         description=f"random 3-D scene, seed {seed}, {n}-link snake, {len(specs)} solids",
         dt=config.dt,
         duration=config.duration,
-        arm=ArmSpec(
-            kind="snake",
-            links=n,
-            link_length=link,
-            lower=-config.joint_limit,
-            upper=config.joint_limit,
-            velocity=config.velocity,
-            initial=theta,
-            radius=LINK_RADIUS_3D,
-        ),
+        arm=_arm_spec("snake", n, link, theta, config, LINK_RADIUS_3D),
         task=TaskSpec("waypoints", waypoints, times),
         controller=ControllerSpec(d_safe=D_SAFE_3D, d_influence=D_INFLUENCE_3D, xi=1.0),
         stiffness=0.5,

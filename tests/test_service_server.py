@@ -202,3 +202,18 @@ def test_robot_mode_against_a_simulated_robot():
 def test_the_loop_cpu_must_be_one_this_process_may_use():
     with pytest.raises(ParameterError, match="CPU"):
         Service(ServiceConfig(ServoConfig("wall10", cpu=10_000)))
+
+
+@pytest.mark.parametrize(
+    ("setting", "message"),
+    [
+        ({"rate_hz": 0.0}, "rate_hz"),
+        ({"rate_hz": float("nan")}, "rate_hz"),
+        ({"mode": "fly"}, "mode"),
+        ({"command_timeout": -1.0}, "command_timeout"),
+        ({"spare_points": -1}, "spare_points"),
+    ],
+)
+def test_bad_loop_settings_are_refused_before_the_loop_starts(setting, message):
+    with pytest.raises(ParameterError, match=message):
+        Service(ServiceConfig(ServoConfig("wall10", **setting)))

@@ -189,7 +189,7 @@ class PairClearance(RowLimit):
             if pair not in ends:
                 ends[pair] = self._measure(after, pair)
         safe, corrected, low, short = True, False, math.inf, 0
-        for pair in sorted(ends, key=repr):
+        for pair in ends:  # the pairs found at the end of the step, then the rowed ones
             before, end = self._distance_before(pair), ends[pair].distance
             low = min(low, end)
             if end < kept_distance(before, d_s):

@@ -86,6 +86,7 @@ class ServiceConfig:
             raise ParameterError(
                 f"binding to {self.host} (not loopback) needs --token; every client presents it"
             )
+        self.servo.checked()
         cpu = self.servo.cpu
         if cpu is not None and cpu not in os.sched_getaffinity(0):
             raise ParameterError(f"loop CPU {cpu} is not one this process may use")

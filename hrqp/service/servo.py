@@ -28,6 +28,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from hrqp.errors import ParameterError
 from hrqp.service.protocol import ErrorCode, ProtocolError, Request, ServoCode
 
 FloatArray = NDArray[np.float64]
@@ -83,6 +84,20 @@ class ServoConfig:
     spare_lines: int = 2
     cpu: int | None = None
 
+    def checked(self) -> ServoConfig:
+        """The config, or :class:`~hrqp.errors.ParameterError` naming the bad setting."""
+        from hrqp._validation import positive
+
+        if self.mode not in ("sim", "robot"):
+            raise ParameterError(f"mode must be 'sim' or 'robot', got {self.mode!r}")
+        for name in ("rate_hz", "command_timeout", "robot_timeout", "brake_acceleration"):
+            positive(getattr(self, name), name)
+        for name in ("spare_points", "spare_lines"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ParameterError(f"{name} must be an integer >= 0, got {value!r}")
+        return self
+
 
 class ArmDims(NamedTuple):
     """The sizes a request's vectors are checked against."""
@@ -107,11 +122,10 @@ class ServoCore:
     def __init__(self, config: ServoConfig) -> None:
         from hrqp.scenarios import build, load_scenario
 
-        if config.mode not in ("sim", "robot"):
-            raise ProtocolError(ErrorCode.BAD_VALUE, "mode must be 'sim' or 'robot'")
-        self.config = config
+        self.config = config.checked()
         scenario = load_scenario(config.scenario)
-        self.scenario = replace(scenario, obstacles=scenario.obstacles + self._spares(scenario))
+        dim = build(scenario).arm.task_dim  # the spare slots' dimension: the arm's own
+        self.scenario = replace(scenario, obstacles=scenario.obstacles + self._spares(dim))
         self.built = build(self.scenario)
         self.arm, self.dt = self.built.arm, 1.0 / config.rate_hz
         self.dims = ArmDims(self.arm.task_dim, 3 if self.arm.is_planar else 6, self.arm.nq)
@@ -121,12 +135,9 @@ class ServoCore:
         self._scene, self._solid = self.built.scene, bool(self.built.solids)  # parked: far
         self.reset()
 
-    def _spares(self, scenario) -> tuple:
+    def _spares(self, dim: int) -> tuple:
         from hrqp.scenarios import ObstacleSpec
 
-        dim = 3 if scenario.arm.kind == "snake" else 2
-        if scenario.arm.kind == "urdf":
-            dim = 3
         far = np.full(dim, PARKED)
         point = {"position": far, "charge": 0.0, "radius": 0.0}
         line = {"start": far, "end": far + 1.0, "charge": 0.0, "radius": 0.0}
