@@ -35,6 +35,9 @@ one process; after 2 s of warm-up it measures for ``--seconds``:
   share of one core; and the time stolen from a virtual machine's cores by its host;
 - how the service stops: SIGINT, its exit status and how long it took (killed after 10 s).
 
+The loop runs as ``hrqp serve`` runs it by default: at ``SCHED_FIFO`` priority 50 where the
+system permits (``--no-rt``: at normal priority); the table's ``rt`` column says which.
+
 The clients' process runs without its garbage collector during the run: a full collection
 here (hrqp imported: ~190 000 objects) takes ~0.1 s, and would stall every client, the sender's
 targets with them (the service's watchdog then brakes the arm). The state frames of a 1000-link
@@ -134,6 +137,15 @@ def machine_busy() -> tuple[float, float]:
     fields = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
     busy = fields[0] + fields[1] + fields[2] + fields[5] + fields[6]
     return busy / TICK_HZ, fields[7] / TICK_HZ
+
+
+def scheduling(pid: int) -> str:
+    """The process's scheduling policy (and its real-time priority)."""
+    policy = os.sched_getscheduler(pid)
+    if policy in (os.SCHED_FIFO, os.SCHED_RR):
+        name = "SCHED_FIFO" if policy == os.SCHED_FIFO else "SCHED_RR"
+        return f"{name} {os.sched_getparam(pid).sched_priority}"
+    return "normal"
 
 
 def cpu_seconds(pid: int) -> float:
@@ -423,6 +435,8 @@ class Result:
     rate: float
     seconds: float
     subscribers: list[float]
+    scheduling: str = "?"
+    """The loop's policy: ``SCHED_FIFO 50`` (hrqp serve's default, where permitted) or other."""
     ticks: int = 0
     misses: int = 0
     jitter_p99: float = math.nan
@@ -483,6 +497,7 @@ def run_case(name: str, scenario: Path, rate: float, seconds: float, rates: list
     sampler = threading.Thread(target=sample, daemon=True)
     result = Result(name, rate, seconds, rates)
     try:
+        result.scheduling = scheduling(service.loop_pid)
         sampler.start()
         cpu0, own0, wall0 = service.cpu(), time.process_time(), time.perf_counter()
         busy0 = machine_busy()
@@ -619,14 +634,15 @@ def _mb(value: float) -> str:
 
 
 HEADER = (
-    "| case | rate (Hz) | s | ticks (per s) | deadline misses | jitter p99 / max (µs; ticks seen) "
+    "| case | rate (Hz) | loop's scheduling | s | ticks (per s) | deadline misses "
+    "| jitter p99 / max (µs; ticks seen) "
     "| latency p50 / p99 (ms) | targets matched | latency p99, all targets, bound (ms) "
     "| longest gap between sends (ms) | frames/s per client (min / median) "
     "| tick median / p99 (µs) | RSS server, loop: start → end (MB) "
     "| CPU loop / server / clients / other processes, stolen (% of a core) "
     "| statuses (ticks seen) "
     "| SIGINT → exit |\n"
-    "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|"
+    "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|"
 )
 
 
@@ -636,7 +652,8 @@ def row(r: Result, mark: str = "") -> str:
     codes = ", ".join(f"{k} {v}" for k, v in r.codes.items()) or "—"
     exit_text = f"{r.exit_code} in {r.stop_seconds:.1f} s"
     return (
-        f"| {r.name}{mark} | {r.rate:g} | {r.seconds:g} | {r.ticks} ({r.ticks / r.seconds:.0f}) "
+        f"| {r.name}{mark} | {r.rate:g} | {r.scheduling} | {r.seconds:g} "
+        f"| {r.ticks} ({r.ticks / r.seconds:.0f}) "
         f"| {r.misses} ({100 * r.miss_share:.2f} %) "
         f"| {r.jitter_p99:.1f} / {r.jitter_max:.1f} ({r.jitter_count}) "
         f"| {r.latency_p50:.2f} / {r.latency_p99:.2f} | {r.matched} / {r.sent} "
@@ -675,7 +692,14 @@ def main() -> None:
         action="store_true",
         help="the loop on the last CPU (hrqp serve --loop-cpu), server and clients on the rest",
     )
+    parser.add_argument(
+        "--no-rt",
+        action="store_true",
+        help="the loop at normal priority (hrqp serve --rt-priority 0; default: SCHED_FIFO 50)",
+    )
     args = parser.parse_args()
+    if args.no_rt:
+        PIN.extend(["--rt-priority", "0"])
     if args.pin:
         PIN.extend(["--loop-cpu", str(max(ALL_CPUS))])
     ladder = [float(x) for x in args.rates_1000.split(",")]

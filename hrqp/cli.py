@@ -372,6 +372,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         spare_points=args.spare_points,
         spare_lines=args.spare_lines,
         cpu=args.loop_cpu,
+        rt_priority=None if args.rt_priority == 0 else args.rt_priority,
     )
     service = Service(ServiceConfig(servo, args.host, args.port, args.token, args.max_rate))
 
@@ -411,6 +412,12 @@ def _add_serve(sub: Any) -> None:
     serve.add_argument("--spare-lines", type=int, default=2, help="line-obstacle slots")
     serve.add_argument(
         "--loop-cpu", type=int, default=None, help="pin the loop to this CPU (the server: the rest)"
+    )
+    serve.add_argument(
+        "--rt-priority",
+        type=int,
+        default=50,
+        help="SCHED_FIFO priority for the loop where permitted (0: normal priority)",
     )
     serve.set_defaults(func=_cmd_serve)
 

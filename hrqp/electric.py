@@ -411,7 +411,7 @@ class ElectricPotential(Potential):
         energy, joint, grad = 0.0, None, None  # grad: on the chain points
         if obs.n_points:
             energy, joint, grad = self._point_part(state, key, gradient)
-        if obs.n_segments:
+        if obs.n_segments and obs.seg_charges.any():  # uncharged lines (parked slots) add 0
             value, g = self._segment_nodes(state, gradient)
             energy += value
             if gradient:

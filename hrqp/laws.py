@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -26,7 +27,12 @@ from hrqp.arm import Arm
 from hrqp.errors import NonFiniteError, ParameterError, ShapeError
 from hrqp.kinematics import ChainState
 from hrqp.potentials import Potential
-from hrqp.pseudoinverse import damped_gram_solve, gradient_projection_terms, null_project
+from hrqp.pseudoinverse import (
+    damped_gram_solve,
+    gradient_projection_terms,
+    null_project,
+    null_split,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -169,11 +175,15 @@ class ResolutionLaw(ABC):
             return self._travel
         allowed = self.max_point_step
         if self.clearance_fraction is not None and self.potential is not None:
-            distance = self.potential.singular_distance(state)
+            distance = self._singular_distance(state)
             if distance < math.inf:
                 allowed = min(allowed, self.clearance_fraction * distance)
         self._travel_state, self._travel = state, allowed
         return allowed
+
+    def _singular_distance(self, state: ChainState) -> float:
+        """The potential's singular distance at ``state`` (m)."""
+        return self.potential.singular_distance(state)
 
     @abstractmethod
     def command(self, state: ChainState, xdot: FloatArray, dt: float) -> FloatArray:
@@ -214,6 +224,21 @@ class NullStepControl:
     equilibria are those of eq. 11; only the speed of convergence to them changes. The probe
     reads ``V`` at the current instant, so a moving field is not mistaken for curvature.
 
+    The probe is skipped while its last value shows that ``alpha = 1`` with room to spare: its
+    ``kappa``, scaled up by ``(d_probe / d)^3`` when the links came closer to the potential's
+    singular set (``d``: :meth:`~hrqp.potentials.Potential.singular_distance`; an inverse-
+    distance field's second derivatives grow at most that fast), is used as long as
+    ``g dt kappa <= probe_margin limit`` and the probe is at most ``probe_every`` ticks old.
+    The task's part of the curvature (``Gamma``) is scaled the same way, by the growth of the
+    task-space force ``|lambda|`` and of ``1 / sigma_min(J)^2``; and only a probe that agreed
+    within :data:`SETTLED` with the one before it (a converged power iteration) spares any.
+    Those ticks take ``alpha = 1`` (eq. 11 exactly), which a probe would confirm unless the
+    curvature grew more than ``1 / probe_margin`` times (twice by default) beyond that scaling
+    within ``probe_every`` ticks, and which stays stable unless it grew
+    ``2 / (probe_margin limit)`` times (2.7); wherever the step is near its limit, or being
+    limited, the probe runs every tick. (The probe itself lags a curvature that grows that
+    fast: one power-iteration step per tick.)
+
     Parameters
     ----------
     arm, potential
@@ -222,6 +247,10 @@ class NullStepControl:
         Largest ``g dt kappa`` one tick may take.
     singular_eps, damping
         The law's pseudo-inverse damping (see :func:`damped_gram_solve`).
+    probe_every
+        A probe runs at least once in this many ticks (1: every tick).
+    probe_margin
+        Fraction of ``limit`` below which a recent probe's value spares the next probe.
     """
 
     def __init__(
@@ -232,18 +261,37 @@ class NullStepControl:
         *,
         singular_eps: float = 1e-3,
         damping: float = 1e-2,
+        probe_every: int = 4,
+        probe_margin: float = 0.5,
     ) -> None:
         self.arm = arm
         self.potential = potential
         self.limit = positive(limit, "null_step_limit")
         self.singular_eps, self.damping = singular_eps, damping
+        if isinstance(probe_every, bool) or not isinstance(probe_every, int) or probe_every < 1:
+            raise ParameterError(f"probe_every must be an integer >= 1, got {probe_every!r}")
+        self.probe_every = probe_every
+        self.probe_margin = positive(probe_margin, "probe_margin")
         self.curvature = math.nan
+        self.probed = False
+        """Whether the last :meth:`scale` ran the probe (``False``: a recent value served)."""
         self._probe: FloatArray | None = None
+        self._last = _Probe(math.nan, math.inf, 0.0, 0.0, probe_every)
+        self._distance_state: ChainState | None = None
+        self._distance = math.inf
 
     def reset(self) -> None:
-        """Forget the warm-started probe direction."""
+        """Forget the warm-started probe direction and the last probe's value."""
         self._probe = None
+        self._last = _Probe(math.nan, math.inf, 0.0, 0.0, self.probe_every)
         self.curvature = math.nan
+
+    def singular_distance(self, state: ChainState) -> float:
+        """The potential's :meth:`~hrqp.potentials.Potential.singular_distance`, kept per state."""
+        if state is not self._distance_state:
+            self._distance_state = state
+            self._distance = self.potential.singular_distance(state)
+        return self._distance
 
     def project(self, jac: FloatArray, v: FloatArray) -> FloatArray:
         """``(I - J+ J) v`` with the law's damped pseudo-inverse."""
@@ -280,12 +328,78 @@ class NullStepControl:
         self._probe = w / kappa if kappa > 0.0 else u
         return kappa
 
-    def scale(self, state: ChainState, p: FloatArray, gain: float, dt: float) -> float:
-        """``alpha`` for this tick (and ``self.curvature``), given the projected gradient."""
-        kappa = self.estimate(state, p)
+    def split(self, jac: FloatArray, grad: FloatArray) -> NullSplit:
+        """The gradient's null-space part, the task-space force balancing it, ``sigma_min^2``."""
+        return NullSplit(*null_split(jac, grad, self.singular_eps, self.damping))
+
+    def scale(self, state: ChainState, split: NullSplit, gain: float, dt: float) -> float:
+        """``alpha`` for this tick (and ``self.curvature``), given :meth:`split` at ``state``."""
+        now = _Probe(math.nan, self.singular_distance(state), _norm(split.force), split.sigma2, 0)
+        kappa = self._recent(now, gain * dt)
+        self.probed = kappa is None
+        if kappa is None:
+            kappa = self.estimate(state, split.p)
+            settled = abs(kappa - self._last.kappa) <= SETTLED * kappa  # False after a NaN
+            self._last = now._replace(kappa=kappa, settled=settled)
         self.curvature = kappa
         step = gain * dt * kappa
         return 1.0 if step <= self.limit else self.limit / step
+
+    def _recent(self, now: _Probe, gain_dt: float) -> float | None:
+        """The last probe's ``kappa`` scaled to ``now``, where it spares a probe (else None).
+
+        The field's part of the curvature grows as the links close in (``(d_probe / d)^3``);
+        the task's part (``Gamma``, eq. 7) with the task-space force ``|lambda|`` and as the
+        Jacobian nears a singularity (``sigma_probe^2 / sigma^2``).
+        """
+        last = self._last
+        if last.age + 1 >= self.probe_every or not last.settled:
+            return None
+        kappa = last.kappa
+        for then, current, power in (
+            (last.distance, now.distance, 3),
+            (now.force, last.force, 1),
+            (last.sigma2, now.sigma2, 1),
+        ):
+            if current < then:  # grown closer, larger or nearer singular: scaled up
+                kappa *= (then / current) ** power if current > 0.0 else math.inf
+        if not gain_dt * kappa <= self.probe_margin * self.limit:
+            return None
+        self._last = last._replace(age=last.age + 1)
+        return kappa
+
+
+class NullSplit(NamedTuple):
+    """A gradient split by the task (:func:`hrqp.pseudoinverse.null_split`)."""
+
+    p: FloatArray
+    """``(I - J+ J) grad V``, the null-space part."""
+    force: FloatArray
+    """``lambda = (J J^T + mu^2 I)^-1 J grad V``, the task-space force."""
+    sigma2: float
+    """``sigma_min(J)^2``."""
+
+
+class _Probe(NamedTuple):
+    """A probe's ``kappa`` and the state's singular distance (m), ``|lambda|``, ``sigma_min^2``.
+
+    ``settled``: the probe agreed with the one before it (the power iteration has converged).
+    """
+
+    kappa: float
+    distance: float
+    force: float
+    sigma2: float
+    age: int
+    settled: bool = False
+
+
+SETTLED = 0.1
+"""Relative change between two probes below which the power iteration counts as converged."""
+
+
+def _norm(v: FloatArray) -> float:
+    return math.sqrt(float(v @ v))
 
 
 def make_null_step_control(law: ResolutionLaw, limit: float | str | None) -> NullStepControl | None:
@@ -366,6 +480,12 @@ class NullSpaceLaw(ResolutionLaw):
         """The null-space curvature estimate ``kappa`` of the last tick; NaN when none ran."""
         return math.nan if self.control is None else self.control.curvature
 
+    def _singular_distance(self, state: ChainState) -> float:
+        """The step control's (one evaluation a state serves both)."""
+        if self.control is None:
+            return self.potential.singular_distance(state)
+        return self.control.singular_distance(state)
+
     def reset(self) -> None:
         """Forget the warm-started curvature probe direction."""
         if self.control is not None:
@@ -426,7 +546,7 @@ class GradientProjection(NullSpaceLaw):
     With the step control (:class:`NullStepControl`) the null-space term is scaled by
     ``alpha = min(1, limit / (null_gain dt kappa))``: ``qdot = J+ xdot - alpha null_gain p``,
     ``p = (I - J+ J) grad V``. Where ``alpha = 1`` (all of Example 1 at its own 20 links) the
-    command is eq. 11 exactly; the probe costs one kinematics and one gradient evaluation.
+    command is eq. 11 exactly; a probe costs one kinematics and one gradient evaluation.
     """
 
     def __init__(
@@ -461,12 +581,12 @@ class GradientProjection(NullSpaceLaw):
         grad = self.potential.gradient(state)
         ng = self.null_gain
         eps, mu = self.singular_eps, self.damping
-        qdot, p, y = gradient_projection_terms(jac, grad, xdot, ng, eps, mu)
+        qdot, _, y = gradient_projection_terms(jac, grad, xdot, ng, eps, mu)
         self.rate = float(np.abs(qdot).max())
         if self.control is None or ng == 0.0:
             self.null_scale = 1.0
             return qdot
-        alpha = self.control.scale(state, p, ng, dt)
+        alpha = self.control.scale(state, self.control.split(jac, grad), ng, dt)
         self.null_scale = alpha
         if alpha == 1.0:
             return qdot

@@ -25,6 +25,7 @@ __all__ = [
     "gradient_projection_terms",
     "gram_schmidt",
     "null_project",
+    "null_split",
     "thin_svd",
 ]
 
@@ -34,8 +35,8 @@ SINGULAR = 1e-13
 
 
 @numba.njit(cache=True)
-def _solve(jac, rhs, eps, mu_max):
-    """``(J J^T + mu^2 I)^-1 rhs`` for the ``(m, k)`` right-hand sides ``rhs``."""
+def _gram(jac):
+    """``J J^T``."""
     m, n = jac.shape
     gram = np.zeros((m, m))
     for a in range(m):
@@ -45,11 +46,26 @@ def _solve(jac, rhs, eps, mu_max):
                 total += jac[a, j] * jac[b, j]
             gram[a, b] = total
             gram[b, a] = total
+    return gram
+
+
+@numba.njit(cache=True)
+def _min_eigenvalue_2x2(gram):
+    """The smaller eigenvalue of a symmetric 2 x 2 matrix, in closed form."""
+    a, b, d = gram[0, 0], gram[0, 1], gram[1, 1]
+    half_tr = 0.5 * (a + d)
+    return half_tr - math.sqrt(max(half_tr * half_tr - (a * d - b * b), 0.0))
+
+
+@numba.njit(cache=True)
+def _solve(jac, rhs, eps, mu_max):
+    """``(J J^T + mu^2 I)^-1 rhs`` for the ``(m, k)`` right-hand sides ``rhs``."""
+    m = jac.shape[0]
+    gram = _gram(jac)
     if m == 2:
         # Closed form in the plane: LAPACK's call overhead exceeds the arithmetic.
         a, b, d = gram[0, 0], gram[0, 1], gram[1, 1]
-        half_tr = 0.5 * (a + d)
-        lam_min = half_tr - math.sqrt(max(half_tr * half_tr - (a * d - b * b), 0.0))
+        lam_min = _min_eigenvalue_2x2(gram)
         mu2 = mu_max * mu_max * (1.0 - lam_min / (eps * eps)) if lam_min < eps * eps else 0.0
         a, d = a + mu2, d + mu2
         det = a * d - b * b
@@ -112,9 +128,9 @@ def _minus_jt(v, jac, y, c, scale, out) -> None:
         out[j] = v[j] - scale * total
 
 
-@kernel((A2, F1, FLOAT, FLOAT))
-def null_project(jac, v, eps, mu_max):
-    """``(I - J+ J) v``: ``v`` projected onto the task's null space (damped ``J+``)."""
+@numba.njit(cache=True)
+def _split(jac, v, eps, mu_max):
+    """``(p, y)``: ``p = v - J^T y`` ``(n,)``, ``y = (J J^T + mu^2 I)^-1 J v`` ``(m, 1)``."""
     m, n = jac.shape
     if v.shape[0] != n:
         raise ShapeError("v must have one value per column of the Jacobian")
@@ -125,7 +141,35 @@ def null_project(jac, v, eps, mu_max):
     y = _solve(jac, jv, eps, mu_max)
     out = np.empty(n)
     _minus_jt(v, jac, y, 0, 1.0, out)
-    return out
+    return out, y
+
+
+@kernel((A2, F1, FLOAT, FLOAT))
+def null_project(jac, v, eps, mu_max):
+    """``(I - J+ J) v``: ``v`` projected onto the task's null space (damped ``J+``)."""
+    return _split(jac, v, eps, mu_max)[0]
+
+
+@numba.njit(cache=True)
+def _gram_min(jac):
+    """The smallest eigenvalue of ``J J^T`` (``sigma_min(J)^2``)."""
+    gram = _gram(jac)
+    if gram.shape[0] == 1:
+        return gram[0, 0]
+    if gram.shape[0] == 2:
+        return _min_eigenvalue_2x2(gram)
+    return np.linalg.eigvalsh(gram)[0]
+
+
+@kernel((A2, F1, FLOAT, FLOAT))
+def null_split(jac, v, eps, mu_max):
+    """``(p, y, s)``: ``v = p + J^T y``, ``p = (I - J+ J) v``, ``y = (J J^T + mu^2 I)^-1 J v``.
+
+    For a gradient ``v = grad V``, ``y`` is the task-space force ``lambda`` that balances it;
+    ``s`` is ``sigma_min(J)^2``, the smallest eigenvalue of ``J J^T``.
+    """
+    p, y = _split(jac, v, eps, mu_max)
+    return p, y[:, 0].copy(), _gram_min(jac)
 
 
 @kernel((A2, F1, F1, FLOAT, FLOAT, FLOAT))

@@ -378,6 +378,29 @@ def test_fused_planar_field_follows_moved_obstacles_and_changed_charges(rng):
     np.testing.assert_allclose(grad, ref_grad, rtol=1e-11, atol=1e-13)
 
 
+def test_uncharged_line_charges_change_nothing_and_a_charge_given_later_counts(rng):
+    """A line of zero charge (a service's parked slot) adds exactly nothing; once charged in
+    place, the field is the one built with that charge (the quadrature-checked kernels)."""
+    arm = Arm.planar(8, 0.5)
+    points = [PointCharge([1.0, 0.8], 1.0), PointCharge([2.5, -0.6], 0.5)]
+    parked = LineCharge([1.5, 0.9], [2.0, 1.1], 0.0)
+    with_slot = ElectricPotential(arm, [*points, parked])
+    without = ElectricPotential(arm, [PointCharge(p.position, p.charge) for p in points])
+    q = rng.uniform(-0.3, 0.3, 8)
+    value, grad = with_slot.value_and_gradient(arm.kinematics(q))
+    ref_value, ref_grad = without.value_and_gradient(arm.kinematics(q))
+    assert value == ref_value
+    np.testing.assert_array_equal(grad, ref_grad)
+    parked.charge = 0.7
+    line = LineCharge([1.5, 0.9], [2.0, 1.1], 0.7)
+    charged = ElectricPotential(arm, [*(PointCharge(p.position, p.charge) for p in points), line])
+    value, grad = with_slot.value_and_gradient(arm.kinematics(q))
+    ref_value, ref_grad = charged.value_and_gradient(arm.kinematics(q))
+    assert value != pytest.approx(without.value(arm.kinematics(q)), rel=1e-3)
+    assert value == pytest.approx(ref_value, rel=1e-14)
+    np.testing.assert_allclose(grad, ref_grad, rtol=1e-13, atol=1e-15)
+
+
 @pytest.mark.parametrize("kind", ["planar", "snake"])
 def test_fused_singular_distance_is_the_exact_link_point_distance(kind, rng):
     from hrqp import coulomb

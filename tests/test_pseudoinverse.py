@@ -6,7 +6,12 @@ import numpy as np
 import pytest
 
 from hrqp.errors import ShapeError
-from hrqp.pseudoinverse import damped_gram_solve, gradient_projection_terms, null_project
+from hrqp.pseudoinverse import (
+    damped_gram_solve,
+    gradient_projection_terms,
+    null_project,
+    null_split,
+)
 
 EPS, MU = 1e-3, 1e-2
 
@@ -71,12 +76,29 @@ def test_gradient_projection_terms_are_eq_11(m, rng):
     np.testing.assert_allclose(gram @ y[:, 1], jac @ grad, atol=1e-12)
 
 
+@pytest.mark.parametrize("m", [1, 2, 3, 6])
+@pytest.mark.parametrize("kind", ["regular", "near_singular"])
+def test_null_split_is_the_projection_the_force_and_sigma_min(m, kind, rng):
+    jac = _jacobian(rng, m, 15, kind if m > 1 else "regular")
+    v = rng.normal(size=15)
+    p, force, sigma2 = null_split(jac, v, EPS, MU)
+    want = _reference(jac, jac @ v, EPS, MU)
+    tol = 1e-9 if kind == "regular" else 1e-5
+    np.testing.assert_allclose(force, want, rtol=tol, atol=tol * np.abs(want).max())
+    np.testing.assert_allclose(p + jac.T @ force, v, atol=1e-12 * np.abs(v).max())
+    np.testing.assert_allclose(p, null_project(jac, v, EPS, MU), atol=1e-12)
+    sigma = np.linalg.svd(jac, compute_uv=False).min()
+    assert sigma2 == pytest.approx(sigma**2, rel=1e-9, abs=1e-14 * np.abs(jac).max() ** 2)
+
+
 def test_bad_shapes_raise_shape_errors():
     from hrqp.errors import ShapeError
 
     jac = np.ones((2, 5))
     with pytest.raises(ShapeError, match="v"):
         null_project(jac, np.ones(4), EPS, MU)
+    with pytest.raises(ShapeError, match="v"):
+        null_split(jac, np.ones(4), EPS, MU)
     with pytest.raises(ShapeError, match="grad"):
         gradient_projection_terms(jac, np.ones(5), np.ones(3), 1.0, EPS, MU)
     with pytest.raises(ShapeError, match="rhs"):

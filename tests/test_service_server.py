@@ -187,6 +187,7 @@ def test_robot_mode_against_a_simulated_robot():
         with Client(port=running.port) as robot:
             config = robot.hello()["config"]
             assert config["mode"] == "robot"
+            assert isinstance(config["realtime"], bool)  # SCHED_FIFO taken or refused
             q = build(load_scenario("wall10")).q_init.copy()
             goal = arm.tip_position(q) + [-0.2, 0.2]
             start = np.linalg.norm(arm.tip_position(q) - goal)

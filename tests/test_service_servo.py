@@ -188,3 +188,42 @@ def test_the_process_ticks_at_its_rate_and_stops_after_braking():
         if process.is_alive():
             process.kill()
         slot.close()
+
+
+def _scheduler_after_asking(priority, out) -> None:
+    import os
+
+    from hrqp.service.servo import _take_realtime
+
+    out.send((_take_realtime(priority), os.sched_getscheduler(0)))
+
+
+@pytest.mark.parametrize("priority", [None, 50])
+def test_the_loop_reports_the_priority_it_was_given(priority):
+    """In a process of its own (never this one): asked for SCHED_FIFO, the loop says whether it
+    got it, and the scheduler agrees; not asked, it keeps the normal policy."""
+    import os
+
+    ctx = multiprocessing.get_context("spawn")
+    receive, send = ctx.Pipe(duplex=False)
+    process = ctx.Process(target=_scheduler_after_asking, args=(priority, send))
+    process.start()
+    try:
+        assert receive.poll(60)
+        given, policy = receive.recv()
+        process.join(10)
+    finally:
+        if process.is_alive():
+            process.kill()
+    assert given == (policy == os.SCHED_FIFO)
+    if priority is None or (os.cpu_count() or 1) < 2:
+        assert not given
+        assert policy == os.SCHED_OTHER
+
+
+@pytest.mark.parametrize("bad", [0, 100, -1, True, 2.5, "50"])
+def test_a_bad_rt_priority_is_refused_by_name(bad):
+    from hrqp.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="rt_priority"):
+        ServoConfig("wall10", rt_priority=bad).checked()

@@ -231,3 +231,81 @@ def test_qp_controller_takes_the_same_controlled_null_step(stiff_case):
         np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-8)
         q = arm.integrate(q, DT * got)
     assert gp.null_scale < 1.0  # the control was acting
+
+
+@pytest.mark.parametrize("kind", ["planar", "snake"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_skipped_probe_commands_what_probing_every_tick_does(kind, seed):
+    """On seeded clutter (static and moving obstacles, a target swept out of reach and back),
+    the ticks on which the step control reused a recent probe command what probing every tick
+    commands wherever that confirms ``alpha = 1``: all but a few in a hundred (where the
+    curvature grew faster than its scaling, which the every-tick probe then lags as well),
+    and the skipped ticks' flow is stable (``null_gain dt kappa < 2``) on every one."""
+    from hrqp.audit import clutter_scene
+
+    scene = clutter_scene(kind, 20, seed)
+    arm, potential = scene.arm, scene.potential
+    skipping = GradientProjection(arm, potential, task_gain=10.0)
+    every = GradientProjection(arm, potential, task_gain=10.0)
+    every.control.probe_every = 1
+    moving = list(scene.obstacles)[::2]
+    homes = [o.position.copy() if hasattr(o, "position") else None for o in moving]
+    q, x0 = scene.q0.copy(), arm.tip_position(scene.q0)
+    skipped, differ = 0, 0
+    for i in range(300):
+        t = i * DT
+        for o, home in zip(moving, homes, strict=True):
+            if home is not None:
+                o.position = home + 0.1 * np.sin(2.0 * t) * np.ones(arm.task_dim)
+        reach = 3.0 if i < 150 else 12.0  # the second half asks for more than the arm's 10 m
+        target = x0 + reach * np.array([np.cos(0.5 * t) - 1.0, np.sin(0.5 * t), 0.0][: len(x0)])
+        expected = every.step(q, target, DT)
+        got = skipping.step(q, target, DT)
+        assert every.control.probed
+        if not skipping.control.probed:
+            skipped += 1
+            assert DT * every.curvature < 2.0
+            if every.null_scale == 1.0:
+                np.testing.assert_array_equal(got, expected)
+            else:
+                differ += 1
+        q = arm.integrate(q, DT * expected)
+    assert skipped > 30  # the rule did spare probes ...
+    assert differ <= 0.02 * skipped  # ... and almost always where a probe confirms alpha = 1
+
+
+def test_a_probe_runs_when_the_links_close_in_and_when_it_ages():
+    arm = Arm.planar(10, 0.5)
+    from hrqp.electric import ElectricPotential
+    from hrqp.obstacles import ObstacleSet, PointCharge
+
+    q = arm.configuration(np.full(10, 0.1))
+    far = PointCharge(arm.points(q)[5] + np.array([0.0, 2.0]), 1.0)
+    potential = StiffnessPotential(1.0, np.zeros(10), arm) + ElectricPotential(
+        arm, ObstacleSet([far]), k=0.01
+    )
+    law = GradientProjection(arm, potential)
+    target = arm.tip_position(q)
+    probes = []
+    for _ in range(14):
+        law.step(q, target, DT)
+        probes.append(law.control.probed)
+    # two probes that agree (a converged power iteration), then at least one probe in
+    # probe_every = 4 ticks
+    assert probes == [True] + ([True] + [False] * 3) * 3 + [True]
+    law.step(q, target, DT)  # a probe (age)
+    # the obstacle comes 8 times closer: the last probe's kappa, scaled by 8^3, can no longer
+    # vouch for alpha = 1, and the next tick probes
+    far.position = arm.points(q)[5] + np.array([0.0, 0.25])
+    law.step(q, target, DT)
+    assert law.control.probed
+
+
+@pytest.mark.parametrize("bad", [0, -1, 2.5, True, "10"])
+def test_probe_every_must_be_a_positive_integer(bad):
+    from hrqp.errors import ParameterError
+    from hrqp.laws import NullStepControl
+
+    arm = Arm.planar(4, 0.5)
+    with pytest.raises(ParameterError, match="probe_every"):
+        NullStepControl(arm, StiffnessPotential(1.0, np.zeros(4), arm), probe_every=bad)

@@ -499,7 +499,7 @@ class QPController(NullSpaceLaw):
         if self.control is not None and gain > 0.0:
             # The same null-space step control as GradientProjection (the QP's null-space term
             # is the same explicit-Euler flow and goes unstable the same way).
-            self.null_scale = self.control.scale(state, self.control.project(jac, grad), gain, dt)
+            self.null_scale = self.control.scale(state, self.control.split(jac, grad), gain, dt)
             gain *= self.null_scale
         return grad if gain == 1.0 else gain * grad
 

@@ -70,8 +70,15 @@ class ServoConfig:
         A CPU to pin the loop's process to (Linux; ``None``: the scheduler's choice). The
         server then keeps to the other CPUs, so the network never preempts a tick.
     spare_points, spare_lines
-        Obstacle slots reserved for ``add_obstacle``. Each costs the field and the rows its
-        share of a tick even while parked (about 25 % more at N = 20 for 4 points and 2 lines).
+        Obstacle slots reserved for ``add_obstacle``. A parked point costs the field and the
+        rows a little of each tick; a parked line (no charge) costs the field nothing.
+    rt_priority
+        ``SCHED_FIFO`` priority (1-99) asked for the loop's process (Linux), as ros2_control
+        does for its control thread: the scheduler then never makes a tick wait for the
+        server or the clients. Taken only on machines with two or more CPUs (a real-time loop
+        that overruns would starve the rest of a single CPU); where the system refuses it
+        (no ``CAP_SYS_NICE``), the loop runs at normal priority. ``describe()`` reports which
+        (``realtime``). ``None``: normal priority.
     """
 
     scenario: str | Path
@@ -83,6 +90,7 @@ class ServoConfig:
     spare_points: int = 4
     spare_lines: int = 2
     cpu: int | None = None
+    rt_priority: int | None = 50
 
     def checked(self) -> ServoConfig:
         """The config, or :class:`~hrqp.errors.ParameterError` naming the bad setting."""
@@ -96,6 +104,11 @@ class ServoConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ParameterError(f"{name} must be an integer >= 0, got {value!r}")
+        value = self.rt_priority
+        if value is not None and (
+            isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 99
+        ):
+            raise ParameterError(f"rt_priority must be an integer in 1..99 or None, got {value!r}")
         return self
 
 
@@ -133,6 +146,8 @@ class ServoCore:
         self.publish_every, self.stopping = 0, False
         self._slots = list(self.built.obstacles)
         self._scene, self._solid = self.built.scene, bool(self.built.solids)  # parked: far
+        self.realtime = False
+        """Whether the loop's process runs at the real-time priority asked for."""
         self.reset()
 
     def _spares(self, dim: int) -> tuple:
@@ -332,6 +347,7 @@ class ServoCore:
             "links": self.arm.n_links,
             "task_dim": self.arm.task_dim,
             "command_timeout": self.config.command_timeout,
+            "realtime": self.realtime,
             "obstacle_slots": {
                 "points": self.config.spare_points,
                 "lines": self.config.spare_lines,
@@ -457,6 +473,7 @@ def run_servo(config: ServoConfig, requests, replies, slot_name: str) -> None:
     from hrqp.service.slot import StateSlot
 
     core = ServoCore(config)
+    core.realtime = _take_realtime(config.rt_priority)
     core.warm_up()
     slot = StateSlot(slot_name)
     gc.collect()
@@ -492,6 +509,17 @@ def run_servo(config: ServoConfig, requests, replies, slot_name: str) -> None:
                 applied_at=core.last_command,
             )
             slot.write(snap)
+
+
+def _take_realtime(priority: int | None) -> bool:
+    """Ask for ``SCHED_FIFO`` at ``priority`` (see :class:`ServoConfig`); whether it was given."""
+    if priority is None or (os.cpu_count() or 1) < 2 or not hasattr(os, "sched_setscheduler"):
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError:  # not permitted here: normal priority
+        return False
+    return True
 
 
 def _await_robot(core: ServoCore, requests, replies, clock: _Clock):
