@@ -17,12 +17,19 @@ about the tick's median, timed once per round of the scenes' ticks (so in the sa
 the ticks). The machine's speed also drifts over a run (on a shared 2-core machine by up to 2x
 for tens of seconds); the "local" column puts each tick over the median of its own scene's
 ticks within +-25 ticks of it, which takes the drift out and leaves the tick's own tail.
+
+After the warm-up, the objects made so far (the scenes, their controllers, the imported
+modules) are frozen out of the garbage collector (``gc.freeze()``), as ``hrqp serve``'s loop
+does and as any real-time loop in Python should: otherwise a full collection over them
+(65 to 78 ms with the ten 1000-link scenes) lands in a tick now and then, the interpreter's
+pause and not the controller's.
 """
 
 from __future__ import annotations
 
 import argparse
 import collections
+import gc
 import math
 import time
 from typing import NamedTuple
@@ -77,10 +84,15 @@ def run(kind: str, n: int, scenes: int, ticks: int) -> Run:
             loop.tick(i)
     workload = Noise(np.median([loop.last for loop in loops]))
     noise_times = np.empty(ticks)
-    for i in range(WARMUP, WARMUP + ticks):
-        for loop in loops:
-            loop.tick(i, record=True)
-        noise_times[i - WARMUP] = workload.time()
+    gc.collect()
+    gc.freeze()  # what set-up made is never scanned again (as hrqp serve's loop does)
+    try:
+        for i in range(WARMUP, WARMUP + ticks):
+            for loop in loops:
+                loop.tick(i, record=True)
+            noise_times[i - WARMUP] = workload.time()
+    finally:
+        gc.unfreeze()
     seconds = np.concatenate([loop.seconds for loop in loops])
     relative = np.concatenate([loop.seconds / np.median(loop.seconds) for loop in loops])
     local = np.concatenate([loop.seconds / local_median(loop.seconds) for loop in loops])
