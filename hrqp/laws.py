@@ -524,7 +524,8 @@ class GradientProjection(NullSpaceLaw):
         The factor ``alpha`` (in ``(0, 1]``) applied to ``null_gain`` at the last tick (1: eq. 11).
     curvature
         The null-space curvature estimate ``kappa`` of the last tick (1/s per ``null_gain``;
-        N m/rad^2), NaN when no probe ran.
+        N m/rad^2; on a tick that skipped the probe, the last probe's scaled up as in
+        :class:`NullStepControl`), NaN when no probe ran.
     rate
         ``max |qdot|`` that eq. 11 itself (``alpha = 1``, no step control) commanded at the
         last tick (rad/s): zero exactly at an equilibrium whatever the step control does.
