@@ -216,7 +216,7 @@ def test_the_loop_reports_the_priority_it_was_given(priority):
         if process.is_alive():
             process.kill()
     assert given == (policy == os.SCHED_FIFO)
-    if priority is None or (os.cpu_count() or 1) < 2:
+    if priority is None or len(os.sched_getaffinity(0)) < 2:
         assert not given
         assert policy == os.SCHED_OTHER
 

@@ -75,8 +75,9 @@ class ServoConfig:
     rt_priority
         ``SCHED_FIFO`` priority (1-99) asked for the loop's process (Linux), as ros2_control
         does for its control thread: the scheduler then never makes a tick wait for the
-        server or the clients. Taken only on machines with two or more CPUs (a real-time loop
-        that overruns would starve the rest of a single CPU); where the system refuses it
+        server or the clients. Taken only where the server keeps a CPU (two or more CPUs this
+        process may use, or the loop pinned with ``cpu``): a real-time loop that overruns
+        would starve the rest of a single CPU. Where the system refuses it
         (no ``CAP_SYS_NICE``), the loop runs at normal priority. ``describe()`` reports which
         (``realtime``). ``None``: normal priority.
     """
@@ -473,7 +474,7 @@ def run_servo(config: ServoConfig, requests, replies, slot_name: str) -> None:
     from hrqp.service.slot import StateSlot
 
     core = ServoCore(config)
-    core.realtime = _take_realtime(config.rt_priority)
+    core.realtime = _take_realtime(config.rt_priority, pinned=config.cpu is not None)
     core.warm_up()
     slot = StateSlot(slot_name)
     gc.collect()
@@ -511,9 +512,15 @@ def run_servo(config: ServoConfig, requests, replies, slot_name: str) -> None:
             slot.write(snap)
 
 
-def _take_realtime(priority: int | None) -> bool:
-    """Ask for ``SCHED_FIFO`` at ``priority`` (see :class:`ServoConfig`); whether it was given."""
-    if priority is None or (os.cpu_count() or 1) < 2 or not hasattr(os, "sched_setscheduler"):
+def _take_realtime(priority: int | None, pinned: bool = False) -> bool:
+    """Ask for ``SCHED_FIFO`` at ``priority`` (see :class:`ServoConfig`); whether it was given.
+
+    Only where the server keeps a CPU of its own: the loop pinned (the server then keeps off
+    its CPU), or two or more CPUs that this process may use.
+    """
+    if priority is None or not hasattr(os, "sched_setscheduler"):
+        return False
+    if not pinned and len(os.sched_getaffinity(0)) < 2:
         return False
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
