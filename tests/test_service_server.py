@@ -107,6 +107,8 @@ def test_bad_messages_get_errors_and_change_nothing(service):
 
 
 def test_a_client_that_disconnects_mid_stream_leaves_the_arm_braking(service):
+    """The driver goes away mid-motion: the watchdog takes over and brakes the arm to rest
+    within the braking time of the speed it had (|qdot| / 20 rad/s^2, in the loop's time)."""
     watcher = _client(service)
     watcher.subscribe(100)
     with _client(service) as driver:
@@ -114,11 +116,22 @@ def test_a_client_that_disconnects_mid_stream_leaves_the_arm_braking(service):
         for _ in range(20):
             driver.set_target(position=tip + [0.0, 1.0])
             time.sleep(0.01)
-    time.sleep(0.6)  # past the command timeout and the braking
-    state = watcher.state(fresh=True)
+    first, state = None, None
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        state = watcher.state(fresh=True)
+        speed = max(abs(v) for v in state["qdot"])
+        if state["status"]["code"] == "watchdog":
+            first = first or (state["t"], speed)
+            if speed == 0.0:
+                break
     watcher.close()
+    assert first is not None
     assert state["status"]["code"] == "watchdog"
     assert max(abs(v) for v in state["qdot"]) == 0.0
+    # one tick for the last partial step, one frame period for the frame that shows the stop
+    rate, frames = 200.0, 100.0  # the fixture's loop, the subscription
+    assert state["t"] - first[0] <= first[1] / 20.0 + 1.0 / rate + 1.0 / frames + 1e-9
 
 
 def test_many_clients_stream_at_once(service):
