@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import math
 import time
 import warnings
@@ -142,14 +143,23 @@ def loops(kind: str, n: int) -> dict[str, Callable[[int], float]]:
 
 
 def run(kind: str, n: int, ticks: int) -> dict[str, np.ndarray]:
-    """Each loop's tick times (s), the loops taking turns."""
+    """Each loop's tick times (s), the loops taking turns.
+
+    After the warm-up the objects made so far are frozen out of the garbage collector
+    (``gc.freeze()``, as ``hrqp serve``'s loop does), so that a full collection over them does
+    not land in a tick: the interpreter's pause, not any controller's.
+    """
     case = loops(kind, n)
     times = {name: np.empty(ticks) for name in case}
     for i in range(WARMUP + ticks):
+        if i == WARMUP:
+            gc.collect()
+            gc.freeze()
         for name, tick in case.items():
             elapsed = tick(i)
             if i >= WARMUP:
                 times[name][i - WARMUP] = elapsed
+    gc.unfreeze()
     return times
 
 
