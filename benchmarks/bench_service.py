@@ -2,7 +2,7 @@
 
 Run: ``python benchmarks/bench_service.py [--seconds 60] [--seconds-1000 10]`` (``--skip-1000``,
 ``--skip-20``: one arm only; ``--rates-1000``, ``--subscribe-hz-1000``: other N = 1000 rates
-and streams; ``--probe``: see below). Prints a Markdown table. Linux only (/proc).
+and streams; ``--probe``: see below). Prints a Markdown table. Linux only (scheduler calls).
 
 What it does, per case: starts ``python -m hrqp.cli serve SCENARIO --rate HZ --port 0`` in a
 subprocess (loopback), connects 10 subscribers asking for the state at 100 Hz and one client that
@@ -27,11 +27,11 @@ one process; after 2 s of warm-up it measures for ``--seconds``:
   so (the matched ones exactly). A target taken by a tick that started before it was sent (a
   preempted loop) has no such frame: left out and counted. "Longest gap between sends" shows
   whether the sending client itself stalled (the watchdog brakes after 100 ms without one);
-- memory: the resident set of the service's process and of its servo loop's process (psutil if
-  installed, else /proc/PID/status VmRSS), sampled every second: at the start of the measured
-  run, at its end, and the trend (least squares, MB a minute) of their sum;
+- memory: the resident set of the service's process and of its servo loop's process (psutil),
+  sampled every second: at the start of the measured run, at its end, and the trend (least
+  squares, MB a minute) of their sum;
 - CPU: the seconds of CPU of the loop's process, the server's process, this process, and of
-  every other process of the machine (its busy time, /proc/stat, less ours) over the run, as a
+  every other process of the machine (its busy time, less ours) over the run, as a
   share of one core; and the time stolen from a virtual machine's cores by its host;
 - how the service stops: SIGINT, its exit status and how long it took (killed after 10 s).
 
@@ -80,14 +80,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import psutil
 from websockets.asyncio.client import connect
 
 from hrqp.report import machine
-
-try:
-    import psutil
-except ImportError:  # /proc instead
-    psutil = None
 
 ROOT = Path(__file__).resolve().parent.parent
 SERVO20 = ROOT / "experiments" / "servo20.toml"
@@ -100,43 +96,31 @@ MAX_STREAM_HZ = 1000.0
 HOLDS = 0.001
 """Largest share of ticks that may miss their deadline for a rate to count as held."""
 START_TIMEOUT = 180.0
-TICK_HZ = os.sysconf("SC_CLK_TCK")
 
 
 # ---------------------------------------------------------------------- the service process
 def _children(pid: int) -> dict[int, str]:
+    """The processes whose parent is ``pid``, with their command lines."""
     found = {}
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                stat = (entry / "stat").read_text()
-                if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                    cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
-                    found[int(entry.name)] = cmd
-            except (OSError, ValueError, IndexError):
-                continue
+    for child in psutil.Process(pid).children():
+        with contextlib.suppress(psutil.Error):
+            found[child.pid] = " ".join(child.cmdline())
     return found
 
 
 def rss_bytes(pid: int) -> int:
-    """Resident set of one process (bytes): psutil, else /proc/PID/status."""
-    if psutil is not None:
-        return psutil.Process(pid).memory_info().rss
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) * 1024
-    return 0
+    """Resident set of one process (bytes)."""
+    return psutil.Process(pid).memory_info().rss
 
 
 def machine_busy() -> tuple[float, float]:
-    """The whole machine's busy and stolen CPU seconds so far (every core), from /proc/stat.
+    """The whole machine's busy and stolen CPU seconds so far (every core).
 
     Busy: user, nice, system, irq, softirq; stolen: the time a virtual machine's cores were
     ready but the host ran something else.
     """
-    fields = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
-    busy = fields[0] + fields[1] + fields[2] + fields[5] + fields[6]
-    return busy / TICK_HZ, fields[7] / TICK_HZ
+    t = psutil.cpu_times()
+    return t.user + t.nice + t.system + t.irq + t.softirq, t.steal
 
 
 def scheduling(pid: int) -> str:
@@ -149,9 +133,9 @@ def scheduling(pid: int) -> str:
 
 
 def cpu_seconds(pid: int) -> float:
-    """User plus system CPU of one process so far (s), from /proc/PID/stat."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICK_HZ
+    """User plus system CPU of one process so far (s)."""
+    times = psutil.Process(pid).cpu_times()
+    return times.user + times.system
 
 
 PIN: list[str] = []
@@ -254,10 +238,9 @@ class Service:
 def _alive(pid: int) -> bool:
     """Whether ``pid`` still runs (a zombie does not)."""
     try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
         return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
 # ---------------------------------------------------------------------- the clients

@@ -116,6 +116,18 @@ def positive(value: object, name: str, *, allow_zero: bool = False) -> float:
     return v
 
 
+def integer(value: object, name: str, low: int, high: int | None = None) -> int:
+    """Return ``value`` as an ``int`` in ``low..high``, or raise a typed error naming it.
+
+    Booleans, floats (even integral ones) and text are refused; NumPy integers are taken.
+    """
+    ok = not isinstance(value, bool) and isinstance(value, int | np.integer)
+    if ok and low <= value and (high is None or value <= high):
+        return int(value)
+    bound = f">= {low}" if high is None else f"in {low}..{high}"
+    raise ParameterError(f"{name} must be an integer {bound}, got {_short(value)}")
+
+
 def _short(value: object) -> str:
     text = repr(value)
     return text if len(text) <= 60 else text[:57] + "..."

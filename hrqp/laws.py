@@ -22,7 +22,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hrqp._validation import all_finite, as_vector, positive, real_number
+from hrqp._validation import all_finite, as_vector, integer, positive, real_number
 from hrqp.arm import Arm
 from hrqp.errors import NonFiniteError, ParameterError, ShapeError
 from hrqp.kinematics import ChainState
@@ -32,6 +32,7 @@ from hrqp.pseudoinverse import (
     gradient_projection_terms,
     null_project,
     null_split,
+    sigma_min_squared,
 )
 
 FloatArray = NDArray[np.float64]
@@ -268,9 +269,7 @@ class NullStepControl:
         self.potential = potential
         self.limit = positive(limit, "null_step_limit")
         self.singular_eps, self.damping = singular_eps, damping
-        if isinstance(probe_every, bool) or not isinstance(probe_every, int) or probe_every < 1:
-            raise ParameterError(f"probe_every must be an integer >= 1, got {probe_every!r}")
-        self.probe_every = probe_every
+        self.probe_every = integer(probe_every, "probe_every", 1)
         self.probe_margin = positive(probe_margin, "probe_margin")
         self.curvature = math.nan
         self.probed = False
@@ -582,12 +581,14 @@ class GradientProjection(NullSpaceLaw):
         grad = self.potential.gradient(state)
         ng = self.null_gain
         eps, mu = self.singular_eps, self.damping
-        qdot, _, y = gradient_projection_terms(jac, grad, xdot, ng, eps, mu)
+        qdot, p, y = gradient_projection_terms(jac, grad, xdot, ng, eps, mu)
         self.rate = float(np.abs(qdot).max())
         if self.control is None or ng == 0.0:
             self.null_scale = 1.0
             return qdot
-        alpha = self.control.scale(state, self.control.split(jac, grad), ng, dt)
+        # the split of grad the step control reads: eq. 11's own terms (y_1 is lambda)
+        split = NullSplit(p, y[:, 1], sigma_min_squared(jac))
+        alpha = self.control.scale(state, split, ng, dt)
         self.null_scale = alpha
         if alpha == 1.0:
             return qdot

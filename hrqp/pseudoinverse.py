@@ -26,6 +26,7 @@ __all__ = [
     "gram_schmidt",
     "null_project",
     "null_split",
+    "sigma_min_squared",
     "thin_svd",
 ]
 
@@ -152,13 +153,19 @@ def null_project(jac, v, eps, mu_max):
 
 @numba.njit(cache=True)
 def _gram_min(jac):
-    """The smallest eigenvalue of ``J J^T`` (``sigma_min(J)^2``)."""
+    """The smallest eigenvalue of ``J J^T`` (``sigma_min(J)^2``); :func:`sigma_min_squared`."""
     gram = _gram(jac)
     if gram.shape[0] == 1:
         return gram[0, 0]
     if gram.shape[0] == 2:
         return _min_eigenvalue_2x2(gram)
     return np.linalg.eigvalsh(gram)[0]
+
+
+@kernel((A2,))
+def sigma_min_squared(jac):
+    """``sigma_min(J)^2``: the smallest eigenvalue of ``J J^T`` (closed form for 1 or 2 rows)."""
+    return _gram_min(jac)
 
 
 @kernel((A2, F1, FLOAT, FLOAT))

@@ -25,7 +25,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from hrqp._validation import positive
+from hrqp._validation import integer, positive
 from hrqp.arm import Arm
 from hrqp.coulomb import segment_segment_energy
 from hrqp.coulomb.far_field import ss_far_pairs
@@ -86,9 +86,7 @@ class SelfRepulsion(Potential):
             raise ParameterError("link_charge must be finite and >= 0")
         self.link_charge = charge
         self.cutoff = positive(cutoff, "cutoff")
-        if isinstance(min_gap, bool) or not isinstance(min_gap, int) or min_gap < 2:
-            raise ParameterError(f"min_gap must be an integer >= 2, got {min_gap!r}")
-        self.min_gap = min_gap
+        self.min_gap = integer(min_gap, "min_gap", 2)
         self.last_pairs = 0
 
     def _evaluate(self, state: ChainState, gradient: bool) -> tuple[float, FloatArray | None]:

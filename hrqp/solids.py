@@ -44,7 +44,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hrqp._numba import F1, F2, F3, FLOAT, INT, kernel
-from hrqp._validation import as_array, positive
+from hrqp._validation import as_array, integer, positive
 from hrqp.distance import point_segment
 from hrqp.errors import ModelError, ParameterError, ShapeError
 from hrqp.obstacles import LineCharge, PointCharge
@@ -413,8 +413,7 @@ def pipe(axis: ArrayLike, radius: float, *, sides: int = 16, charge_lines: int =
     if len(pts) < 2 or (np.linalg.norm(np.diff(pts, axis=0), axis=1) <= 0).any():
         raise ShapeError("axis needs at least two distinct consecutive points")
     radius = positive(radius, "radius")
-    if isinstance(sides, bool) or not isinstance(sides, int) or sides < 3:
-        raise ParameterError(f"sides must be an integer >= 3, got {sides!r}")
+    sides = integer(sides, "sides", 3)
     rings = _mitre_rings(pts, radius, sides)
     step = max(1, sides // max(1, charge_lines))
     sections = []

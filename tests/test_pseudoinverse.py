@@ -11,6 +11,7 @@ from hrqp.pseudoinverse import (
     gradient_projection_terms,
     null_project,
     null_split,
+    sigma_min_squared,
 )
 
 EPS, MU = 1e-3, 1e-2
@@ -89,6 +90,7 @@ def test_null_split_is_the_projection_the_force_and_sigma_min(m, kind, rng):
     np.testing.assert_allclose(p, null_project(jac, v, EPS, MU), atol=1e-12)
     sigma = np.linalg.svd(jac, compute_uv=False).min()
     assert sigma2 == pytest.approx(sigma**2, rel=1e-9, abs=1e-14 * np.abs(jac).max() ** 2)
+    assert sigma_min_squared(jac) == sigma2
 
 
 def test_bad_shapes_raise_shape_errors():

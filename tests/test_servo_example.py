@@ -6,6 +6,7 @@ would, and stops it with SIGINT (a finalizer kills whatever is left after 5 s).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
 import re
@@ -16,6 +17,7 @@ import threading
 import time
 from pathlib import Path
 
+import psutil
 import pytest
 
 pytestmark = pytest.mark.skipif(
@@ -89,28 +91,20 @@ class Served:
 
 
 def _children(pid: int) -> dict[int, str]:
-    """The processes whose parent is ``pid``, with their command lines (from /proc)."""
+    """The processes whose parent is ``pid``, with their command lines."""
     found = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-            parent = int(stat.rsplit(")", 1)[1].split()[1])
-            if parent == pid:
-                found[int(entry.name)] = (entry / "cmdline").read_bytes().replace(b"\0", b" ")
-        except (OSError, IndexError, ValueError):
-            continue
-    return {k: v.decode(errors="replace") for k, v in found.items()}
+    for child in psutil.Process(pid).children():
+        with contextlib.suppress(psutil.Error):
+            found[child.pid] = " ".join(child.cmdline())
+    return found
 
 
 def _alive(pid: int) -> bool:
     """Whether ``pid`` still runs (a zombie does not)."""
     try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
         return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
 @pytest.fixture

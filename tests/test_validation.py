@@ -296,3 +296,21 @@ def test_an_obstacle_in_two_sets_is_refused(setup):
         ObstacleSet([b])
     with pytest.raises(errors.ParameterError, match="listed twice"):
         ObstacleSet([PointCharge([0, 0])] * 2)
+
+
+@pytest.mark.parametrize(
+    ("value", "ok"),
+    [(3, True), (np.int64(5), True), (1, True), (99, True), (0, False), (100, False),
+     (True, False), (2.0, False), ("3", False), (None, False)],
+)  # fmt: skip
+def test_integer_settings_take_whole_numbers_in_range_only(value, ok):
+    from hrqp._validation import integer
+    from hrqp.errors import ParameterError
+
+    if ok:
+        got = integer(value, "slots", 1, 99)
+        assert got == value
+        assert type(got) is int
+    else:
+        with pytest.raises(ParameterError, match=r"slots must be an integer in 1\.\.99"):
+            integer(value, "slots", 1, 99)

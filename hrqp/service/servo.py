@@ -95,21 +95,16 @@ class ServoConfig:
 
     def checked(self) -> ServoConfig:
         """The config, or :class:`~hrqp.errors.ParameterError` naming the bad setting."""
-        from hrqp._validation import positive
+        from hrqp._validation import integer, positive
 
         if self.mode not in ("sim", "robot"):
             raise ParameterError(f"mode must be 'sim' or 'robot', got {self.mode!r}")
         for name in ("rate_hz", "command_timeout", "robot_timeout", "brake_acceleration"):
             positive(getattr(self, name), name)
         for name in ("spare_points", "spare_lines"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ParameterError(f"{name} must be an integer >= 0, got {value!r}")
-        value = self.rt_priority
-        if value is not None and (
-            isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 99
-        ):
-            raise ParameterError(f"rt_priority must be an integer in 1..99 or None, got {value!r}")
+            integer(getattr(self, name), name, 0)
+        if self.rt_priority is not None:
+            integer(self.rt_priority, "rt_priority", 1, 99)
         return self
 
 
