@@ -81,12 +81,26 @@ def test_every_request_round_trips(service):
         assert c.request("unsubscribe")["type"] == "ok"
 
 
+def test_get_state_reflects_every_request_acknowledged_before_it(service):
+    """``get_state`` answers with a snapshot written after it arrived: never one that predates
+    a target the loop already acknowledged (the slot and the replies are separate channels)."""
+    with _client(service) as c:
+        c.subscribe(200)  # frames in flight while the targets change
+        tip = np.array(c.state(fresh=True)["tip"])
+        for k in range(40):
+            target = (tip + [0.0, 1e-4 * (k % 7)]).tolist()
+            c.set_target(position=target, hold=True)
+            assert c.state(fresh=True)["target"] == target
+        c.request("reset")
+
+
 def test_bad_messages_get_errors_and_change_nothing(service):
     with _client(service) as c:
         c.subscribe(50)
         tip = np.array(c.state(fresh=True)["tip"])
         c.set_target(position=tip, hold=True)
         before = c.state(fresh=True)["target"]
+        assert before == tip.tolist()  # get_state's snapshot reflects the acknowledged target
         bad = [
             ("set_target", {"position": [1.0]}, "bad_shape"),
             ("set_target", {"position": [1.0, 1e400]}, "not_finite"),

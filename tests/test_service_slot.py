@@ -51,3 +51,19 @@ def test_a_snapshot_too_large_is_refused_not_written():
         assert slot.read()["q"].shape == (4,)
     finally:
         slot.close()
+
+
+def test_the_sequence_counts_writes_and_seen_the_one_read():
+    slot = StateSlot()
+    try:
+        assert slot.sequence() == 0
+        assert slot.seen == 0
+        slot.write({"ticks": 1})
+        slot.write({"ticks": 2})
+        assert slot.sequence() == 4  # two per write: odd while one is in progress
+        assert slot.read() == {"ticks": 2}
+        assert slot.seen == 4
+        assert slot.read() is None  # nothing new
+        assert slot.seen == 4
+    finally:
+        slot.close()

@@ -98,8 +98,8 @@ class Client(_Replies):
     def state(self, timeout: float | None = None, *, fresh: bool = False) -> dict[str, Any]:
         """The newest state frame of the stream (subscribe first).
 
-        ``fresh``: the service's next state instead (``get_state``; no subscription needed),
-        sent after this call.
+        ``fresh``: a state written after this request reached the service instead
+        (``get_state``; no subscription needed): it reflects every request acknowledged before.
         """
         if fresh:
             return self.request("get_state")

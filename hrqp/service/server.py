@@ -52,7 +52,7 @@ from hrqp.service.slot import StateSlot
 __all__ = ["Service", "ServiceConfig", "is_loopback"]
 
 MIN_PUBLISH_HZ = 20.0
-"""The loop sends its state at least this often: ``get_state`` is answered with the next one."""
+"""The loop sends its state at least this often: ``get_state`` waits for at most two periods."""
 
 FRAME_LIMIT = 1 << 20
 """Frames over this (bytes) close the connection (websockets' own limit); between
@@ -123,7 +123,8 @@ class Service:
         self.config = config.checked()
         self._clients: dict[int, _Client] = {}
         self._ids = itertools.count(1)
-        self._waiting: list[tuple[_Client, Any]] = []
+        self._waiting: list[tuple[_Client, Any, int]] = []
+        """``get_state`` requests: client, id, the slot write that must be done before it."""
         self._stopping = asyncio.Event()
         self._tasks: set[asyncio.Task] = set()
         self._read_period = 1.0 / MIN_PUBLISH_HZ
@@ -169,10 +170,14 @@ class Service:
                 self._fan_out(snapshot)
 
     def _answer_waiting(self, snapshot: dict[str, Any]) -> None:
-        waiting, self._waiting = self._waiting, []
-        for client, rid in waiting:
-            if client.id in self._clients:
+        """Answer the ``get_state`` requests that ``snapshot`` (the slot's last read) is new for."""
+        seen, still = self.slot.seen, []
+        for client, rid, after in self._waiting:
+            if seen <= after:
+                still.append((client, rid, after))
+            elif client.id in self._clients:
                 self._send(client, encode("state", rid, **snapshot))
+        self._waiting = still
 
     def _fan_out(self, snapshot: dict[str, Any]) -> None:
         text = None
@@ -251,8 +256,12 @@ class Service:
                 return
             if not client.authorized:
                 raise ProtocolError(ErrorCode.UNAUTHORIZED, "present the token first", request.id)
-            if request.type == "get_state":  # answered with the next snapshot
-                self._waiting.append((client, request.id))
+            if request.type == "get_state":
+                # Answered with a snapshot whose write began after now: one that reflects
+                # every request the loop acknowledged before this one (a write already begun,
+                # or done but not yet read, may predate them).
+                begun = self.slot.sequence()
+                self._waiting.append((client, request.id, begun + begun % 2))
                 return
             if request.type in ("subscribe", "unsubscribe"):
                 client.rate_hz = request.fields.get("rate_hz", 0.0)

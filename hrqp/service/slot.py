@@ -39,6 +39,15 @@ class StateSlot:
         """The shared memory's name (to attach from the other process)."""
         return self.memory.name
 
+    def sequence(self) -> int:
+        """The number of the newest write begun (odd while it is in progress), never waiting."""
+        return _HEADER.unpack_from(self.memory.buf, 0)[0]
+
+    @property
+    def seen(self) -> int:
+        """The number of the snapshot :meth:`read` returned last (0: none yet)."""
+        return self._seen
+
     def write(self, snapshot: dict[str, Any]) -> bool:
         """Publish ``snapshot``; ``False`` (and nothing written) if it does not fit."""
         data = pickle.dumps(snapshot, protocol=pickle.HIGHEST_PROTOCOL)
