@@ -295,7 +295,7 @@ class _Evaluation(NamedTuple):
     """The last field evaluation: its value and joint gradient."""
 
     key: _FieldKey
-    value: float
+    value: float | None
     joint: FloatArray | None
 
 
@@ -394,26 +394,44 @@ class ElectricPotential(Potential):
             plan = self._plan = _RigidPlan(constants, chain)
         return plan
 
-    def _evaluate(self, state: ChainState, gradient: bool) -> _Evaluation:
-        """Energy and joint gradient at ``state``, cached per state.
+    def _evaluate(self, state: ChainState, energy: bool, gradient: bool) -> _Evaluation:
+        """Energy and/or joint gradient at ``state``, cached per state.
 
         The control laws ask for the gradient and the value of the same state in one tick;
         the last evaluation is kept and reused while the chain points,
-        the obstacles and the charges are unchanged. The obstacles' state is checked first:
-        an edit in place (``obstacle.position[0] = nan``) raises here, at its first use.
+        the obstacles and the charges are unchanged, and only what it lacks is computed (a
+        control tick asks for the gradient alone, which skips the energy's logarithms). The
+        obstacles' state is checked first: an edit in place (``obstacle.position[0] = nan``)
+        raises here, at its first use.
         """
         self.obstacles.check()
         key = self._key(state)
         cache = self._cache
-        if cache is not None and cache.key == key and (cache.joint is not None or not gradient):
-            return cache
+        if cache is None or cache.key != key:
+            cache = None
+        else:
+            energy = energy and cache.value is None
+            gradient = gradient and cache.joint is None
+            if not (energy or gradient):
+                return cache
+        value, joint = self._compute(state, key, energy, gradient)
+        if cache is not None:
+            value = value if energy else cache.value
+            joint = joint if gradient else cache.joint
+        self._cache = _Evaluation(key, value, joint)
+        return self._cache
+
+    def _compute(
+        self, state: ChainState, key: _FieldKey, energy: bool, gradient: bool
+    ) -> tuple[float | None, FloatArray | None]:
+        """The energy (``None`` unless ``energy``) and the joint gradient (unless ``gradient``)."""
         obs = self.obstacles
-        energy, joint, grad = 0.0, None, None  # grad: on the chain points
+        value, joint, grad = 0.0, None, None  # grad: on the chain points
         if obs.n_points:
-            energy, joint, grad = self._point_part(state, key, gradient)
+            value, joint, grad = self._point_part(state, key, energy, gradient)
         if obs.n_segments and obs.seg_charges.any():  # uncharged lines (parked slots) add 0
-            value, g = self._segment_nodes(state, gradient)
-            energy += value
+            lines, g = self._segment_nodes(state, gradient, energy)
+            value += lines
             if gradient:
                 grad = g if grad is None else grad + g
         if gradient and grad is not None:
@@ -421,11 +439,10 @@ class ElectricPotential(Potential):
             joint = torques if joint is None else joint + torques
         elif gradient and joint is None:
             joint = np.zeros(self.nv)
-        self._cache = _Evaluation(key, float(energy), joint)
-        return self._cache
+        return (float(value) if energy else None), joint
 
     def _point_part(
-        self, state: ChainState, key: _FieldKey, gradient: bool
+        self, state: ChainState, key: _FieldKey, energy: bool, gradient: bool
     ) -> tuple[float, FloatArray | None, FloatArray | None]:
         """The point charges' energy, and their joint or chain-point gradient.
 
@@ -443,6 +460,7 @@ class ElectricPotential(Potential):
                 obs.points.view(np.complex128).ravel(),
                 plan.chain,
                 gradient,
+                energy,
             )
         elif plan is not None:
             result = coulomb.ps_rigid_spatial(
@@ -452,6 +470,7 @@ class ElectricPotential(Potential):
                 np.ascontiguousarray(obs.points.T),
                 plan.chain,
                 gradient,
+                energy,
             )
         if result is None:
             energy, grad = self._point_nodes(state, gradient)
@@ -474,7 +493,7 @@ class ElectricPotential(Potential):
             gradient,
         )
 
-    def _segment_nodes(self, state: ChainState, gradient: bool) -> tuple:
+    def _segment_nodes(self, state: ChainState, gradient: bool, energy: bool = True) -> tuple:
         """Line obstacles: far pairs by Gauss-Legendre, the links of the others in closed form.
 
         :func:`hrqp.coulomb.far_field.ss_far_chain` takes every pair it can meet its proven
@@ -490,7 +509,7 @@ class ElectricPotential(Potential):
         q1, q2 = self.link_charge[self.charged], np.ascontiguousarray(obs.seg_charges)
         near = self._near
         value = coulomb.ss_far_chain(
-            points, self.charged, starts, ends, q1, q2, self.k, gradient, grad, near
+            points, self.charged, starts, ends, q1, q2, self.k, gradient, grad, near, energy
         )
         if near.any():
             links = self.charged[near]
@@ -524,15 +543,15 @@ class ElectricPotential(Potential):
 
     def value(self, state: ChainState) -> float:
         """Coulomb energy (J)."""
-        return self._evaluate(state, False).value
+        return self._evaluate(state, True, False).value
 
     def gradient(self, state: ChainState) -> FloatArray:
         """``(nv,)`` joint-space gradient: ``sum_k J_k^T dV/dp_k`` (eq. 16)."""
-        return self._evaluate(state, True).joint.copy()
+        return self._evaluate(state, False, True).joint.copy()
 
     def value_and_gradient(self, state: ChainState) -> tuple[float, FloatArray]:
         """Coulomb energy (J) and the ``(nv,)`` joint-space gradient in one evaluation."""
-        cache = self._evaluate(state, True)
+        cache = self._evaluate(state, True, True)
         return cache.value, cache.joint.copy()
 
     def singular_distance(self, state: ChainState) -> float:

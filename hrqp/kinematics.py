@@ -411,11 +411,6 @@ def _zero_later_joints(
     return rows
 
 
-def _suffix_sum(values: NDArray[np.generic]) -> NDArray[np.generic]:
-    """``out[j] = sum_{k >= j} values[k]`` along axis 0."""
-    return np.cumsum(values[::-1], axis=0)[::-1]
-
-
 COMPLEX_ROWS_MAX = 2048
 """Size (rows x joints) up to which :meth:`PlanarKernel.attached_rows` uses complex products."""
 
@@ -483,6 +478,52 @@ def _planar_max_speed(z, axes, origins, revolute, qdot) -> float:
         v = z[k] * spin - moment
         fastest = max(fastest, v.real * v.real + v.imag * v.imag)
     return math.sqrt(fastest)
+
+
+@kernel((C1, C1, C1, B1, C1, F1))
+def _planar_joint_torques(z, axes, origins, revolute, f, out) -> None:
+    """``out_j = Re(conj(w_j) (sum_{k>=j} conj(z_k) f_k - conj(o_j) sum_{k>=j} f_k))``.
+
+    A prismatic joint's is ``Re(conj(w_j) sum_{k>=j} f_k)``. One backward pass of the suffix
+    sums (eq. 16).
+    """
+    n = out.shape[0]
+    force = f[n]
+    moment = z[n].conjugate() * f[n]
+    for j in range(n - 1, -1, -1):
+        force += f[j]
+        moment += z[j].conjugate() * f[j]
+        lever = moment - origins[j].conjugate() * force if revolute[j] else force
+        out[j] = (axes[j].conjugate() * lever).real
+
+
+@kernel((F2, F2, F2, B1, F2, F1))
+def _spatial_joint_torques(points, axes, origins, revolute, f, out) -> None:
+    """``out_j = w_j . (sum_{k>=j} p_k x F_k - o_j x sum_{k>=j} F_k)`` (``w_j . sum F_k``).
+
+    One backward pass of the suffix sums (eq. 16).
+    """
+    n = out.shape[0]
+    t0, t1, t2 = 0.0, 0.0, 0.0  # sum_{k>=j} F_k
+    m0, m1, m2 = 0.0, 0.0, 0.0  # sum_{k>=j} p_k x F_k
+    for k in range(n, -1, -1):
+        f0, f1, f2 = f[k, 0], f[k, 1], f[k, 2]
+        p0, p1, p2 = points[k, 0], points[k, 1], points[k, 2]
+        t0 += f0
+        t1 += f1
+        t2 += f2
+        m0 += p1 * f2 - p2 * f1
+        m1 += p2 * f0 - p0 * f2
+        m2 += p0 * f1 - p1 * f0
+        if k == n:
+            continue
+        l0, l1, l2 = t0, t1, t2
+        if revolute[k]:
+            o0, o1, o2 = origins[k, 0], origins[k, 1], origins[k, 2]
+            l0 = m0 - (o1 * t2 - o2 * t1)
+            l1 = m1 - (o2 * t0 - o0 * t2)
+            l2 = m2 - (o0 * t1 - o1 * t0)
+        out[k] = axes[k, 0] * l0 + axes[k, 1] * l1 + axes[k, 2] * l2
 
 
 @kernel((F2, F2, B1, F1))
@@ -657,12 +698,9 @@ class PlanarKernel:
         """``Q_j = Re(conj(w_j) (sum_{k>=j} conj(p_k) F_k - conj(o_j) sum_{k>=j} F_k))``."""
         f = np.ascontiguousarray(forces, dtype=np.float64).view(np.complex128).ravel()
         z = state.points.view(np.complex128).ravel()
-        total_force = _suffix_sum(f)[: self._n]
-        total_moment = _suffix_sum(np.conj(z) * f)[: self._n]
-        lever = total_moment - np.conj(state.origins) * total_force
-        if not self._all_revolute:
-            lever = np.where(self._revolute, lever, total_force)
-        return (np.conj(state.axes) * lever).real
+        out = np.empty(self._n)
+        _planar_joint_torques(z, state.axes, state.origins, self._revolute, f, out)
+        return out
 
     def point_gradients(
         self, state: ChainState, index: NDArray[np.intp], vectors: FloatArray
@@ -872,13 +910,10 @@ class SpatialKernel:
 
     def joint_torques(self, state: ChainState, forces: FloatArray) -> FloatArray:
         """``Q_j = omega_j . (sum_{k>=j} p_k x F_k - o_j x sum_{k>=j} F_k)`` (or the force)."""
-        n = self._n
-        total_force = _suffix_sum(forces)[:n]
-        total_moment = _suffix_sum(_cross(state.points, forces))[:n]
-        lever = total_moment - _cross(state.origins, total_force)
-        if not self._all_revolute:
-            lever = np.where(self._revolute[:, None], lever, total_force)
-        return np.einsum("ni,ni->n", state.axes, lever)
+        out = np.empty(self._n)
+        f = np.ascontiguousarray(forces, dtype=np.float64)
+        _spatial_joint_torques(state.points, state.axes, state.origins, self._revolute, f, out)
+        return out
 
     def point_gradients(
         self, state: ChainState, index: NDArray[np.intp], vectors: FloatArray

@@ -229,7 +229,10 @@ class NullStepControl:
     ``kappa``, scaled up by ``(d_probe / d)^3`` when the links came closer to the potential's
     singular set (``d``: :meth:`~hrqp.potentials.Potential.singular_distance`; an inverse-
     distance field's second derivatives grow at most that fast), is used as long as
-    ``g dt kappa <= probe_margin limit`` and the probe is at most ``probe_every`` ticks old.
+    ``g dt kappa <= probe_margin limit`` for ``probe_every - 1`` ticks after the probe, and for
+    ``m`` times as many where ``g dt kappa`` is ``m`` times below that margin (at most
+    :data:`MAX_STRETCH` times: a curvature far from the limit has as many times farther to
+    grow before a skipped tick could go unstable).
     The task's part of the curvature (``Gamma``) is scaled the same way, by the growth of the
     task-space force ``|lambda|`` and of ``1 / sigma_min(J)^2``; and only a probe that agreed
     within :data:`SETTLED` with the one before it (a converged power iteration) spares any.
@@ -249,7 +252,9 @@ class NullStepControl:
     singular_eps, damping
         The law's pseudo-inverse damping (see :func:`damped_gram_solve`).
     probe_every
-        A probe runs at least once in this many ticks (1: every tick).
+        A probe runs at least once in this many ticks while ``g dt kappa`` is near
+        ``probe_margin limit``; far below it, in up to :data:`MAX_STRETCH` times as many
+        skipped ticks (1: every tick).
     probe_margin
         Fraction of ``limit`` below which a recent probe's value spares the next probe.
     """
@@ -352,7 +357,8 @@ class NullStepControl:
         Jacobian nears a singularity (``sigma_probe^2 / sigma^2``).
         """
         last = self._last
-        if last.age + 1 >= self.probe_every or not last.settled:
+        skips = self.probe_every - 1  # ticks a value near the margin serves
+        if last.age + 1 > MAX_STRETCH * skips or not last.settled:
             return None
         kappa = last.kappa
         for then, current, power in (
@@ -362,7 +368,9 @@ class NullStepControl:
         ):
             if current < then:  # grown closer, larger or nearer singular: scaled up
                 kappa *= (then / current) ** power if current > 0.0 else math.inf
-        if not gain_dt * kappa <= self.probe_margin * self.limit:
+        room = self.probe_margin * self.limit
+        # room / (g dt kappa) times below the margin, the value serves as many times longer
+        if not (gain_dt * kappa <= room and gain_dt * kappa * (last.age + 1) <= room * skips):
             return None
         self._last = last._replace(age=last.age + 1)
         return kappa
@@ -395,6 +403,9 @@ class _Probe(NamedTuple):
 
 SETTLED = 0.1
 """Relative change between two probes below which the power iteration counts as converged."""
+
+MAX_STRETCH = 4
+"""A probe's value far below the margin spares at most this many times ``probe_every - 1``."""
 
 
 def _norm(v: FloatArray) -> float:

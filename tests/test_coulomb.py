@@ -799,6 +799,9 @@ def test_compiled_rigid_planar_kernel_equals_the_reference(n, rng):
         value_only = cm.ps_rigid_planar(z, axes, p, chain, False)
         assert value_only[1] is None
         assert value_only[0] == got[0]
+        gradient_only = cm.ps_rigid_planar(z, axes, p, chain, True, energy=False)
+        assert np.isnan(gradient_only[0])
+        np.testing.assert_array_equal(gradient_only[1], got[1])
     p = np.array([0.5 * (z[1] + z[2])])  # exactly on a link: both say "maybe contact"
     chain = cm.RigidChain.build(length, np.ones(n), 1.0, np.ones(1))
     coefficients = cm.planar_point_coefficients(p, np.ones(1))
@@ -830,6 +833,9 @@ def test_compiled_rigid_spatial_kernel_equals_the_reference(n, rng):
         assert got[0] == pytest.approx(want[0], rel=1e-13)
         np.testing.assert_allclose(got[1], want[1], rtol=1e-11, atol=1e-11 * np.abs(want[1]).max())
         np.testing.assert_array_equal(got[2], want[2])
+        gradient_only = cm.ps_rigid_spatial(*args, True, energy=False)
+        assert np.isnan(gradient_only[0])
+        np.testing.assert_array_equal(gradient_only[1], got[1])
     pt = np.ascontiguousarray(0.5 * (xt[:, 1:2] + xt[:, 2:3]))  # exactly on a link
     chain = cm.RigidChain.build(length, np.ones(n), 1.0, np.ones(1))
     coefficients = cm.spatial_point_coefficients(pt.T, np.ones(1))

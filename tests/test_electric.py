@@ -402,6 +402,31 @@ def test_uncharged_line_charges_change_nothing_and_a_charge_given_later_counts(r
 
 
 @pytest.mark.parametrize("kind", ["planar", "snake"])
+def test_the_gradient_alone_then_the_value_are_what_one_evaluation_gives(kind, rng):
+    """A control tick asks for the gradient alone (no energy computed); the value asked for
+    later at the same state is added to the cached evaluation: both equal, bit for bit, a
+    fresh potential's ``value_and_gradient``, with point and line obstacles."""
+    arm = Arm.planar(12, 0.4) if kind == "planar" else Arm.snake(12, 0.4)
+    d = arm.task_dim
+    for _ in range(4):
+        q = rng.uniform(-0.5, 0.5, arm.nq)
+        state = arm.kinematics(q)
+        centres = state.points[rng.integers(1, 12, 4)] + rng.uniform(0.2, 0.6, (4, d))
+        obstacles = [PointCharge(c, 0.8) for c in centres[:2]]
+        obstacles += [LineCharge(c, c + 0.3 * np.eye(d)[0], 0.6) for c in centres[2:]]
+        scene = ObstacleSet(obstacles)
+        tick, fresh = ElectricPotential(arm, scene), ElectricPotential(arm, scene)
+        grad = tick.gradient(state)
+        value = tick.value(state)
+        ref_value, ref_grad = fresh.value_and_gradient(state)
+        np.testing.assert_array_equal(grad, ref_grad)
+        assert value == ref_value
+        both = tick.value_and_gradient(state)
+        assert both[0] == value
+        np.testing.assert_array_equal(both[1], grad)
+
+
+@pytest.mark.parametrize("kind", ["planar", "snake"])
 def test_fused_singular_distance_is_the_exact_link_point_distance(kind, rng):
     from hrqp import coulomb
 

@@ -8,9 +8,11 @@ import pytest
 
 import hrqp.coulomb as cm
 from hrqp.coulomb.far_field import (
+    SCREEN,
     TOLERANCE,
     error_bounds,
     nodes_needed,
+    pair_rule,
     rule_for,
     ss_far_chain,
 )
@@ -67,15 +69,26 @@ def _unit(rng, dim):
     return v / np.linalg.norm(v)
 
 
-def _one(a, b, c, d):
+def _one(a, b, c, d, energy=True):
     """:func:`ss_far_chain` on one link and one obstacle, unit charges and k."""
     points = np.ascontiguousarray(np.stack([a, b]))
     grad, near = np.zeros_like(points), np.zeros(1, dtype=bool)
     value = ss_far_chain(
         points, np.array([0]), c[None].copy(), d[None].copy(), np.ones(1), np.ones(1), 1.0,
-        True, grad, near,
+        True, grad, near, energy,
     )  # fmt: skip
     return value, grad, bool(near[0])
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_gradient_alone_is_the_same_gradient_and_no_energy(dim, rng):
+    for ratio in (0.3, 3.0, 40.0):
+        a, b, c, d = _far_pair(rng, dim, ratio)
+        value, grad, _ = _one(a, b, c, d)
+        alone, grad_alone, _ = _one(a, b, c, d, energy=False)
+        assert np.isfinite(value)
+        assert np.isnan(alone)
+        np.testing.assert_array_equal(grad_alone, grad)
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -122,6 +135,35 @@ def test_the_bounds_hold_where_the_rule_is_chosen_and_where_it_is_not(rng):
                     rule = _rule(a, b, c, d, n)
                     assert value == pytest.approx(rule[0], rel=1e-14)
                     np.testing.assert_allclose(grad, np.stack(rule[1:]), rtol=1e-13, atol=0)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_pairs_ruled_on_their_midpoints_meet_the_bound_at_their_true_distance(dim, rng):
+    """Across the screen's boundary (midpoints ``SCREEN (L1 + L2) / 2`` apart, where the rule
+    starts to be chosen on bounds of ``R`` and ``Rmax``), the rule taken meets the tolerance
+    at the pair's true ``R`` and ``Rmax``, and the kernel matches the 60-node rule."""
+    for _ in range(40):
+        a = rng.normal(size=dim)
+        length = rng.uniform(0.01, 0.5)
+        b = a + length * _unit(rng, dim)
+        l2 = rng.uniform(0.05, 0.6)
+        half = 0.5 * (length + l2)
+        centre = 0.5 * (a + b) + rng.uniform(0.9, 1.2) * SCREEN * half * _unit(rng, dim)
+        axis = _unit(rng, dim)
+        c, d = centre - 0.5 * l2 * axis, centre + 0.5 * l2 * axis
+        nodes, parts = pair_rule(a, b, c, d)
+        big_r = float(
+            cm.segment_segment_distances(a[None], b[None], c[None], d[None]).distance[0, 0]
+        )
+        r_max = max(np.linalg.norm(p - o) for p in (a, b) for o in (c, d))
+        assert nodes > 0
+        assert max(error_bounds(nodes, big_r, r_max / big_r, length / parts)) <= TOLERANCE
+        value, grad, near = _one(a, b, c, d)
+        reference = _rule(a, b, c, d, 60)
+        assert not near
+        assert value == pytest.approx(reference[0], rel=1e-14)
+        field = np.stack(reference[1:])
+        np.testing.assert_allclose(grad, field, rtol=0, atol=1e-14 * np.abs(field).max())
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -212,7 +254,7 @@ def test_bad_shapes_raise_shape_errors():
     def call(**bad):
         a = {**good, **bad}
         return ss_far_chain(
-            points, a["links"], starts, a["e"], a["q1"], a["q2"], 1.0, True, a["g"], near
+            points, a["links"], starts, a["e"], a["q1"], a["q2"], 1.0, True, a["g"], near, True
         )
 
     assert call() > 0.0

@@ -274,29 +274,52 @@ def test_a_skipped_probe_commands_what_probing_every_tick_does(kind, seed):
     assert differ <= 0.02 * skipped  # ... and almost always where a probe confirms alpha = 1
 
 
-def test_a_probe_runs_when_the_links_close_in_and_when_it_ages():
-    arm = Arm.planar(10, 0.5)
+def _far_obstacle_law(null_gain: float = 1.0):
     from hrqp.electric import ElectricPotential
     from hrqp.obstacles import ObstacleSet, PointCharge
 
+    arm = Arm.planar(10, 0.5)
     q = arm.configuration(np.full(10, 0.1))
     far = PointCharge(arm.points(q)[5] + np.array([0.0, 2.0]), 1.0)
     potential = StiffnessPotential(1.0, np.zeros(10), arm) + ElectricPotential(
         arm, ObstacleSet([far]), k=0.01
     )
-    law = GradientProjection(arm, potential)
-    target = arm.tip_position(q)
+    return GradientProjection(arm, potential, null_gain=null_gain), q, far
+
+
+@pytest.mark.parametrize("below", [1.2, 2.5, 10.0])
+def test_a_probe_serves_longer_the_farther_its_curvature_is_below_the_margin(below):
+    """``probe_every - 1`` skipped ticks near the margin, ``m`` times as many where
+    ``null_gain dt kappa`` is ``m`` times below it, at most ``MAX_STRETCH`` times."""
+    from hrqp.laws import MAX_STRETCH
+
+    law, q, _ = _far_obstacle_law()
+    kappa = law.null_curvature(law.arm.kinematics(q))
+    room = law.control.probe_margin * law.control.limit
+    law, q, _ = _far_obstacle_law(null_gain=room / (below * DT * kappa))
+    target = law.arm.tip_position(q)
     probes = []
-    for _ in range(14):
+    for _ in range(40):
         law.step(q, target, DT)
         probes.append(law.control.probed)
-    # two probes that agree (a converged power iteration), then at least one probe in
-    # probe_every = 4 ticks
-    assert probes == [True] + ([True] + [False] * 3) * 3 + [True]
-    law.step(q, target, DT)  # a probe (age)
+    skips = min(MAX_STRETCH, below) * (law.control.probe_every - 1)
+    period = [True] + [False] * int(skips)
+    # two probes that agree (a converged power iteration), then the period
+    assert probes == ([True] + period * 40)[:40]
+
+
+def test_a_probe_runs_when_the_links_close_in_and_when_it_ages():
+    law, q, far = _far_obstacle_law()
+    target = law.arm.tip_position(q)
+    probes = []
+    for _ in range(30):
+        law.step(q, target, DT)
+        probes.append(law.control.probed)
+    # far below the margin: a probe at least every 1 + MAX_STRETCH (probe_every - 1) ticks
+    assert probes == ([True] + ([True] + [False] * 12) * 3)[:30]
     # the obstacle comes 8 times closer: the last probe's kappa, scaled by 8^3, can no longer
     # vouch for alpha = 1, and the next tick probes
-    far.position = arm.points(q)[5] + np.array([0.0, 0.25])
+    far.position = law.arm.points(q)[5] + np.array([0.0, 0.25])
     law.step(q, target, DT)
     assert law.control.probed
 

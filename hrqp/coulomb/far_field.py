@@ -33,7 +33,10 @@ bound is below :data:`TOLERANCE` times ``k q1 q2 / Rmax`` and the gradient's bel
 :data:`TOLERANCE` times ``k q1 q2 / Rmax^2`` (the field's scale), on the whole link or, for
 a pair closer than about two link lengths, on each of 2, 4, ..., :data:`MAX_PIECES` equal
 parts of it (:func:`rule_for`); pairs closer still (near contact) are left to the closed
-form. The tests check the bounds
+form. Both bounds, over their scales, fall as ``R`` grows and rise with ``Rmax / R``, so a
+rule chosen on a lower bound of ``R`` and an upper bound of ``Rmax`` meets the tolerance as
+well: pairs far apart are ruled on their midpoints' distance (:data:`SCREEN`), without the
+segment-segment distance. The tests check the bounds
 against a 60-node reference at the smallest distances each rule is taken for.
 """
 
@@ -58,6 +61,7 @@ __all__ = [
     "TOLERANCE",
     "error_bounds",
     "nodes_needed",
+    "pair_rule",
     "rule_for",
     "ss_far_chain",
     "ss_far_pairs",
@@ -77,6 +81,9 @@ MAX_PIECES = 64
 On a part of length ``L1 / m`` the bounds hold with ``L1 / m`` for ``L1`` (the parts' errors
 add up to the whole link's bound with the shorter length), so a pair at ``R >= L1 / 20`` or so
 is still evaluated by the rule; closer pairs (and contact) go to the closed form."""
+
+SCREEN = 4.0
+"""Midpoint separation, in half the two lengths' sum, beyond which a pair is ruled on bounds."""
 
 _NODES = np.zeros((MAX_NODES + 1, MAX_NODES))
 _WEIGHTS = np.zeros((MAX_NODES + 1, MAX_NODES))
@@ -172,12 +179,13 @@ def _spread(points, k, starts, ends, j, distance) -> float:
 
 
 @numba.njit(cache=True, inline="always")
-def _pair(points, k, starts, ends, j, l2, n, pieces, weight, gradient, grad) -> float:
+def _pair(points, k, starts, ends, j, l2, n, pieces, weight, gradient, grad, energy) -> float:
     """One pair by ``n`` nodes on each of ``pieces`` equal parts of the link.
 
-    Returns its energy over ``k q1 q2``; the gradients are added to ``grad``. ``weight`` is
-    ``k q1 q2``, ``l2`` the obstacle's length. The third coordinate is zero in the plane,
-    which keeps the node loop free of arrays.
+    Returns its energy over ``k q1 q2`` (0 unless ``energy``: the logarithm is most of a node's
+    cost, and a control tick needs the gradient only); the gradients are added to ``grad``.
+    ``weight`` is ``k q1 q2``, ``l2`` the obstacle's length. The third coordinate is zero in
+    the plane, which keeps the node loop free of arrays.
     """
     spatial = points.shape[1] == 3
     a0, a1 = points[k, 0], points[k, 1]
@@ -202,7 +210,8 @@ def _pair(points, k, starts, ends, j, l2, n, pieces, weight, gradient, grad) -> 
         ia, ib = 1.0 / ra, 1.0 / rb
         s0, s1, s2 = p0 * ia + q0 * ib, p1 * ia + q1 * ib, p2 * ia + q2 * ib  # ua + ub
         delta = 0.5 * ra * rb * (s0 * s0 + s1 * s1 + s2 * s2)
-        total += w * math.log1p(l2 * (ra + rb + l2) / delta)
+        if energy:
+            total += w * math.log1p(l2 * (ra + rb + l2) / delta)
         if gradient:
             f = w / delta
             fa, fb = (1.0 - u) * f, u * f
@@ -223,9 +232,74 @@ def _pair(points, k, starts, ends, j, l2, n, pieces, weight, gradient, grad) -> 
     return total / l2
 
 
-@kernel((F2, I1, F2, F2, F1, F1, FLOAT, BOOL, F2, B1))
-def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near) -> float:
+def pair_rule(a: FloatArray, b: FloatArray, c: FloatArray, d: FloatArray) -> tuple[int, int]:
+    """``(nodes, parts)`` :func:`ss_far_chain` gives link ``a -> b`` against ``c -> d``.
+
+    ``(0, ...)``: the closed form's. Pairs far apart are ruled on bounds (:data:`SCREEN`).
+    """
+    points = np.ascontiguousarray(np.stack([a, b]), dtype=np.float64)
+    starts = np.ascontiguousarray(np.atleast_2d(c), dtype=np.float64)
+    ends = np.ascontiguousarray(np.atleast_2d(d), dtype=np.float64)
+    lengths, centres = _lengths_and_centres(starts, ends)
+    return _pair_rule_py(points, starts, ends, lengths[0], centres)
+
+
+@numba.njit(cache=True)
+def _pair_rule_py(points, starts, ends, l2, centres) -> tuple[int, int]:
+    return _pair_rule(points, 0, starts, ends, 0, l2, centres)
+
+
+@numba.njit(cache=True)
+def _lengths_and_centres(starts, ends) -> tuple[FloatArray, FloatArray]:
+    """The obstacles' lengths and midpoints."""
+    n_obs, dim = starts.shape
+    lengths = np.empty(n_obs)
+    centres = np.empty((n_obs, dim))
+    for j in range(n_obs):
+        total = 0.0
+        for c in range(dim):
+            total += (ends[j, c] - starts[j, c]) ** 2
+            centres[j, c] = 0.5 * (starts[j, c] + ends[j, c])
+        lengths[j] = math.sqrt(total)
+    return lengths, centres
+
+
+@numba.njit(cache=True, inline="always")
+def _pair_rule(points, a, starts, ends, j, l2, centres) -> tuple[int, int]:
+    """:func:`_rule` for link ``a`` and obstacle ``j``; ``(0, ...)``: the closed form's.
+
+    A pair whose midpoints are more than :data:`SCREEN` times ``h = (L1 + L2) / 2`` apart is
+    ruled on ``R >= |m1 - m2| - h`` and ``Rmax <= |m1 - m2| + h`` without its exact distance:
+    both bounds grow as ``R`` falls and as ``Rmax`` rises, so the rule found meets the
+    tolerance at the true ``R`` and ``Rmax`` too (at most a node more, seldom).
+    """
+    dim = points.shape[1]
+    length = 0.0
+    apart = 0.0
+    for c in range(dim):
+        length += (points[a + 1, c] - points[a, c]) ** 2
+        diff = 0.5 * (points[a, c] + points[a + 1, c]) - centres[j, c]
+        apart += diff * diff
+    length = math.sqrt(length)
+    apart = math.sqrt(apart)
+    half = 0.5 * (length + l2)
+    if apart > SCREEN * half:
+        lower = apart - half
+        nodes, pieces = _rule(lower / length, (apart + half) / lower, _CENTRAL, TOLERANCE)
+        if nodes:
+            return nodes, pieces
+    distance = segment_segment(points, a, points, a + 1, starts, j, ends, j)[0]
+    if not distance > 0.0:
+        return 0, 1
+    spread = _spread(points, a, starts, ends, j, distance)
+    return _rule(distance / length, spread, _CENTRAL, TOLERANCE)
+
+
+@kernel((F2, I1, F2, F2, F1, F1, FLOAT, BOOL, F2, B1, BOOL))
+def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near, energy) -> float:
     """Energy of the far pairs of chain links and line obstacles; gradients added to ``grad``.
+
+    The energy is NaN unless ``energy`` (the gradient alone costs about 60 % of both).
 
     Link ``links[s]`` runs from ``points[links[s]]`` to the next point and carries ``q1[s]``;
     obstacle ``j`` from ``starts[j]`` to ``ends[j]`` with ``q2[j]``. ``near[s]`` is set for a
@@ -242,31 +316,18 @@ def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near) -
     for s in range(n_links):
         if not 0 <= links[s] < points.shape[0] - 1:
             raise ShapeError("links must index the links of points (0 <= k < len(points) - 1)")
+    lengths, centres = _lengths_and_centres(starts, ends)
     plan = np.zeros((n_links, n_obs), dtype=np.int64)
     split = np.ones((n_links, n_obs), dtype=np.int64)
     for s in range(n_links):
         a = links[s]
-        length = 0.0
-        for c in range(points.shape[1]):
-            length += (points[a + 1, c] - points[a, c]) ** 2
-        length = math.sqrt(length)
         near[s] = False
         for j in range(n_obs):
-            distance = segment_segment(points, a, points, a + 1, starts, j, ends, j)[0]
-            nodes, pieces = 0, 1
-            if distance > 0.0:
-                spread = _spread(points, a, starts, ends, j, distance)
-                nodes, pieces = _rule(distance / length, spread, _CENTRAL, TOLERANCE)
+            nodes, pieces = _pair_rule(points, a, starts, ends, j, lengths[j], centres)
             plan[s, j] = nodes
             split[s, j] = pieces
             if nodes == 0:
                 near[s] = True
-    lengths = np.empty(n_obs)
-    for j in range(n_obs):
-        total = 0.0
-        for c in range(points.shape[1]):
-            total += (ends[j, c] - starts[j, c]) ** 2
-        lengths[j] = math.sqrt(total)
     value = 0.0
     for s in range(n_links):
         if near[s]:
@@ -275,9 +336,9 @@ def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near) -
             scale = k * q1[s] * q2[j]
             value += scale * _pair(
                 points, links[s], starts, ends, j, lengths[j], plan[s, j], split[s, j], scale,
-                gradient, grad,
+                gradient, grad, energy,
             )  # fmt: skip
-    return value
+    return value if energy else math.nan
 
 
 @kernel((F2, I2, F1, F1, FLOAT, BOOL, F2, F1, B1))
@@ -315,9 +376,9 @@ def ss_far_pairs(points, pairs, q, weight, k, gradient, grad, energies, near) ->
         near[p] = False
         scale = k * q[i] * q[j]
         energies[p] = scale * _pair(
-            points, i, points, ends, j, lj, ni, pi, weight[p] * scale, gradient, grad
+            points, i, points, ends, j, lj, ni, pi, weight[p] * scale, gradient, grad, True
         )
         if gradient:
-            _pair(points, j, points, ends, i, li, nj, pj, weight[p] * scale, True, grad)
+            _pair(points, j, points, ends, i, li, nj, pj, weight[p] * scale, True, grad, False)
         total += weight[p] * energies[p]
     return total

@@ -414,27 +414,30 @@ def ps_rigid_planar(
     p: ComplexArray,
     chain: RigidChain,
     gradient: bool,
+    energy: bool = True,
 ) -> tuple[float, FloatArray | None, ComplexArray] | None:
     """:func:`ps_rigid_planar_reference` compiled: the same closed forms in one pass.
 
     One loop over the (link, point) pairs gives the energy and the two complex sums per link;
     one backward loop gives the suffix sums and the joint gradient; the returns are the
-    reference's (which takes the matrix form of the sums, ``coefficients``, as well).
+    reference's (which takes the matrix form of the sums, ``coefficients``, as well). With
+    ``energy`` false the energy is NaN (not computed: the gradient alone skips a logarithm
+    per pair); the contact test is made either way.
     """
     n, m = axes.shape[0], p.shape[0]
     rv = np.empty((n + 1, m), dtype=np.complex128)
     grad = np.empty(n)
     ok, value = _rigid_planar_pass(
         z, axes, p, chain.length, chain.energy_weights, chain.force_scale, chain.point_charge,
-        gradient, rv, grad,
+        gradient, energy, rv, grad,
     )  # fmt: skip
     if not ok:
         return None
     return value, grad if gradient else None, rv
 
 
-@kernel((C1, C1, C1, F2, F2, F1, F1, BOOL, C2, F1))
-def _rigid_planar_pass(z, axes, p, length, weights, force, charge, gradient, rv, grad):
+@kernel((C1, C1, C1, F2, F2, F1, F1, BOOL, BOOL, C2, F1))
+def _rigid_planar_pass(z, axes, p, length, weights, force, charge, gradient, energy, rv, grad):
     """The compiled loops of :func:`ps_rigid_planar`: ``(ok, value)``, ``rv`` and ``grad`` filled.
 
     ``ok`` is false when some pair may be within the contact tolerance (as the reference).
@@ -457,7 +460,8 @@ def _rigid_planar_pass(z, axes, p, length, weights, force, charge, gradient, rv,
             phi = (ra * rb / h2) * (2.0 * length[s, j]) * (ra + rb + length[s, j])
             if not phi < PHI_CONTACT:  # also false for inf and nan (h = 0: exact contact)
                 return False, 0.0
-            value += weights[s, j] * math.log1p(phi)
+            if energy:
+                value += weights[s, j] * math.log1p(phi)
             if gradient:
                 y = h.conjugate() / h2
                 sum_qp[s] += charge[j] * p[j] * y
@@ -468,7 +472,7 @@ def _rigid_planar_pass(z, axes, p, length, weights, force, charge, gradient, rv,
             pair_p += force[s] * sum_qp[s]
             pair_q += force[s] * sum_q[s]
             grad[s] = -((pair_p - z[s] * pair_q) * axes[s]).real
-    return True, value
+    return True, value if energy else math.nan
 
 
 def spatial_point_coefficients(p: FloatArray, qp: FloatArray) -> FloatArray:
@@ -547,25 +551,29 @@ def ps_rigid_spatial(
     pt: FloatArray,
     chain: RigidChain,
     gradient: bool,
+    energy: bool = True,
 ) -> tuple[float, FloatArray | None, FloatArray] | None:
     """:func:`ps_rigid_spatial_reference` compiled: the same closed forms in one pass.
 
-    The returns are the reference's (which takes ``coefficients`` as well).
+    The returns are the reference's (which takes ``coefficients`` as well); with ``energy``
+    false the energy is NaN (not computed), as in :func:`ps_rigid_planar`.
     """
     n, m = axes.shape[0], pt.shape[1]
     rv = np.empty((3, n + 1, m))
     grad = np.empty(n)
     ok, value = _rigid_spatial_pass(
         xt, np.ascontiguousarray(axes), np.ascontiguousarray(origins), pt, chain.length,
-        chain.energy_weights, chain.force_scale, chain.point_charge, gradient, rv, grad,
+        chain.energy_weights, chain.force_scale, chain.point_charge, gradient, energy, rv, grad,
     )  # fmt: skip
     if not ok:
         return None
     return value, grad if gradient else None, rv
 
 
-@kernel((F2, F2, F2, F2, F2, F2, F1, F1, BOOL, F3, F1))
-def _rigid_spatial_pass(xt, axes, origins, pt, length, weights, force, charge, gradient, rv, grad):
+@kernel((F2, F2, F2, F2, F2, F2, F1, F1, BOOL, BOOL, F3, F1))
+def _rigid_spatial_pass(
+    xt, axes, origins, pt, length, weights, force, charge, gradient, energy, rv, grad
+):
     """The compiled loops of :func:`ps_rigid_spatial`: ``(ok, value)``; ``rv``, ``grad`` filled."""
     n, m = axes.shape[0], pt.shape[1]
     for d in range(3):
@@ -587,7 +595,8 @@ def _rigid_spatial_pass(xt, axes, origins, pt, length, weights, force, charge, g
             phi = (ra * rb / h2) * (2.0 * length[s, j]) * (ra + rb + length[s, j])
             if not phi < PHI_CONTACT:  # also false for inf and nan
                 return False, 0.0
-            value += weights[s, j] * math.log1p(phi)
+            if energy:
+                value += weights[s, j] * math.log1p(phi)
             if gradient:
                 q = charge[j] / h2
                 hx, hy, hz = q * hx, q * hy, q * hz
@@ -608,4 +617,4 @@ def _rigid_spatial_pass(xt, axes, origins, pt, length, weights, force, charge, g
             ly = acc[1] - (oz * acc[3] - ox * acc[5])
             lz = acc[2] - (ox * acc[4] - oy * acc[3])
             grad[s] = -(axes[s, 0] * lx + axes[s, 1] * ly + axes[s, 2] * lz)
-    return True, value
+    return True, value if energy else math.nan

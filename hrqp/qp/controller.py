@@ -580,6 +580,8 @@ class QPController(NullSpaceLaw):
         """
         found = self._solve_checked(state, dt, tick)
         if found.qdot is not None and found.check.safe:
+            if tick.stages[-1] == "shortened":
+                return found, QPStatusCode.TASK_RELAXED
             return found, self._solved_code(found)
         unsafe: list[tuple[_Outcome, QPStatusCode]] = []
         if found.qdot is not None:
@@ -648,6 +650,13 @@ class QPController(NullSpaceLaw):
                 return best
             if attempt == MAX_CORRECTIONS or tick.late():
                 return best
+            if attempt > 0:
+                # A corrected step that falls short again is usually beyond the rows' first
+                # order: half of the best step, one check, costs less than another solve.
+                shrunk = self._shrink(state, best, dt, SHRINK_FACTORS[:1])
+                if shrunk is not None:
+                    tick.stages.append("shortened")
+                    return shrunk
             tick.stages.append("corrected")
             tick.corrected = True
             # The tightened rows are solved in the full box (a shrunk one can leave them no
@@ -710,10 +719,16 @@ class QPController(NullSpaceLaw):
         """The box's point nearest zero: no motion, or the least the box demands."""
         return np.clip(0.0, lower, upper)
 
-    def _shrink(self, state: ChainState, found: _Outcome, dt: float) -> _Outcome | None:
+    def _shrink(
+        self,
+        state: ChainState,
+        found: _Outcome,
+        dt: float,
+        factors: tuple[float, ...] = SHRINK_FACTORS,
+    ) -> _Outcome | None:
         """A fraction of an unsafe step, towards the safe command, that passes the check."""
         base = self._safe_command(self._lower, self._upper)
-        for alpha in SHRINK_FACTORS:
+        for alpha in factors:
             qdot = base + alpha * (found.qdot - base)
             check = self._check(state, qdot, dt)
             if check.safe:
