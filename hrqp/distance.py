@@ -156,14 +156,50 @@ def _check_rows(rows, n_obs) -> None:
         raise ShapeError("rows must hold M points and 2 L segment ends with M + L = n_obs")
 
 
-@numba.njit(cache=True, inline="always")
-def _link_min(points, k, rows, radii, n_obs) -> float:
-    """Smallest distance of link ``k`` from every obstacle, less its radius (``radii`` empty: 0)."""
+@numba.njit(cache=True)
+def _obstacle_balls(rows, n_obs) -> tuple[FloatArray, FloatArray]:
+    """Each obstacle's centre and half length (0 for a point): a ball that holds it."""
     segments = rows.shape[0] - n_obs
     m = n_obs - segments
-    sized = radii.shape[0] > 0
-    low = math.inf
+    dim = rows.shape[1]
+    centres = np.empty((n_obs, dim))
+    halves = np.zeros(n_obs)
     for o in range(n_obs):
+        if o < m:
+            centres[o] = rows[o]
+            continue
+        total = 0.0
+        for e in range(dim):
+            centres[o, e] = 0.5 * (rows[o, e] + rows[o + segments, e])
+            total += (rows[o + segments, e] - rows[o, e]) ** 2
+        halves[o] = 0.5 * math.sqrt(total)
+    return centres, halves
+
+
+@numba.njit(cache=True, inline="always")
+def _link_min(points, k, rows, radii, n_obs, centres, halves, low) -> float:
+    """``min(low, distances of link k from the obstacles less their radii)`` (``radii`` empty: 0).
+
+    A pair whose balls (centres, half lengths) are farther apart than ``low`` allows cannot
+    be nearer than ``low`` (the triangle inequality) and is not measured: the result is the
+    exact minimum, found with a few multiplications for most pairs.
+    """
+    segments = rows.shape[0] - n_obs
+    m = n_obs - segments
+    dim = points.shape[1]
+    sized = radii.shape[0] > 0
+    length = 0.0
+    for e in range(dim):
+        length += (points[k + 1, e] - points[k, e]) ** 2
+    half = 0.5 * math.sqrt(length)
+    for o in range(n_obs):
+        reach = low + half + halves[o] + (radii[o] if sized else 0.0)
+        apart = 0.0
+        for e in range(dim):
+            diff = 0.5 * (points[k, e] + points[k + 1, e]) - centres[o, e]
+            apart += diff * diff
+        if apart > reach * reach:  # reach is inf while nothing is measured: never true
+            continue
         if o < m:
             d = point_segment(points, k, points, k + 1, rows, o)[0]
         else:  # segment o - m runs from row o to row o + L
@@ -195,11 +231,12 @@ def min_link_distance(points: FloatArray, links: IntArray, rows: FloatArray, n_o
     """
     _check_rows(rows, n_obs)
     no_radii = np.empty(0)
+    centres, halves = _obstacle_balls(rows, n_obs)
     low = math.inf
     for i in range(links.shape[0]):
         if not 0 <= links[i] < points.shape[0] - 1:
             raise ShapeError("links must index the links of points (0 <= k < len(points) - 1)")
-        low = min(low, _link_min(points, links[i], rows, no_radii, n_obs))
+        low = _link_min(points, links[i], rows, no_radii, n_obs, centres, halves, low)
     return low
 
 
@@ -230,7 +267,8 @@ def min_surface_distance(
     _check_rows(rows, n_obs)
     if radii.shape[0] != n_obs:
         raise ShapeError("radii must have one value per obstacle (n_obs)")
+    centres, halves = _obstacle_balls(rows, n_obs)
     low = math.inf
     for k in range(points.shape[0] - 1):
-        low = min(low, _link_min(points, k, rows, radii, n_obs))
+        low = _link_min(points, k, rows, radii, n_obs, centres, halves, low)
     return low - link_radius

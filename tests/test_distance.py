@@ -67,6 +67,28 @@ def test_min_link_distance_is_the_smallest_pair_distance_of_the_chosen_links(dim
 
 
 @pytest.mark.parametrize("dim", [2, 3])
+def test_the_pruned_minimum_is_the_brute_force_minimum_exactly(dim, rng):
+    """Long chains among many obstacles, thick ones too (negative clearances): the minimum
+    that skips pairs whose bounding balls are too far apart equals the one over every pair,
+    bit for bit."""
+    for n, radius in ((60, 0.0), (200, 0.0), (60, 0.8)):
+        chain = np.cumsum(rng.normal(scale=0.1, size=(n + 1, dim)), axis=0)
+        chain[7] = chain[6]  # a zero-length link
+        pts = chain[rng.integers(0, n, 12)] + rng.normal(scale=0.5, size=(12, dim))
+        starts = chain[rng.integers(0, n, 8)] + rng.normal(scale=0.5, size=(8, dim))
+        ends = starts + rng.normal(scale=0.3, size=(8, dim))
+        rows, n_obs = np.concatenate([pts, starts, ends]), 20
+        radii = rng.uniform(0.0, radius, n_obs) if radius else np.zeros(n_obs)
+        # every pair, by the same compiled pair distances
+        link, obstacle = (g.ravel() for g in np.meshgrid(np.arange(n), np.arange(n_obs)))
+        every = np.empty(link.size)
+        pair_distances(chain[:-1], chain[1:], pts, starts, ends, link, obstacle, every)
+        assert min_link_distance(chain, np.arange(n), rows, n_obs) == every.min()
+        got = min_surface_distance(chain, rows, radii, n_obs, 0.01)
+        assert got == (every - radii[obstacle]).min() - 0.01
+
+
+@pytest.mark.parametrize("dim", [2, 3])
 def test_min_surface_distance_is_the_smallest_clearance(dim, rng):
     from hrqp import Arm
     from hrqp.electric import clearances, min_clearance
