@@ -184,18 +184,60 @@ def _pair(points, k, starts, ends, j, l2, n, pieces, weight, gradient, grad, ene
 
     Returns its energy over ``k q1 q2`` (0 unless ``energy``: the logarithm is most of a node's
     cost, and a control tick needs the gradient only); the gradients are added to ``grad``.
-    ``weight`` is ``k q1 q2``, ``l2`` the obstacle's length. The third coordinate is zero in
-    the plane, which keeps the node loop free of arrays.
+    ``weight`` is ``k q1 q2``, ``l2`` the obstacle's length. The node loops are written out
+    for the plane and for space, free of arrays.
     """
-    spatial = points.shape[1] == 3
+    if points.shape[1] == 2:
+        return _pair_planar(
+            points, k, starts, ends, j, l2, n, pieces, weight, gradient, grad, energy
+        )
+    return _pair_spatial(points, k, starts, ends, j, l2, n, pieces, weight, gradient, grad, energy)
+
+
+@numba.njit(cache=True, inline="always")
+def _pair_planar(points, k, starts, ends, j, l2, n, pieces, weight, gradient, grad, energy):
+    """:func:`_pair` in the plane."""
     a0, a1 = points[k, 0], points[k, 1]
     e0, e1 = points[k + 1, 0] - a0, points[k + 1, 1] - a1
     c0, c1 = starts[j, 0], starts[j, 1]
     d0, d1 = ends[j, 0], ends[j, 1]
-    a2 = e2 = c2 = d2 = 0.0
-    if spatial:
-        a2, e2 = points[k, 2], points[k + 1, 2] - points[k, 2]
-        c2, d2 = starts[j, 2], ends[j, 2]
+    total = 0.0
+    ga0 = ga1 = gb0 = gb1 = 0.0
+    width = 1.0 / pieces
+    for i in range(n * pieces):
+        u = (i // n + _NODES[n, i % n]) * width
+        w = _WEIGHTS[n, i % n] * width
+        p0, p1 = c0 - (a0 + u * e0), c1 - (a1 + u * e1)
+        q0, q1 = d0 - (a0 + u * e0), d1 - (a1 + u * e1)
+        ra = math.sqrt(p0 * p0 + p1 * p1)
+        rb = math.sqrt(q0 * q0 + q1 * q1)
+        # t = ra rb (ua + ub): (ua + ub) / delta = 2 t / |t|^2, one division per node
+        t0, t1 = p0 * rb + q0 * ra, p1 * rb + q1 * ra
+        inverse = 2.0 / (t0 * t0 + t1 * t1)  # 1 / delta = inverse ra rb
+        if energy:
+            total += w * math.log1p(l2 * (ra + rb + l2) * (ra * rb * inverse))
+        if gradient:
+            f = w * inverse
+            fa, fb = (1.0 - u) * f, u * f
+            ga0 += fa * t0
+            ga1 += fa * t1
+            gb0 += fb * t0
+            gb1 += fb * t1
+    if gradient:
+        grad[k, 0] += weight * ga0
+        grad[k, 1] += weight * ga1
+        grad[k + 1, 0] += weight * gb0
+        grad[k + 1, 1] += weight * gb1
+    return total / l2
+
+
+@numba.njit(cache=True, inline="always")
+def _pair_spatial(points, k, starts, ends, j, l2, n, pieces, weight, gradient, grad, energy):
+    """:func:`_pair` in space."""
+    a0, a1, a2 = points[k, 0], points[k, 1], points[k, 2]
+    e0, e1, e2 = points[k + 1, 0] - a0, points[k + 1, 1] - a1, points[k + 1, 2] - a2
+    c0, c1, c2 = starts[j, 0], starts[j, 1], starts[j, 2]
+    d0, d1, d2 = ends[j, 0], ends[j, 1], ends[j, 2]
     total = 0.0
     ga0 = ga1 = ga2 = gb0 = gb1 = gb2 = 0.0
     width = 1.0 / pieces
@@ -207,28 +249,26 @@ def _pair(points, k, starts, ends, j, l2, n, pieces, weight, gradient, grad, ene
         q0, q1, q2 = d0 - x0, d1 - x1, d2 - x2
         ra = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
         rb = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
-        ia, ib = 1.0 / ra, 1.0 / rb
-        s0, s1, s2 = p0 * ia + q0 * ib, p1 * ia + q1 * ib, p2 * ia + q2 * ib  # ua + ub
-        delta = 0.5 * ra * rb * (s0 * s0 + s1 * s1 + s2 * s2)
+        t0, t1, t2 = p0 * rb + q0 * ra, p1 * rb + q1 * ra, p2 * rb + q2 * ra
+        inverse = 2.0 / (t0 * t0 + t1 * t1 + t2 * t2)
         if energy:
-            total += w * math.log1p(l2 * (ra + rb + l2) / delta)
+            total += w * math.log1p(l2 * (ra + rb + l2) * (ra * rb * inverse))
         if gradient:
-            f = w / delta
+            f = w * inverse
             fa, fb = (1.0 - u) * f, u * f
-            ga0 += fa * s0
-            ga1 += fa * s1
-            ga2 += fa * s2
-            gb0 += fb * s0
-            gb1 += fb * s1
-            gb2 += fb * s2
+            ga0 += fa * t0
+            ga1 += fa * t1
+            ga2 += fa * t2
+            gb0 += fb * t0
+            gb1 += fb * t1
+            gb2 += fb * t2
     if gradient:
         grad[k, 0] += weight * ga0
         grad[k, 1] += weight * ga1
+        grad[k, 2] += weight * ga2
         grad[k + 1, 0] += weight * gb0
         grad[k + 1, 1] += weight * gb1
-        if spatial:
-            grad[k, 2] += weight * ga2
-            grad[k + 1, 2] += weight * gb2
+        grad[k + 1, 2] += weight * gb2
     return total / l2
 
 
@@ -317,26 +357,24 @@ def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near, e
         if not 0 <= links[s] < points.shape[0] - 1:
             raise ShapeError("links must index the links of points (0 <= k < len(points) - 1)")
     lengths, centres = _lengths_and_centres(starts, ends)
-    plan = np.zeros((n_links, n_obs), dtype=np.int64)
-    split = np.ones((n_links, n_obs), dtype=np.int64)
+    plan = np.empty(n_obs, dtype=np.int64)  # one link's rules, all found before any is used
+    split = np.empty(n_obs, dtype=np.int64)
+    value = 0.0
     for s in range(n_links):
         a = links[s]
         near[s] = False
         for j in range(n_obs):
-            nodes, pieces = _pair_rule(points, a, starts, ends, j, lengths[j], centres)
-            plan[s, j] = nodes
-            split[s, j] = pieces
-            if nodes == 0:
+            plan[j], split[j] = _pair_rule(points, a, starts, ends, j, lengths[j], centres)
+            if plan[j] == 0:
                 near[s] = True
-    value = 0.0
-    for s in range(n_links):
+                break
         if near[s]:
             continue
         for j in range(n_obs):
             scale = k * q1[s] * q2[j]
             value += scale * _pair(
-                points, links[s], starts, ends, j, lengths[j], plan[s, j], split[s, j], scale,
-                gradient, grad, energy,
+                points, a, starts, ends, j, lengths[j], plan[j], split[j], scale, gradient, grad,
+                energy,
             )  # fmt: skip
     return value if energy else math.nan
 
