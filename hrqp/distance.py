@@ -29,6 +29,7 @@ IntArray = NDArray[np.int64]
 __all__ = [
     "min_link_distance",
     "min_surface_distance",
+    "obstacle_balls",
     "pair_distances",
     "point_segment",
     "segment_segment",
@@ -157,8 +158,13 @@ def _check_rows(rows, n_obs) -> None:
 
 
 @numba.njit(cache=True)
-def _obstacle_balls(rows, n_obs) -> tuple[FloatArray, FloatArray]:
-    """Each obstacle's centre and half length (0 for a point): a ball that holds it."""
+def obstacle_balls(rows, n_obs) -> tuple[FloatArray, FloatArray]:
+    """Each obstacle's centre and half length (0 for a point): a ball that holds it.
+
+    ``rows`` are obstacle rows as :func:`min_link_distance` takes them; ``(n_obs, d)`` and
+    ``(n_obs,)``. A link's distance from an obstacle is at least the distance of their centres
+    less both half lengths (the triangle inequality).
+    """
     segments = rows.shape[0] - n_obs
     m = n_obs - segments
     dim = rows.shape[1]
@@ -231,7 +237,7 @@ def min_link_distance(points: FloatArray, links: IntArray, rows: FloatArray, n_o
     """
     _check_rows(rows, n_obs)
     no_radii = np.empty(0)
-    centres, halves = _obstacle_balls(rows, n_obs)
+    centres, halves = obstacle_balls(rows, n_obs)
     low = math.inf
     for i in range(links.shape[0]):
         if not 0 <= links[i] < points.shape[0] - 1:
@@ -267,7 +273,7 @@ def min_surface_distance(
     _check_rows(rows, n_obs)
     if radii.shape[0] != n_obs:
         raise ShapeError("radii must have one value per obstacle (n_obs)")
-    centres, halves = _obstacle_balls(rows, n_obs)
+    centres, halves = obstacle_balls(rows, n_obs)
     low = math.inf
     for k in range(points.shape[0] - 1):
         low = _link_min(points, k, rows, radii, n_obs, centres, halves, low)

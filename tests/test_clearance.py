@@ -503,3 +503,32 @@ def test_an_obstacle_faster_than_the_arm_is_reported_and_the_arm_retreats():
     still = np.zeros((1, 2))
     before = clearance_after(arm, q, obstacles, still)
     assert clearance_after(arm, arm.integrate(q, 0.01 * qdot), obstacles, still) > before
+
+
+@pytest.mark.parametrize("kind", ["planar", "snake"])
+def test_far_pairs_bounded_instead_of_measured_change_no_command(kind, monkeypatch):
+    """Pairs beyond ``EXACT_WITHIN d_i`` (and farther than the nearest) get a lower bound of
+    their distance instead of the distance: on seeded 100-link clutter in closed loop every
+    command, status code and clearance is the one of measuring every pair, bit for bit."""
+    from hrqp.audit import clutter_scene
+    from hrqp.qp import QPController
+    from hrqp.qp import clearance as module
+
+    def run(exact_within):
+        monkeypatch.setattr(module, "EXACT_WITHIN", exact_within)
+        scene = clutter_scene(kind, 100, 3)
+        ctrl = QPController(scene.arm, scene.potential, "osqp", scene.limits, task_gain=10.0)
+        q, x0 = scene.q0.copy(), scene.arm.tip_position(scene.q0)
+        out = []
+        for i in range(60):
+            circle = 0.8 * np.array([np.cos(0.02 * i) - 1.0, np.sin(0.02 * i), 0.0])
+            qdot = ctrl.step(q, x0 + circle[: len(x0)], 0.01)
+            out.append((qdot, ctrl.status.code, ctrl.status.min_clearance))
+            q = scene.arm.integrate(q, 0.01 * qdot)
+        return out
+
+    bounded, measured = run(2.0), run(np.inf)
+    for (qdot, code, clear), (qdot_ref, code_ref, clear_ref) in zip(bounded, measured, strict=True):
+        np.testing.assert_array_equal(qdot, qdot_ref)
+        assert code == code_ref
+        assert clear == clear_ref

@@ -185,7 +185,8 @@ def _pair(points, k, starts, ends, j, l2, n, pieces, weight, gradient, grad, ene
     Returns its energy over ``k q1 q2`` (0 unless ``energy``: the logarithm is most of a node's
     cost, and a control tick needs the gradient only); the gradients are added to ``grad``.
     ``weight`` is ``k q1 q2``, ``l2`` the obstacle's length. The node loops are written out
-    for the plane and for space, free of arrays.
+    for the plane and for space, free of arrays (a zero third coordinate, or a loop over the
+    coordinates, costs the plane's node loop 1.6 times).
     """
     if points.shape[1] == 2:
         return _pair_planar(

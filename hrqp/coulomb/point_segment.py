@@ -450,22 +450,33 @@ def _rigid_planar_pass(z, axes, p, length, weights, force, charge, gradient, ene
     sum_qp = np.zeros(n, dtype=np.complex128)  # sum_m q_m p_m / h_sm
     sum_q = np.zeros(n, dtype=np.complex128)  # sum_m q_m / h_sm
     for s in range(n):
+        # in reals: numba's complex abs and division (hypot, a full complex division) took
+        # twice the pass's time
+        qp_re = qp_im = q_re = q_im = 0.0
         for j in range(m):
             a, b = rv[s, j], rv[s + 1, j]
-            ra, rb = abs(a), abs(b)
-            h = a * rb + b * ra
-            h2 = h.real * h.real + h.imag * h.imag
+            ra = math.sqrt(a.real * a.real + a.imag * a.imag)
+            rb = math.sqrt(b.real * b.real + b.imag * b.imag)
+            h_re, h_im = a.real * rb + b.real * ra, a.imag * rb + b.imag * ra
+            h2 = h_re * h_re + h_im * h_im
             if not h2 > 0.0:  # exact contact (or nan)
                 return False, 0.0
-            phi = (ra * rb / h2) * (2.0 * length[s, j]) * (ra + rb + length[s, j])
+            inverse = 1.0 / h2
+            phi = (ra * rb * inverse) * (2.0 * length[s, j]) * (ra + rb + length[s, j])
             if not phi < PHI_CONTACT:  # also false for inf and nan (h = 0: exact contact)
                 return False, 0.0
             if energy:
                 value += weights[s, j] * math.log1p(phi)
             if gradient:
-                y = h.conjugate() / h2
-                sum_qp[s] += charge[j] * p[j] * y
-                sum_q[s] += charge[j] * y
+                c = charge[j] * inverse
+                y_re, y_im = c * h_re, -c * h_im  # q_m conj(h) / |h|^2
+                p_re, p_im = p[j].real, p[j].imag
+                qp_re += p_re * y_re - p_im * y_im
+                qp_im += p_re * y_im + p_im * y_re
+                q_re += y_re
+                q_im += y_im
+        sum_qp[s] = complex(qp_re, qp_im)
+        sum_q[s] = complex(q_re, q_im)
     if gradient:
         pair_p, pair_q = 0.0j, 0.0j
         for s in range(n - 1, -1, -1):
@@ -583,6 +594,7 @@ def _rigid_spatial_pass(
     value = 0.0
     sums = np.zeros((n, 6))  # [sum_m q_m p_m x h/|h|², sum_m q_m h/|h|²] per link
     for s in range(n):
+        m0 = m1 = m2 = f0 = f1 = f2 = 0.0
         for j in range(m):
             ax, ay, az = rv[0, s, j], rv[1, s, j], rv[2, s, j]
             bx, by, bz = rv[0, s + 1, j], rv[1, s + 1, j], rv[2, s + 1, j]
@@ -592,21 +604,24 @@ def _rigid_spatial_pass(
             h2 = hx * hx + hy * hy + hz * hz
             if not h2 > 0.0:  # exact contact (or nan)
                 return False, 0.0
-            phi = (ra * rb / h2) * (2.0 * length[s, j]) * (ra + rb + length[s, j])
+            inverse = 1.0 / h2
+            phi = (ra * rb * inverse) * (2.0 * length[s, j]) * (ra + rb + length[s, j])
             if not phi < PHI_CONTACT:  # also false for inf and nan
                 return False, 0.0
             if energy:
                 value += weights[s, j] * math.log1p(phi)
             if gradient:
-                q = charge[j] / h2
+                q = charge[j] * inverse
                 hx, hy, hz = q * hx, q * hy, q * hz
                 px, py, pz = pt[0, j], pt[1, j], pt[2, j]
-                sums[s, 0] += py * hz - pz * hy
-                sums[s, 1] += pz * hx - px * hz
-                sums[s, 2] += px * hy - py * hx
-                sums[s, 3] += hx
-                sums[s, 4] += hy
-                sums[s, 5] += hz
+                m0 += py * hz - pz * hy
+                m1 += pz * hx - px * hz
+                m2 += px * hy - py * hx
+                f0 += hx
+                f1 += hy
+                f2 += hz
+        sums[s, 0], sums[s, 1], sums[s, 2] = m0, m1, m2
+        sums[s, 3], sums[s, 4], sums[s, 5] = f0, f1, f2
     if gradient:
         acc = np.zeros(6)
         for s in range(n - 1, -1, -1):

@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 from hrqp._numba import B1, BOOL, F1, F2, F3, FLOAT, I1, INT, LIMITS, kernel
 from hrqp._validation import positive
 from hrqp.arm import Arm
-from hrqp.distance import point_segment, segment_segment
+from hrqp.distance import obstacle_balls, point_segment, segment_segment
 from hrqp.errors import ParameterError, ShapeError
 from hrqp.kinematics import ChainState
 from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge, VelocityEstimator
@@ -69,6 +69,10 @@ CONTACT_SEPARATION = 1e-12
 SLACK = 0.25
 """Fraction of a pair's damper rate (approach allowed, or recovery) by which its true distance
 may miss the damper's promise before its row is corrected."""
+
+EXACT_WITHIN = 2.0
+"""Multiple of ``d_i`` within which every pair's distance is measured exactly each tick; beyond,
+a pair far from the nearest gets a lower bound (its requirement there does not depend on it)."""
 
 CORRECTION_FACTOR = 1.25
 """A short pair's row is tightened by its measured shortfall times this: the corrected step
@@ -145,13 +149,35 @@ def _pair_distance(points, k, obs, n_obs, o) -> float:
     return segment_segment(points, k, points, k + 1, obs, o, obs, o + segments)[0]
 
 
-@kernel((F2, F2, F1, FLOAT, F2))
-def _surface_distances(points, obs, radii, link_radius, out) -> float:
-    """``(n, M)`` surface distances of every link/obstacle pair into ``out``; their minimum."""
+@kernel((F2, F2, F1, FLOAT, FLOAT, F2))
+def _surface_distances(points, obs, radii, link_radius, exact_within, out) -> float:
+    """``(n, M)`` surface distances of the link/obstacle pairs into ``out``; their minimum.
+
+    Exact for every pair that may be within ``exact_within`` (at least ``d_i``) and for the
+    nearest one; a pair whose bounding balls (:func:`hrqp.distance.obstacle_balls`) are
+    farther apart than both gets that lower bound instead. Beyond ``d_i`` a pair's
+    requirement is ``d_s`` whatever its distance, so the step check and the rows read a lower
+    bound there as they read the distance, only more cautiously: more pairs measured exactly
+    after the step, a row added for one allowing a slower approach.
+    """
     low = math.inf
     n_obs = out.shape[1]
+    dim = points.shape[1]
+    centres, halves = obstacle_balls(obs, n_obs)
     for k in range(out.shape[0]):
+        half = 0.0
+        for c in range(dim):
+            half += (points[k + 1, c] - points[k, c]) ** 2
+        half = 0.5 * math.sqrt(half) + link_radius
         for o in range(n_obs):
+            apart = 0.0
+            for c in range(dim):
+                diff = 0.5 * (points[k, c] + points[k + 1, c]) - centres[o, c]
+                apart += diff * diff
+            lower = math.sqrt(apart) - half - halves[o] - radii[o]
+            if lower > exact_within and lower > low:
+                out[k, o] = lower
+                continue
             d = _pair_distance(points, k, obs, n_obs, o) - radii[o] - link_radius
             out[k, o] = d
             low = min(low, d)
@@ -600,8 +626,9 @@ class ClearanceLimit(RowLimit):
             self.last_min_distance = math.inf
             return self._G, self._h
         self.last_min_distance = _surface_distances(
-            state.points, obs.position_rows, obs.radii, self.link_radius, self._distance
-        )
+            state.points, obs.position_rows, obs.radii, self.link_radius, EXACT_WITHIN * d_i,
+            self._distance,
+        )  # fmt: skip
         if self.n_rows:
             self.last_active = _build_rows(
                 state.points, self._axes(state), state.revolute, self._planar,
