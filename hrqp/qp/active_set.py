@@ -591,7 +591,7 @@ class ActiveSetSolver:
 
         Starts from the last active set learnt or found on ``form`` (the task alone otherwise).
         """
-        if form.elastic or np.any(form.P_diag[: form.nv] != 1.0):
+        if form.elastic or (form.P_diag[: form.nv] != 1.0).any():
             return None
         self._bind(form)
         n, m = form.nv, form.m

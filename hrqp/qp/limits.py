@@ -24,6 +24,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from hrqp._numba import A2, F1, FLOAT, kernel
 from hrqp._validation import per_joint, positive
 from hrqp.arm import Arm
 from hrqp.errors import ParameterError
@@ -84,7 +85,7 @@ class BoxLimit(ABC):
         (``d < a``) where they miss. Limits override it to skip temporaries.
         """
         lower, upper = self.compute_bounds(state, dt, qdot_prev)
-        _clip_into(np.stack([lower, upper]), box)
+        _clip_into(np.stack([lower, upper]), np.zeros(box.shape[1]), 1.0, box)
 
     def compute_brake_bounds(
         self, state: ChainState, dt: float, qdot_prev: FloatArray | None
@@ -180,6 +181,7 @@ class VelocityLimit(BoxLimit):
             raise ParameterError("velocity limits must be > 0 (inf for none)")
         self.limit = v
         self._interval = np.stack([-v, v])
+        self._zeros = np.zeros(arm.nv)
 
     def compute_bounds(
         self, state: ChainState, dt: float, qdot_prev: FloatArray | None
@@ -191,7 +193,7 @@ class VelocityLimit(BoxLimit):
         self, state: ChainState, dt: float, qdot_prev: FloatArray | None, box: FloatArray
     ) -> None:
         """:meth:`BoxLimit.write_bounds` with the constant interval kept."""
-        _clip_into(self._interval.copy(), box)
+        _clip_into(self._interval, self._zeros, 1.0, box)
 
 
 class PositionLimit(BoxLimit):
@@ -268,8 +270,8 @@ class PositionLimit(BoxLimit):
     def write_bounds(
         self, state: ChainState, dt: float, qdot_prev: FloatArray | None, box: FloatArray
     ) -> None:
-        """:meth:`BoxLimit.write_bounds` on the interval computed as one ``(2, nv)`` array."""
-        _clip_into(self._interval(state, dt), box)
+        """:meth:`BoxLimit.write_bounds`: ``gain (limits - theta) / dt`` clipped in one pass."""
+        _clip_into(self.limits, state.theta, self.gain / dt, box)
 
     def _interval(self, state: ChainState, dt: float) -> FloatArray:
         both = np.subtract(self.limits, state.theta)
@@ -350,11 +352,16 @@ def combine_bounds(
     return lower, upper
 
 
-def _clip_into(interval: FloatArray, box: FloatArray) -> None:
-    """``box <- clip(interval, box[0], box[1])`` (both ``(2, nv)``; ``interval`` overwritten)."""
-    np.maximum(interval, box[0], out=interval)
-    np.minimum(interval, box[1], out=interval)  # (into box itself would copy: they overlap)
-    np.copyto(box, interval)
+@kernel((A2, F1, FLOAT, A2))
+def _clip_into(interval, offset, scale, box) -> None:
+    """``box <- clip((interval - offset) scale, box[0], box[1])``, row by row, in one pass.
+
+    ``interval`` and ``box`` are ``(2, nv)``; NaN propagates as through ``np.clip``.
+    """
+    for side in range(2):
+        for j in range(box.shape[1]):
+            v = (interval[side, j] - offset[j]) * scale
+            box[side, j] = np.minimum(np.maximum(v, box[0, j]), box[1, j])
 
 
 def check_step_all(
