@@ -424,7 +424,7 @@ class ElectricPotential(Potential):
     def _compute(
         self, state: ChainState, key: _FieldKey, energy: bool, gradient: bool
     ) -> tuple[float | None, FloatArray | None]:
-        """The energy (``None`` unless ``energy``) and the joint gradient (unless ``gradient``)."""
+        """The energy and the joint gradient, each ``None`` unless asked for."""
         obs = self.obstacles
         value, joint, grad = 0.0, None, None  # grad: on the chain points
         if obs.n_points:
@@ -473,10 +473,10 @@ class ElectricPotential(Potential):
                 energy,
             )
         if result is None:
-            energy, grad = self._point_nodes(state, gradient)
-            return energy, None, grad
-        energy, joint, _ = result
-        return energy, joint, None
+            value, grad = self._point_nodes(state, gradient)
+            return value, None, grad
+        value, joint, _ = result
+        return value, joint, None
 
     def _point_nodes(self, state: ChainState, gradient: bool) -> tuple:
         """The general point-charge kernel on the chain's nodes (any chain, exact contact test)."""

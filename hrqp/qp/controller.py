@@ -630,8 +630,10 @@ class QPController(NullSpaceLaw):
         next correction takes in (stopping there left an arm pressed against an obstacle
         standing in ``SAFE_STOP``, tick after tick). A second worse step shows the step is
         beyond the rows' first order (a far joint swinging far in one tick), and more solves
-        would only lengthen the tick. The best step seen is returned (:func:`_better`);
-        shortening an unsafe one is left to :meth:`_shrink`.
+        would only lengthen the tick. A corrected step that falls short again is most often
+        beyond the rows' first order: half of the best step is checked before another solve
+        and returned if it passes (stage ``shortened``). Otherwise the best step seen is
+        returned (:func:`_better`); shortening an unsafe one is left to :meth:`_shrink`.
         """
         form = self.formulation
         best: _Outcome | None = None
