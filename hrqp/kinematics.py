@@ -526,6 +526,20 @@ def _spatial_joint_torques(points, axes, origins, revolute, f, out) -> None:
         out[k] = axes[k, 0] * l0 + axes[k, 1] * l1 + axes[k, 2] * l2
 
 
+@kernel((F2, F1, F2, B1, F2))
+def _spatial_tip_columns(axes, tip, origins, revolute, out) -> None:
+    """``out_j = omega_j x (tip - o_j)`` for a revolute joint, ``omega_j`` for a prismatic one."""
+    for j in range(out.shape[0]):
+        a0, a1, a2 = axes[j, 0], axes[j, 1], axes[j, 2]
+        if not revolute[j]:
+            out[j, 0], out[j, 1], out[j, 2] = a0, a1, a2
+            continue
+        b0, b1, b2 = tip[0] - origins[j, 0], tip[1] - origins[j, 1], tip[2] - origins[j, 2]
+        out[j, 0] = a1 * b2 - a2 * b1
+        out[j, 1] = a2 * b0 - a0 * b2
+        out[j, 2] = a0 * b1 - a1 * b0
+
+
 @kernel((F2, F2, B1, F1))
 def _spatial_max_speed(points, axes, revolute, qdot) -> float:
     """``max_k |v_k|``, ``v_k = (sum_{j<=k} w_j qdot_j) x p_k - sum_{j<=k} w_j qdot_j x o_j``.
@@ -899,9 +913,8 @@ class SpatialKernel:
         return _spatial_max_speed(state.points, state.axes, self._revolute, qdot)
 
     def _columns(self, state: ChainState) -> FloatArray:
-        cols = _cross(state.axes, state.tip - state.origins)
-        if not self._all_revolute:
-            cols = np.where(self._revolute[:, None], cols, state.axes)
+        cols = np.empty((self._n, 3))
+        _spatial_tip_columns(state.axes, state.tip, state.origins, self._revolute, cols)
         return cols
 
     def tip_jacobian(self, state: ChainState) -> FloatArray:

@@ -32,6 +32,8 @@ from hrqp.pseudoinverse import (
     gradient_projection_terms,
     null_project,
     null_split,
+    probe_direction,
+    probe_response,
     sigma_min_squared,
 )
 
@@ -310,25 +312,20 @@ class NullStepControl:
         jac = state.tip_jacobian()
         if p is None:
             p = self.project(jac, self.potential.gradient(state))
-        u = None
-        if self._probe is not None and self._probe.shape == p.shape:
-            u = self.project(jac, self._probe)
-            if not float(u @ u) > 1e-6:  # the old direction left the null space
-                u = None
-        if u is None:
-            u = p
-        norm = math.sqrt(float(u @ u))
-        if not norm > 0.0:
+        # the last direction, if it is still in the null space, else p
+        previous = _NO_DIRECTION if self._probe is None else self._probe
+        u = probe_direction(jac, previous, p, self.singular_eps, self.damping)
+        if not u.size:
             return 0.0
-        u = u / norm
         speed = state.max_point_speed(u)
         if not speed > 0.0:
             return 0.0
         eps = 1e-6 / speed
         probe = self.arm.advance(state, eps * u)
-        p2 = self.project(probe.tip_jacobian(), self.potential.gradient(probe))
-        w = self.project(jac, (p2 - p) / eps)
-        kappa = math.sqrt(float(w @ w))
+        w, kappa = probe_response(
+            jac, probe.tip_jacobian(), self.potential.gradient(probe), p, eps,
+            self.singular_eps, self.damping,
+        )  # fmt: skip
         self._probe = w / kappa if kappa > 0.0 else u
         return kappa
 
@@ -406,6 +403,9 @@ SETTLED = 0.1
 
 MAX_STRETCH = 4
 """A probe's value far below the margin spares at most this many times ``probe_every - 1``."""
+
+
+_NO_DIRECTION = np.empty(0)
 
 
 def _norm(v: FloatArray) -> float:

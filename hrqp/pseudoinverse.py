@@ -26,6 +26,8 @@ __all__ = [
     "gram_schmidt",
     "null_project",
     "null_split",
+    "probe_direction",
+    "probe_response",
     "sigma_min_squared",
     "thin_svd",
 ]
@@ -149,6 +151,38 @@ def _split(jac, v, eps, mu_max):
 def null_project(jac, v, eps, mu_max):
     """``(I - J+ J) v``: ``v`` projected onto the task's null space (damped ``J+``)."""
     return _split(jac, v, eps, mu_max)[0]
+
+
+@kernel((A2, F1, F1, FLOAT, FLOAT))
+def probe_direction(jac, previous, p, eps, mu_max):
+    """The unit null-space direction a curvature probe takes (empty: none).
+
+    ``previous`` projected onto the null space if that keeps a squared norm above ``1e-6``
+    (it is a unit vector: the last probe's direction), else ``p`` itself; normalised. Empty
+    where that direction is zero.
+    """
+    u = p
+    if previous.shape[0] == p.shape[0]:
+        kept = _split(jac, previous, eps, mu_max)[0]
+        if kept @ kept > 1e-6:
+            u = kept
+    norm = math.sqrt(u @ u)
+    if not norm > 0.0:
+        return np.empty(0)
+    return u / norm
+
+
+@kernel((A2, A2, F1, F1, FLOAT, FLOAT, FLOAT))
+def probe_response(jac, jac_probe, grad_probe, p, step, eps, mu_max):
+    """``w = P (P_probe grad_probe - p) / step`` and ``|w|``: a probe's null-space response.
+
+    ``P`` and ``P_probe`` are the damped null-space projectors at the state and at the probe
+    ``step`` along a unit direction away; ``p`` the projected gradient at the state.
+    """
+    p_probe = _split(jac_probe, grad_probe, eps, mu_max)[0]
+    diff = (p_probe - p) / step
+    w = _split(jac, diff, eps, mu_max)[0]
+    return w, math.sqrt(w @ w)
 
 
 @numba.njit(cache=True)

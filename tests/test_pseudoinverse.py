@@ -11,6 +11,8 @@ from hrqp.pseudoinverse import (
     gradient_projection_terms,
     null_project,
     null_split,
+    probe_direction,
+    probe_response,
     sigma_min_squared,
 )
 
@@ -91,6 +93,35 @@ def test_null_split_is_the_projection_the_force_and_sigma_min(m, kind, rng):
     sigma = np.linalg.svd(jac, compute_uv=False).min()
     assert sigma2 == pytest.approx(sigma**2, rel=1e-9, abs=1e-14 * np.abs(jac).max() ** 2)
     assert sigma_min_squared(jac) == sigma2
+
+
+@pytest.mark.parametrize("m", [2, 3])
+def test_the_probe_kernels_are_the_projections_they_stand_for(m, rng):
+    """The step control's probe: the direction (the last one kept in the null space, else p,
+    normalised) and the response ``P (P' g' - p) / step``, against the SVD projectors."""
+    n = 12
+    jac, jac2 = rng.normal(size=(m, n)), rng.normal(size=(m, n))
+    p, g2 = rng.normal(size=n), rng.normal(size=n)
+
+    def projector(j):
+        return np.eye(n) - j.T @ _reference(j, j, EPS, MU)
+
+    previous = rng.normal(size=n)
+    previous /= np.linalg.norm(previous)
+    kept = projector(jac) @ previous
+    np.testing.assert_allclose(
+        probe_direction(jac, previous, p, EPS, MU), kept / np.linalg.norm(kept), atol=1e-12
+    )
+    for none in (np.empty(0), jac[0] / np.linalg.norm(jac[0])):  # none, or one left the space
+        if none.size:
+            none = (none - projector(jac) @ none) / np.linalg.norm(none - projector(jac) @ none)
+        got = probe_direction(jac, none, p, EPS, MU)
+        np.testing.assert_allclose(got, p / np.linalg.norm(p), atol=1e-12)
+    assert probe_direction(jac, np.empty(0), np.zeros(n), EPS, MU).size == 0
+    w, norm = probe_response(jac, jac2, g2, p, 1e-3, EPS, MU)
+    expected = projector(jac) @ ((projector(jac2) @ g2 - p) / 1e-3)
+    np.testing.assert_allclose(w, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+    assert norm == pytest.approx(np.linalg.norm(expected), rel=1e-9)
 
 
 def test_bad_shapes_raise_shape_errors():
