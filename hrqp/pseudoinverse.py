@@ -60,6 +60,80 @@ def _min_eigenvalue_2x2(gram):
     return half_tr - math.sqrt(max(half_tr * half_tr - (a * d - b * b), 0.0))
 
 
+SMALL = 8
+"""Task sizes up to which the Gram matrix's eigenvalues and solve are compiled loops (Jacobi
+rotations, Cholesky) instead of LAPACK calls, whose overhead exceeds their arithmetic."""
+
+
+@numba.njit(cache=True)
+def _extreme_eigenvalues(gram) -> tuple[float, float]:
+    """Smallest and largest eigenvalue of a small symmetric matrix: cyclic Jacobi rotations.
+
+    Each rotation is Rutishauser's stable form; the sweeps stop when the off-diagonal part is
+    below rounding of the diagonal's (eigenvalues to a few ulp of the largest, as LAPACK's).
+    """
+    m = gram.shape[0]
+    a = gram.copy()
+    for _ in range(50):
+        off = 0.0
+        scale = 0.0
+        for i in range(m):
+            scale += a[i, i] * a[i, i]
+            for j in range(i + 1, m):
+                off += a[i, j] * a[i, j]
+        if off <= 1e-34 * scale:
+            break
+        for p in range(m - 1):
+            for q in range(p + 1, m):
+                apq = a[p, q]
+                if apq == 0.0:
+                    continue
+                theta = (a[q, q] - a[p, p]) / (2.0 * apq)
+                t = math.copysign(1.0, theta) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                sn = t * c
+                tau = sn / (1.0 + c)
+                a[p, p] -= t * apq
+                a[q, q] += t * apq
+                a[p, q] = a[q, p] = 0.0
+                for r in range(m):
+                    if r != p and r != q:
+                        arp, arq = a[r, p], a[r, q]
+                        a[r, p] = a[p, r] = arp - sn * (arq + tau * arp)
+                        a[r, q] = a[q, r] = arq + sn * (arp - tau * arq)
+    low, high = a[0, 0], a[0, 0]
+    for i in range(1, m):
+        low = min(low, a[i, i])
+        high = max(high, a[i, i])
+    return low, high
+
+
+@numba.njit(cache=True)
+def _cholesky_solve(gram, rhs):
+    """``gram^-1 rhs`` for a small symmetric positive definite ``gram`` (Cholesky)."""
+    m = gram.shape[0]
+    low = np.zeros((m, m))
+    for i in range(m):
+        for j in range(i + 1):
+            total = gram[i, j]
+            for k in range(j):
+                total -= low[i, k] * low[j, k]
+            low[i, j] = math.sqrt(total) if i == j else total / low[j, j]
+    out = np.empty_like(rhs)
+    for c in range(rhs.shape[1]):
+        for i in range(m):  # L y = b
+            total = rhs[i, c]
+            for k in range(i):
+                total -= low[i, k] * out[k, c]
+            out[i, c] = total / low[i, i]
+        for i in range(m - 1, -1, -1):  # L^T x = y
+            total = out[i, c]
+            for k in range(i + 1, m):
+                total -= low[k, i] * out[k, c]
+            out[i, c] = total / low[i, i]
+    return out
+
+
 @numba.njit(cache=True)
 def _solve(jac, rhs, eps, mu_max):
     """``(J J^T + mu^2 I)^-1 rhs`` for the ``(m, k)`` right-hand sides ``rhs``."""
@@ -82,12 +156,17 @@ def _solve(jac, rhs, eps, mu_max):
         gram[0, 0] = a
         gram[1, 1] = d
         return np.ascontiguousarray(np.linalg.lstsq(gram, rhs, rcond=1e-12)[0])
-    lam = np.linalg.eigvalsh(gram)
-    lam_min = lam[0]
+    if m <= SMALL:
+        lam_min, lam_max = _extreme_eigenvalues(gram)
+    else:
+        lam = np.linalg.eigvalsh(gram)
+        lam_min, lam_max = lam[0], lam[-1]
     mu2 = mu_max * mu_max * (1.0 - lam_min / (eps * eps)) if lam_min < eps * eps else 0.0
     for a in range(m):
         gram[a, a] += mu2
-    if lam_min + mu2 > SINGULAR * lam[-1]:
+    if lam_min + mu2 > SINGULAR * lam_max:
+        if m <= SMALL:
+            return _cholesky_solve(gram, rhs)
         return np.ascontiguousarray(np.linalg.solve(gram, rhs))
     return np.ascontiguousarray(np.linalg.lstsq(gram, rhs, rcond=1e-12)[0])
 
@@ -193,6 +272,8 @@ def _gram_min(jac):
         return gram[0, 0]
     if gram.shape[0] == 2:
         return _min_eigenvalue_2x2(gram)
+    if gram.shape[0] <= SMALL:
+        return _extreme_eigenvalues(gram)[0]
     return np.linalg.eigvalsh(gram)[0]
 
 

@@ -95,6 +95,24 @@ def test_null_split_is_the_projection_the_force_and_sigma_min(m, kind, rng):
     assert sigma_min_squared(jac) == sigma2
 
 
+@pytest.mark.parametrize("m", [3, 4, 6, 8])
+def test_sigma_min_of_small_tasks_to_rounding_of_the_largest(m, rng):
+    """The compiled eigenvalues (Jacobi rotations, for tasks up to 8 rows) on Jacobians of
+    chosen singular values: distinct, repeated, clustered, tiny and zero."""
+    for values in (
+        np.geomspace(1e-3, 10.0, m),
+        np.full(m, 3.0),
+        np.r_[np.full(m - 1, 2.0), 2.0 + 1e-9],
+        np.r_[1e-7, np.full(m - 1, 5.0)],
+        np.r_[0.0, np.linspace(1.0, 9.0, m - 1)],
+    ):
+        u = np.linalg.qr(rng.normal(size=(m, m)))[0]
+        v = np.linalg.qr(rng.normal(size=(20, m)))[0]
+        jac = u @ np.diag(values) @ v.T
+        got = sigma_min_squared(jac)
+        assert got == pytest.approx(values.min() ** 2, abs=1e-13 * values.max() ** 2)
+
+
 @pytest.mark.parametrize("m", [2, 3])
 def test_the_probe_kernels_are_the_projections_they_stand_for(m, rng):
     """The step control's probe: the direction (the last one kept in the null space, else p,
