@@ -32,6 +32,7 @@ __all__ = [
     "obstacle_balls",
     "pair_distances",
     "point_segment",
+    "segment_balls",
     "segment_segment",
 ]
 
@@ -158,6 +159,21 @@ def _check_rows(rows, n_obs) -> None:
 
 
 @numba.njit(cache=True)
+def segment_balls(starts, ends) -> tuple[FloatArray, FloatArray]:
+    """Each segment's midpoint and half length ``(L, d)``, ``(L,)``: a ball that holds it."""
+    n, dim = starts.shape
+    centres = np.empty((n, dim))
+    halves = np.empty(n)
+    for o in range(n):
+        total = 0.0
+        for e in range(dim):
+            centres[o, e] = 0.5 * (starts[o, e] + ends[o, e])
+            total += (ends[o, e] - starts[o, e]) ** 2
+        halves[o] = 0.5 * math.sqrt(total)
+    return centres, halves
+
+
+@numba.njit(cache=True)
 def obstacle_balls(rows, n_obs) -> tuple[FloatArray, FloatArray]:
     """Each obstacle's centre and half length (0 for a point): a ball that holds it.
 
@@ -165,20 +181,13 @@ def obstacle_balls(rows, n_obs) -> tuple[FloatArray, FloatArray]:
     ``(n_obs,)``. A link's distance from an obstacle is at least the distance of their centres
     less both half lengths (the triangle inequality).
     """
+    _check_rows(rows, n_obs)
     segments = rows.shape[0] - n_obs
     m = n_obs - segments
-    dim = rows.shape[1]
-    centres = np.empty((n_obs, dim))
+    centres = np.empty((n_obs, rows.shape[1]))
     halves = np.zeros(n_obs)
-    for o in range(n_obs):
-        if o < m:
-            centres[o] = rows[o]
-            continue
-        total = 0.0
-        for e in range(dim):
-            centres[o, e] = 0.5 * (rows[o, e] + rows[o + segments, e])
-            total += (rows[o + segments, e] - rows[o, e]) ** 2
-        halves[o] = 0.5 * math.sqrt(total)
+    centres[:m] = rows[:m]
+    centres[m:], halves[m:] = segment_balls(rows[m:n_obs], rows[n_obs:])
     return centres, halves
 
 

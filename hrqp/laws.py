@@ -34,7 +34,6 @@ from hrqp.pseudoinverse import (
     null_split,
     probe_direction,
     probe_response,
-    sigma_min_squared,
 )
 
 FloatArray = NDArray[np.float64]
@@ -592,13 +591,13 @@ class GradientProjection(NullSpaceLaw):
         grad = self.potential.gradient(state)
         ng = self.null_gain
         eps, mu = self.singular_eps, self.damping
-        qdot, p, y = gradient_projection_terms(jac, grad, xdot, ng, eps, mu)
+        qdot, p, y, sigma2 = gradient_projection_terms(jac, grad, xdot, ng, eps, mu)
         self.rate = float(np.abs(qdot).max())
         if self.control is None or ng == 0.0:
             self.null_scale = 1.0
             return qdot
         # the split of grad the step control reads: eq. 11's own terms (y_1 is lambda)
-        split = NullSplit(p, y[:, 1], sigma_min_squared(jac))
+        split = NullSplit(p, y[:, 1], sigma2)
         alpha = self.control.scale(state, split, ng, dt)
         self.null_scale = alpha
         if alpha == 1.0:

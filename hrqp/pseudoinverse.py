@@ -137,6 +137,12 @@ def _cholesky_solve(gram, rhs):
 @numba.njit(cache=True)
 def _solve(jac, rhs, eps, mu_max):
     """``(J J^T + mu^2 I)^-1 rhs`` for the ``(m, k)`` right-hand sides ``rhs``."""
+    return _solve_sigma(jac, rhs, eps, mu_max)[0]
+
+
+@numba.njit(cache=True)
+def _solve_sigma(jac, rhs, eps, mu_max):
+    """``((J J^T + mu^2 I)^-1 rhs, sigma_min(J)^2)``: the damping needs the eigenvalue anyway."""
     m = jac.shape[0]
     gram = _gram(jac)
     if m == 2:
@@ -152,10 +158,10 @@ def _solve(jac, rhs, eps, mu_max):
                 r0, r1 = rhs[0, c], rhs[1, c]
                 out[0, c] = (d * r0 - b * r1) / det
                 out[1, c] = (a * r1 - b * r0) / det
-            return out
+            return out, lam_min
         gram[0, 0] = a
         gram[1, 1] = d
-        return np.ascontiguousarray(np.linalg.lstsq(gram, rhs, rcond=1e-12)[0])
+        return np.ascontiguousarray(np.linalg.lstsq(gram, rhs, rcond=1e-12)[0]), lam_min
     if m <= SMALL:
         lam_min, lam_max = _extreme_eigenvalues(gram)
     else:
@@ -166,9 +172,9 @@ def _solve(jac, rhs, eps, mu_max):
         gram[a, a] += mu2
     if lam_min + mu2 > SINGULAR * lam_max:
         if m <= SMALL:
-            return _cholesky_solve(gram, rhs)
-        return np.ascontiguousarray(np.linalg.solve(gram, rhs))
-    return np.ascontiguousarray(np.linalg.lstsq(gram, rhs, rcond=1e-12)[0])
+            return _cholesky_solve(gram, rhs), lam_min
+        return np.ascontiguousarray(np.linalg.solve(gram, rhs)), lam_min
+    return np.ascontiguousarray(np.linalg.lstsq(gram, rhs, rcond=1e-12)[0]), lam_min
 
 
 @kernel((A2, F2, FLOAT, FLOAT))
@@ -212,7 +218,11 @@ def _minus_jt(v, jac, y, c, scale, out) -> None:
 
 @numba.njit(cache=True)
 def _split(jac, v, eps, mu_max):
-    """``(p, y)``: ``p = v - J^T y`` ``(n,)``, ``y = (J J^T + mu^2 I)^-1 J v`` ``(m, 1)``."""
+    """``(p, y, s)``: ``p = v - J^T y``, ``y = (J J^T + mu^2 I)^-1 J v``, ``s = sigma_min^2``.
+
+    ``p`` is ``(n,)``, ``y`` ``(m, 1)``; ``s`` is ``sigma_min(J)^2``, which the damping finds
+    anyway.
+    """
     m, n = jac.shape
     if v.shape[0] != n:
         raise ShapeError("v must have one value per column of the Jacobian")
@@ -220,10 +230,10 @@ def _split(jac, v, eps, mu_max):
     for a in range(m):
         for j in range(n):
             jv[a, 0] += jac[a, j] * v[j]
-    y = _solve(jac, jv, eps, mu_max)
+    y, sigma2 = _solve_sigma(jac, jv, eps, mu_max)
     out = np.empty(n)
     _minus_jt(v, jac, y, 0, 1.0, out)
-    return out, y
+    return out, y, sigma2
 
 
 @kernel((A2, F1, FLOAT, FLOAT))
@@ -240,6 +250,8 @@ def probe_direction(jac, previous, p, eps, mu_max):
     (it is a unit vector: the last probe's direction), else ``p`` itself; normalised. Empty
     where that direction is zero.
     """
+    if p.shape[0] != jac.shape[1]:
+        raise ShapeError("p must have one value per column of the Jacobian")
     u = p
     if previous.shape[0] == p.shape[0]:
         kept = _split(jac, previous, eps, mu_max)[0]
@@ -258,6 +270,8 @@ def probe_response(jac, jac_probe, grad_probe, p, step, eps, mu_max):
     ``P`` and ``P_probe`` are the damped null-space projectors at the state and at the probe
     ``step`` along a unit direction away; ``p`` the projected gradient at the state.
     """
+    if jac_probe.shape != jac.shape or p.shape[0] != jac.shape[1]:
+        raise ShapeError("jac_probe must have jac's shape, p one value per column")
     p_probe = _split(jac_probe, grad_probe, eps, mu_max)[0]
     diff = (p_probe - p) / step
     w = _split(jac, diff, eps, mu_max)[0]
@@ -290,18 +304,18 @@ def null_split(jac, v, eps, mu_max):
     For a gradient ``v = grad V``, ``y`` is the task-space force ``lambda`` that balances it;
     ``s`` is ``sigma_min(J)^2``, the smallest eigenvalue of ``J J^T``.
     """
-    p, y = _split(jac, v, eps, mu_max)
-    return p, y[:, 0].copy(), _gram_min(jac)
+    p, y, sigma2 = _split(jac, v, eps, mu_max)
+    return p, y[:, 0].copy(), sigma2
 
 
 @kernel((A2, F1, F1, FLOAT, FLOAT, FLOAT))
 def gradient_projection_terms(jac, grad, xdot, gain, eps, mu_max):
     """Eq. 11's command and its null-space term, from one solve with two right-hand sides.
 
-    Returns ``(qdot, p, y)``: ``qdot = J+ xdot - gain (I - J+ J) grad``, computed as
+    Returns ``(qdot, p, y, s)``: ``qdot = J+ xdot - gain (I - J+ J) grad``, computed as
     ``J^T y_0 - gain grad``; the projected gradient ``p = (I - J+ J) grad = grad - J^T y_1``;
-    and ``y`` ``(m, 2)``, ``y_0 = G^-1 (xdot + gain J grad)``, ``y_1 = G^-1 J grad`` with the
-    damped ``G = J J^T + mu^2 I``.
+    ``y`` ``(m, 2)``, ``y_0 = G^-1 (xdot + gain J grad)``, ``y_1 = G^-1 J grad`` with the
+    damped ``G = J J^T + mu^2 I``; and ``s = sigma_min(J)^2``, which the damping found.
     """
     m, n = jac.shape
     if grad.shape[0] != n or xdot.shape[0] != m:
@@ -313,7 +327,7 @@ def gradient_projection_terms(jac, grad, xdot, gain, eps, mu_max):
             total += jac[a, j] * grad[j]
         rhs[a, 0] = xdot[a] + gain * total
         rhs[a, 1] = total
-    y = _solve(jac, rhs, eps, mu_max)
+    y, sigma2 = _solve_sigma(jac, rhs, eps, mu_max)
     zeros = np.zeros(n)
     qdot = np.empty(n)
     _minus_jt(zeros, jac, y, 0, -1.0, qdot)
@@ -321,7 +335,7 @@ def gradient_projection_terms(jac, grad, xdot, gain, eps, mu_max):
         qdot[j] -= gain * grad[j]
     p = np.empty(n)
     _minus_jt(grad, jac, y, 1, 1.0, p)
-    return qdot, p, y
+    return qdot, p, y, sigma2
 
 
 REORTHOGONALIZE = 0.7

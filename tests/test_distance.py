@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import hrqp.coulomb as cm
-from hrqp.distance import min_link_distance, min_surface_distance, pair_distances
+from hrqp.distance import min_link_distance, min_surface_distance, obstacle_balls, pair_distances
 
 
 def _sampled(a, b, c, d, samples=401):
@@ -121,3 +121,19 @@ def test_bad_shapes_raise_shape_errors():
         min_link_distance(chain, np.array([0]), rows, 1)  # 3 rows cannot be 1 obstacle
     with pytest.raises(ShapeError, match="radii"):
         min_surface_distance(chain, rows, np.zeros(1), 2, 0.0)
+    with pytest.raises(ShapeError, match="rows"):
+        obstacle_balls(rows, 1)
+
+
+def test_obstacle_balls_hold_their_obstacles(rng):
+    """A point's ball is itself; a segment's is centred on its midpoint, its radius half the
+    length: every sampled point of the segment lies in it, both ends on its surface."""
+    pts = rng.normal(size=(3, 3))
+    starts, ends = rng.normal(size=(4, 3)), rng.normal(size=(4, 3))
+    centres, halves = obstacle_balls(np.concatenate([pts, starts, ends]), 7)
+    np.testing.assert_array_equal(centres[:3], pts)
+    np.testing.assert_array_equal(halves[:3], 0.0)
+    t = np.linspace(0.0, 1.0, 11)[:, None, None]
+    along = np.linalg.norm(starts + t * (ends - starts) - centres[3:], axis=2)
+    assert (along <= halves[3:] * (1 + 1e-12)).all()
+    np.testing.assert_allclose(along[[0, -1]], np.broadcast_to(halves[3:], (2, 4)), rtol=1e-12)

@@ -268,3 +268,16 @@ def test_bad_shapes_raise_shape_errors():
         call(g=np.zeros((2, 2)))
     with pytest.raises(ShapeError, match="ends"):
         call(e=np.array([[1.0, 5.0], [2.0, 5.0]]))
+
+
+def test_pair_rule_refuses_bad_points():
+    from hrqp.errors import InputTypeError, NonFiniteError, ShapeError
+
+    with pytest.raises(ShapeError, match="b"):
+        pair_rule([0.0, 0.0], [0.1, 0.0, 0.0], [1.0, 1.0], [1.3, 1.0])
+    with pytest.raises(NonFiniteError, match="d"):
+        pair_rule([0.0, 0.0], [0.1, 0.0], [1.0, 1.0], [np.nan, 1.0])
+    with pytest.raises(InputTypeError, match="a"):
+        pair_rule("ab", [0.1, 0.0], [1.0, 1.0], [1.3, 1.0])
+    with pytest.raises(ShapeError, match="a"):
+        pair_rule(np.zeros(4), np.ones(4), np.ones(4), np.ones(4))

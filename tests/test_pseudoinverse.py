@@ -70,7 +70,8 @@ def test_null_project_removes_the_task_component(m, rng):
 def test_gradient_projection_terms_are_eq_11(m, rng):
     jac = _jacobian(rng, m, 12, "regular")
     grad, xdot, gain = rng.normal(size=12), rng.normal(size=m), 0.7
-    qdot, p, y = gradient_projection_terms(jac, grad, xdot, gain, EPS, MU)
+    qdot, p, y, sigma2 = gradient_projection_terms(jac, grad, xdot, gain, EPS, MU)
+    assert sigma2 == pytest.approx(np.linalg.svd(jac, compute_uv=False).min() ** 2, rel=1e-9)
     pinv = np.linalg.pinv(jac)
     np.testing.assert_allclose(qdot, pinv @ xdot - gain * (grad - pinv @ (jac @ grad)), atol=1e-12)
     np.testing.assert_allclose(p, grad - pinv @ (jac @ grad), atol=1e-12)
@@ -154,6 +155,12 @@ def test_bad_shapes_raise_shape_errors():
         gradient_projection_terms(jac, np.ones(5), np.ones(3), 1.0, EPS, MU)
     with pytest.raises(ShapeError, match="rhs"):
         damped_gram_solve(jac, np.ones(3), EPS, MU)
+    with pytest.raises(ShapeError, match="p must"):
+        probe_direction(jac, np.ones(5), np.ones(4), EPS, MU)
+    with pytest.raises(ShapeError, match="jac_probe"):
+        probe_response(jac, np.ones((3, 5)), np.ones(5), np.ones(5), 1e-3, EPS, MU)
+    with pytest.raises(ShapeError, match="v"):
+        probe_response(jac, jac, np.ones(4), np.ones(5), 1e-3, EPS, MU)
 
 
 @pytest.mark.parametrize(("m", "n"), [(1, 5), (3, 1000), (6, 1000), (9, 20), (4, 4)])

@@ -47,10 +47,11 @@ import math
 import numba
 import numpy as np
 from numba import types
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from hrqp._numba import B1, BOOL, F1, F2, FLOAT, I1, kernel
-from hrqp.distance import segment_segment
+from hrqp._validation import as_vector
+from hrqp.distance import segment_balls, segment_segment
 from hrqp.errors import ShapeError
 
 FloatArray = NDArray[np.float64]
@@ -273,36 +274,22 @@ def _pair_spatial(points, k, starts, ends, j, l2, n, pieces, weight, gradient, g
     return total / l2
 
 
-def pair_rule(a: FloatArray, b: FloatArray, c: FloatArray, d: FloatArray) -> tuple[int, int]:
+def pair_rule(a: ArrayLike, b: ArrayLike, c: ArrayLike, d: ArrayLike) -> tuple[int, int]:
     """``(nodes, parts)`` :func:`ss_far_chain` gives link ``a -> b`` against ``c -> d``.
 
     ``(0, ...)``: the closed form's. Pairs far apart are ruled on bounds (:data:`SCREEN`).
+
+    Raises
+    ------
+    ShapeError, NonFiniteError, InputTypeError
+        The four points are not finite real points of one dimension, 2 or 3.
     """
-    points = np.ascontiguousarray(np.stack([a, b]), dtype=np.float64)
-    starts = np.ascontiguousarray(np.atleast_2d(c), dtype=np.float64)
-    ends = np.ascontiguousarray(np.atleast_2d(d), dtype=np.float64)
-    lengths, centres = _lengths_and_centres(starts, ends)
-    return _pair_rule_py(points, starts, ends, lengths[0], centres)
-
-
-@numba.njit(cache=True)
-def _pair_rule_py(points, starts, ends, l2, centres) -> tuple[int, int]:
-    return _pair_rule(points, 0, starts, ends, 0, l2, centres)
-
-
-@numba.njit(cache=True)
-def _lengths_and_centres(starts, ends) -> tuple[FloatArray, FloatArray]:
-    """The obstacles' lengths and midpoints."""
-    n_obs, dim = starts.shape
-    lengths = np.empty(n_obs)
-    centres = np.empty((n_obs, dim))
-    for j in range(n_obs):
-        total = 0.0
-        for c in range(dim):
-            total += (ends[j, c] - starts[j, c]) ** 2
-            centres[j, c] = 0.5 * (starts[j, c] + ends[j, c])
-        lengths[j] = math.sqrt(total)
-    return lengths, centres
+    dim = np.shape(a)[0] if np.ndim(a) == 1 and np.shape(a)[0] in (2, 3) else 3
+    points = np.stack([as_vector(a, dim, "a"), as_vector(b, dim, "b")])
+    starts = as_vector(c, dim, "c")[None].copy()
+    ends = as_vector(d, dim, "d")[None].copy()
+    centres, halves = segment_balls(starts, ends)
+    return _pair_rule(points, 0, starts, ends, 0, 2.0 * halves[0], centres)
 
 
 @numba.njit(cache=True, inline="always")
@@ -357,7 +344,8 @@ def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near, e
     for s in range(n_links):
         if not 0 <= links[s] < points.shape[0] - 1:
             raise ShapeError("links must index the links of points (0 <= k < len(points) - 1)")
-    lengths, centres = _lengths_and_centres(starts, ends)
+    centres, halves = segment_balls(starts, ends)
+    lengths = 2.0 * halves
     plan = np.empty(n_obs, dtype=np.int64)  # one link's rules, all found before any is used
     split = np.empty(n_obs, dtype=np.int64)
     value = 0.0
