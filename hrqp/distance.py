@@ -161,6 +161,8 @@ def _check_rows(rows, n_obs) -> None:
 @numba.njit(cache=True)
 def segment_balls(starts, ends) -> tuple[FloatArray, FloatArray]:
     """Each segment's midpoint and half length ``(L, d)``, ``(L,)``: a ball that holds it."""
+    if ends.shape != starts.shape:
+        raise ShapeError("starts and ends must have one shape, (L, d)")
     n, dim = starts.shape
     centres = np.empty((n, dim))
     halves = np.empty(n)

@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 import hrqp.coulomb as cm
-from hrqp.distance import min_link_distance, min_surface_distance, obstacle_balls, pair_distances
+from hrqp.distance import (
+    min_link_distance,
+    min_surface_distance,
+    obstacle_balls,
+    pair_distances,
+    segment_balls,
+)
 
 
 def _sampled(a, b, c, d, samples=401):
@@ -123,6 +129,8 @@ def test_bad_shapes_raise_shape_errors():
         min_surface_distance(chain, rows, np.zeros(1), 2, 0.0)
     with pytest.raises(ShapeError, match="rows"):
         obstacle_balls(rows, 1)
+    with pytest.raises(ShapeError, match="starts and ends"):
+        segment_balls(np.zeros((2, 3)), np.zeros((3, 3)))
 
 
 def test_obstacle_balls_hold_their_obstacles(rng):
