@@ -137,33 +137,57 @@ def test_the_bounds_hold_where_the_rule_is_chosen_and_where_it_is_not(rng):
                     np.testing.assert_allclose(grad, np.stack(rule[1:]), rtol=1e-13, atol=0)
 
 
+def _screened_pair(rng, dim, length, times):
+    """A link of ``length`` and a random obstacle segment, midpoints ``times`` the screen apart.
+
+    Returns the four points, the link length, and the pair's true ``R`` and ``Rmax``.
+    """
+    a = rng.normal(size=dim)
+    b = a + length * _unit(rng, dim)
+    l2 = rng.uniform(0.05, 0.6)
+    half = 0.5 * (length + l2)
+    centre = 0.5 * (a + b) + times * SCREEN * half * _unit(rng, dim)
+    axis = _unit(rng, dim)
+    c, d = centre - 0.5 * l2 * axis, centre + 0.5 * l2 * axis
+    big_r = float(cm.segment_segment_distances(a[None], b[None], c[None], d[None]).distance[0, 0])
+    r_max = max(np.linalg.norm(p - o) for p in (a, b) for o in (c, d))
+    return (a, b, c, d), big_r, r_max
+
+
 @pytest.mark.parametrize("dim", [2, 3])
 def test_pairs_ruled_on_their_midpoints_meet_the_bound_at_their_true_distance(dim, rng):
     """Across the screen's boundary (midpoints ``SCREEN (L1 + L2) / 2`` apart, where the rule
     starts to be chosen on bounds of ``R`` and ``Rmax``), the rule taken meets the tolerance
     at the pair's true ``R`` and ``Rmax``, and the kernel matches the 60-node rule."""
     for _ in range(40):
-        a = rng.normal(size=dim)
         length = rng.uniform(0.01, 0.5)
-        b = a + length * _unit(rng, dim)
-        l2 = rng.uniform(0.05, 0.6)
-        half = 0.5 * (length + l2)
-        centre = 0.5 * (a + b) + rng.uniform(0.9, 1.2) * SCREEN * half * _unit(rng, dim)
-        axis = _unit(rng, dim)
-        c, d = centre - 0.5 * l2 * axis, centre + 0.5 * l2 * axis
-        nodes, parts = pair_rule(a, b, c, d)
-        big_r = float(
-            cm.segment_segment_distances(a[None], b[None], c[None], d[None]).distance[0, 0]
-        )
-        r_max = max(np.linalg.norm(p - o) for p in (a, b) for o in (c, d))
+        pair, big_r, r_max = _screened_pair(rng, dim, length, rng.uniform(0.9, 1.2))
+        nodes, parts = pair_rule(*pair)
         assert nodes > 0
         assert max(error_bounds(nodes, big_r, r_max / big_r, length / parts)) <= TOLERANCE
-        value, grad, near = _one(a, b, c, d)
-        reference = _rule(a, b, c, d, 60)
+        value, grad, near = _one(*pair)
+        reference = _rule(*pair, 60)
         assert not near
         assert value == pytest.approx(reference[0], rel=1e-14)
         field = np.stack(reference[1:])
         np.testing.assert_allclose(grad, field, rtol=0, atol=1e-14 * np.abs(field).max())
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_far_pairs_take_the_fewest_nodes_the_bound_allows_or_one_more(dim, rng):
+    """Far beyond the screen (midpoints 1.2 to 400 times ``SCREEN (L1 + L2) / 2`` apart) the
+    rule comes from a table of the bounds (no division): its nodes meet the tolerance at the
+    pair's true ``R`` and ``Rmax``, and are at most one more than the fewest that do."""
+    for _ in range(200):
+        length = 10.0 ** rng.uniform(-3.0, -0.3)
+        times = 10.0 ** rng.uniform(np.log10(1.2), np.log10(400.0))
+        pair, big_r, r_max = _screened_pair(rng, dim, length, times)
+        nodes, parts = pair_rule(*pair)
+        fewest = nodes_needed(big_r, r_max / big_r, length)
+        assert parts == 1
+        assert fewest > 0
+        assert max(error_bounds(nodes, big_r, r_max / big_r, length)) <= TOLERANCE
+        assert fewest <= nodes <= fewest + 1
 
 
 @pytest.mark.parametrize("dim", [2, 3])

@@ -58,3 +58,26 @@ def test_large_row_block_copies_only_the_rows_in_use(rng):
     form.fill(jac, xdot, grad, 100.0, lower, upper, rows, rows_upper)
     np.testing.assert_array_equal(form.row_block[:, :2], rows[:2].T)
     assert not form.row_block[:, 2:].any()
+
+
+def test_normals_hold_the_task_and_the_rows_in_use_row_by_row(rng):
+    # The active-set steps read J and G from `normals`; OSQP reads A. Both must state the same
+    # constraints after fill and after write_rows alone, small blocks and large, as the rows in
+    # use rise and fall.
+    for n, k in ((12, 3), (300, 20)):
+        form = SparseFormulation(n, 2, k, 10.0)
+        for used in (k, 1, 0, k // 2 + 1):
+            jac, xdot, grad = rng.normal(size=(2, n)), rng.normal(size=2), rng.normal(size=n)
+            rows = np.zeros((k, n))
+            rows[:used] = rng.normal(size=(used, n))
+            rows_upper = np.full(k, np.inf)
+            rows_upper[:used] = rng.uniform(0.0, 1.0, used)
+            form.fill(jac, xdot, grad, 100.0, -np.ones(n), np.ones(n), rows, rows_upper)
+            A = form.problem().A.toarray()
+            np.testing.assert_array_equal(form.normals[:2], A[:2, :n])
+            np.testing.assert_array_equal(form.normals[2 : 2 + used], A[-k:][:used, :n])
+            rows[:used] = rng.normal(size=(used, n))  # a correction's rows, written alone
+            form.write_rows(rows, rows_upper)
+            A = form.problem().A.toarray()
+            np.testing.assert_array_equal(form.normals[2 : 2 + used], A[-k:][:used, :n])
+            np.testing.assert_array_equal(form.normals[2 : 2 + used], rows[:used])

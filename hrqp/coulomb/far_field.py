@@ -36,7 +36,10 @@ parts of it (:func:`rule_for`); pairs closer still (near contact) are left to th
 form. Both bounds, over their scales, fall as ``R`` grows and rise with ``Rmax / R``, so a
 rule chosen on a lower bound of ``R`` and an upper bound of ``Rmax`` meets the tolerance as
 well: pairs far apart are ruled on their midpoints' distance (:data:`SCREEN`), without the
-segment-segment distance. The tests check the bounds
+segment-segment distance, and there from a table of the distances, in link lengths, at which
+each number of nodes meets both bounds (:data:`SPREADS` classes of ``Rmax / R``, each at its
+upper end: as many nodes as the bound needs, or one more), compared in squares: a far pair's
+rule costs no root and no division. The tests check the bounds
 against a 60-node reference at the smallest distances each rule is taken for.
 """
 
@@ -131,6 +134,35 @@ def _nodes_for(ratio, spread, central, tolerance) -> int:
     return 0
 
 
+SPREADS = (1.03, 1.1, 1.25, 1.45, (SCREEN + 1.0) / (SCREEN - 1.0) * (1.0 + 1e-12))
+"""Classes of ``Rmax / R`` (upper ends) for the screened pairs' rule table; a screened pair's
+``Rmax / R`` bound is at most ``(SCREEN + 1) / (SCREEN - 1)``, the last class."""
+
+
+def _threshold(n: int, spread: float) -> float:
+    """Smallest ``R / L1`` at which ``n`` nodes meet :data:`TOLERANCE` with ``Rmax / R = spread``.
+
+    Bisection in ``log(R / L1)`` on the bounds (both fall as ``R / L1`` grows), ending on the
+    side where they hold, raised by a relative ``1e-9`` against their rounding.
+    """
+
+    def holds(ratio: float) -> bool:
+        return max(_bounds.py_func(n, ratio, spread, _CENTRAL)) <= TOLERANCE
+
+    low, high = 0.0, 40.0  # log(R / L1): from 1 to about 2e17
+    for _ in range(200):
+        mid = 0.5 * (low + high)
+        low, high = (low, mid) if holds(math.exp(mid)) else (mid, high)
+    return math.exp(high) * (1.0 + 1e-9)
+
+
+_THRESHOLDS = np.array(
+    [[math.inf, math.inf] + [_threshold(n, s) for n in range(2, MAX_NODES + 1)] for s in SPREADS]
+)
+"""``_THRESHOLDS[b, n]``: the ``R / L1`` from which ``n`` nodes suffice in spread class ``b``
+(``n < 2`` never: :func:`_nodes_for` starts at 2)."""
+
+
 def error_bounds(n: int, distance: float, spread: float, link_length: float) -> tuple[float, float]:
     """The n-node rule's error bounds over ``k q1 q2 / Rmax`` (energy) and ``/ Rmax^2`` (gradient).
 
@@ -180,6 +212,17 @@ def _spread(points, k, starts, ends, j, distance) -> float:
 
 
 @numba.njit(cache=True, inline="always")
+def _piece_node(i, n, pieces) -> tuple[int, int]:
+    """Part and node of the ``i``-th node of a rule (``i // n``, ``i % n``).
+
+    Most far pairs take one part: no integer division then (tens of cycles a node otherwise).
+    """
+    if pieces == 1:
+        return 0, i
+    return i // n, i % n
+
+
+@numba.njit(cache=True, inline="always")
 def _pair(points, k, starts, ends, j, l2, n, pieces, weight, gradient, grad, energy) -> float:
     """One pair by ``n`` nodes on each of ``pieces`` equal parts of the link.
 
@@ -207,8 +250,9 @@ def _pair_planar(points, k, starts, ends, j, l2, n, pieces, weight, gradient, gr
     ga0 = ga1 = gb0 = gb1 = 0.0
     width = 1.0 / pieces
     for i in range(n * pieces):
-        u = (i // n + _NODES[n, i % n]) * width
-        w = _WEIGHTS[n, i % n] * width
+        piece, node = _piece_node(i, n, pieces)
+        u = (piece + _NODES[n, node]) * width
+        w = _WEIGHTS[n, node] * width
         p0, p1 = c0 - (a0 + u * e0), c1 - (a1 + u * e1)
         q0, q1 = d0 - (a0 + u * e0), d1 - (a1 + u * e1)
         ra = math.sqrt(p0 * p0 + p1 * p1)
@@ -244,8 +288,9 @@ def _pair_spatial(points, k, starts, ends, j, l2, n, pieces, weight, gradient, g
     ga0 = ga1 = ga2 = gb0 = gb1 = gb2 = 0.0
     width = 1.0 / pieces
     for i in range(n * pieces):
-        u = (i // n + _NODES[n, i % n]) * width
-        w = _WEIGHTS[n, i % n] * width
+        piece, node = _piece_node(i, n, pieces)
+        u = (piece + _NODES[n, node]) * width
+        w = _WEIGHTS[n, node] * width
         x0, x1, x2 = a0 + u * e0, a1 + u * e1, a2 + u * e2
         p0, p1, p2 = c0 - x0, c1 - x1, c2 - x2
         q0, q1, q2 = d0 - x0, d1 - x1, d2 - x2
@@ -292,25 +337,69 @@ def pair_rule(a: ArrayLike, b: ArrayLike, c: ArrayLike, d: ArrayLike) -> tuple[i
     return _pair_rule(points, 0, starts, ends, 0, 2.0 * halves[0], centres)
 
 
+_CLASS_REACH = np.array([(s + 1.0) / (s - 1.0) for s in SPREADS])
+"""Spread class ``b`` holds every pair whose midpoints are ``_CLASS_REACH[b] h`` apart or more
+(``Rmax / R <= (A + h) / (A - h)`` for midpoints ``A`` apart); its last entry is :data:`SCREEN`."""
+
+
+@numba.njit(cache=True, inline="always")
+def _screened_nodes(apart2, half, length) -> int:
+    """Nodes for a pair ruled on its midpoints' distance ``sqrt(apart2)`` (0: none, or too close).
+
+    With ``A`` the midpoints' distance and ``h`` the half sum of the lengths, ``R >= A - h``
+    and ``Rmax <= A + h``; pairs with ``A > SCREEN h`` take the fewest nodes of
+    :data:`_THRESHOLDS` in the first spread class that holds them: the same bounds as
+    :func:`_nodes_for` at that class's upper end (as many nodes, or one more), all compared
+    in squares (no root, no division).
+    """
+    if not apart2 > (SCREEN * half) ** 2:
+        return 0
+    for b in range(_THRESHOLDS.shape[0]):
+        if apart2 >= (_CLASS_REACH[b] * half) ** 2:
+            for n in range(2, MAX_NODES + 1):
+                if apart2 >= (half + _THRESHOLDS[b, n] * length) ** 2:
+                    return n
+            return 0
+    return 0
+
+
+@numba.njit(cache=True, inline="always")
+def _link_shape(points, a) -> tuple[float, float, float, float]:
+    """Link ``a``'s length and midpoint (the third coordinate 0 in the plane)."""
+    e0, e1 = points[a + 1, 0] - points[a, 0], points[a + 1, 1] - points[a, 1]
+    m0, m1 = 0.5 * (points[a, 0] + points[a + 1, 0]), 0.5 * (points[a, 1] + points[a + 1, 1])
+    if points.shape[1] == 2:
+        return math.sqrt(e0 * e0 + e1 * e1), m0, m1, 0.0
+    e2, m2 = points[a + 1, 2] - points[a, 2], 0.5 * (points[a, 2] + points[a + 1, 2])
+    return math.sqrt(e0 * e0 + e1 * e1 + e2 * e2), m0, m1, m2
+
+
+@numba.njit(cache=True, inline="always")
+def _apart2(m0, m1, m2, centres, j) -> float:
+    """Squared distance of a link's midpoint from obstacle ``j``'s."""
+    total = (m0 - centres[j, 0]) ** 2 + (m1 - centres[j, 1]) ** 2
+    if centres.shape[1] == 3:
+        total += (m2 - centres[j, 2]) ** 2
+    return total
+
+
 @numba.njit(cache=True, inline="always")
 def _pair_rule(points, a, starts, ends, j, l2, centres) -> tuple[int, int]:
     """:func:`_rule` for link ``a`` and obstacle ``j``; ``(0, ...)``: the closed form's.
 
     A pair whose midpoints are more than :data:`SCREEN` times ``h = (L1 + L2) / 2`` apart is
-    ruled on ``R >= |m1 - m2| - h`` and ``Rmax <= |m1 - m2| + h`` without its exact distance:
-    both bounds grow as ``R`` falls and as ``Rmax`` rises, so the rule found meets the
-    tolerance at the true ``R`` and ``Rmax`` too (at most a node more, seldom).
+    ruled on ``R >= |m1 - m2| - h`` and ``Rmax <= |m1 - m2| + h`` without its exact distance
+    (:func:`_screened_nodes`, else :func:`_rule` on those bounds with parts): both bounds grow
+    as ``R`` falls and as ``Rmax`` rises, so the rule found meets the tolerance at the true
+    ``R`` and ``Rmax`` too (at most a node more, seldom).
     """
-    dim = points.shape[1]
-    length = 0.0
-    apart = 0.0
-    for c in range(dim):
-        length += (points[a + 1, c] - points[a, c]) ** 2
-        diff = 0.5 * (points[a, c] + points[a + 1, c]) - centres[j, c]
-        apart += diff * diff
-    length = math.sqrt(length)
-    apart = math.sqrt(apart)
+    length, m0, m1, m2 = _link_shape(points, a)
+    apart2 = _apart2(m0, m1, m2, centres, j)
     half = 0.5 * (length + l2)
+    nodes = _screened_nodes(apart2, half, length)
+    if nodes:
+        return nodes, 1
+    apart = math.sqrt(apart2)
     if apart > SCREEN * half:
         lower = apart - half
         nodes, pieces = _rule(lower / length, (apart + half) / lower, _CENTRAL, TOLERANCE)
@@ -352,8 +441,16 @@ def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near, e
     for s in range(n_links):
         a = links[s]
         near[s] = False
+        length, m0, m1, m2 = _link_shape(points, a)
         for j in range(n_obs):
-            plan[j], split[j] = _pair_rule(points, a, starts, ends, j, lengths[j], centres)
+            # the common case, far apart, from the link's shape found once (else the full rule)
+            nodes = _screened_nodes(
+                _apart2(m0, m1, m2, centres, j), 0.5 * (length + lengths[j]), length
+            )
+            if nodes:
+                plan[j], split[j] = nodes, 1
+            else:
+                plan[j], split[j] = _pair_rule(points, a, starts, ends, j, lengths[j], centres)
             if plan[j] == 0:
                 near[s] = True
                 break

@@ -24,6 +24,10 @@ ticks the active set rarely changes: each tick starts from the last one (after d
 once, the constraints whose multipliers the new data makes negative), so most ticks take zero
 to two steps. A tick that needs more than :data:`MAX_STEPS`, or whose rows cannot be met (no
 step reduces a violation), is left to OSQP.
+
+The steps read the constraints row by row (:attr:`SparseFormulation.normals`): every product
+with a normal runs along one contiguous row of ``nv`` values, and the free variables' inverse
+Hessian is one array with zeros on the fixed ones, so the loops carry no branch per entry.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from hrqp._numba import A2, B1, F1, F2, FLOAT, I8, INT, kernel
+from hrqp._numba import B1, F1, F2, FLOAT, I8, INT, kernel
 from hrqp.qp.formulation import INFINITY, SparseFormulation
 
 FloatArray = NDArray[np.float64]
@@ -100,13 +104,14 @@ def _cholesky_solve(a: FloatArray, b: FloatArray) -> bool:
 
 
 @numba.njit(cache=True, inline="always")
-def _normal(cols, n, m, c, j) -> float:
+def _normal(normals, n, m, c, j) -> float:
     """Entry ``j`` of the normal of general constraint ``c`` (``c < m`` task, else row ``c - m``).
 
-    Task row ``a``: ``[J[a], e_a, -e_a]``; row ``r``: ``[G[r], 0, 0]``.
+    Task row ``a``: ``[J[a], e_a, -e_a]``; row ``r``: ``[G[r], 0, 0]``; ``normals`` holds
+    ``J`` then ``G`` row by row.
     """
     if j < n:
-        return cols[j, c] if c < m else cols[j, c + 1]
+        return normals[c, j]
     if c < m:
         if j == n + c:
             return 1.0
@@ -115,26 +120,56 @@ def _normal(cols, n, m, c, j) -> float:
     return 0.0
 
 
+@numba.njit(cache=True, inline="always")
+def _free_dot(normals, n, m, c, d, hf) -> float:
+    """``n_c^T H_F^-1 n_d`` over the free variables (``hf``: ``1/H_jj`` where free, else 0)."""
+    s = 0.0
+    for j in range(n):
+        s += normals[c, j] * hf[j] * normals[d, j]
+    if c == d and c < m:  # a task row's own slacks (+1 and -1)
+        s += hf[n + c] + hf[n + m + c]
+    return s
+
+
+@numba.njit(cache=True, inline="always")
+def _dot_normal(normals, n, m, c, v) -> float:
+    """``n_c . v`` for a vector ``v`` over all variables."""
+    s = 0.0
+    for j in range(n):
+        s += normals[c, j] * v[j]
+    if c < m:
+        s += v[n + c] - v[n + m + c]
+    return s
+
+
+@numba.njit(cache=True, inline="always")
+def _add_normals(normals, n, m, active, w, out) -> None:
+    """``out += N^T w`` over the active general constraints."""
+    for a in range(active.shape[0]):
+        c, wa = active[a], w[a]
+        if wa == 0.0:
+            continue
+        for j in range(n):
+            out[j] += normals[c, j] * wa
+        if c < m:
+            out[n + c] += wa
+            out[n + m + c] -= wa
+
+
 @numba.njit(cache=True)
-def _gram(cols, n, m, active, bound, hinv, out) -> bool:
-    """Factor ``N_F H_F^-1 N_F^T`` of the active general constraints into ``out`` (Cholesky)."""
+def _free_inverse(bound, hinv, hf) -> None:
+    """``hf = H^-1`` on the free variables, zero on the fixed ones."""
+    for j in range(hinv.shape[0]):
+        hf[j] = hinv[j] if bound[j] == FREE else 0.0
+
+
+@numba.njit(cache=True)
+def _gram(normals, n, m, active, hf, out) -> bool:
+    """``N_F H_F^-1 N_F^T`` of the active general constraints into ``out``."""
     p = active.shape[0]
     for a in range(p):
         for b in range(a + 1):
-            out[a, b] = 0.0
-    for j in range(hinv.shape[0]):
-        if bound[j] != FREE:
-            continue
-        for a in range(p):
-            na = _normal(cols, n, m, active[a], j)
-            if na == 0.0:
-                continue
-            na *= hinv[j]
-            for b in range(a + 1):
-                out[a, b] += na * _normal(cols, n, m, active[b], j)
-    for a in range(p):
-        for b in range(a):
-            out[b, a] = out[a, b]
+            out[a, b] = out[b, a] = _free_dot(normals, n, m, active[a], active[b], hf)
     return True
 
 
@@ -149,29 +184,37 @@ def _factor_solve(gram_work, gram, rhs) -> bool:
 
 
 @numba.njit(cache=True)
-def _direction(cols, n, m, active, bound, hinv, gram, work, normal, dz, dw, du):
+def _direction(normals, n, m, active, bound, hinv, hf, gram, work, normal, single, dz, dw, du):
     """The step of adding the constraint with ``normal``; returns ``normal . dz``.
 
     ``dz`` (primal), ``dw`` (active general multipliers) and ``du`` (bound multipliers of the
     fixed variables) per unit of the new multiplier. Keeps the active constraints
     (``N dz = 0``, ``dz_B = 0``) and stationarity with the new constraint's multiplier growing
-    at rate one.
+    at rate one. ``single``: the variable of a bound's normal (``+-e_j``), ``-1`` for a row's
+    (whose entries are on ``qdot`` alone).
     """
     p = active.shape[0]
     nz = hinv.shape[0]
-    for a in range(p):  # N_F H_F^-1 n_F
-        s = 0.0
-        for j in range(nz):
-            if bound[j] == FREE and normal[j] != 0.0:
-                s += _normal(cols, n, m, active[a], j) * hinv[j] * normal[j]
-        dw[a] = -s
+    if single >= 0:  # N_F H_F^-1 n_F: one column of N
+        t = hf[single] * normal[single]
+        for a in range(p):
+            dw[a] = -_normal(normals, n, m, active[a], single) * t
+    else:
+        for j in range(n):  # H_F^-1 n_F, in du for now
+            du[j] = hf[j] * normal[j]
+        for a in range(p):
+            c, s = active[a], 0.0
+            for j in range(n):
+                s += normals[c, j] * du[j]
+            dw[a] = -s
     if p and not _factor_solve(work, gram, dw[:p]):
         return math.nan
+    for j in range(nz):  # normal + N^T dw, in dz for now
+        dz[j] = normal[j]
+    _add_normals(normals, n, m, active, dw, dz)
     along = 0.0
     for j in range(nz):
-        t = normal[j]
-        for a in range(p):
-            t += _normal(cols, n, m, active[a], j) * dw[a]
+        t = dz[j]
         if bound[j] == FREE:
             dz[j] = -hinv[j] * t
             du[j] = 0.0
@@ -183,31 +226,30 @@ def _direction(cols, n, m, active, bound, hinv, gram, work, normal, dz, dw, du):
 
 
 @numba.njit(cache=True)
-def _equality_point(cols, n, m, active, bound, hinv, c, lo, up, rhs_all, gram, work, z, w, u):
+def _equality_point(normals, n, m, active, bound, hinv, c, lo, up, rhs_all, gram, work, z, w, u):
     """The optimum of the QP with the active set held with equality; its multipliers.
 
     ``rhs_all`` holds the task's ``xdot`` then the rows' ``h``.
     """
     p = active.shape[0]
     nz = hinv.shape[0]
-    for j in range(nz):
+    for j in range(nz):  # the fixed values, and H_F^-1 c_F (negated) on the free ones
         if bound[j] == LOWER:
-            z[j] = lo[j]
+            u[j] = lo[j]
         elif bound[j] == UPPER:
-            z[j] = up[j]
+            u[j] = up[j]
+        else:
+            u[j] = -hinv[j] * c[j]
     for a in range(p):  # N_F H_F^-1 N_F^T w = -b + N_B z_B - N_F H_F^-1 c_F
-        s = -rhs_all[active[a]]
-        for j in range(nz):
-            na = _normal(cols, n, m, active[a], j)
-            if na != 0.0:
-                s += na * (z[j] if bound[j] != FREE else -hinv[j] * c[j])
-        w[a] = s
+        w[a] = _dot_normal(normals, n, m, active[a], u) - rhs_all[active[a]]
     if p and not _factor_solve(work, gram, w[:p]):
         return False
     for j in range(nz):
-        t = c[j]
-        for a in range(p):
-            t += _normal(cols, n, m, active[a], j) * w[a]
+        z[j] = u[j]
+        u[j] = c[j]
+    _add_normals(normals, n, m, active, w, u)  # c + N^T w
+    for j in range(nz):
+        t = u[j]
         if bound[j] == FREE:
             z[j] = -hinv[j] * t
             u[j] = 0.0
@@ -217,7 +259,7 @@ def _equality_point(cols, n, m, active, bound, hinv, c, lo, up, rhs_all, gram, w
 
 
 @numba.njit(cache=True)
-def _most_violated(cols, n, m, k, h, lo, up, z, in_rows, bound, normal) -> tuple[int, float]:
+def _most_violated(normals, n, m, k, h, lo, up, z, in_rows, bound, normal) -> tuple[int, float]:
     """The most violated constraint and its violation (``-1`` when none).
 
     Row ``r`` comes back as ``r``, a bound of variable ``j`` as ``k + j``; its normal (in the
@@ -229,7 +271,7 @@ def _most_violated(cols, n, m, k, h, lo, up, z, in_rows, bound, normal) -> tuple
             continue
         s = -h[r]
         for j in range(n):
-            s += cols[j, m + 1 + r] * z[j]
+            s += normals[m + r, j] * z[j]
         if s > worst:
             best, worst = r, s
     for j in range(z.shape[0]):
@@ -244,71 +286,58 @@ def _most_violated(cols, n, m, k, h, lo, up, z, in_rows, bound, normal) -> tuple
         normal[j] = 1.0 if z[j] > up[j] else -1.0
     elif best >= 0:
         for j in range(n):
-            normal[j] = cols[j, m + 1 + best]
+            normal[j] = normals[m + best, j]
     return best, worst
 
 
 @numba.njit(cache=True)
-def _refine(cols, n, m, active, bound, hinv, rhs_all, gram, work, z, r) -> None:
+def _refine(normals, n, m, active, bound, hinv, hf, rhs_all, gram, work, z, r, t) -> None:
     """One step of iterative refinement of the active constraints' equalities at ``z``.
 
     The equality point comes from the normal equations of the active set, whose rounding grows
     with the number of joints (a few 1e-9 m/s on the task at N = 1000); solving them once more
-    for the residual removes it. Only the free variables move.
+    for the residual removes it. Only the free variables move. ``t`` is workspace.
     """
     p = active.shape[0]
     nz = hinv.shape[0]
     largest, scale = 0.0, 1.0
     for a in range(p):
-        t = -rhs_all[active[a]]
-        for j in range(nz):
-            na = _normal(cols, n, m, active[a], j)
-            if na != 0.0:
-                t += na * z[j]
-        r[a] = t
-        largest = max(largest, abs(t))
+        r[a] = _dot_normal(normals, n, m, active[a], z) - rhs_all[active[a]]
+        largest = max(largest, abs(r[a]))
         scale = max(scale, abs(rhs_all[active[a]]))
     if largest <= REFINE_TOL * scale:
         return
-    _gram(cols, n, m, active, bound, hinv, gram)
+    _gram(normals, n, m, active, hf, gram)
     if not _factor_solve(work, gram, r[:p]):
         return
+    t[:] = 0.0
+    _add_normals(normals, n, m, active, r, t)
     for j in range(nz):
-        if bound[j] != FREE:
-            continue
-        t = 0.0
-        for a in range(p):
-            t += _normal(cols, n, m, active[a], j) * r[a]
-        z[j] -= hinv[j] * t
+        if bound[j] == FREE:
+            z[j] -= hinv[j] * t[j]
 
 
 @numba.njit(cache=True)
-def _gram_bound(cols, n, m, active, p, hinv, j, sign, gram) -> None:
+def _gram_bound(normals, n, m, active, p, hinv, j, sign, gram) -> None:
     """Variable ``j`` leaves (``sign = -1``: fixed at a bound) or joins the free set.
 
     A rank-one change of the Gram matrix of the first ``p`` active constraints.
     """
     for a in range(p):
-        na = _normal(cols, n, m, active[a], j)
+        na = _normal(normals, n, m, active[a], j)
         if na == 0.0:
             continue
         na *= sign * hinv[j]
         for b in range(p):
-            gram[a, b] += na * _normal(cols, n, m, active[b], j)
+            gram[a, b] += na * _normal(normals, n, m, active[b], j)
 
 
 @numba.njit(cache=True)
-def _gram_append(cols, n, m, active, p, bound, hinv, gram) -> None:
+def _gram_append(normals, n, m, active, p, hf, gram) -> None:
     """Row and column ``p`` of the Gram matrix for the constraint just appended at ``p``."""
     c = active[p]
     for b in range(p + 1):
-        s = 0.0
-        for j in range(hinv.shape[0]):
-            if bound[j] == FREE:
-                nc = _normal(cols, n, m, c, j)
-                if nc != 0.0:
-                    s += nc * hinv[j] * _normal(cols, n, m, active[b], j)
-        gram[p, b] = gram[b, p] = s
+        gram[p, b] = gram[b, p] = _free_dot(normals, n, m, c, active[b], hf)
 
 
 @numba.njit(cache=True)
@@ -324,7 +353,7 @@ def _gram_delete(gram, p, drop) -> None:
 
 @numba.njit(cache=True)
 def _warm_start(
-    cols, n, m, k, active, p, in_rows, bound, hinv, c, lo, up, rhs_all, gram, work, z, w, u
+    normals, n, m, k, active, p, in_rows, bound, hinv, hf, c, lo, up, rhs_all, gram, work, z, w, u
 ):
     """The equality point of the last active set, with every wrong-signed constraint dropped.
 
@@ -333,9 +362,10 @@ def _warm_start(
     general constraints, or ``-1`` when the task rows alone are singular.
     """
     while True:
-        _gram(cols, n, m, active[:p], bound, hinv, gram)
+        _free_inverse(bound, hinv, hf)
+        _gram(normals, n, m, active[:p], hf, gram)
         if not _equality_point(
-            cols, n, m, active[:p], bound, hinv, c, lo, up, rhs_all, gram, work, z, w, u
+            normals, n, m, active[:p], bound, hinv, c, lo, up, rhs_all, gram, work, z, w, u
         ):
             if p == m and not np.any(bound != FREE):
                 return -1
@@ -413,25 +443,26 @@ def _step_lengths(violation, along, normal, hinv, m, p, bound, w, dw, u, du):
 
 
 @numba.njit(cache=True)
-def _join(cols, n, m, k, added, grown, active, p, in_rows, bound, hinv, gram, normal, lo, up, z,
-          w, u) -> int:  # fmt: skip
+def _join(normals, n, m, k, added, grown, active, p, in_rows, bound, hinv, hf, gram, normal, lo,
+          up, z, w, u) -> int:  # fmt: skip
     """The met constraint ``added`` (a row below ``k``, else a bound) joins the active set."""
     if added < k:
         in_rows[added] = True
         active[p] = m + added
-        _gram_append(cols, n, m, active, p, bound, hinv, gram)
+        _gram_append(normals, n, m, active, p, hf, gram)
         w[p] = grown
         return p + 1
     j = added - k
     bound[j] = UPPER if normal[j] > 0.0 else LOWER
+    hf[j] = 0.0
     z[j] = up[j] if normal[j] > 0.0 else lo[j]
     u[j] = grown
-    _gram_bound(cols, n, m, active, p, hinv, j, -1.0, gram)
+    _gram_bound(normals, n, m, active, p, hinv, j, -1.0, gram)
     return p
 
 
 @numba.njit(cache=True)
-def _leave(cols, n, m, drop, active, p, in_rows, bound, hinv, gram, w, u) -> int:
+def _leave(normals, n, m, drop, active, p, in_rows, bound, hinv, hf, gram, w, u) -> int:
     """The constraint ``drop`` (see :func:`_step_lengths`) leaves the active set."""
     if drop < p:
         in_rows[active[drop] - m] = False
@@ -442,18 +473,20 @@ def _leave(cols, n, m, drop, active, p, in_rows, bound, hinv, gram, w, u) -> int
         return p - 1
     j = drop - p
     bound[j] = FREE
+    hf[j] = hinv[j]
     u[j] = 0.0
-    _gram_bound(cols, n, m, active, p, hinv, j, 1.0, gram)
+    _gram_bound(normals, n, m, active, p, hinv, j, 1.0, gram)
     return p
 
 
 @kernel((F2, F1, F1, F1, F1, F1, FLOAT, FLOAT, B1, I8, INT, F1))
-def _dual_active_set(cols, xdot, h, g, lo_q, up_q, rho, w_slack, in_rows, bound, max_steps, z):
+def _dual_active_set(normals, xdot, h, g, lo_q, up_q, rho, w_slack, in_rows, bound, max_steps, z):
     """Goldfarb-Idnani from the active set ``(in_rows, bound)`` (updated in place).
 
-    The Gram matrix of the active general constraints is kept up to date step by step (a
-    bound that fixes or frees a variable is a rank-one change, a row that joins or leaves one
-    row and column), so that a step costs ``O(nz p)``, not ``O(nz p^2)``.
+    ``normals`` holds ``J`` then ``G`` row by row (:attr:`SparseFormulation.normals`). The
+    Gram matrix of the active general constraints is kept up to date step by step (a bound
+    that fixes or frees a variable is a rank-one change, a row that joins or leaves one row
+    and column), so that a step costs ``O(nz p)``, not ``O(nz p^2)``.
 
     Returns (status, steps, multipliers): ``z`` is the solution when status is
     :data:`CONVERGED`; the multipliers are the task's, then the active rows' (in ``in_rows``
@@ -466,25 +499,29 @@ def _dual_active_set(cols, xdot, h, g, lo_q, up_q, rho, w_slack, in_rows, bound,
     active = np.empty(cap, dtype=np.int64)
     p = _first_active(h, m, in_rows, active)
     gram, work = np.empty((cap, cap)), np.empty((cap, cap))
-    w, u = np.zeros(cap), np.zeros(nz)
+    w, u, hf = np.zeros(cap), np.zeros(nz), np.empty(nz)
     normal, dz, dw, du = np.zeros(nz), np.zeros(nz), np.zeros(cap), np.zeros(nz)
     p = _warm_start(
-        cols, n, m, k, active, p, in_rows, bound, hinv, c, lo, up, rhs_all, gram, work, z, w, u
-    )
+        normals, n, m, k, active, p, in_rows, bound, hinv, hf, c, lo, up, rhs_all, gram, work,
+        z, w, u,
+    )  # fmt: skip
     if p < 0:
         return SINGULAR, 0, w
     steps = 0
     while True:  # additions, each by full or partial steps
-        added, violation = _most_violated(cols, n, m, k, h, lo, up, z, in_rows, bound, normal)
+        added, violation = _most_violated(normals, n, m, k, h, lo, up, z, in_rows, bound, normal)
         if added < 0:
-            _refine(cols, n, m, active[:p], bound, hinv, rhs_all, gram, work, z, dw)
+            _refine(normals, n, m, active[:p], bound, hinv, hf, rhs_all, gram, work, z, dw, du)
             return CONVERGED, steps, w
         grown = 0.0  # the new constraint's multiplier
         while True:
             steps += 1
             if steps > max_steps:
                 return OVER_BUDGET, steps, w
-            along = _direction(cols, n, m, active[:p], bound, hinv, gram, work, normal, dz, dw, du)
+            single = added - k if added >= k else -1
+            along = _direction(
+                normals, n, m, active[:p], bound, hinv, hf, gram, work, normal, single, dz, dw, du
+            )
             if math.isnan(along):
                 return SINGULAR, steps, w
             full, partial, drop = _step_lengths(
@@ -501,11 +538,11 @@ def _dual_active_set(cols, xdot, h, g, lo_q, up_q, rho, w_slack, in_rows, bound,
             grown += step
             violation += step * along
             if full <= partial:  # the constraint is met: it joins the active set
-                p = _join(cols, n, m, k, added, grown, active, p, in_rows, bound, hinv, gram,
-                          normal, lo, up, z, w, u)  # fmt: skip
+                p = _join(normals, n, m, k, added, grown, active, p, in_rows, bound, hinv, hf,
+                          gram, normal, lo, up, z, w, u)  # fmt: skip
                 break
             # a multiplier reached zero: its constraint leaves, the addition goes on
-            p = _leave(cols, n, m, drop, active, p, in_rows, bound, hinv, gram, w, u)
+            p = _leave(normals, n, m, drop, active, p, in_rows, bound, hinv, hf, gram, w, u)
 
 
 class ActiveSetSolver:
@@ -598,7 +635,7 @@ class ActiveSetSolver:
         z = np.zeros(form.nz)
         start = time.perf_counter()
         self.status, self.iterations, _ = _dual_active_set(
-            form.column_block, form.u[:m], form.u[form.clearance_rows], form.gradient_term,
+            form.normals, form.u[:m], form.u[form.clearance_rows], form.gradient_term,
             form.box_lower, form.box_upper, float(form.q[n]), float(form.P_diag[n]),
             self._rows, self._bound, self._step_budget(), z,
         )  # fmt: skip
@@ -634,14 +671,14 @@ class ActiveSetSolver:
 
         It is the one equality that the steps keep only through their factorisations.
         """
-        return _task_residual_within(z, form.jac_block, form.u, form.nv, form.m, PRIMAL_TOL)
+        return _task_residual_within(z, form.normals, form.u, form.nv, form.m, PRIMAL_TOL)
 
 
-@kernel((F1, A2, F1, INT, INT, FLOAT))
-def _task_residual_within(z, jac_block, u, n, m, tol) -> bool:
-    """Whether ``|z[:n] J^T + s+ - s- - xdot| <= tol (1 + max |xdot|)`` on every task row.
+@kernel((F1, F2, F1, INT, INT, FLOAT))
+def _task_residual_within(z, normals, u, n, m, tol) -> bool:
+    """Whether ``|J z[:n] + s+ - s- - xdot| <= tol (1 + max |xdot|)`` on every task row.
 
-    ``jac_block`` is ``J^T`` ``(n, m)`` and ``u[:m]`` is ``xdot``.
+    ``normals[:m]`` is ``J`` and ``u[:m]`` is ``xdot``.
     """
     scale = 0.0
     for i in range(m):
@@ -650,7 +687,7 @@ def _task_residual_within(z, jac_block, u, n, m, tol) -> bool:
     for i in range(m):
         r = z[n + i] - z[n + m + i] - u[i]
         for j in range(n):
-            r += z[j] * jac_block[j, i]
+            r += normals[i, j] * z[j]
         if abs(r) > bound:
             return False
     return True

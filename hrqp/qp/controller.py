@@ -63,7 +63,7 @@ CAP_MARGIN = 0.9
 """The travel cap scales the QP's demands by its factor times this (a margin below the cap, so
 that the next tick's prediction usually holds)."""
 
-SHRINK_FACTORS = (0.5, 0.25, 0.125, 0.0625)
+SHRINK_FACTORS = (0.5, 0.25, 0.125, 0.0625, 0.03125, 0.015625)
 """Fractions of a step that missed the clearance tried, towards the safe command."""
 
 TASK_SPEED_CAP = 100.0
@@ -631,9 +631,10 @@ class QPController(NullSpaceLaw):
         standing in ``SAFE_STOP``, tick after tick). A second worse step shows the step is
         beyond the rows' first order (a far joint swinging far in one tick), and more solves
         would only lengthen the tick. A corrected step that falls short again is most often
-        beyond the rows' first order: half of the best step is checked before another solve
-        and returned if it passes (stage ``shortened``). Otherwise the best step seen is
-        returned (:func:`_better`); shortening an unsafe one is left to :meth:`_shrink`.
+        beyond the rows' first order: half and then a quarter of the best step are checked
+        before another solve, and the first that passes is returned (stage ``shortened``).
+        Otherwise the best step seen is returned (:func:`_better`); shortening an unsafe one
+        is left to :meth:`_shrink`.
         """
         form = self.formulation
         best: _Outcome | None = None
@@ -654,8 +655,9 @@ class QPController(NullSpaceLaw):
                 return best
             if attempt > 0:
                 # A corrected step that falls short again is usually beyond the rows' first
-                # order: half of the best step, one check, costs less than another solve.
-                shrunk = self._shrink(state, best, dt, SHRINK_FACTORS[:1])
+                # order, which falls as the square of the step: half and a quarter of the best
+                # step, two checks, cost less than another solve.
+                shrunk = self._shrink(state, best, dt, SHRINK_FACTORS[:2])
                 if shrunk is not None:
                     tick.stages.append("shortened")
                     return shrunk

@@ -170,6 +170,11 @@ class SparseFormulation:
     :attr:`column_block`, a view into :attr:`A_data`, so writing ``J.T`` and ``G.T`` into that
     block updates the matrix in place. The elastic form appends the ``K`` row slacks to ``z``
     (each in its row, ``-1``, and in its own bound row ``sigma >= 0``, ``+1``).
+
+    :attr:`normals` holds the same ``J`` and ``G`` row by row, ``(m + K, nv)``, for the
+    active-set steps (:mod:`hrqp.qp.active_set`), whose loops run along a constraint. In a
+    large block its rows past the last used one are not written and may hold an earlier
+    tick's values: they are unused (``h = +inf``), and the steps never read them.
     """
 
     def __init__(
@@ -201,6 +206,10 @@ class SparseFormulation:
         tail[2 * m :] = [-1.0, 1.0]
         self.jac_block = self.column_block[:, :m]  # J.T
         self.row_block = self.column_block[:, m + 1 :]  # G.T
+        # The same normals row by row, for the active-set steps (their loops run along a
+        # constraint; the column block is OSQP's, strided that way).
+        self.normals = np.zeros((m + k, n))
+        self._row_normals = self.normals[m:]
         rho_r, w_r = row_penalty if self.elastic else (0.0, 0.0)
         self.P_diag = np.concatenate(
             [np.ones(n), np.full(2 * m, float(slack_weight)), np.full(e, float(w_r))]
@@ -267,6 +276,7 @@ class SparseFormulation:
         unchanged (``rho``, the zero rows of a large block).
         """
         self.jac_block[...] = jacobian.T
+        self.normals[: self.m] = jacobian
         self.gradient_term[...] = gradient_term
         if rho != self._rho:  # constant in a controller: written once
             self._slack_cost[...] = rho
@@ -302,11 +312,13 @@ class SparseFormulation:
             end = int(used[-1]) + 1 if used.size else 0
             if end:
                 self.row_block[:, :end] = rows[:end].T
+                self._row_normals[:end] = rows[:end]
             if self._written > end:
                 self.row_block[:, end : self._written] = 0.0
             self._written = end
         else:
             self.row_block[...] = rows.T
+            self._row_normals[...] = rows
 
     def used_rows(self) -> IntArray:
         """Indices (within the ``K`` general rows) of the rows with a finite upper bound.
