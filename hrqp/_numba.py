@@ -16,6 +16,7 @@ import numba
 from numba import types
 
 __all__ = [
+    "A1",
     "A2",
     "B1",
     "BOOL",
@@ -36,8 +37,8 @@ __all__ = [
 FLOAT, INT, BOOL = types.float64, types.int64, types.boolean
 F1, F2, F3 = types.float64[::1], types.float64[:, ::1], types.float64[:, :, ::1]
 """C-contiguous float arrays of 1, 2 and 3 dimensions."""
-A2 = types.float64[:, :]
-"""A 2-D float array of any layout (a strided view)."""
+A1, A2 = types.float64[:], types.float64[:, :]
+"""Float arrays of 1 and 2 dimensions, any layout (strided views)."""
 READONLY_F1 = types.Array(types.float64, 1, "C", readonly=True)
 C1 = types.complex128[::1]
 C2 = types.complex128[:, ::1]

@@ -46,7 +46,9 @@ from hrqp.qp.limits import (
     check_step_all,
     combine_bounds,
     default_limits,
+    joints_at_bounds,
     split_limits,
+    tight_rows,
 )
 
 FloatArray = NDArray[np.float64]
@@ -556,18 +558,15 @@ class QPController(NullSpaceLaw):
         found = []
         if "capped" in tick.stages or "shortened" in tick.stages:
             found.append("travel cap")
-        tol = 1e-9 + 1e-6 * np.abs(qdot)
         for limit in self._boxes:
             lower, upper = limit.compute_bounds(state, dt, self._qdot_prev)
-            at = np.flatnonzero((qdot <= lower + tol) | (qdot >= upper - tol))
+            at = joints_at_bounds(qdot, np.asarray(lower, float), np.asarray(upper, float))
             if at.size:
                 shown = ", ".join(str(j) for j in at[:6]) + (", ..." if at.size > 6 else "")
                 found.append(f"{limit.name} at joint{'s' if at.size > 1 else ''} {shown}")
         G, h = self._current_rows()
         if G is not None:
-            used = np.isfinite(h)  # rows not in use this tick have h = inf
-            lhs, rhs = G[used] @ qdot, h[used]
-            tight = int(np.count_nonzero(lhs >= rhs - 1e-9 - 1e-6 * np.abs(rhs)))
+            tight = tight_rows(G, h, qdot)  # rows not in use this tick have h = inf
             if tight:
                 found.append(f"clearance ({tight} row{'s' if tight > 1 else ''})")
         return tuple(found)
