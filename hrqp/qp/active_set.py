@@ -121,11 +121,42 @@ def _normal(normals, n, m, c, j) -> float:
 
 
 @numba.njit(cache=True, inline="always")
+def _row_dot(normals, c, v, n) -> float:
+    """``normals[c, :n] . v[:n]`` in four interleaved sums.
+
+    One running sum waits on each addition before the next (a chain of latencies, and no
+    vector instructions: the compiler may not reorder a float sum); four independent ones
+    do not. The order is fixed, so the result is deterministic.
+    """
+    s0 = s1 = s2 = s3 = 0.0
+    j = 0
+    while j + 4 <= n:
+        s0 += normals[c, j] * v[j]
+        s1 += normals[c, j + 1] * v[j + 1]
+        s2 += normals[c, j + 2] * v[j + 2]
+        s3 += normals[c, j + 3] * v[j + 3]
+        j += 4
+    while j < n:
+        s0 += normals[c, j] * v[j]
+        j += 1
+    return (s0 + s1) + (s2 + s3)
+
+
+@numba.njit(cache=True, inline="always")
 def _free_dot(normals, n, m, c, d, hf) -> float:
     """``n_c^T H_F^-1 n_d`` over the free variables (``hf``: ``1/H_jj`` where free, else 0)."""
-    s = 0.0
-    for j in range(n):
-        s += normals[c, j] * hf[j] * normals[d, j]
+    s0 = s1 = s2 = s3 = 0.0
+    j = 0
+    while j + 4 <= n:  # four interleaved sums, as in _row_dot
+        s0 += normals[c, j] * hf[j] * normals[d, j]
+        s1 += normals[c, j + 1] * hf[j + 1] * normals[d, j + 1]
+        s2 += normals[c, j + 2] * hf[j + 2] * normals[d, j + 2]
+        s3 += normals[c, j + 3] * hf[j + 3] * normals[d, j + 3]
+        j += 4
+    while j < n:
+        s0 += normals[c, j] * hf[j] * normals[d, j]
+        j += 1
+    s = (s0 + s1) + (s2 + s3)
     if c == d and c < m:  # a task row's own slacks (+1 and -1)
         s += hf[n + c] + hf[n + m + c]
     return s
@@ -134,9 +165,7 @@ def _free_dot(normals, n, m, c, d, hf) -> float:
 @numba.njit(cache=True, inline="always")
 def _dot_normal(normals, n, m, c, v) -> float:
     """``n_c . v`` for a vector ``v`` over all variables."""
-    s = 0.0
-    for j in range(n):
-        s += normals[c, j] * v[j]
+    s = _row_dot(normals, c, v, n)
     if c < m:
         s += v[n + c] - v[n + m + c]
     return s
@@ -203,10 +232,7 @@ def _direction(normals, n, m, active, bound, hinv, hf, gram, work, normal, singl
         for j in range(n):  # H_F^-1 n_F, in du for now
             du[j] = hf[j] * normal[j]
         for a in range(p):
-            c, s = active[a], 0.0
-            for j in range(n):
-                s += normals[c, j] * du[j]
-            dw[a] = -s
+            dw[a] = -_row_dot(normals, active[a], du, n)
     if p and not _factor_solve(work, gram, dw[:p]):
         return math.nan
     for j in range(nz):  # normal + N^T dw, in dz for now
@@ -269,9 +295,7 @@ def _most_violated(normals, n, m, k, h, lo, up, z, in_rows, bound, normal) -> tu
     for r in range(k):
         if in_rows[r] or h[r] >= INFINITY:
             continue
-        s = -h[r]
-        for j in range(n):
-            s += normals[m + r, j] * z[j]
+        s = _row_dot(normals, m + r, z, n) - h[r]
         if s > worst:
             best, worst = r, s
     for j in range(z.shape[0]):
@@ -685,9 +709,7 @@ def _task_residual_within(z, normals, u, n, m, tol) -> bool:
         scale = max(scale, abs(u[i]))
     bound = tol * (1.0 + scale)
     for i in range(m):
-        r = z[n + i] - z[n + m + i] - u[i]
-        for j in range(n):
-            r += normals[i, j] * z[j]
+        r = _row_dot(normals, i, z, n) + z[n + i] - z[n + m + i] - u[i]
         if abs(r) > bound:
             return False
     return True
