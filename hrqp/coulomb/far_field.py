@@ -212,17 +212,6 @@ def _spread(points, k, starts, ends, j, distance) -> float:
 
 
 @numba.njit(cache=True, inline="always")
-def _piece_node(i, n, pieces) -> tuple[int, int]:
-    """Part and node of the ``i``-th node of a rule (``i // n``, ``i % n``).
-
-    Most far pairs take one part: no integer division then (tens of cycles a node otherwise).
-    """
-    if pieces == 1:
-        return 0, i
-    return i // n, i % n
-
-
-@numba.njit(cache=True, inline="always")
 def _pair(points, k, starts, ends, j, l2, n, pieces, weight, gradient, grad, energy) -> float:
     """One pair by ``n`` nodes on each of ``pieces`` equal parts of the link.
 
@@ -249,8 +238,8 @@ def _pair_planar(points, k, starts, ends, j, l2, n, pieces, weight, gradient, gr
     total = 0.0
     ga0 = ga1 = gb0 = gb1 = 0.0
     width = 1.0 / pieces
-    for i in range(n * pieces):
-        piece, node = _piece_node(i, n, pieces)
+    piece = node = 0  # the i-th node of the rule, counted without a division
+    for _ in range(n * pieces):
         u = (piece + _NODES[n, node]) * width
         w = _WEIGHTS[n, node] * width
         p0, p1 = c0 - (a0 + u * e0), c1 - (a1 + u * e1)
@@ -269,6 +258,9 @@ def _pair_planar(points, k, starts, ends, j, l2, n, pieces, weight, gradient, gr
             ga1 += fa * t1
             gb0 += fb * t0
             gb1 += fb * t1
+        node += 1
+        if node == n:
+            piece, node = piece + 1, 0
     if gradient:
         grad[k, 0] += weight * ga0
         grad[k, 1] += weight * ga1
@@ -287,8 +279,8 @@ def _pair_spatial(points, k, starts, ends, j, l2, n, pieces, weight, gradient, g
     total = 0.0
     ga0 = ga1 = ga2 = gb0 = gb1 = gb2 = 0.0
     width = 1.0 / pieces
-    for i in range(n * pieces):
-        piece, node = _piece_node(i, n, pieces)
+    piece = node = 0  # the i-th node of the rule, counted without a division
+    for _ in range(n * pieces):
         u = (piece + _NODES[n, node]) * width
         w = _WEIGHTS[n, node] * width
         x0, x1, x2 = a0 + u * e0, a1 + u * e1, a2 + u * e2
@@ -309,6 +301,9 @@ def _pair_spatial(points, k, starts, ends, j, l2, n, pieces, weight, gradient, g
             gb0 += fb * t0
             gb1 += fb * t1
             gb2 += fb * t2
+        node += 1
+        if node == n:
+            piece, node = piece + 1, 0
     if gradient:
         grad[k, 0] += weight * ga0
         grad[k, 1] += weight * ga1
