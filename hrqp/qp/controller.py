@@ -566,7 +566,8 @@ class QPController(NullSpaceLaw):
                 found.append(f"{limit.name} at joint{'s' if at.size > 1 else ''} {shown}")
         G, h = self._current_rows()
         if G is not None:
-            tight = tight_rows(G, h, qdot)  # rows not in use this tick have h = inf
+            # rows not in use this tick have h = inf
+            tight = tight_rows(np.asarray(G, float), np.asarray(h, float), qdot)
             if tight:
                 found.append(f"clearance ({tight} row{'s' if tight > 1 else ''})")
         return tuple(found)
