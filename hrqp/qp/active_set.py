@@ -503,6 +503,23 @@ def _leave(normals, n, m, drop, active, p, in_rows, bound, hinv, hf, gram, w, u)
     return p
 
 
+@numba.njit(cache=True)
+def _task_residual_within(z, normals, xdot, n, m, tol) -> bool:
+    """Whether ``|J z[:n] + s+ - s- - xdot| <= tol (1 + max |xdot|)`` on every task row.
+
+    ``normals[:m]`` is ``J``.
+    """
+    scale = 0.0
+    for i in range(m):
+        scale = max(scale, abs(xdot[i]))
+    bound = tol * (1.0 + scale)
+    for i in range(m):
+        r = _row_dot(normals, i, z, n) + z[n + i] - z[n + m + i] - xdot[i]
+        if abs(r) > bound:
+            return False
+    return True
+
+
 @kernel((F2, F1, F1, F1, F1, F1, FLOAT, FLOAT, B1, I8, INT, F1))
 def _dual_active_set(normals, xdot, h, g, lo_q, up_q, rho, w_slack, in_rows, bound, max_steps, z):
     """Goldfarb-Idnani from the active set ``(in_rows, bound)`` (updated in place).
@@ -536,6 +553,10 @@ def _dual_active_set(normals, xdot, h, g, lo_q, up_q, rho, w_slack, in_rows, bou
         added, violation = _most_violated(normals, n, m, k, h, lo, up, z, in_rows, bound, normal)
         if added < 0:
             _refine(normals, n, m, active[:p], bound, hinv, hf, rhs_all, gram, work, z, dw, du)
+            # The task equality is kept only through the factorisations: an ill-conditioned
+            # one gives no exact point.
+            if not _task_residual_within(z, normals, xdot, n, m, PRIMAL_TOL):
+                return SINGULAR, steps, w
             return CONVERGED, steps, w
         grown = 0.0  # the new constraint's multiplier
         while True:
@@ -652,7 +673,7 @@ class ActiveSetSolver:
 
         Starts from the last active set learnt or found on ``form`` (the task alone otherwise).
         """
-        if form.elastic or (form.P_diag[: form.nv] != 1.0).any():
+        if form.elastic:  # row slacks: not the QP the steps solve
             return None
         self._bind(form)
         n, m = form.nv, form.m
@@ -667,8 +688,6 @@ class ActiveSetSolver:
             cost = (time.perf_counter() - start) / self.iterations
             known = self._step_seconds
             self._step_seconds = cost if not known else 0.8 * known + 0.2 * cost
-        if self.status == CONVERGED and not self._task_met(form, z):
-            self.status = SINGULAR  # an ill-conditioned factorisation: not an exact point
         if self.status != CONVERGED:
             self.rejected += 1
             if self.status != OVER_BUDGET:
@@ -688,28 +707,3 @@ class ActiveSetSolver:
             return self.max_steps
         affordable = int(TIME_SHARE * self.time_limit / self._step_seconds)
         return max(MIN_STEPS, min(self.max_steps, affordable))
-
-    @staticmethod
-    def _task_met(form: SparseFormulation, z: FloatArray) -> bool:
-        """Whether ``J qdot + s+ - s- = xdot`` holds to :data:`PRIMAL_TOL`.
-
-        It is the one equality that the steps keep only through their factorisations.
-        """
-        return _task_residual_within(z, form.normals, form.u, form.nv, form.m, PRIMAL_TOL)
-
-
-@kernel((F1, F2, F1, INT, INT, FLOAT))
-def _task_residual_within(z, normals, u, n, m, tol) -> bool:
-    """Whether ``|J z[:n] + s+ - s- - xdot| <= tol (1 + max |xdot|)`` on every task row.
-
-    ``normals[:m]`` is ``J`` and ``u[:m]`` is ``xdot``.
-    """
-    scale = 0.0
-    for i in range(m):
-        scale = max(scale, abs(u[i]))
-    bound = tol * (1.0 + scale)
-    for i in range(m):
-        r = _row_dot(normals, i, z, n) + z[n + i] - z[n + m + i] - u[i]
-        if abs(r) > bound:
-            return False
-    return True
