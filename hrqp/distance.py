@@ -194,26 +194,24 @@ def obstacle_balls(rows, n_obs) -> tuple[FloatArray, FloatArray]:
 
 
 @numba.njit(cache=True, inline="always")
-def _link_min(points, k, rows, radii, n_obs, centres, halves, low) -> float:
+def _link_min(points, k, rows, radii, n_obs, centres, halves, links, low) -> float:
     """``min(low, distances of link k from the obstacles less their radii)`` (``radii`` empty: 0).
 
-    A pair whose balls (centres, half lengths) are farther apart than ``low`` allows cannot
-    be nearer than ``low`` (the triangle inequality) and is not measured: the result is the
-    exact minimum, found with a few multiplications for most pairs.
+    A pair whose balls (the obstacles' ``centres``, ``halves``; the links' ``links``, from
+    :func:`segment_balls`) are farther apart than ``low`` allows cannot be nearer than ``low``
+    (the triangle inequality) and is not measured: the result is the exact minimum, found
+    with a few multiplications for most pairs.
     """
     segments = rows.shape[0] - n_obs
     m = n_obs - segments
     dim = points.shape[1]
     sized = radii.shape[0] > 0
-    length = 0.0
-    for e in range(dim):
-        length += (points[k + 1, e] - points[k, e]) ** 2
-    half = 0.5 * math.sqrt(length)
+    link_centres, link_halves = links
     for o in range(n_obs):
-        reach = low + half + halves[o] + (radii[o] if sized else 0.0)
+        reach = low + link_halves[k] + halves[o] + (radii[o] if sized else 0.0)
         apart = 0.0
         for e in range(dim):
-            diff = 0.5 * (points[k, e] + points[k + 1, e]) - centres[o, e]
+            diff = link_centres[k, e] - centres[o, e]
             apart += diff * diff
         if apart > reach * reach:  # reach is inf while nothing is measured: never true
             continue
@@ -249,11 +247,12 @@ def min_link_distance(points: FloatArray, links: IntArray, rows: FloatArray, n_o
     _check_rows(rows, n_obs)
     no_radii = np.empty(0)
     centres, halves = obstacle_balls(rows, n_obs)
+    balls = segment_balls(points[:-1], points[1:])
     low = math.inf
     for i in range(links.shape[0]):
         if not 0 <= links[i] < points.shape[0] - 1:
             raise ShapeError("links must index the links of points (0 <= k < len(points) - 1)")
-        low = _link_min(points, links[i], rows, no_radii, n_obs, centres, halves, low)
+        low = _link_min(points, links[i], rows, no_radii, n_obs, centres, halves, balls, low)
     return low
 
 
@@ -285,7 +284,8 @@ def min_surface_distance(
     if radii.shape[0] != n_obs:
         raise ShapeError("radii must have one value per obstacle (n_obs)")
     centres, halves = obstacle_balls(rows, n_obs)
+    balls = segment_balls(points[:-1], points[1:])
     low = math.inf
     for k in range(points.shape[0] - 1):
-        low = _link_min(points, k, rows, radii, n_obs, centres, halves, low)
+        low = _link_min(points, k, rows, radii, n_obs, centres, halves, balls, low)
     return low - link_radius

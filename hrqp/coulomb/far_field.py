@@ -212,6 +212,30 @@ def _spread(points, k, starts, ends, j, distance) -> float:
 
 
 @numba.njit(cache=True, inline="always")
+def _node_weights(n, piece, node, width) -> tuple[float, float]:
+    """Position ``u`` along the link and weight of node ``node`` of part ``piece``."""
+    return (piece + _NODES[n, node]) * width, _WEIGHTS[n, node] * width
+
+
+@numba.njit(cache=True, inline="always")
+def _next_node(n, piece, node) -> tuple[int, int]:
+    """The node after ``node`` of part ``piece`` (counted without a division)."""
+    return (piece + 1, 0) if node + 1 == n else (piece, node + 1)
+
+
+@numba.njit(cache=True, inline="always")
+def _node_terms(ra, rb, inverse, u, w, l2, energy) -> tuple[float, float, float]:
+    """A node's energy term and the factors of ``t`` in the two ends' gradients.
+
+    ``inverse = 2 / |t|^2`` (so ``1 / delta = inverse ra rb``); the energy term is 0 unless
+    ``energy``.
+    """
+    term = w * math.log1p(l2 * (ra + rb + l2) * (ra * rb * inverse)) if energy else 0.0
+    f = w * inverse
+    return term, (1.0 - u) * f, u * f
+
+
+@numba.njit(cache=True, inline="always")
 def _pair(points, k, starts, ends, j, l2, n, pieces, weight, gradient, grad, energy) -> float:
     """One pair by ``n`` nodes on each of ``pieces`` equal parts of the link.
 
@@ -238,29 +262,22 @@ def _pair_planar(points, k, starts, ends, j, l2, n, pieces, weight, gradient, gr
     total = 0.0
     ga0 = ga1 = gb0 = gb1 = 0.0
     width = 1.0 / pieces
-    piece = node = 0  # the i-th node of the rule, counted without a division
+    piece = node = 0
     for _ in range(n * pieces):
-        u = (piece + _NODES[n, node]) * width
-        w = _WEIGHTS[n, node] * width
+        u, w = _node_weights(n, piece, node, width)
         p0, p1 = c0 - (a0 + u * e0), c1 - (a1 + u * e1)
         q0, q1 = d0 - (a0 + u * e0), d1 - (a1 + u * e1)
         ra = math.sqrt(p0 * p0 + p1 * p1)
         rb = math.sqrt(q0 * q0 + q1 * q1)
         # t = ra rb (ua + ub): (ua + ub) / delta = 2 t / |t|^2, one division per node
         t0, t1 = p0 * rb + q0 * ra, p1 * rb + q1 * ra
-        inverse = 2.0 / (t0 * t0 + t1 * t1)  # 1 / delta = inverse ra rb
-        if energy:
-            total += w * math.log1p(l2 * (ra + rb + l2) * (ra * rb * inverse))
-        if gradient:
-            f = w * inverse
-            fa, fb = (1.0 - u) * f, u * f
-            ga0 += fa * t0
-            ga1 += fa * t1
-            gb0 += fb * t0
-            gb1 += fb * t1
-        node += 1
-        if node == n:
-            piece, node = piece + 1, 0
+        term, fa, fb = _node_terms(ra, rb, 2.0 / (t0 * t0 + t1 * t1), u, w, l2, energy)
+        total += term
+        ga0 += fa * t0
+        ga1 += fa * t1
+        gb0 += fb * t0
+        gb1 += fb * t1
+        piece, node = _next_node(n, piece, node)
     if gradient:
         grad[k, 0] += weight * ga0
         grad[k, 1] += weight * ga1
@@ -279,31 +296,24 @@ def _pair_spatial(points, k, starts, ends, j, l2, n, pieces, weight, gradient, g
     total = 0.0
     ga0 = ga1 = ga2 = gb0 = gb1 = gb2 = 0.0
     width = 1.0 / pieces
-    piece = node = 0  # the i-th node of the rule, counted without a division
+    piece = node = 0
     for _ in range(n * pieces):
-        u = (piece + _NODES[n, node]) * width
-        w = _WEIGHTS[n, node] * width
+        u, w = _node_weights(n, piece, node, width)
         x0, x1, x2 = a0 + u * e0, a1 + u * e1, a2 + u * e2
         p0, p1, p2 = c0 - x0, c1 - x1, c2 - x2
         q0, q1, q2 = d0 - x0, d1 - x1, d2 - x2
         ra = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
         rb = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
         t0, t1, t2 = p0 * rb + q0 * ra, p1 * rb + q1 * ra, p2 * rb + q2 * ra
-        inverse = 2.0 / (t0 * t0 + t1 * t1 + t2 * t2)
-        if energy:
-            total += w * math.log1p(l2 * (ra + rb + l2) * (ra * rb * inverse))
-        if gradient:
-            f = w * inverse
-            fa, fb = (1.0 - u) * f, u * f
-            ga0 += fa * t0
-            ga1 += fa * t1
-            ga2 += fa * t2
-            gb0 += fb * t0
-            gb1 += fb * t1
-            gb2 += fb * t2
-        node += 1
-        if node == n:
-            piece, node = piece + 1, 0
+        term, fa, fb = _node_terms(ra, rb, 2.0 / (t0 * t0 + t1 * t1 + t2 * t2), u, w, l2, energy)
+        total += term
+        ga0 += fa * t0
+        ga1 += fa * t1
+        ga2 += fa * t2
+        gb0 += fb * t0
+        gb1 += fb * t1
+        gb2 += fb * t2
+        piece, node = _next_node(n, piece, node)
     if gradient:
         grad[k, 0] += weight * ga0
         grad[k, 1] += weight * ga1
@@ -359,22 +369,11 @@ def _screened_nodes(apart2, half, length) -> int:
 
 
 @numba.njit(cache=True, inline="always")
-def _link_shape(points, a) -> tuple[float, float, float, float]:
-    """Link ``a``'s length and midpoint (the third coordinate 0 in the plane)."""
-    e0, e1 = points[a + 1, 0] - points[a, 0], points[a + 1, 1] - points[a, 1]
-    m0, m1 = 0.5 * (points[a, 0] + points[a + 1, 0]), 0.5 * (points[a, 1] + points[a + 1, 1])
-    if points.shape[1] == 2:
-        return math.sqrt(e0 * e0 + e1 * e1), m0, m1, 0.0
-    e2, m2 = points[a + 1, 2] - points[a, 2], 0.5 * (points[a, 2] + points[a + 1, 2])
-    return math.sqrt(e0 * e0 + e1 * e1 + e2 * e2), m0, m1, m2
-
-
-@numba.njit(cache=True, inline="always")
-def _apart2(m0, m1, m2, centres, j) -> float:
-    """Squared distance of a link's midpoint from obstacle ``j``'s."""
-    total = (m0 - centres[j, 0]) ** 2 + (m1 - centres[j, 1]) ** 2
-    if centres.shape[1] == 3:
-        total += (m2 - centres[j, 2]) ** 2
+def _apart2(link_centres, a, centres, j) -> float:
+    """Squared distance of link ``a``'s midpoint from obstacle ``j``'s."""
+    total = 0.0
+    for c in range(centres.shape[1]):
+        total += (link_centres[a, c] - centres[j, c]) ** 2
     return total
 
 
@@ -388,12 +387,23 @@ def _pair_rule(points, a, starts, ends, j, l2, centres) -> tuple[int, int]:
     as ``R`` falls and as ``Rmax`` rises, so the rule found meets the tolerance at the true
     ``R`` and ``Rmax`` too (at most a node more, seldom).
     """
-    length, m0, m1, m2 = _link_shape(points, a)
-    apart2 = _apart2(m0, m1, m2, centres, j)
+    link_centres, link_halves = segment_balls(points[a : a + 1], points[a + 1 : a + 2])
+    length = 2.0 * link_halves[0]
+    apart2 = _apart2(link_centres, 0, centres, j)
     half = 0.5 * (length + l2)
     nodes = _screened_nodes(apart2, half, length)
     if nodes:
         return nodes, 1
+    return _unscreened_rule(points, a, starts, ends, j, length, apart2, half)
+
+
+@numba.njit(cache=True)
+def _unscreened_rule(points, a, starts, ends, j, length, apart2, half) -> tuple[int, int]:
+    """:func:`_pair_rule` for a pair the table does not rule (close, or needing parts).
+
+    ``length`` is the link's, ``apart2`` the squared distance of the midpoints, ``half`` the
+    half sum of the two lengths. Not inlined: the far pairs' loop stays small.
+    """
     apart = math.sqrt(apart2)
     if apart > SCREEN * half:
         lower = apart - half
@@ -430,22 +440,22 @@ def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near, e
             raise ShapeError("links must index the links of points (0 <= k < len(points) - 1)")
     centres, halves = segment_balls(starts, ends)
     lengths = 2.0 * halves
+    link_centres, link_halves = segment_balls(points[:-1], points[1:])
     plan = np.empty(n_obs, dtype=np.int64)  # one link's rules, all found before any is used
     split = np.empty(n_obs, dtype=np.int64)
     value = 0.0
     for s in range(n_links):
         a = links[s]
         near[s] = False
-        length, m0, m1, m2 = _link_shape(points, a)
+        length = 2.0 * link_halves[a]
         for j in range(n_obs):
-            # the common case, far apart, from the link's shape found once (else the full rule)
-            nodes = _screened_nodes(
-                _apart2(m0, m1, m2, centres, j), 0.5 * (length + lengths[j]), length
-            )
-            if nodes:
-                plan[j], split[j] = nodes, 1
-            else:
-                plan[j], split[j] = _pair_rule(points, a, starts, ends, j, lengths[j], centres)
+            # _pair_rule, from the links' balls found once
+            apart2, half = _apart2(link_centres, a, centres, j), 0.5 * (length + lengths[j])
+            plan[j], split[j] = _screened_nodes(apart2, half, length), 1
+            if plan[j] == 0:
+                plan[j], split[j] = _unscreened_rule(
+                    points, a, starts, ends, j, length, apart2, half
+                )
             if plan[j] == 0:
                 near[s] = True
                 break

@@ -193,13 +193,12 @@ def _free_inverse(bound, hinv, hf) -> None:
 
 
 @numba.njit(cache=True)
-def _gram(normals, n, m, active, hf, out) -> bool:
+def _gram(normals, n, m, active, hf, out) -> None:
     """``N_F H_F^-1 N_F^T`` of the active general constraints into ``out``."""
     p = active.shape[0]
     for a in range(p):
         for b in range(a + 1):
             out[a, b] = out[b, a] = _free_dot(normals, n, m, active[a], active[b], hf)
-    return True
 
 
 @numba.njit(cache=True)

@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 from hrqp._numba import B1, BOOL, F1, F2, F3, FLOAT, I1, INT, LIMITS, kernel
 from hrqp._validation import positive
 from hrqp.arm import Arm
-from hrqp.distance import obstacle_balls, point_segment, segment_segment
+from hrqp.distance import obstacle_balls, point_segment, segment_balls, segment_segment
 from hrqp.errors import ParameterError, ShapeError
 from hrqp.kinematics import ChainState
 from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge, VelocityEstimator
@@ -164,15 +164,13 @@ def _surface_distances(points, obs, radii, link_radius, exact_within, out) -> fl
     n_obs = out.shape[1]
     dim = points.shape[1]
     centres, halves = obstacle_balls(obs, n_obs)
+    link_centres, link_halves = segment_balls(points[:-1], points[1:])
     for k in range(out.shape[0]):
-        half = 0.0
-        for c in range(dim):
-            half += (points[k + 1, c] - points[k, c]) ** 2
-        half = 0.5 * math.sqrt(half) + link_radius
+        half = link_halves[k] + link_radius
         for o in range(n_obs):
             apart = 0.0
             for c in range(dim):
-                diff = 0.5 * (points[k, c] + points[k + 1, c]) - centres[o, c]
+                diff = link_centres[k, c] - centres[o, c]
                 apart += diff * diff
             lower = math.sqrt(apart) - half - halves[o] - radii[o]
             if lower > exact_within and lower > low:
