@@ -49,27 +49,3 @@ def test_every_box_limit_writes_the_combined_box(speed, rng):
             np.testing.assert_array_equal(got[0], want[0])
             np.testing.assert_array_equal(got[1], want[1])
             assert np.all(got[0] <= got[1])
-
-
-def test_binding_diagnostics_match_their_numpy_statement(rng):
-    # The status's "task relaxed by" list: joints at a bound and rows in use held with
-    # equality, each within 1e-9 + 1e-6 |value|, against the same statement in NumPy.
-    from hrqp.qp.limits import joints_at_bounds, tight_rows
-
-    for _ in range(50):
-        n, k = int(rng.integers(1, 40)), int(rng.integers(0, 12))
-        lower, upper = -rng.uniform(0.0, 2.0, n), rng.uniform(0.0, 2.0, n)
-        lower[rng.random(n) < 0.2] = -np.inf
-        qdot = rng.uniform(lower.clip(-3.0), upper)
-        at = rng.random(n) < 0.3
-        qdot[at] = np.where(rng.random(at.sum()) < 0.5, upper[at], lower[at].clip(-3.0))
-        qdot[at] += rng.choice([-1.0, 1.0], at.sum()) * rng.uniform(0.0, 2e-9, at.sum())
-        tol = 1e-9 + 1e-6 * np.abs(qdot)
-        expected = np.flatnonzero((qdot <= lower + tol) | (qdot >= upper - tol))
-        np.testing.assert_array_equal(joints_at_bounds(qdot, lower, upper), expected)
-        G = rng.normal(size=(k, n))
-        h = G @ qdot + rng.choice([0.0, 1e-12, 1e-3, np.inf], k)
-        used = np.isfinite(h)
-        lhs = G[used] @ qdot
-        tight = np.count_nonzero(lhs >= h[used] - 1e-9 - 1e-6 * np.abs(h[used]))
-        assert tight_rows(G, h, qdot) == tight

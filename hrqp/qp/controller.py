@@ -31,6 +31,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from hrqp._numba import A1, A2, F1, kernel
 from hrqp._validation import all_finite, as_vector, positive
 from hrqp.arm import Arm
 from hrqp.errors import NonFiniteError
@@ -46,12 +47,11 @@ from hrqp.qp.limits import (
     check_step_all,
     combine_bounds,
     default_limits,
-    joints_at_bounds,
     split_limits,
-    tight_rows,
 )
 
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 
 __all__ = ["MAX_CORRECTIONS", "SHRINK_FACTORS", "QPController", "QPStatus", "QPStatusCode"]
 
@@ -560,14 +560,14 @@ class QPController(NullSpaceLaw):
             found.append("travel cap")
         for limit in self._boxes:
             lower, upper = limit.compute_bounds(state, dt, self._qdot_prev)
-            at = joints_at_bounds(qdot, np.asarray(lower, float), np.asarray(upper, float))
+            at = _joints_at_bounds(qdot, np.asarray(lower, float), np.asarray(upper, float))
             if at.size:
                 shown = ", ".join(str(j) for j in at[:6]) + (", ..." if at.size > 6 else "")
                 found.append(f"{limit.name} at joint{'s' if at.size > 1 else ''} {shown}")
         G, h = self._current_rows()
         if G is not None:
             # rows not in use this tick have h = inf
-            tight = tight_rows(np.asarray(G, float), np.asarray(h, float), qdot)
+            tight = _tight_rows(np.asarray(G, float), np.asarray(h, float), qdot)
             if tight:
                 found.append(f"clearance ({tight} row{'s' if tight > 1 else ''})")
         return tuple(found)
@@ -841,6 +841,38 @@ class QPController(NullSpaceLaw):
             binding=binding,
             data=StatusData(*data),
         )
+
+
+_BINDING_ABS, _BINDING_REL = 1e-9, 1e-6
+"""A bound or a row counts as binding within ``_BINDING_ABS + _BINDING_REL |value|`` of it."""
+
+
+@kernel((F1, A1, A1))
+def _joints_at_bounds(qdot, lower, upper) -> IntArray:
+    """Joints whose ``qdot`` lies at ``lower`` or ``upper``: the status's binding limits."""
+    found = np.empty(qdot.shape[0], dtype=np.int64)
+    count = 0
+    for j in range(qdot.shape[0]):
+        tol = _BINDING_ABS + _BINDING_REL * abs(qdot[j])
+        if qdot[j] <= lower[j] + tol or qdot[j] >= upper[j] - tol:
+            found[count] = j
+            count += 1
+    return found[:count].copy()
+
+
+@kernel((A2, A1, F1))
+def _tight_rows(G, h, qdot) -> int:
+    """How many rows in use (finite ``h``) hold ``G qdot <= h`` with equality: the status's."""
+    count = 0
+    for r in range(G.shape[0]):
+        if not math.isfinite(h[r]):
+            continue
+        lhs = 0.0
+        for j in range(qdot.shape[0]):
+            lhs += G[r, j] * qdot[j]
+        if lhs >= h[r] - _BINDING_ABS - _BINDING_REL * abs(h[r]):
+            count += 1
+    return count
 
 
 def _finite(res: BackendResult) -> BackendResult:

@@ -17,7 +17,6 @@ position limit is driven back at up to its speed limit instead of making the QP 
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from collections.abc import Iterable, Sequence
 from typing import NamedTuple
@@ -25,14 +24,13 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hrqp._numba import A1, A2, F1, FLOAT, kernel
+from hrqp._numba import A2, F1, FLOAT, kernel
 from hrqp._validation import per_joint, positive
 from hrqp.arm import Arm
 from hrqp.errors import ParameterError
 from hrqp.kinematics import ChainState
 
 FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 __all__ = [
     "AccelerationLimit",
@@ -43,8 +41,6 @@ __all__ = [
     "VelocityLimit",
     "check_step_all",
     "combine_bounds",
-    "joints_at_bounds",
-    "tight_rows",
 ]
 
 
@@ -366,38 +362,6 @@ def _clip_into(interval, offset, scale, box) -> None:
         for j in range(box.shape[1]):
             v = (interval[side, j] - offset[j]) * scale
             box[side, j] = np.minimum(np.maximum(v, box[0, j]), box[1, j])
-
-
-BINDING_ABS, BINDING_REL = 1e-9, 1e-6
-"""A bound or a row counts as binding within ``BINDING_ABS + BINDING_REL |value|`` of it."""
-
-
-@kernel((F1, A1, A1))
-def joints_at_bounds(qdot, lower, upper) -> IntArray:
-    """Joints whose ``qdot`` lies at ``lower`` or ``upper`` (within the binding tolerance)."""
-    found = np.empty(qdot.shape[0], dtype=np.int64)
-    count = 0
-    for j in range(qdot.shape[0]):
-        tol = BINDING_ABS + BINDING_REL * abs(qdot[j])
-        if qdot[j] <= lower[j] + tol or qdot[j] >= upper[j] - tol:
-            found[count] = j
-            count += 1
-    return found[:count].copy()
-
-
-@kernel((A2, A1, F1))
-def tight_rows(G, h, qdot) -> int:
-    """How many rows in use (finite ``h``) hold ``G qdot <= h`` with equality (to tolerance)."""
-    count = 0
-    for r in range(G.shape[0]):
-        if not math.isfinite(h[r]):
-            continue
-        lhs = 0.0
-        for j in range(qdot.shape[0]):
-            lhs += G[r, j] * qdot[j]
-        if lhs >= h[r] - BINDING_ABS - BINDING_REL * abs(h[r]):
-            count += 1
-    return count
 
 
 def check_step_all(
