@@ -92,6 +92,37 @@ def test_the_gradient_alone_is_the_same_gradient_and_no_energy(dim, rng):
 
 
 @pytest.mark.parametrize("dim", [2, 3])
+def test_a_chains_gradient_alone_is_the_same_to_the_last_bit(dim, rng):
+    """The gradient-only pass (nodes in columns, vector terms) against the energy pass's, on
+    chains with far pairs, pairs split into parts, and links with more nodes than the first
+    scratch holds."""
+    split = crowded = False
+    for _ in range(5):
+        steps = 0.1 * np.array([_unit(rng, dim) for _ in range(30)])
+        points = np.ascontiguousarray(np.cumsum(np.vstack([np.zeros(dim), steps]), axis=0))
+        # 0.5 to 30 link lengths from a link's midpoint: parts, many nodes, few nodes
+        mid = 0.5 * (points[:-1] + points[1:])[rng.integers(0, 30, size=4)]
+        at = mid + 0.1 * np.array([[0.5], [1.5], [6.0], [30.0]]) * [_unit(rng, dim) for _ in "abcd"]
+        starts = np.ascontiguousarray(at)
+        ends = np.ascontiguousarray(at + rng.uniform(0.05, 0.5, (4, 1)) * _unit(rng, dim))
+        links, q1, q2 = np.arange(30), rng.uniform(0.2, 2.0, 30), rng.uniform(-1.0, 2.0, 4)
+        both, alone = np.zeros_like(points), np.zeros_like(points)
+        near_both, near_alone = np.zeros(30, dtype=bool), np.zeros(30, dtype=bool)
+        ss_far_chain(points, links, starts, ends, q1, q2, 0.7, True, both, near_both, True)
+        ss_far_chain(points, links, starts, ends, q1, q2, 0.7, True, alone, near_alone, False)
+        np.testing.assert_array_equal(near_alone, near_both)
+        np.testing.assert_array_equal(alone, both)
+        rules = np.array(
+            [[pair_rule(points[s], points[s + 1], c, d) for c, d in zip(starts, ends, strict=True)]
+             for s in np.flatnonzero(~near_both)]
+        )  # fmt: skip
+        split = split or bool((rules[..., 1] > 1).any())
+        crowded = crowded or (rules[..., 0] * rules[..., 1]).sum(axis=1).max() > 8 * 4
+    assert split  # some pairs on parts of the link
+    assert crowded  # a link beyond the first scratch's 8 nodes per obstacle
+
+
+@pytest.mark.parametrize("dim", [2, 3])
 def test_far_pairs_match_mpmath_to_the_last_digits(dim, rng):
     for ratio in (3.0, 40.0):
         a, b, c, d = _far_pair(rng, dim, ratio)

@@ -417,11 +417,159 @@ def _unscreened_rule(points, a, starts, ends, j, length, apart2, half) -> tuple[
     return _rule(distance / length, spread, _CENTRAL, TOLERANCE)
 
 
+@numba.njit(cache=True)
+def _link_gradient(points, a, starts, ends, plan, split, link_scale, q2, grad, scratch):
+    """Add link ``a``'s gradient against every obstacle, by the rules ``plan``/``split``.
+
+    The same terms as :func:`_pair` without the energy, to the last bit, in three passes over
+    the link's nodes (pair by pair, in order): their offsets from each obstacle's ends, their
+    terms (:func:`_node_forces`, in vector instructions), and the pairs' sums in node order
+    times ``k q1 q2`` (``link_scale`` is ``k q1``). ``scratch`` holds the nodes
+    (``(4 d + 2, nodes)``); a larger one is returned when it is too small.
+    """
+    dim = points.shape[1]
+    total = 0
+    for j in range(plan.shape[0]):
+        total += plan[j] * split[j]
+    if total > scratch.shape[1]:
+        scratch = np.empty((4 * dim + 2, 2 * total))
+    if dim == 2:
+        _planar_offsets(points, a, starts, ends, plan, split, scratch)
+    else:
+        _spatial_offsets(points, a, starts, ends, plan, split, scratch)
+    _node_forces(scratch, total, dim)
+    if dim == 2:
+        _add_planar_sums(a, plan, split, link_scale, q2, grad, scratch)
+    else:
+        _add_spatial_sums(a, plan, split, link_scale, q2, grad, scratch)
+    return scratch
+
+
+@numba.njit(cache=True, inline="always")
+def _add_planar_sums(a, plan, split, link_scale, q2, grad, scratch) -> None:
+    """Add each pair's node terms (rows 6-9), summed in node order, times ``k q1 q2``.
+
+    The four sums run side by side (each alone is a chain of dependent additions).
+    """
+    e = 0
+    for j in range(plan.shape[0]):
+        ga0 = ga1 = gb0 = gb1 = 0.0
+        for i in range(e, e + plan[j] * split[j]):
+            ga0 += scratch[6, i]
+            ga1 += scratch[7, i]
+            gb0 += scratch[8, i]
+            gb1 += scratch[9, i]
+        e += plan[j] * split[j]
+        weight = link_scale * q2[j]
+        grad[a, 0] += weight * ga0
+        grad[a, 1] += weight * ga1
+        grad[a + 1, 0] += weight * gb0
+        grad[a + 1, 1] += weight * gb1
+
+
+@numba.njit(cache=True, inline="always")
+def _add_spatial_sums(a, plan, split, link_scale, q2, grad, scratch) -> None:
+    """:func:`_add_planar_sums` in space (rows 8-13)."""
+    e = 0
+    for j in range(plan.shape[0]):
+        ga0 = ga1 = ga2 = gb0 = gb1 = gb2 = 0.0
+        for i in range(e, e + plan[j] * split[j]):
+            ga0 += scratch[8, i]
+            ga1 += scratch[9, i]
+            ga2 += scratch[10, i]
+            gb0 += scratch[11, i]
+            gb1 += scratch[12, i]
+            gb2 += scratch[13, i]
+        e += plan[j] * split[j]
+        weight = link_scale * q2[j]
+        grad[a, 0] += weight * ga0
+        grad[a, 1] += weight * ga1
+        grad[a, 2] += weight * ga2
+        grad[a + 1, 0] += weight * gb0
+        grad[a + 1, 1] += weight * gb1
+        grad[a + 1, 2] += weight * gb2
+
+
+@numba.njit(cache=True, inline="always")
+def _planar_offsets(points, a, starts, ends, plan, split, scratch) -> None:
+    """Rows 0-3 of ``scratch``: each node's offsets from the obstacle's ends; rows 4-5: u, w."""
+    a0, a1 = points[a, 0], points[a, 1]
+    e0, e1 = points[a + 1, 0] - a0, points[a + 1, 1] - a1
+    e = 0
+    for j in range(plan.shape[0]):
+        n, pieces = plan[j], split[j]
+        c0, c1, d0, d1 = starts[j, 0], starts[j, 1], ends[j, 0], ends[j, 1]
+        width = 1.0 / pieces
+        for piece in range(pieces):
+            for node in range(n):
+                u, w = _node_weights(n, piece, node, width)
+                scratch[0, e], scratch[1, e] = c0 - (a0 + u * e0), c1 - (a1 + u * e1)
+                scratch[2, e], scratch[3, e] = d0 - (a0 + u * e0), d1 - (a1 + u * e1)
+                scratch[4, e], scratch[5, e] = u, w
+                e += 1
+
+
+@numba.njit(cache=True, inline="always")
+def _spatial_offsets(points, a, starts, ends, plan, split, scratch) -> None:
+    """:func:`_planar_offsets` in space: rows 0-5 the offsets, rows 6-7 u and w."""
+    a0, a1, a2 = points[a, 0], points[a, 1], points[a, 2]
+    e0, e1, e2 = points[a + 1, 0] - a0, points[a + 1, 1] - a1, points[a + 1, 2] - a2
+    e = 0
+    for j in range(plan.shape[0]):
+        n, pieces = plan[j], split[j]
+        width = 1.0 / pieces
+        for piece in range(pieces):
+            for node in range(n):
+                u, w = _node_weights(n, piece, node, width)
+                x0, x1, x2 = a0 + u * e0, a1 + u * e1, a2 + u * e2
+                scratch[0, e], scratch[1, e] = starts[j, 0] - x0, starts[j, 1] - x1
+                scratch[2, e], scratch[3, e] = starts[j, 2] - x2, ends[j, 0] - x0
+                scratch[4, e], scratch[5, e] = ends[j, 1] - x1, ends[j, 2] - x2
+                scratch[6, e], scratch[7, e] = u, w
+                e += 1
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _node_forces(scratch, count, dim) -> None:
+    """Each node's two ends' gradient terms (:func:`_node_terms` without the energy).
+
+    Rows ``2 d + 2`` on of ``scratch`` get ``(1 - u) f t`` and ``u f t``. A loop of independent
+    columns with no branch, which the compiler turns into vector instructions (several nodes'
+    roots and divisions at once); the numpy error model leaves out the division's zero test,
+    the only branch (a far pair's ``|t|`` is never zero).
+    """
+    if dim == 2:
+        for e in range(count):
+            p0, p1, q0, q1 = scratch[0, e], scratch[1, e], scratch[2, e], scratch[3, e]
+            u, w = scratch[4, e], scratch[5, e]
+            ra = math.sqrt(p0 * p0 + p1 * p1)
+            rb = math.sqrt(q0 * q0 + q1 * q1)
+            t0, t1 = p0 * rb + q0 * ra, p1 * rb + q1 * ra
+            f = w * (2.0 / (t0 * t0 + t1 * t1))
+            fa, fb = (1.0 - u) * f, u * f
+            scratch[6, e], scratch[7, e] = fa * t0, fa * t1
+            scratch[8, e], scratch[9, e] = fb * t0, fb * t1
+        return
+    for e in range(count):
+        p0, p1, p2 = scratch[0, e], scratch[1, e], scratch[2, e]
+        q0, q1, q2 = scratch[3, e], scratch[4, e], scratch[5, e]
+        u, w = scratch[6, e], scratch[7, e]
+        ra = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+        rb = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
+        t0, t1, t2 = p0 * rb + q0 * ra, p1 * rb + q1 * ra, p2 * rb + q2 * ra
+        f = w * (2.0 / (t0 * t0 + t1 * t1 + t2 * t2))
+        fa, fb = (1.0 - u) * f, u * f
+        scratch[8, e], scratch[9, e], scratch[10, e] = fa * t0, fa * t1, fa * t2
+        scratch[11, e], scratch[12, e], scratch[13, e] = fb * t0, fb * t1, fb * t2
+
+
 @kernel((F2, I1, F2, F2, F1, F1, FLOAT, BOOL, F2, B1, BOOL))
 def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near, energy) -> float:
     """Energy of the far pairs of chain links and line obstacles; gradients added to ``grad``.
 
-    The energy is NaN unless ``energy`` (the gradient alone costs about 60 % of both).
+    The energy is NaN unless ``energy``. The gradient alone (a control tick's) takes each
+    link's nodes against every obstacle in columns (:func:`_link_gradient`, vector
+    instructions): the same gradient to the last bit, at about 35-45 % of both's cost.
 
     Link ``links[s]`` runs from ``points[links[s]]`` to the next point and carries ``q1[s]``;
     obstacle ``j`` from ``starts[j]`` to ``ends[j]`` with ``q2[j]``. ``near[s]`` is set for a
@@ -443,6 +591,7 @@ def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near, e
     link_centres, link_halves = segment_balls(points[:-1], points[1:])
     plan = np.empty(n_obs, dtype=np.int64)  # one link's rules, all found before any is used
     split = np.empty(n_obs, dtype=np.int64)
+    scratch = np.empty((4 * points.shape[1] + 2, 8 * n_obs))  # the nodes of _link_gradient
     value = 0.0
     for s in range(n_links):
         a = links[s]
@@ -460,6 +609,11 @@ def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near, e
                 near[s] = True
                 break
         if near[s]:
+            continue
+        if gradient and not energy:
+            scratch = _link_gradient(
+                points, a, starts, ends, plan, split, k * q1[s], q2, grad, scratch
+            )
             continue
         for j in range(n_obs):
             scale = k * q1[s] * q2[j]
