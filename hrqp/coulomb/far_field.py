@@ -449,7 +449,9 @@ def _link_gradient(points, a, starts, ends, plan, split, link_scale, q2, grad, s
 def _add_planar_sums(a, plan, split, link_scale, q2, grad, scratch) -> None:
     """Add each pair's node terms (rows 6-9), summed in node order, times ``k q1 q2``.
 
-    The four sums run side by side (each alone is a chain of dependent additions).
+    The four sums run side by side (each alone is a chain of dependent additions). Written out
+    for the plane and for space (:func:`_add_spatial_sums`): one loop over the coordinates,
+    with the sums in an array, costs the whole pass 1.5 times.
     """
     e = 0
     for j in range(plan.shape[0]):
