@@ -443,20 +443,21 @@ def _rigid_planar_pass(z, axes, p, length, weights, force, charge, gradient, ene
     ``ok`` is false when some pair may be within the contact tolerance (as the reference).
     """
     n, m = axes.shape[0], p.shape[0]
+    # Each node's distances once: a node ends one link and starts the next. In reals: numba's
+    # complex abs and division (hypot, a full complex division) took twice the pass's time.
+    r = np.empty((n + 1, m))
     for k in range(n + 1):
         for j in range(m):
-            rv[k, j] = z[k] - p[j]
+            a = rv[k, j] = z[k] - p[j]
+            r[k, j] = math.sqrt(a.real * a.real + a.imag * a.imag)
     value = 0.0
     sum_qp = np.zeros(n, dtype=np.complex128)  # sum_m q_m p_m / h_sm
     sum_q = np.zeros(n, dtype=np.complex128)  # sum_m q_m / h_sm
     for s in range(n):
-        # in reals: numba's complex abs and division (hypot, a full complex division) took
-        # twice the pass's time
         qp_re = qp_im = q_re = q_im = 0.0
         for j in range(m):
             a, b = rv[s, j], rv[s + 1, j]
-            ra = math.sqrt(a.real * a.real + a.imag * a.imag)
-            rb = math.sqrt(b.real * b.real + b.imag * b.imag)
+            ra, rb = r[s, j], r[s + 1, j]
             h_re, h_im = a.real * rb + b.real * ra, a.imag * rb + b.imag * ra
             h2 = h_re * h_re + h_im * h_im
             if not h2 > 0.0:  # exact contact (or nan)
@@ -591,6 +592,11 @@ def _rigid_spatial_pass(
         for k in range(n + 1):
             for j in range(m):
                 rv[d, k, j] = xt[d, k] - pt[d, j]
+    r = np.empty((n + 1, m))  # each node's distances once (a node ends one link, starts the next)
+    for k in range(n + 1):
+        for j in range(m):
+            x, y, w = rv[0, k, j], rv[1, k, j], rv[2, k, j]
+            r[k, j] = math.sqrt(x * x + y * y + w * w)
     value = 0.0
     sums = np.zeros((n, 6))  # [sum_m q_m p_m x h/|h|², sum_m q_m h/|h|²] per link
     for s in range(n):
@@ -598,8 +604,7 @@ def _rigid_spatial_pass(
         for j in range(m):
             ax, ay, az = rv[0, s, j], rv[1, s, j], rv[2, s, j]
             bx, by, bz = rv[0, s + 1, j], rv[1, s + 1, j], rv[2, s + 1, j]
-            ra = math.sqrt(ax * ax + ay * ay + az * az)
-            rb = math.sqrt(bx * bx + by * by + bz * bz)
+            ra, rb = r[s, j], r[s + 1, j]
             hx, hy, hz = ax * rb + bx * ra, ay * rb + by * ra, az * rb + bz * ra
             h2 = hx * hx + hy * hy + hz * hz
             if not h2 > 0.0:  # exact contact (or nan)
