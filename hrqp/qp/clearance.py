@@ -149,6 +149,24 @@ def _pair_distance(points, k, obs, n_obs, o) -> float:
     return segment_segment(points, k, points, k + 1, obs, o, obs, o + segments)[0]
 
 
+@numba.njit(cache=True, inline="always")
+def _ball_bounds(link_centres, half, k, centres, halves, radii, out) -> None:
+    """``out[k]``: link ``k``'s lower bounds from the balls (a loop the compiler vectorises).
+
+    ``half`` is the link's half length plus its radius.
+    """
+    if centres.shape[1] == 2:
+        x, y = link_centres[k, 0], link_centres[k, 1]
+        for o in range(centres.shape[0]):
+            dx, dy = x - centres[o, 0], y - centres[o, 1]
+            out[k, o] = math.sqrt(dx * dx + dy * dy) - half - halves[o] - radii[o]
+        return
+    x, y, z = link_centres[k, 0], link_centres[k, 1], link_centres[k, 2]
+    for o in range(centres.shape[0]):
+        dx, dy, dz = x - centres[o, 0], y - centres[o, 1], z - centres[o, 2]
+        out[k, o] = math.sqrt(dx * dx + dy * dy + dz * dz) - half - halves[o] - radii[o]
+
+
 @kernel((F2, F2, F1, FLOAT, FLOAT, F2))
 def _surface_distances(points, obs, radii, link_radius, exact_within, out) -> float:
     """``(n, M)`` surface distances of the link/obstacle pairs into ``out``; their minimum.
@@ -162,19 +180,13 @@ def _surface_distances(points, obs, radii, link_radius, exact_within, out) -> fl
     """
     low = math.inf
     n_obs = out.shape[1]
-    dim = points.shape[1]
     centres, halves = obstacle_balls(obs, n_obs)
     link_centres, link_halves = segment_balls(points[:-1], points[1:])
     for k in range(out.shape[0]):
-        half = link_halves[k] + link_radius
+        _ball_bounds(link_centres, link_halves[k] + link_radius, k, centres, halves, radii, out)
         for o in range(n_obs):
-            apart = 0.0
-            for c in range(dim):
-                diff = link_centres[k, c] - centres[o, c]
-                apart += diff * diff
-            lower = math.sqrt(apart) - half - halves[o] - radii[o]
+            lower = out[k, o]
             if lower > exact_within and lower > low:
-                out[k, o] = lower
                 continue
             d = _pair_distance(points, k, obs, n_obs, o) - radii[o] - link_radius
             out[k, o] = d
