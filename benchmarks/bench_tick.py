@@ -16,7 +16,8 @@ stiffness-only gradient-projection tick at N = 1000 (the reference of the N = 10
 
 Timed: the controller step plus the integration, on every side. The loops take turns tick by
 tick in one process, so that the machine's drift falls on all of them alike; the ratios are
-the figures that carry over between machines.
+the figures that carry over between machines. ``--alone`` runs each loop by itself instead,
+one after the other (each warm in the caches, as by itself in a control loop).
 """
 
 from __future__ import annotations
@@ -142,30 +143,37 @@ def loops(kind: str, n: int) -> dict[str, Callable[[int], float]]:
     return out
 
 
-def run(kind: str, n: int, ticks: int) -> dict[str, np.ndarray]:
-    """Each loop's tick times (s), the loops taking turns.
+def run(kind: str, n: int, ticks: int, alone: bool = False) -> dict[str, np.ndarray]:
+    """Each loop's tick times (s), the loops taking turns (``alone``: one loop after the other).
 
     After the warm-up the objects made so far are frozen out of the garbage collector
     (``gc.freeze()``, as ``hrqp serve``'s loop does), so that a full collection over them does
-    not land in a tick: the interpreter's pause, not any controller's.
+    not land in a tick: the interpreter's pause, not any controller's. Taking turns, every loop
+    runs cache-cold (the others ran in between); alone, each runs as it would by itself in a
+    control loop, but the machine's drift no longer falls on all of them alike.
     """
     case = loops(kind, n)
     times = {name: np.empty(ticks) for name in case}
-    for i in range(WARMUP + ticks):
-        if i == WARMUP:
-            gc.collect()
-            gc.freeze()
-        for name, tick in case.items():
-            elapsed = tick(i)
-            if i >= WARMUP:
-                times[name][i - WARMUP] = elapsed
-    gc.unfreeze()
+    turns = [list(case.items())] if not alone else [[item] for item in case.items()]
+    for turn in turns:
+        for i in range(WARMUP + ticks):
+            if i == WARMUP:
+                gc.collect()
+                gc.freeze()
+            for name, tick in turn:
+                elapsed = tick(i)
+                if i >= WARMUP:
+                    times[name][i - WARMUP] = elapsed
+        gc.unfreeze()
     return times
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="40 ticks per case")
+    parser.add_argument(
+        "--alone", action="store_true", help="each loop by itself, one after the other"
+    )
     args = parser.parse_args()
     print(f"machine: {machine()}\n")
     print(
@@ -175,7 +183,7 @@ def main() -> None:
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for kind in ("planar", "snake"):
         for n in CASES:
-            t = run(kind, n, 40 if args.quick else TICKS[n])
+            t = run(kind, n, 40 if args.quick else TICKS[n], args.alone)
             med = {k: float(np.median(v)) * 1e6 for k, v in t.items()}
             p99 = {k: float(np.percentile(v, 99)) * 1e6 for k, v in t.items()}
             print(row(kind, n, med, p99))
