@@ -283,6 +283,7 @@ def _fill_rows(
     n_obs = dist.shape[1]
     dim = points.shape[1]
     x, c, v, normal = np.empty(dim), np.empty(dim), np.empty(dim), np.empty(dim)
+    inward = np.empty(dim)
     for r in range(first, count):
         p = pairs[r]
         k, o = p // n_obs, p % n_obs
@@ -297,9 +298,10 @@ def _fill_rows(
             # Crossing centre lines (a link through a segment obstacle) have no direction.
             normal[i] = normal[i] / norm if norm > CONTACT_SEPARATION else 0.0
             approach -= normal[i] * v[i]  # d_dot of the obstacle's own motion
-        _joint_row(axes, revolute, points, k, u, x, normal, planar, G[r])
-        for j in range(G.shape[1]):
-            G[r, j] = -G[r, j]
+            inward[i] = -normal[i]
+        # -grad_q d along the normal is grad_q d along -normal, to the last bit (negation is
+        # exact): the row comes out negated without a pass over it
+        _joint_row(axes, revolute, points, k, u, x, inward, planar, G[r])
         d = dist[k, o]
         base[r] = (d - _required(d, d_s, d_i, rate * dt)) / dt + approach
         # The pre-tightening never asks more than the row's own demand or standing still,
