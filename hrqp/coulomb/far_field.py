@@ -218,12 +218,6 @@ def _node_weights(n, piece, node, width) -> tuple[float, float]:
 
 
 @numba.njit(cache=True, inline="always")
-def _next_node(n, piece, node) -> tuple[int, int]:
-    """The node after ``node`` of part ``piece`` (counted without a division)."""
-    return (piece + 1, 0) if node + 1 == n else (piece, node + 1)
-
-
-@numba.njit(cache=True, inline="always")
 def _node_terms(ra, rb, inverse, u, w, l2, energy) -> tuple[float, float, float]:
     """A node's energy term and the factors of ``t`` in the two ends' gradients.
 
@@ -262,22 +256,21 @@ def _pair_planar(points, k, starts, ends, j, l2, n, pieces, weight, gradient, gr
     total = 0.0
     ga0 = ga1 = gb0 = gb1 = 0.0
     width = 1.0 / pieces
-    piece = node = 0
-    for _ in range(n * pieces):
-        u, w = _node_weights(n, piece, node, width)
-        p0, p1 = c0 - (a0 + u * e0), c1 - (a1 + u * e1)
-        q0, q1 = d0 - (a0 + u * e0), d1 - (a1 + u * e1)
-        ra = math.sqrt(p0 * p0 + p1 * p1)
-        rb = math.sqrt(q0 * q0 + q1 * q1)
-        # t = ra rb (ua + ub): (ua + ub) / delta = 2 t / |t|^2, one division per node
-        t0, t1 = p0 * rb + q0 * ra, p1 * rb + q1 * ra
-        term, fa, fb = _node_terms(ra, rb, 2.0 / (t0 * t0 + t1 * t1), u, w, l2, energy)
-        total += term
-        ga0 += fa * t0
-        ga1 += fa * t1
-        gb0 += fb * t0
-        gb1 += fb * t1
-        piece, node = _next_node(n, piece, node)
+    for piece in range(pieces):
+        for node in range(n):
+            u, w = _node_weights(n, piece, node, width)
+            p0, p1 = c0 - (a0 + u * e0), c1 - (a1 + u * e1)
+            q0, q1 = d0 - (a0 + u * e0), d1 - (a1 + u * e1)
+            ra = math.sqrt(p0 * p0 + p1 * p1)
+            rb = math.sqrt(q0 * q0 + q1 * q1)
+            # t = ra rb (ua + ub): (ua + ub) / delta = 2 t / |t|^2, one division per node
+            t0, t1 = p0 * rb + q0 * ra, p1 * rb + q1 * ra
+            term, fa, fb = _node_terms(ra, rb, 2.0 / (t0 * t0 + t1 * t1), u, w, l2, energy)
+            total += term
+            ga0 += fa * t0
+            ga1 += fa * t1
+            gb0 += fb * t0
+            gb1 += fb * t1
     if gradient:
         grad[k, 0] += weight * ga0
         grad[k, 1] += weight * ga1
@@ -296,24 +289,24 @@ def _pair_spatial(points, k, starts, ends, j, l2, n, pieces, weight, gradient, g
     total = 0.0
     ga0 = ga1 = ga2 = gb0 = gb1 = gb2 = 0.0
     width = 1.0 / pieces
-    piece = node = 0
-    for _ in range(n * pieces):
-        u, w = _node_weights(n, piece, node, width)
-        x0, x1, x2 = a0 + u * e0, a1 + u * e1, a2 + u * e2
-        p0, p1, p2 = c0 - x0, c1 - x1, c2 - x2
-        q0, q1, q2 = d0 - x0, d1 - x1, d2 - x2
-        ra = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
-        rb = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
-        t0, t1, t2 = p0 * rb + q0 * ra, p1 * rb + q1 * ra, p2 * rb + q2 * ra
-        term, fa, fb = _node_terms(ra, rb, 2.0 / (t0 * t0 + t1 * t1 + t2 * t2), u, w, l2, energy)
-        total += term
-        ga0 += fa * t0
-        ga1 += fa * t1
-        ga2 += fa * t2
-        gb0 += fb * t0
-        gb1 += fb * t1
-        gb2 += fb * t2
-        piece, node = _next_node(n, piece, node)
+    for piece in range(pieces):
+        for node in range(n):
+            u, w = _node_weights(n, piece, node, width)
+            x0, x1, x2 = a0 + u * e0, a1 + u * e1, a2 + u * e2
+            p0, p1, p2 = c0 - x0, c1 - x1, c2 - x2
+            q0, q1, q2 = d0 - x0, d1 - x1, d2 - x2
+            ra = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+            rb = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
+            t0, t1, t2 = p0 * rb + q0 * ra, p1 * rb + q1 * ra, p2 * rb + q2 * ra
+            inverse = 2.0 / (t0 * t0 + t1 * t1 + t2 * t2)
+            term, fa, fb = _node_terms(ra, rb, inverse, u, w, l2, energy)
+            total += term
+            ga0 += fa * t0
+            ga1 += fa * t1
+            ga2 += fa * t2
+            gb0 += fb * t0
+            gb1 += fb * t1
+            gb2 += fb * t2
     if gradient:
         grad[k, 0] += weight * ga0
         grad[k, 1] += weight * ga1
@@ -600,7 +593,9 @@ def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near, e
         near[s] = False
         length = 2.0 * link_halves[a]
         for j in range(n_obs):
-            # _pair_rule, from the links' balls found once
+            # _pair_rule from the links' balls found once, written out: a shared inlined helper
+            # (tried returning the rule, and writing it into plan/split) made this loop 1.1 to
+            # 1.3 times slower
             apart2, half = _apart2(link_centres, a, centres, j), 0.5 * (length + lengths[j])
             plan[j], split[j] = _screened_nodes(apart2, half, length), 1
             if plan[j] == 0:
