@@ -8,7 +8,7 @@ priorities (:mod:`hrqp.priorities`, :mod:`hrqp.qp.hierarchy`) extend the tip-pos
 
 import importlib.metadata as _metadata
 
-from hrqp import errors
+from hrqp import _numba, errors
 from hrqp.arm import Arm
 from hrqp.electric import ClearanceReport, ElectricPotential
 from hrqp.equilibrium import EquilibriumResult, equilibrium
@@ -20,6 +20,10 @@ from hrqp.priorities import PriorityProjection
 from hrqp.qp import HierarchicalQP, QPController, QPStatus, QPStatusCode
 from hrqp.simulation import Rollout, rollout
 from hrqp.tasks import PoseTask, PositionTask, Task
+
+# On a cold cache the kernels were shared out to helper processes: wait for them here, so that
+# every kernel is compiled when the import ends (hrqp._numba).
+_numba.finish_cold_compile()
 
 try:
     __version__ = _metadata.version("hrqp")

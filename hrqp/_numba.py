@@ -5,15 +5,35 @@ numba's on-disk cache) when its module is imported, never at its first call: tha
 in the middle of a control loop, on a rarely taken path (the braking check, a row added by the
 step check), where loading it would cost a tick many times its usual time. Kernels called only
 from other kernels are compiled with their callers and need no declaration.
+
+On a cold cache (a fresh install, another numba) the first import compiles in parallel. The
+first kernel's compilation finds no cache entry; the import then starts ``jobs - 1`` helper
+Python processes that import hrqp and compile their share of the kernels (every ``jobs``-th in
+declaration order, which is the same in every process) into the same on-disk cache, while this
+process compiles its own share. The processes go through the kernels in the same order
+(declaration order) and each compiles those it claims first (an exclusive file per kernel in a
+shared folder), so the work spreads by itself. The other kernels are loaded from the cache
+when ``hrqp``'s import ends (:func:`finish_cold_compile`), or compiled here where a helper
+failed: every kernel is compiled by then, as on one core. ``HRQP_COMPILE_JOBS`` sets ``jobs``
+(default: the CPUs this process may run on, at most :data:`MAX_JOBS`; ``1`` compiles in this
+process alone).
 """
 
 from __future__ import annotations
 
+import itertools
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
 from collections.abc import Callable
 from typing import Any, TypeVar
 
 import numba
 from numba import types
+
+from hrqp.errors import ParameterError
 
 __all__ = [
     "A1",
@@ -22,6 +42,7 @@ __all__ = [
     "BOOL",
     "C1",
     "C2",
+    "CLAIMS_ENV",
     "F1",
     "F2",
     "F3",
@@ -29,8 +50,12 @@ __all__ = [
     "I1",
     "I8",
     "INT",
+    "JOBS_ENV",
     "LIMITS",
+    "MAX_JOBS",
     "READONLY_F1",
+    "ColdCompile",
+    "finish_cold_compile",
     "kernel",
 ]
 
@@ -46,9 +71,138 @@ I1, I8, B1 = types.int64[::1], types.int8[::1], types.boolean[::1]
 LIMITS = types.UniTuple(types.float64, 3)
 """The clearance kernels' ``(d_s, d_i, rate)``."""
 
+JOBS_ENV = "HRQP_COMPILE_JOBS"
+"""Environment variable: processes that share a cold compilation (``1``: this one alone)."""
+CLAIMS_ENV = "HRQP_COMPILE_CLAIMS"
+"""Environment variable of a helper process: the folder of a cold compilation's claims."""
+MAX_JOBS = 8
+HELPER_TIMEOUT = 1800.0
+"""Seconds this process waits for the helpers before it compiles their share itself."""
+
 _F = TypeVar("_F", bound=Callable[..., Any])
 
 
+class ColdCompile:
+    """A cold compilation shared between processes through a folder of ``claims``.
+
+    Kernel ``index`` (in declaration order) is the process's that creates the file ``index``
+    in ``claims`` first; the others are ``deferred``. The importing process holds the
+    ``helpers`` it started, waits for them and then compiles its deferred kernels (loaded from
+    the cache, or compiled where a helper failed).
+    """
+
+    def __init__(self, claims: str, helpers: list[subprocess.Popen] | None = None) -> None:
+        self.claims = claims
+        self.helpers = helpers or []
+        self.deferred: list[tuple[Any, tuple[tuple[types.Type, ...], ...]]] = []
+
+    def owns(self, index: int) -> bool:
+        """Claim kernel ``index``: whether this process is the first to, and so compiles it."""
+        try:
+            os.close(os.open(os.path.join(self.claims, str(index)), _CLAIM))
+        except OSError:  # claimed already (or the folder is gone: the importer has finished)
+            return False
+        return True
+
+    def finish(self) -> None:
+        """Wait for the helpers, then compile the deferred kernels (cache hits where they did)."""
+        for helper in self.helpers:
+            try:
+                helper.wait(timeout=HELPER_TIMEOUT)
+            except subprocess.TimeoutExpired:
+                helper.kill()
+        for dispatcher, signatures in self.deferred:
+            _compile(dispatcher, signatures)
+        self.deferred.clear()
+        if self.helpers:
+            shutil.rmtree(self.claims, ignore_errors=True)
+
+
+_CLAIM = os.O_CREAT | os.O_EXCL | os.O_WRONLY
+
+
+def _compile(dispatcher: Any, signatures: tuple[tuple[types.Type, ...], ...]) -> None:
+    """What ``numba.njit(signatures)`` does: compile each, then allow no other."""
+    for signature in signatures:
+        dispatcher.compile(signature)
+    dispatcher.disable_compile()
+
+
+def _helper_share() -> ColdCompile | None:
+    """A helper process's part in a cold compilation (:data:`CLAIMS_ENV`), else ``None``."""
+    claims = os.environ.get(CLAIMS_ENV)
+    return ColdCompile(claims) if claims else None
+
+
+def _jobs() -> int:
+    value = os.environ.get(JOBS_ENV)
+    if value:
+        if not value.isdigit() or int(value) < 1:
+            raise ParameterError(f"{JOBS_ENV} must be a whole number >= 1, got {value!r}")
+        return int(value)
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(MAX_JOBS, cpus or 1))
+
+
+def _start_helpers(first: Any) -> ColdCompile | None:
+    """A cold compilation shared with helper processes, if ``first`` found the cache cold."""
+    stats = first.stats
+    jobs = _jobs()
+    if jobs == 1 or not sum(stats.cache_misses.values()):
+        return None
+    if not os.access(stats.cache_path, os.W_OK):  # nothing a helper compiles could be shared
+        return None
+    claims = tempfile.mkdtemp(prefix="hrqp-compile-")
+    session = ColdCompile(claims)
+    session.owns(0)  # compiled already, here
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    code = f"import sys; sys.path.insert(0, {root!r}); import hrqp"
+    helpers = [
+        subprocess.Popen(
+            [sys.executable, "-c", code],
+            env={**os.environ, CLAIMS_ENV: claims},
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        for _ in range(1, jobs)
+    ]
+    session.helpers = helpers
+    return session
+
+
+_session: ColdCompile | None = _helper_share()
+_count = itertools.count()
+
+
 def kernel(*signatures: tuple[types.Type, ...]) -> Callable[[_F], _F]:
-    """``numba.njit`` compiled at import for each tuple of argument types, with the disk cache."""
-    return numba.njit(list(signatures), cache=True)
+    """``numba.njit`` compiled at import for each tuple of argument types, with the disk cache.
+
+    During a cold compilation shared with helper processes (module docstring), a kernel that
+    is not this process's share is compiled (or loaded) at :func:`finish_cold_compile`.
+    """
+
+    def decorate(function: _F) -> _F:
+        global _session
+        index = next(_count)
+        dispatcher = numba.njit(cache=True)(function)
+        if _session is not None and not _session.owns(index):
+            _session.deferred.append((dispatcher, signatures))
+            return dispatcher
+        _compile(dispatcher, signatures)
+        if index == 0 and _session is None:
+            _session = _start_helpers(dispatcher)
+        return dispatcher
+
+    return decorate
+
+
+def finish_cold_compile() -> None:
+    """End a cold compilation shared with helpers: every kernel compiled (``hrqp``'s import).
+
+    In a helper process the deferred kernels are the other processes' and stay uncompiled.
+    """
+    global _session
+    session, _session = _session, None
+    if session is not None and session.helpers:
+        session.finish()
