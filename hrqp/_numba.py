@@ -21,6 +21,7 @@ process alone).
 
 from __future__ import annotations
 
+import atexit
 import itertools
 import os
 import shutil
@@ -43,6 +44,7 @@ __all__ = [
     "C1",
     "C2",
     "CLAIMS_ENV",
+    "COMPLEX",
     "F1",
     "F2",
     "F3",
@@ -65,6 +67,7 @@ F1, F2, F3 = types.float64[::1], types.float64[:, ::1], types.float64[:, :, ::1]
 A1, A2 = types.float64[:], types.float64[:, :]
 """Float arrays of 1 and 2 dimensions, any layout (strided views)."""
 READONLY_F1 = types.Array(types.float64, 1, "C", readonly=True)
+COMPLEX = types.complex128
 C1 = types.complex128[::1]
 C2 = types.complex128[:, ::1]
 I1, I8, B1 = types.int64[::1], types.int8[::1], types.boolean[::1]
@@ -152,23 +155,28 @@ def _start_helpers(first: Any) -> ColdCompile | None:
         return None
     if not os.access(stats.cache_path, os.W_OK):  # nothing a helper compiles could be shared
         return None
-    claims = tempfile.mkdtemp(prefix="hrqp-compile-")
+    try:
+        claims = tempfile.mkdtemp(prefix="hrqp-compile-")
+    except OSError:  # no temporary folder: compile here alone
+        return None
+    atexit.register(shutil.rmtree, claims, ignore_errors=True)  # should the import fail
     session = ColdCompile(claims)
     session.owns(0)  # compiled already, here
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     code = f"import sys; sys.path.insert(0, {root!r}); import hrqp"
-    helpers = [
-        subprocess.Popen(
-            [sys.executable, "-c", code],
-            env={**os.environ, CLAIMS_ENV: claims},
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-        for _ in range(1, jobs)
-    ]
-    session.helpers = helpers
-    return session
+    for _ in range(1, jobs):
+        try:
+            helper = subprocess.Popen(
+                [sys.executable, "-c", code],
+                env={**os.environ, CLAIMS_ENV: claims},
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        except OSError:  # no more processes: those started share the work
+            break
+        session.helpers.append(helper)
+    return session if session.helpers else None
 
 
 _session: ColdCompile | None = _helper_share()

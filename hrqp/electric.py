@@ -429,7 +429,8 @@ class ElectricPotential(Potential):
         value, joint, grad = 0.0, None, None  # grad: on the chain points
         if obs.n_points:
             value, joint, grad = self._point_part(state, key, energy, gradient)
-        if obs.n_segments and obs.seg_charges.any():  # uncharged lines (parked slots) add 0
+        # uncharged lines (parked slots) add 0; count_nonzero is cheaper than .any() on short arrays
+        if obs.n_segments and np.count_nonzero(obs.seg_charges):
             lines, g = self._segment_nodes(state, gradient, energy)
             value += lines
             if gradient:
@@ -511,7 +512,7 @@ class ElectricPotential(Potential):
         value = coulomb.ss_far_chain(
             points, self.charged, starts, ends, q1, q2, self.k, gradient, grad, near, energy
         )
-        if near.any():
+        if np.count_nonzero(near):
             links = self.charged[near]
             s = links.size
             xt = np.ascontiguousarray(np.concatenate([points[links], points[links + 1]]).T)

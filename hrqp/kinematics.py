@@ -35,7 +35,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from hrqp._numba import B1, C1, F1, F2, F3, kernel
+from hrqp._numba import B1, C1, COMPLEX, F1, F2, F3, kernel
 from hrqp.errors import ParameterError, ShapeError
 from hrqp.frames import ChainFrame, FramePose, frame_pose, frame_pose_from_rotations
 
@@ -456,6 +456,22 @@ def _planar_forward(theta, sense, steps, slide, z, increments, slid) -> None:
         z[i] = total
 
 
+@kernel((C1, C1, COMPLEX, B1, F2))
+def _planar_tip_columns(axes, origins, tip, revolute, out) -> None:
+    """``out_j = w_j (tip - o_j)`` for a revolute joint, the slide ``w_j`` for a prismatic one.
+
+    The complex product written out as NumPy's (``(ac - bd) + (ad + bc) i``): the same bits.
+    """
+    for j in range(out.shape[0]):
+        a = axes[j]
+        if not revolute[j]:
+            out[j, 0], out[j, 1] = a.real, a.imag
+            continue
+        b = tip - origins[j]
+        out[j, 0] = a.real * b.real - a.imag * b.imag
+        out[j, 1] = a.real * b.imag + a.imag * b.real
+
+
 @kernel((C1, C1, C1, B1, F1))
 def _planar_max_speed(z, axes, origins, revolute, qdot) -> float:
     """``max_k |v_k|``, ``v_k = z_k sum_{j<=k} w_j qdot_j - sum_{j<=k} w_j qdot_j o_j`` (+ slides).
@@ -705,8 +721,9 @@ class PlanarKernel:
 
     def tip_jacobian(self, state: ChainState) -> FloatArray:
         """``(2, nv)`` tip Jacobian: column ``j`` is ``i s_j (p - o_j)`` or the slide axis."""
-        cols = self._columns(state, complex(state.tip))
-        return cols.view(np.float64).reshape(self._n, 2).T
+        cols = np.empty((self._n, 2))
+        _planar_tip_columns(state.axes, state.origins, state.tip, self._revolute, cols)
+        return cols.T
 
     def joint_torques(self, state: ChainState, forces: FloatArray) -> FloatArray:
         """``Q_j = Re(conj(w_j) (sum_{k>=j} conj(p_k) F_k - conj(o_j) sum_{k>=j} F_k))``."""

@@ -591,8 +591,7 @@ class GradientProjection(NullSpaceLaw):
         grad = self.potential.gradient(state)
         ng = self.null_gain
         eps, mu = self.singular_eps, self.damping
-        qdot, p, y, sigma2 = gradient_projection_terms(jac, grad, xdot, ng, eps, mu)
-        self.rate = float(np.abs(qdot).max())
+        qdot, p, y, sigma2, self.rate = gradient_projection_terms(jac, grad, xdot, ng, eps, mu)
         if self.control is None or ng == 0.0:
             self.null_scale = 1.0
             return qdot

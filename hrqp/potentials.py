@@ -9,6 +9,7 @@ control law: ``value(state)`` and ``gradient(state)`` (the gradient lives in the
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Iterable
 
@@ -216,7 +217,10 @@ class Field(Potential):
 
     def singular_distance(self, state: ChainState) -> float:
         """Smallest singular distance over the terms (m)."""
-        return min(t.singular_distance(state) for t in self.terms)
+        distance = math.inf
+        for term in self.terms:
+            distance = min(distance, term.singular_distance(state))
+        return distance
 
     def hessian(self, state: ChainState) -> FloatArray:
         """Sum of the terms' Hessians (:attr:`has_hessian` when each term has one)."""

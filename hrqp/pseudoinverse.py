@@ -312,10 +312,11 @@ def null_split(jac, v, eps, mu_max):
 def gradient_projection_terms(jac, grad, xdot, gain, eps, mu_max):
     """Eq. 11's command and its null-space term, from one solve with two right-hand sides.
 
-    Returns ``(qdot, p, y, s)``: ``qdot = J+ xdot - gain (I - J+ J) grad``, computed as
+    Returns ``(qdot, p, y, s, rate)``: ``qdot = J+ xdot - gain (I - J+ J) grad``, computed as
     ``J^T y_0 - gain grad``; the projected gradient ``p = (I - J+ J) grad = grad - J^T y_1``;
     ``y`` ``(m, 2)``, ``y_0 = G^-1 (xdot + gain J grad)``, ``y_1 = G^-1 J grad`` with the
-    damped ``G = J J^T + mu^2 I``; and ``s = sigma_min(J)^2``, which the damping found.
+    damped ``G = J J^T + mu^2 I``; ``s = sigma_min(J)^2``, which the damping found; and
+    ``rate = max_j |qdot_j|``.
     """
     m, n = jac.shape
     if grad.shape[0] != n or xdot.shape[0] != m:
@@ -331,11 +332,13 @@ def gradient_projection_terms(jac, grad, xdot, gain, eps, mu_max):
     zeros = np.zeros(n)
     qdot = np.empty(n)
     _minus_jt(zeros, jac, y, 0, -1.0, qdot)
+    rate = 0.0
     for j in range(n):
         qdot[j] -= gain * grad[j]
+        rate = max(rate, abs(qdot[j]))
     p = np.empty(n)
     _minus_jt(grad, jac, y, 1, 1.0, p)
-    return qdot, p, y, sigma2
+    return qdot, p, y, sigma2, rate
 
 
 REORTHOGONALIZE = 0.7

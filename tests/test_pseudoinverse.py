@@ -70,7 +70,8 @@ def test_null_project_removes_the_task_component(m, rng):
 def test_gradient_projection_terms_are_eq_11(m, rng):
     jac = _jacobian(rng, m, 12, "regular")
     grad, xdot, gain = rng.normal(size=12), rng.normal(size=m), 0.7
-    qdot, p, y, sigma2 = gradient_projection_terms(jac, grad, xdot, gain, EPS, MU)
+    qdot, p, y, sigma2, rate = gradient_projection_terms(jac, grad, xdot, gain, EPS, MU)
+    assert rate == np.abs(qdot).max()
     assert sigma2 == pytest.approx(np.linalg.svd(jac, compute_uv=False).min() ** 2, rel=1e-9)
     pinv = np.linalg.pinv(jac)
     np.testing.assert_allclose(qdot, pinv @ xdot - gain * (grad - pinv @ (jac @ grad)), atol=1e-12)
