@@ -193,33 +193,116 @@ def obstacle_balls(rows, n_obs) -> tuple[FloatArray, FloatArray]:
     return centres, halves
 
 
-@numba.njit(cache=True, inline="always")
-def _link_min(points, k, rows, radii, n_obs, centres, halves, links, low) -> float:
-    """``min(low, distances of link k from the obstacles less their radii)`` (``radii`` empty: 0).
+LINK_BLOCK = 32
+"""Consecutive links that one bounding ball holds in the minimum's first pruning level."""
 
-    A pair whose balls (the obstacles' ``centres``, ``halves``; the links' ``links``, from
-    :func:`segment_balls`) are farther apart than ``low`` allows cannot be nearer than ``low``
-    (the triangle inequality) and is not measured: the result is the exact minimum, found
-    with a few multiplications for most pairs.
+SLACK = 1e-9
+"""Relative widening of a pruning test's reach: a rounding error never prunes a pair that is
+within it (the pruning then only skips fewer pairs; the minimum stays exact)."""
+
+
+@numba.njit(cache=True)
+def _block_balls(link_centres, link_halves, links, size) -> tuple[FloatArray, FloatArray]:
+    """Balls that hold ``size`` consecutive links of ``links`` each: centres, radii.
+
+    The centre is the middle of the links' centres' bounding box, the radius the farthest
+    link centre's distance from it plus that link's half length.
+    """
+    count = links.shape[0]
+    blocks, dim = (count + size - 1) // size, link_centres.shape[1]
+    centres, radii = np.empty((blocks, dim)), np.zeros(blocks)
+    for b in range(blocks):
+        first, stop = b * size, min((b + 1) * size, count)
+        for e in range(dim):
+            low, high = math.inf, -math.inf
+            for i in range(first, stop):
+                low = min(low, link_centres[links[i], e])
+                high = max(high, link_centres[links[i], e])
+            centres[b, e] = 0.5 * (low + high)
+        for i in range(first, stop):
+            k, apart = links[i], 0.0
+            for e in range(dim):
+                apart += (link_centres[k, e] - centres[b, e]) ** 2
+            radii[b] = max(radii[b], math.sqrt(apart) + link_halves[k])
+    return centres, radii
+
+
+@numba.njit(cache=True, inline="always")
+def _ball_gap(a, i, b, j) -> float:
+    """Distance between the centres ``a[i]`` and ``b[j]``."""
+    apart = 0.0
+    for e in range(a.shape[1]):
+        apart += (a[i, e] - b[j, e]) ** 2
+    return math.sqrt(apart)
+
+
+@numba.njit(cache=True)
+def _block_min(points, links, first, stop, rows, n_obs, o, obstacles, radius, links_balls, low):
+    """``min(low, distances of links[first:stop] from obstacle o less its radius)``.
+
+    ``obstacles`` are the obstacles' balls (:func:`obstacle_balls`), ``links_balls`` the
+    links' (:func:`segment_balls`): a link whose ball is farther from the obstacle's than
+    ``low`` allows is not measured.
     """
     segments = rows.shape[0] - n_obs
     m = n_obs - segments
-    dim = points.shape[1]
-    sized = radii.shape[0] > 0
-    link_centres, link_halves = links
-    for o in range(n_obs):
-        reach = low + link_halves[k] + halves[o] + (radii[o] if sized else 0.0)
-        apart = 0.0
-        for e in range(dim):
-            diff = link_centres[k, e] - centres[o, e]
-            apart += diff * diff
-        if apart > reach * reach:  # reach is inf while nothing is measured: never true
+    centres, halves = obstacles
+    link_centres, link_halves = links_balls
+    for i in range(first, stop):
+        k = links[i]
+        reach = (low + link_halves[k] + halves[o] + radius) * (1.0 + SLACK)
+        if _ball_gap(link_centres, k, centres, o) > reach:  # reach is inf until a measure
             continue
         if o < m:
             d = point_segment(points, k, points, k + 1, rows, o)[0]
         else:  # segment o - m runs from row o to row o + L
             d = segment_segment(points, k, points, k + 1, rows, o, rows, o + segments)[0]
-        low = min(low, d - radii[o] if sized else d)
+        low = min(low, d - radius)
+    return low
+
+
+@numba.njit(cache=True)
+def _chain_min(points, links, rows, radii, n_obs) -> float:
+    """Smallest distance of the links ``links`` from every obstacle, less its radius.
+
+    Exact, in two pruning levels: balls of :data:`LINK_BLOCK` consecutive links, then each
+    link's ball. The block and obstacle nearest by their balls are measured first (so that
+    the bound is tight from the start), then every other block and obstacle whose balls are
+    closer than the smallest distance so far allows (the triangle inequality: no pair of a
+    farther block can be nearer).
+    """
+    if not (links.shape[0] and n_obs):
+        return math.inf
+    obstacles = obstacle_balls(rows, n_obs)
+    links_balls = segment_balls(points[:-1], points[1:])
+    count, sized = links.shape[0], radii.shape[0] > 0
+    low = math.inf
+    if count <= LINK_BLOCK:  # one block: its ball prunes nothing that the links' do not
+        for o in range(n_obs):
+            radius = radii[o] if sized else 0.0
+            low = _block_min(points, links, 0, count, rows, n_obs, o, obstacles, radius,
+                             links_balls, low)  # fmt: skip
+        return low
+    centres, radii_b = _block_balls(links_balls[0], links_balls[1], links, LINK_BLOCK)
+    blocks = radii_b.shape[0]
+    gaps = np.empty((blocks, n_obs))
+    seed_b, seed_o = 0, 0
+    for b in range(blocks):
+        for o in range(n_obs):
+            gap = _ball_gap(centres, b, obstacles[0], o) - radii_b[b] - obstacles[1][o]
+            gaps[b, o] = gap - (radii[o] if sized else 0.0)
+            if gaps[b, o] < gaps[seed_b, seed_o]:
+                seed_b, seed_o = b, o
+    for p in range(-1, blocks * n_obs):
+        b, o = (seed_b, seed_o) if p < 0 else (p // n_obs, p % n_obs)
+        if p >= 0 and (b == seed_b and o == seed_o):
+            continue
+        if gaps[b, o] > low + SLACK * (abs(low) + radii_b[b] + obstacles[1][o]):
+            continue
+        first, stop = b * LINK_BLOCK, min((b + 1) * LINK_BLOCK, count)
+        radius = radii[o] if sized else 0.0
+        low = _block_min(points, links, first, stop, rows, n_obs, o, obstacles, radius,
+                         links_balls, low)  # fmt: skip
     return low
 
 
@@ -245,15 +328,10 @@ def min_link_distance(points: FloatArray, links: IntArray, rows: FloatArray, n_o
         The distance, radii not subtracted; ``inf`` without links or obstacles.
     """
     _check_rows(rows, n_obs)
-    no_radii = np.empty(0)
-    centres, halves = obstacle_balls(rows, n_obs)
-    balls = segment_balls(points[:-1], points[1:])
-    low = math.inf
     for i in range(links.shape[0]):
         if not 0 <= links[i] < points.shape[0] - 1:
             raise ShapeError("links must index the links of points (0 <= k < len(points) - 1)")
-        low = _link_min(points, links[i], rows, no_radii, n_obs, centres, halves, balls, low)
-    return low
+    return _chain_min(points, links, rows, np.empty(0), n_obs)
 
 
 @kernel((F2, F2, F1, INT, FLOAT))
@@ -283,9 +361,5 @@ def min_surface_distance(
     _check_rows(rows, n_obs)
     if radii.shape[0] != n_obs:
         raise ShapeError("radii must have one value per obstacle (n_obs)")
-    centres, halves = obstacle_balls(rows, n_obs)
-    balls = segment_balls(points[:-1], points[1:])
-    low = math.inf
-    for k in range(points.shape[0] - 1):
-        low = _link_min(points, k, rows, radii, n_obs, centres, halves, balls, low)
-    return low - link_radius
+    links = np.arange(points.shape[0] - 1)
+    return _chain_min(points, links, rows, radii, n_obs) - link_radius

@@ -77,7 +77,7 @@ def test_the_pruned_minimum_is_the_brute_force_minimum_exactly(dim, rng):
     """Long chains among many obstacles, thick ones too (negative clearances): the minimum
     that skips pairs whose bounding balls are too far apart equals the one over every pair,
     bit for bit."""
-    for n, radius in ((60, 0.0), (200, 0.0), (60, 0.8)):
+    for n, radius in ((60, 0.0), (200, 0.0), (60, 0.8), (1000, 0.0), (1000, 0.8)):
         chain = np.cumsum(rng.normal(scale=0.1, size=(n + 1, dim)), axis=0)
         chain[7] = chain[6]  # a zero-length link
         pts = chain[rng.integers(0, n, 12)] + rng.normal(scale=0.5, size=(12, dim))
@@ -90,8 +90,23 @@ def test_the_pruned_minimum_is_the_brute_force_minimum_exactly(dim, rng):
         every = np.empty(link.size)
         pair_distances(chain[:-1], chain[1:], pts, starts, ends, link, obstacle, every)
         assert min_link_distance(chain, np.arange(n), rows, n_obs) == every.min()
+        chosen = np.sort(rng.choice(n, size=n // 2 + 1, replace=False))  # blocks of any links
+        by_link = every.reshape(n_obs, n)
+        assert min_link_distance(chain, chosen, rows, n_obs) == by_link[:, chosen].min()
         got = min_surface_distance(chain, rows, radii, n_obs, 0.01)
         assert got == (every - radii[obstacle]).min() - 0.01
+
+
+def test_a_block_whose_ball_is_tight_is_measured_after_a_nearer_looking_one():
+    """A straight 1000-link chain: one obstacle 0.3 m beside its middle (its block is the
+    nearest by the blocks' balls), one 0.29 m beyond its tip, where the last block's ball
+    bound is within a few millimetres of the true distance. The minimum is the tip's."""
+    chain = np.zeros((1001, 2))
+    chain[:, 0] = np.linspace(0.0, 10.0, 1001)
+    rows = np.array([[5.005, 0.3], [10.29, 0.0]])
+    assert min_link_distance(chain, np.arange(1000), rows, 2) == pytest.approx(0.29, abs=1e-12)
+    got = min_surface_distance(chain, rows, np.array([0.0, 0.0]), 2, 0.0)
+    assert got == pytest.approx(0.29, abs=1e-12)
 
 
 @pytest.mark.parametrize("dim", [2, 3])
