@@ -70,6 +70,8 @@ class Run(NamedTuple):
     stages: collections.Counter
     codes: collections.Counter
     rows_changed: int
+    probed: np.ndarray
+    """Whether each tick ran the step control's curvature probe (a second field evaluation)."""
 
 
 def run(kind: str, n: int, scenes: int, ticks: int) -> Run:
@@ -101,7 +103,8 @@ def run(kind: str, n: int, scenes: int, ticks: int) -> Run:
         stages.update(loop.stages)
         codes.update(loop.codes)
     changed = sum(loop.changed for loop in loops)
-    return Run(seconds, relative, local, noise_times, stages, codes, changed)
+    probed = np.concatenate([np.array(loop.probed, dtype=bool) for loop in loops])
+    return Run(seconds, relative, local, noise_times, stages, codes, changed, probed)
 
 
 def local_median(seconds: np.ndarray) -> np.ndarray:
@@ -117,6 +120,7 @@ class _Loop:
         self.arm, self.q, self.ctrl = clutter.arm, clutter.q0, clutter.controller()
         self.x0 = self.arm.tip_position(self.q)
         self.times: list[float] = []
+        self.probed: list[bool] = []
         self.stages: collections.Counter = collections.Counter()
         self.codes: collections.Counter = collections.Counter()
         self.changed, self.active = 0, -1
@@ -136,6 +140,7 @@ class _Loop:
             return
         status = self.ctrl.status
         self.times.append(elapsed)
+        self.probed.append(self.ctrl.control is not None and self.ctrl.control.probed)
         self.stages[" > ".join(status.stages)] += 1
         self.codes[status.code.value] += 1
         self.changed += status.active_rows != self.active
@@ -213,9 +218,9 @@ def main() -> None:
     print(
         "| arm | N | ticks | median (µs) | p99 / median | max / median | p99.9 / median "
         "| per scene: p99 / max | local: p99 / max | noise: p99 / max | row-set changes "
-        "| non-optimal ticks | stages beyond one solve |"
+        "| non-optimal ticks | probing ticks: share / median | stages beyond one solve |"
     )
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     results = {}
     for kind in KINDS:
         for n in SIZES:
@@ -227,11 +232,14 @@ def main() -> None:
             other = sum(c for code, c in r.codes.items() if code != "optimal")
             extra = {s: c for s, c in r.stages.items() if s != "osqp"}
             shown = ", ".join(f"{s}: {c}" for s, c in sorted(extra.items(), key=lambda x: -x[1]))
+            probing = r.seconds[r.probed]
+            probe_med = np.median(probing) * 1e6 / med if probing.size else math.nan
             print(
                 f"| {kind} | {n} | {r.seconds.size} | {med:.0f} | {p99:.2f} | {worst:.1f} "
                 f"| {p999:.1f} | {s99:.2f} / {smax:.1f} | {l99:.2f} / {lmax:.1f} "
                 f"| {n99:.2f} / {nmax:.1f} "
                 f"| {r.rows_changed} | {other} "
+                f"| {r.probed.mean():.0%} / {probe_med:.2f} "
                 f"| {shown[:160]} |"
             )
     if args.plot:
