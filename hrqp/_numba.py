@@ -186,14 +186,16 @@ _count = itertools.count()
 def kernel(*signatures: tuple[types.Type, ...]) -> Callable[[_F], _F]:
     """``numba.njit`` compiled at import for each tuple of argument types, with the disk cache.
 
-    During a cold compilation shared with helper processes (module docstring), a kernel that
-    is not this process's share is compiled (or loaded) at :func:`finish_cold_compile`.
+    Kernels release the GIL (they touch no Python object), so that two threads can run them at
+    once (the step control's probe beside the tick's own field evaluation). During a cold
+    compilation shared with helper processes (module docstring), a kernel that is not this
+    process's share is compiled (or loaded) at :func:`finish_cold_compile`.
     """
 
     def decorate(function: _F) -> _F:
         global _session
         index = next(_count)
-        dispatcher = numba.njit(cache=True)(function)
+        dispatcher = numba.njit(cache=True, nogil=True)(function)
         if _session is not None and not _session.owns(index):
             _session.deferred.append((dispatcher, signatures))
             return dispatcher

@@ -325,6 +325,7 @@ class ElectricPotential(Potential):
     """
 
     stiff = True  # -ln d near a point charge: the curvature is unbounded
+    thread_safe = True  # an evaluation's scratch is its own; the kept one is replaced whole
 
     def __init__(
         self,
@@ -360,7 +361,6 @@ class ElectricPotential(Potential):
         self._rigid = bool(arm.revolute.all()) and every
         self._lengths: FloatArray | None = lengths if self._rigid else None
         self._plan: _RigidPlan | None = None
-        self._near = np.zeros(self.charged.size, dtype=bool)  # links the far rule leaves out
 
     def _key(self, state: ChainState) -> _FieldKey:
         """Everything an evaluation depends on (obstacles move in place, so compare contents)."""
@@ -508,7 +508,7 @@ class ElectricPotential(Potential):
             return 0.0, grad if gradient else None
         starts, ends = obs.seg_starts, obs.seg_ends
         q1, q2 = self.link_charge[self.charged], np.ascontiguousarray(obs.seg_charges)
-        near = self._near
+        near = np.empty(self.charged.size, dtype=bool)  # the links the far rule leaves out
         value = coulomb.ss_far_chain(
             points, self.charged, starts, ends, q1, q2, self.k, gradient, grad, near, energy
         )

@@ -16,7 +16,9 @@ singular value ``sigma_min`` falls below ``eps`` and ``mu = 0`` otherwise.
 from __future__ import annotations
 
 import math
+import os
 from abc import ABC, abstractmethod
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import NamedTuple
 
 import numpy as np
@@ -244,6 +246,13 @@ class NullStepControl:
     limited, the probe runs every tick. (The probe itself lags a curvature that grows that
     fast: one power-iteration step per tick.)
 
+    On long chains (:data:`PARALLEL_PROBE_LINKS` links or more, a thread-safe potential, more
+    than one CPU) the probe's field evaluation runs on a second thread beside the tick's own:
+    after a tick that probed, the next probe's direction is the last one's projected onto the
+    null space, known before the tick's gradient (:meth:`prepare`). The probe reads the same
+    state and direction as in turn, so the command is the same to the last bit; a probe the
+    tick then spares is left unused.
+
     Parameters
     ----------
     arm, potential
@@ -258,6 +267,9 @@ class NullStepControl:
         skipped ticks (1: every tick).
     probe_margin
         Fraction of ``limit`` below which a recent probe's value spares the next probe.
+    parallel
+        Whether the probe's field evaluation may run on a second thread (``None``: on long
+        chains, as above; never for a potential that is not thread-safe).
     """
 
     def __init__(
@@ -270,6 +282,7 @@ class NullStepControl:
         damping: float = 1e-2,
         probe_every: int = 4,
         probe_margin: float = 0.5,
+        parallel: bool | None = None,
     ) -> None:
         self.arm = arm
         self.potential = potential
@@ -277,6 +290,14 @@ class NullStepControl:
         self.singular_eps, self.damping = singular_eps, damping
         self.probe_every = integer(probe_every, "probe_every", 1)
         self.probe_margin = positive(probe_margin, "probe_margin")
+        if parallel is None:
+            parallel = arm.n_links >= PARALLEL_PROBE_LINKS and (os.cpu_count() or 1) > 1
+        self.parallel = bool(parallel) and potential.thread_safe
+        self._worker: ThreadPoolExecutor | None = None
+        self._worker_pid = 0  # the process the worker thread runs in (a forked child has none)
+        self._pending: _PendingProbe | None = None
+        self.parallel_probes = 0
+        """How many probes took their field evaluation from the second thread."""
         self.curvature = math.nan
         self.probed = False
         """Whether the last :meth:`scale` ran the probe (``False``: a recent value served)."""
@@ -287,6 +308,7 @@ class NullStepControl:
 
     def reset(self) -> None:
         """Forget the warm-started probe direction and the last probe's value."""
+        self._take_pending(None)
         self._probe = None
         self._last = _Probe(math.nan, math.inf, 0.0, 0.0, self.probe_every)
         self.curvature = math.nan
@@ -314,19 +336,71 @@ class NullStepControl:
         # the last direction, if it is still in the null space, else p
         previous = _NO_DIRECTION if self._probe is None else self._probe
         u = probe_direction(jac, previous, p, self.singular_eps, self.damping)
+        pending = self._take_pending(state)
         if not u.size:
             return 0.0
         speed = state.max_point_speed(u)
         if not speed > 0.0:
             return 0.0
         eps = 1e-6 / speed
-        probe = self.arm.advance(state, eps * u)
+        if pending is not None and pending.eps == eps and np.array_equal(pending.u, u):
+            probe, gradient = pending.probe.result()
+            self.parallel_probes += 1
+        else:
+            probe = self.arm.advance(state, eps * u)
+            gradient = self.potential.gradient(probe)
         w, kappa = probe_response(
-            jac, probe.tip_jacobian(), self.potential.gradient(probe), p, eps,
-            self.singular_eps, self.damping,
-        )  # fmt: skip
+            jac, probe.tip_jacobian(), gradient, p, eps, self.singular_eps, self.damping
+        )
         self._probe = w / kappa if kappa > 0.0 else u
         return kappa
+
+    def prepare(self, state: ChainState) -> None:
+        """Start the probe's field evaluation on a second thread, where it will likely run.
+
+        After a tick that probed (:attr:`parallel` on), the direction is the last probe's
+        projected onto the null space at ``state`` (:func:`probe_direction` takes it whenever
+        that keeps a squared norm above ``1e-6``, whatever the gradient): the probe's state is
+        known before the gradient at ``state``. Call before the tick's own gradient.
+        """
+        self._take_pending(None)
+        if not (self.parallel and self.probed and self._probe is not None):
+            return
+        jac = state.tip_jacobian()
+        unknown = np.zeros(jac.shape[1])  # the gradient's part: only the kept direction starts
+        u = probe_direction(jac, self._probe, unknown, self.singular_eps, self.damping)
+        if not u.size:
+            return
+        speed = state.max_point_speed(u)
+        if not speed > 0.0:
+            return
+        eps = 1e-6 / speed
+        if self._worker_pid != os.getpid():  # none yet, or the parent's, gone in a fork
+            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hrqp-probe")
+            self._worker_pid = os.getpid()
+        probe = self._worker.submit(self._probe_at, state, eps * u)
+        self._pending = _PendingProbe(state, u, eps, probe)
+
+    def __getstate__(self) -> dict:
+        """Pickled without the second thread (a copy starts its own)."""
+        state = self.__dict__.copy()
+        state.update(_worker=None, _worker_pid=0, _pending=None)
+        return state
+
+    def _probe_at(self, state: ChainState, step: FloatArray) -> tuple[ChainState, FloatArray]:
+        """The probe's chain state ``step`` (rad) from ``state``, and the gradient there."""
+        probe = self.arm.advance(state, step)
+        return probe, self.potential.gradient(probe)
+
+    def _take_pending(self, state: ChainState | None) -> _PendingProbe | None:
+        """The probe started for ``state``, if any; any other is waited for and dropped."""
+        pending, self._pending = self._pending, None
+        if pending is None or self._worker_pid != os.getpid():  # a fork's copy never completes
+            return None
+        if pending.state is state:
+            return pending
+        pending.probe.exception()  # waits; an error of a probe not taken is not the tick's
+        return None
 
     def split(self, jac: FloatArray, grad: FloatArray) -> NullSplit:
         """The gradient's null-space part, the task-space force balancing it, ``sigma_min^2``."""
@@ -397,8 +471,25 @@ class _Probe(NamedTuple):
     settled: bool = False
 
 
+class _PendingProbe(NamedTuple):
+    """A probe started by :meth:`NullStepControl.prepare`, being computed on the second thread.
+
+    For ``state``, along the unit ``u`` by ``eps`` (rad); ``probe`` gives the chain state there
+    and the potential's gradient at it.
+    """
+
+    state: ChainState
+    u: FloatArray
+    eps: float
+    probe: Future
+
+
 SETTLED = 0.1
 """Relative change between two probes below which the power iteration counts as converged."""
+
+PARALLEL_PROBE_LINKS = 300
+"""Links from which the step control's probe evaluates its field on a second thread: below,
+the field's evaluation is too short for the handover between threads to pay."""
 
 MAX_STRETCH = 4
 """A probe's value far below the margin spares at most this many times ``probe_every - 1``."""
@@ -588,6 +679,8 @@ class GradientProjection(NullSpaceLaw):
     def command(self, state: ChainState, xdot: FloatArray, dt: float) -> FloatArray:
         """Eq. 11 at ``state``, its null-space gain bounded by the step control."""
         jac = state.tip_jacobian()
+        if self.control is not None:
+            self.control.prepare(state)
         grad = self.potential.gradient(state)
         ng = self.null_gain
         eps, mu = self.singular_eps, self.damping

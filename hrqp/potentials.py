@@ -42,6 +42,10 @@ class Potential(ABC):
     stiff: bool = False
     """Whether the curvature is unbounded (near charges): the laws then control their step."""
 
+    thread_safe: bool = False
+    """Whether two threads may evaluate :meth:`gradient` at two states at once (the step
+    control then evaluates its probe beside the tick's own gradient, on long chains)."""
+
     @abstractmethod
     def value(self, state: ChainState) -> float:
         """Potential energy at the state's configuration (J).
@@ -103,6 +107,7 @@ class StiffnessPotential(Potential):
     """
 
     has_hessian = True
+    thread_safe = True
 
     def __init__(self, K: ArrayLike, q0: ArrayLike, arm: Arm | None = None) -> None:
         self._arm = arm
@@ -202,6 +207,7 @@ class Field(Potential):
         self.terms: tuple[Potential, ...] = tuple(flat)
         self.stiff = any(t.stiff for t in flat)
         self.has_hessian = all(t.has_hessian for t in flat)
+        self.thread_safe = all(t.thread_safe for t in flat)
 
     def value(self, state: ChainState) -> float:
         """Sum of the terms' values (J)."""

@@ -332,3 +332,79 @@ def test_probe_every_must_be_a_positive_integer(bad):
     arm = Arm.planar(4, 0.5)
     with pytest.raises(ParameterError, match="probe_every"):
         NullStepControl(arm, StiffnessPotential(1.0, np.zeros(4), arm), probe_every=bad)
+
+
+def _commands(law, arm, q0, ticks):
+    """Closed-loop commands of ``law`` (the tip pulled 0.3 m aside) and its step control's
+    curvature estimates, one row per tick."""
+    q, target, found = q0.copy(), arm.tip_position(q0), []
+    target[1] += 0.3
+    for _ in range(ticks):
+        qdot = law.step(q, target, DT)
+        found.append(np.append(qdot, law.curvature))
+        q = arm.integrate(q, DT * qdot)
+    return np.array(found)
+
+
+@pytest.mark.parametrize("kind", ["planar", "snake"])
+def test_the_probe_beside_the_tick_gives_the_same_commands_to_the_last_bit(kind):
+    """The step control's probe evaluated on a second thread, beside the tick's own field
+    (forced on at 40 links), against the same law probing in turn: the same commands, tick
+    for tick, for gradient projection and the QP controller, among point and line obstacles."""
+    from hrqp.audit import clutter_scene
+
+    scene = clutter_scene(kind, 40, 3)
+    for make in (
+        lambda: GradientProjection(scene.arm, scene.potential, task_gain=10.0),
+        scene.controller,
+    ):
+        found = {}
+        for parallel in (False, True):
+            law = make()
+            law.control.parallel = parallel
+            found[parallel] = _commands(law, scene.arm, scene.q0, 80)
+        assert law.control.parallel_probes >= 5  # the second thread served about half
+        np.testing.assert_array_equal(found[True], found[False])
+
+
+def test_the_probe_goes_to_a_second_thread_on_long_chains_only():
+    from hrqp.electric import ElectricPotential
+    from hrqp.laws import PARALLEL_PROBE_LINKS, NullStepControl
+    from hrqp.obstacles import ObstacleSet, PointCharge
+
+    for n, expect in ((PARALLEL_PROBE_LINKS - 1, False), (PARALLEL_PROBE_LINKS, True)):
+        arm = Arm.planar(n, 10.0 / n)
+        field = ElectricPotential(arm, ObstacleSet([PointCharge([5.0, 1.0])]))
+        assert NullStepControl(arm, field).parallel is expect
+    unsafe = StiffnessPotential(1.0, np.zeros(n), arm)
+    unsafe.thread_safe = False  # a potential that does not declare it is never shared
+    assert not NullStepControl(arm, unsafe, parallel=True).parallel
+
+
+def test_a_law_probing_on_a_second_thread_can_be_pickled_and_forked():
+    """The second thread does not travel: a pickled copy and a forked child start their own
+    (the parent's thread is gone in a fork, and its pending probe never completes)."""
+    import multiprocessing
+    import pickle
+
+    from hrqp.audit import clutter_scene
+
+    scene = clutter_scene("planar", 40, 3)
+    law = GradientProjection(scene.arm, scene.potential, task_gain=10.0)
+    law.control.parallel = True
+    ticks = _commands(law, scene.arm, scene.q0, 30)
+    assert law.control.parallel_probes > 0
+    copy = pickle.loads(pickle.dumps(law))
+    q = scene.q0 + 0.01
+    np.testing.assert_array_equal(
+        copy.step(q, scene.arm.tip_position(q), DT), law.step(q, scene.arm.tip_position(q), DT)
+    )
+    child = multiprocessing.get_context("fork").Process(
+        target=_commands, args=(law, scene.arm, scene.q0, 30)
+    )
+    child.start()
+    child.join(timeout=30)
+    if child.is_alive():  # hung on the parent's thread
+        child.kill()
+    assert child.exitcode == 0
+    assert ticks.shape == (30, law.arm.nv + 1)

@@ -491,6 +491,8 @@ class QPController(NullSpaceLaw):
 
     def _null_gradient(self, state: ChainState, jac: FloatArray, dt: float) -> FloatArray:
         """``null_gain alpha grad V``: the QP's linear cost, with the null-space step control."""
+        if self.control is not None:
+            self.control.prepare(state)
         grad = self.potential.gradient(state)
         if not all_finite(grad):
             raise NonFiniteError(
