@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from abc import ABC, abstractmethod
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import NamedTuple
@@ -246,12 +247,12 @@ class NullStepControl:
     limited, the probe runs every tick. (The probe itself lags a curvature that grows that
     fast: one power-iteration step per tick.)
 
-    On long chains (:data:`PARALLEL_PROBE_LINKS` links or more, a thread-safe potential, more
-    than one CPU) the probe's field evaluation runs on a second thread beside the tick's own:
-    after a tick that probed, the next probe's direction is the last one's projected onto the
-    null space, known before the tick's gradient (:meth:`prepare`). The probe reads the same
-    state and direction as in turn, so the command is the same to the last bit; a probe the
-    tick then spares is left unused.
+    Where the probe's field evaluation is long (the last one took :data:`PARALLEL_PROBE_SECONDS`
+    or more: long chains among many obstacles; a thread-safe potential, more than one CPU) it
+    runs on a second thread beside the tick's own: after a tick that probed, the next probe's
+    direction is the last one's projected onto the null space, known before the tick's
+    gradient (:meth:`prepare`). The probe reads the same state and direction as in turn, so
+    the command is the same to the last bit; a probe the tick then spares is left unused.
 
     Parameters
     ----------
@@ -268,8 +269,9 @@ class NullStepControl:
     probe_margin
         Fraction of ``limit`` below which a recent probe's value spares the next probe.
     parallel
-        Whether the probe's field evaluation may run on a second thread (``None``: on long
-        chains, as above; never for a potential that is not thread-safe).
+        Whether the probe's field evaluation runs on a second thread (``None``: where it is
+        long and there is more than one CPU, as above; never for a potential that is not
+        thread-safe).
     """
 
     def __init__(
@@ -290,9 +292,10 @@ class NullStepControl:
         self.singular_eps, self.damping = singular_eps, damping
         self.probe_every = integer(probe_every, "probe_every", 1)
         self.probe_margin = positive(probe_margin, "probe_margin")
-        if parallel is None:
-            parallel = arm.n_links >= PARALLEL_PROBE_LINKS and (os.cpu_count() or 1) > 1
-        self.parallel = bool(parallel) and potential.thread_safe
+        self.parallel = parallel
+        self._cpus = os.cpu_count() or 1
+        self.probe_seconds = 0.0
+        """How long the last probe's kinematics and field evaluation took (s)."""
         self._worker: ThreadPoolExecutor | None = None
         self._worker_pid = 0  # the process the worker thread runs in (a forked child has none)
         self._pending: _PendingProbe | None = None
@@ -343,12 +346,14 @@ class NullStepControl:
         if not speed > 0.0:
             return 0.0
         eps = 1e-6 / speed
-        if pending is not None and pending.eps == eps and np.array_equal(pending.u, u):
-            probe, gradient = pending.probe.result()
+        # a second thread that has not started on it (the machine's other work took its CPU)
+        # would only be waited for: the probe is evaluated here instead
+        taken = pending is not None and pending.eps == eps and np.array_equal(pending.u, u)
+        if taken and not pending.probe.cancel():
+            probe, gradient, self.probe_seconds = pending.probe.result()
             self.parallel_probes += 1
         else:
-            probe = self.arm.advance(state, eps * u)
-            gradient = self.potential.gradient(probe)
+            probe, gradient, self.probe_seconds = self._probe_at(state, eps * u)
         w, kappa = probe_response(
             jac, probe.tip_jacobian(), gradient, p, eps, self.singular_eps, self.damping
         )
@@ -358,13 +363,13 @@ class NullStepControl:
     def prepare(self, state: ChainState) -> None:
         """Start the probe's field evaluation on a second thread, where it will likely run.
 
-        After a tick that probed (:attr:`parallel` on), the direction is the last probe's
+        After a tick that probed (:meth:`in_parallel`), the direction is the last probe's
         projected onto the null space at ``state`` (:func:`probe_direction` takes it whenever
         that keeps a squared norm above ``1e-6``, whatever the gradient): the probe's state is
         known before the gradient at ``state``. Call before the tick's own gradient.
         """
         self._take_pending(None)
-        if not (self.parallel and self.probed and self._probe is not None):
+        if not (self.probed and self._probe is not None and self.in_parallel()):
             return
         jac = state.tip_jacobian()
         unknown = np.zeros(jac.shape[1])  # the gradient's part: only the kept direction starts
@@ -387,10 +392,21 @@ class NullStepControl:
         state.update(_worker=None, _worker_pid=0, _pending=None)
         return state
 
-    def _probe_at(self, state: ChainState, step: FloatArray) -> tuple[ChainState, FloatArray]:
-        """The probe's chain state ``step`` (rad) from ``state``, and the gradient there."""
+    def in_parallel(self) -> bool:
+        """Whether the next probe's field evaluation goes to the second thread."""
+        if not self.potential.thread_safe:
+            return False
+        if self.parallel is None:
+            return self._cpus > 1 and self.probe_seconds >= PARALLEL_PROBE_SECONDS
+        return bool(self.parallel)
+
+    def _probe_at(
+        self, state: ChainState, step: FloatArray
+    ) -> tuple[ChainState, FloatArray, float]:
+        """The probe's chain state ``step`` (rad) from ``state``, the gradient there, the time."""
+        start = time.perf_counter()
         probe = self.arm.advance(state, step)
-        return probe, self.potential.gradient(probe)
+        return probe, self.potential.gradient(probe), time.perf_counter() - start
 
     def _take_pending(self, state: ChainState | None) -> _PendingProbe | None:
         """The probe started for ``state``, if any; any other is waited for and dropped."""
@@ -487,9 +503,11 @@ class _PendingProbe(NamedTuple):
 SETTLED = 0.1
 """Relative change between two probes below which the power iteration counts as converged."""
 
-PARALLEL_PROBE_LINKS = 300
-"""Links from which the step control's probe evaluates its field on a second thread: below,
-the field's evaluation is too short for the handover between threads to pay."""
+PARALLEL_PROBE_SECONDS = 3e-4
+"""A probe whose kinematics and field evaluation took this long (s) or longer moves the next
+to a second thread. Measured here: a 1000-link chain among 12 or 50 obstacles gains (a probe
+of 0.4 to 1.3 ms mostly hidden), 100 to 300 links among 12 to 18 lose (a probe of 0.05 to
+0.2 ms costs less than the handover between the threads)."""
 
 MAX_STRETCH = 4
 """A probe's value far below the margin spares at most this many times ``probe_every - 1``."""

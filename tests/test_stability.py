@@ -367,18 +367,20 @@ def test_the_probe_beside_the_tick_gives_the_same_commands_to_the_last_bit(kind)
         np.testing.assert_array_equal(found[True], found[False])
 
 
-def test_the_probe_goes_to_a_second_thread_on_long_chains_only():
-    from hrqp.electric import ElectricPotential
-    from hrqp.laws import PARALLEL_PROBE_LINKS, NullStepControl
-    from hrqp.obstacles import ObstacleSet, PointCharge
+def test_the_probe_goes_to_a_second_thread_where_its_evaluation_is_long():
+    from hrqp.laws import PARALLEL_PROBE_SECONDS, NullStepControl
 
-    for n, expect in ((PARALLEL_PROBE_LINKS - 1, False), (PARALLEL_PROBE_LINKS, True)):
-        arm = Arm.planar(n, 10.0 / n)
-        field = ElectricPotential(arm, ObstacleSet([PointCharge([5.0, 1.0])]))
-        assert NullStepControl(arm, field).parallel is expect
-    unsafe = StiffnessPotential(1.0, np.zeros(n), arm)
+    arm = Arm.planar(8, 0.5)
+    control = NullStepControl(arm, StiffnessPotential(1.0, np.zeros(8), arm))
+    assert control.parallel is None  # automatic: by the last probe's time
+    for seconds, expect in ((0.5 * PARALLEL_PROBE_SECONDS, False), (PARALLEL_PROBE_SECONDS, True)):
+        control.probe_seconds = seconds
+        assert control.in_parallel() is expect
+    control.parallel = False
+    assert not control.in_parallel()
+    unsafe = StiffnessPotential(1.0, np.zeros(8), arm)
     unsafe.thread_safe = False  # a potential that does not declare it is never shared
-    assert not NullStepControl(arm, unsafe, parallel=True).parallel
+    assert not NullStepControl(arm, unsafe, parallel=True).in_parallel()
 
 
 def test_a_law_probing_on_a_second_thread_can_be_pickled_and_forked():
