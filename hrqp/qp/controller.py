@@ -489,8 +489,8 @@ class QPController(NullSpaceLaw):
         if self._cap < 1.0:
             self.formulation.scale_demand(self._cap)
 
-    def _null_gradient(self, state: ChainState, jac: FloatArray, dt: float) -> FloatArray:
-        """``null_gain alpha grad V``: the QP's linear cost, with the null-space step control."""
+    def _gradient(self, state: ChainState) -> FloatArray:
+        """``grad V`` at ``state``, checked finite (the step control's probe started beside it)."""
         if self.control is not None:
             self.control.prepare(state)
         grad = self.potential.gradient(state)
@@ -499,6 +499,12 @@ class QPController(NullSpaceLaw):
                 "the potential's gradient is not finite (K, the charges or an obstacle state "
                 "overflowed or holds NaN/inf)"
             )
+        return grad
+
+    def _null_gradient(
+        self, state: ChainState, jac: FloatArray, grad: FloatArray, dt: float
+    ) -> FloatArray:
+        """``null_gain alpha grad V``: the QP's linear cost, with the null-space step control."""
         gain = self.null_gain
         if self.control is not None and gain > 0.0:
             # The same null-space step control as GradientProjection (the QP's null-space term
@@ -525,7 +531,7 @@ class QPController(NullSpaceLaw):
     def command(self, state: ChainState, xdot: FloatArray, dt: float) -> FloatArray:
         """Solve the tick's QP at ``state`` for the task velocity ``xdot`` (m/s)."""
         jac = state.tip_jacobian()
-        gradient_term = self._null_gradient(state, jac, dt)
+        grad = self._gradient(state)
         xdot = self._task_velocity(jac, xdot)
         form = self.formulation
         # The limits write straight into the QP's box, free within +-INFINITY to start with;
@@ -533,6 +539,8 @@ class QPController(NullSpaceLaw):
         np.copyto(form.box, self._qp_free)
         lower, upper = self._write_box(state, dt, form.box)
         G, h = self.rows(state, dt)
+        # the step control last: a probe on the second thread has had the box and rows' time
+        gradient_term = self._null_gradient(state, jac, grad, dt)
         form.fill(jac, xdot, gradient_term, self.slack_l1, lower, upper, G, h)
         self._predict_cap()
         self._lower, self._upper = lower, upper
