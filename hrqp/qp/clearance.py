@@ -353,6 +353,20 @@ def _moves(vel, n_obs, dt, out) -> None:
         out[o] = dt * math.sqrt(fast)
 
 
+@numba.njit(cache=True, inline="always")
+def _link_bound(dist, k, move_link, move_obs) -> tuple[float, float]:
+    """Link ``k``'s nearest distance and its pairs' smallest bound after the step, in one pass.
+
+    The bound is each pair's ``dist - move_link - move_obs`` as :func:`_check_step` takes it.
+    """
+    nearest = bound = math.inf
+    for o in range(dist.shape[1]):
+        d = dist[k, o]
+        nearest = min(nearest, d)
+        bound = min(bound, d - move_link - move_obs[o])
+    return nearest, bound
+
+
 @kernel((F2, F2, F2, F2, F2, F1, FLOAT, LIMITS, FLOAT, F1, F2, F1, F1, I1, I1, INT, F1, F2))
 def _check_step(
     before, after, dist, obs, vel, radii, link_radius, limits, dt, qdot, G, h, base, pairs,
@@ -384,12 +398,20 @@ def _check_step(
     _moves(vel, n_obs, dt, move_obs)
     n_out = short = 0
     corrected, safe, low = False, True, math.inf
+    # Beyond d_i every pair's requirement is d_s, and the bound at which it is measured the
+    # larger of the two forms below (rowed, and not): a link whose pairs are all beyond d_i
+    # and whose smallest bound clears that needs no pair's bookkeeping.
+    clear = max(d_s + CORRECTION_TOL, (d_s - CORRECTION_TOL) + 2.0 * CORRECTION_TOL)
     for k in range(n):
         m0 = m1 = 0.0
         for c in range(before.shape[1]):
             m0 += (after[k, c] - before[k, c]) ** 2
             m1 += (after[k + 1, c] - before[k + 1, c]) ** 2
         move_link = math.sqrt(max(m0, m1))
+        nearest, bound = _link_bound(dist, k, move_link, move_obs)
+        if nearest > d_i and bound >= clear:
+            low = min(low, bound)
+            continue
         for o in range(n_obs):
             d = dist[k, o]
             p = k * n_obs + o
