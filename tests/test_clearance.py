@@ -348,6 +348,26 @@ def test_a_pair_the_step_check_finds_short_gets_a_spare_row_and_keeps_it():
     assert G[1] @ qdot > h[1]  # the row forbids the step that fell short
 
 
+def test_a_rowed_pair_that_breaks_its_dampers_promise_above_d_s_gets_its_row_tightened():
+    """A pair 20 cm apart (within d_i) that a step brings 5 cm closer in one tick stays far
+    above d_s, but its damper allowed 6 mm: the step check measures it and tightens its row.
+    (The check's shortcut for links whose pairs are all beyond d_i must not take it.)"""
+    arm = Arm.planar(2, 0.5)
+    q = np.zeros(2)
+    obstacles = ObstacleSet([PointCharge([0.75, 0.2], 1.0)])  # 20 cm from link 1's middle
+    limit = ClearanceLimit(arm, obstacles, safety_distance=0.05, influence_distance=0.3)
+    state, dt = arm.kinematics(q), 0.01
+    limit.compute_qp_inequalities(state, dt)
+    assert limit.last_active == 1
+    qdot = np.array([0.0, 20.0])  # link 1 turns 0.2 rad towards the obstacle
+    after = arm.points(arm.integrate(q, dt * qdot))
+    check = limit.check_step(state, after, qdot, dt)
+    assert check.safe  # the clearance is kept ...
+    assert check.min_distance > 0.1
+    assert check.corrected  # ... but not the damper's promise
+    assert check.violations == 1
+
+
 def test_a_pairs_memory_never_asks_more_than_its_own_recovery():
     """A pair just inside ``d_s`` whose last candidate fell far short keeps its own recovery
     row on the next tick: the memory of a violent candidate must not demand a retreat faster
