@@ -94,9 +94,9 @@ class ColdCompile:
     the cache, or compiled where a helper failed).
     """
 
-    def __init__(self, claims: str, helpers: list[subprocess.Popen] | None = None) -> None:
+    def __init__(self, claims: str) -> None:
         self.claims = claims
-        self.helpers = helpers or []
+        self.helpers: list[subprocess.Popen] = []
         self.deferred: list[tuple[Any, tuple[tuple[types.Type, ...], ...]]] = []
 
     def owns(self, index: int) -> bool:
@@ -117,8 +117,7 @@ class ColdCompile:
         for dispatcher, signatures in self.deferred:
             _compile(dispatcher, signatures)
         self.deferred.clear()
-        if self.helpers:
-            shutil.rmtree(self.claims, ignore_errors=True)
+        shutil.rmtree(self.claims, ignore_errors=True)
 
 
 _CLAIM = os.O_CREAT | os.O_EXCL | os.O_WRONLY

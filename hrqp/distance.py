@@ -27,6 +27,7 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 __all__ = [
+    "link_obstacle_distance",
     "min_link_distance",
     "min_surface_distance",
     "obstacle_balls",
@@ -113,6 +114,22 @@ def segment_segment(
         r = (a[i, e] + s * (b[j, e] - a[i, e])) - (c[k, e] + t * (d[m, e] - c[k, e]))
         q += r * r
     return math.sqrt(q), s, t
+
+
+@numba.njit(cache=True, inline="always")
+def link_obstacle_distance(
+    points: FloatArray, k: int, rows: FloatArray, n_obs: int, o: int
+) -> float:
+    """Centre-line distance of link ``k`` of ``points`` from obstacle ``o`` of ``rows``.
+
+    ``rows`` hold the ``M`` points, the ``L`` segment starts and the ``L`` segment ends
+    (:attr:`hrqp.obstacles.ObstacleSet.position_rows`), ``n_obs = M + L``; obstacle ``o >= M``
+    is the segment from row ``o`` to row ``o + L``.
+    """
+    segments = rows.shape[0] - n_obs
+    if o < n_obs - segments:
+        return point_segment(points, k, points, k + 1, rows, o)[0]
+    return segment_segment(points, k, points, k + 1, rows, o, rows, o + segments)[0]
 
 
 @numba.njit(cache=True)
@@ -244,8 +261,6 @@ def _block_min(points, links, first, stop, rows, n_obs, o, obstacles, radius, li
     links' (:func:`segment_balls`): a link whose ball is farther from the obstacle's than
     ``low`` allows is not measured.
     """
-    segments = rows.shape[0] - n_obs
-    m = n_obs - segments
     centres, halves = obstacles
     link_centres, link_halves = links_balls
     for i in range(first, stop):
@@ -253,11 +268,7 @@ def _block_min(points, links, first, stop, rows, n_obs, o, obstacles, radius, li
         reach = (low + link_halves[k] + halves[o] + radius) * (1.0 + SLACK)
         if _ball_gap(link_centres, k, centres, o) > reach:  # reach is inf until a measure
             continue
-        if o < m:
-            d = point_segment(points, k, points, k + 1, rows, o)[0]
-        else:  # segment o - m runs from row o to row o + L
-            d = segment_segment(points, k, points, k + 1, rows, o, rows, o + segments)[0]
-        low = min(low, d - radius)
+        low = min(low, link_obstacle_distance(points, k, rows, n_obs, o) - radius)
     return low
 
 

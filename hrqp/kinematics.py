@@ -714,11 +714,6 @@ class PlanarKernel:
         z = state.points.view(np.complex128).ravel()
         return _planar_max_speed(z, state.axes, state.origins, self._revolute, qdot)
 
-    def _columns(self, state: ChainState, point: complex) -> ComplexArray:
-        if self._all_revolute:
-            return state.axes * (point - state.origins)
-        return np.where(self._revolute, state.axes * (point - state.origins), state.axes)
-
     def tip_jacobian(self, state: ChainState) -> FloatArray:
         """``(2, nv)`` tip Jacobian: column ``j`` is ``i s_j (p - o_j)`` or the slide axis."""
         cols = np.empty((self._n, 2))
@@ -844,7 +839,8 @@ class PlanarKernel:
     def tip_hessian_contraction(self, state: ChainState, force: FloatArray) -> FloatArray:
         """``Gamma_jk = lambda . (omega_u x J_D)``, ``u = min(j, k)``, ``D = max(j, k)``."""
         lam = complex(force[0], force[1])
-        cols = self._columns(state, complex(state.tip))
+        # the tip Jacobian's columns (kept for the state), as complex numbers
+        cols = state.tip_jacobian().T.view(np.complex128).ravel()
         # omega_u x v in the plane is i s_u v; prismatic u contributes nothing.
         rot_axes = np.where(self._revolute, state.axes, 0.0)
         m = (np.conj(lam) * rot_axes[:, None] * cols[None, :]).real

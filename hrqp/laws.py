@@ -270,8 +270,9 @@ class NullStepControl:
         Fraction of ``limit`` below which a recent probe's value spares the next probe.
     parallel
         Whether the probe's field evaluation runs on a second thread (``None``: where it is
-        long and there is more than one CPU, as above; never for a potential that is not
-        thread-safe).
+        long and there is more than one CPU, as above, and here instead where the second
+        thread has not started on it when the tick needs it; ``True``: always, waiting for
+        it; never for a potential that is not thread-safe).
     """
 
     def __init__(
@@ -338,18 +339,15 @@ class NullStepControl:
             p = self.project(jac, self.potential.gradient(state))
         # the last direction, if it is still in the null space, else p
         previous = _NO_DIRECTION if self._probe is None else self._probe
-        u = probe_direction(jac, previous, p, self.singular_eps, self.damping)
+        step = self._probe_step(state, jac, previous, p)
         pending = self._take_pending(state)
-        if not u.size:
+        if step is None:
             return 0.0
-        speed = state.max_point_speed(u)
-        if not speed > 0.0:
-            return 0.0
-        eps = 1e-6 / speed
-        # a second thread that has not started on it (the machine's other work took its CPU)
-        # would only be waited for: the probe is evaluated here instead
-        taken = pending is not None and pending.eps == eps and np.array_equal(pending.u, u)
-        if taken and not pending.probe.cancel():
+        u, eps = step
+        # chosen by time, a probe that the second thread has not started on (the machine's
+        # other work took its CPU) would only be waited for: it is evaluated here instead
+        taken = pending is not None and np.array_equal(pending.u, u)
+        if taken and (self.parallel or not pending.probe.cancel()):
             probe, gradient, self.probe_seconds = pending.probe.result()
             self.parallel_probes += 1
         else:
@@ -373,18 +371,15 @@ class NullStepControl:
             return
         jac = state.tip_jacobian()
         unknown = np.zeros(jac.shape[1])  # the gradient's part: only the kept direction starts
-        u = probe_direction(jac, self._probe, unknown, self.singular_eps, self.damping)
-        if not u.size:
+        step = self._probe_step(state, jac, self._probe, unknown)
+        if step is None:
             return
-        speed = state.max_point_speed(u)
-        if not speed > 0.0:
-            return
-        eps = 1e-6 / speed
+        u, eps = step
         if self._worker_pid != os.getpid():  # none yet, or the parent's, gone in a fork
             self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hrqp-probe")
             self._worker_pid = os.getpid()
         probe = self._worker.submit(self._probe_at, state, eps * u)
-        self._pending = _PendingProbe(state, u, eps, probe)
+        self._pending = _PendingProbe(state, u, probe)
 
     def __getstate__(self) -> dict:
         """Pickled without the second thread (a copy starts its own)."""
@@ -399,6 +394,19 @@ class NullStepControl:
         if self.parallel is None:
             return self._cpus > 1 and self.probe_seconds >= PARALLEL_PROBE_SECONDS
         return bool(self.parallel)
+
+    def _probe_step(
+        self, state: ChainState, jac: FloatArray, previous: FloatArray, p: FloatArray
+    ) -> tuple[FloatArray, float] | None:
+        """The probe's unit direction and its length ``eps`` (rad); ``None`` where none.
+
+        The direction is :func:`probe_direction`'s; ``eps`` moves no chain point more than 1 um.
+        """
+        u = probe_direction(jac, previous, p, self.singular_eps, self.damping)
+        if not u.size:
+            return None
+        speed = state.max_point_speed(u)
+        return (u, 1e-6 / speed) if speed > 0.0 else None
 
     def _probe_at(
         self, state: ChainState, step: FloatArray
@@ -490,13 +498,12 @@ class _Probe(NamedTuple):
 class _PendingProbe(NamedTuple):
     """A probe started by :meth:`NullStepControl.prepare`, being computed on the second thread.
 
-    For ``state``, along the unit ``u`` by ``eps`` (rad); ``probe`` gives the chain state there
-    and the potential's gradient at it.
+    For ``state``, along the unit ``u`` (its length follows from ``u`` and the state);
+    ``probe`` gives the chain state there, the potential's gradient at it and the time taken.
     """
 
     state: ChainState
     u: FloatArray
-    eps: float
     probe: Future
 
 
@@ -610,6 +617,12 @@ class NullSpaceLaw(ResolutionLaw):
             self.control.reset()
         self.null_scale = 1.0
 
+    def _gradient(self, state: ChainState) -> FloatArray:
+        """``grad V`` at ``state``, the step control's probe started beside it (if it can be)."""
+        if self.control is not None:
+            self.control.prepare(state)
+        return self.potential.gradient(state)
+
 
 class GradientProjection(NullSpaceLaw):
     """Gradient projection, eq. 11: ``qdot = J+ xdot - null_gain (I - J+ J) grad V``.
@@ -697,9 +710,7 @@ class GradientProjection(NullSpaceLaw):
     def command(self, state: ChainState, xdot: FloatArray, dt: float) -> FloatArray:
         """Eq. 11 at ``state``, its null-space gain bounded by the step control."""
         jac = state.tip_jacobian()
-        if self.control is not None:
-            self.control.prepare(state)
-        grad = self.potential.gradient(state)
+        grad = self._gradient(state)
         ng = self.null_gain
         eps, mu = self.singular_eps, self.damping
         qdot, p, y, sigma2, self.rate = gradient_projection_terms(jac, grad, xdot, ng, eps, mu)

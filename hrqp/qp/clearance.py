@@ -31,7 +31,13 @@ from numpy.typing import NDArray
 from hrqp._numba import B1, BOOL, F1, F2, F3, FLOAT, I1, INT, LIMITS, kernel
 from hrqp._validation import positive
 from hrqp.arm import Arm
-from hrqp.distance import obstacle_balls, point_segment, segment_balls, segment_segment
+from hrqp.distance import (
+    link_obstacle_distance,
+    obstacle_balls,
+    point_segment,
+    segment_balls,
+    segment_segment,
+)
 from hrqp.errors import ParameterError, ShapeError
 from hrqp.kinematics import ChainState
 from hrqp.obstacles import LineCharge, ObstacleSet, PointCharge, VelocityEstimator
@@ -141,15 +147,6 @@ def _split(obs, n_obs) -> tuple[int, int]:
 
 
 @numba.njit(cache=True, inline="always")
-def _pair_distance(points, k, obs, n_obs, o) -> float:
-    """Centre-line distance of link ``k`` of ``points`` and obstacle ``o`` of the rows ``obs``."""
-    m, segments = _split(obs, n_obs)
-    if o < m:
-        return point_segment(points, k, points, k + 1, obs, o)[0]
-    return segment_segment(points, k, points, k + 1, obs, o, obs, o + segments)[0]
-
-
-@numba.njit(cache=True, inline="always")
 def _ball_bounds(link_centres, half, k, centres, halves, radii, out) -> None:
     """``out[k]``: link ``k``'s lower bounds from the balls (a loop the compiler vectorises).
 
@@ -188,7 +185,7 @@ def _surface_distances(points, obs, radii, link_radius, exact_within, out) -> fl
             lower = out[k, o]
             if lower > exact_within and lower > low:
                 continue
-            d = _pair_distance(points, k, obs, n_obs, o) - radii[o] - link_radius
+            d = link_obstacle_distance(points, k, obs, n_obs, o) - radii[o] - link_radius
             out[k, o] = d
             low = min(low, d)
     return low
@@ -429,7 +426,7 @@ def _check_step(
             if bound >= exact_below:
                 low = min(low, bound)
                 continue
-            end = _pair_distance(after, k, moved, n_obs, o) - radii[o] - link_radius
+            end = link_obstacle_distance(after, k, moved, n_obs, o) - radii[o] - link_radius
             low = min(low, end)
             if end < kept_distance(d, d_s):
                 safe = False
@@ -480,13 +477,13 @@ def _path_clear(paths, time, obs, vel, radii, link_radius, d_s) -> tuple[bool, f
         reach = max(travel[k], travel[k + 1])
         for o in range(n_obs):
             size = radii[o] + link_radius
-            start = _pair_distance(paths[0], k, moved, n_obs, o) - size
+            start = link_obstacle_distance(paths[0], k, moved, n_obs, o) - size
             low = min(low, start)
             floor = min(start, d_s) - GUARANTEE_TOL
             if start - reach >= floor:
                 continue
             for r in range(1, n_steps):
-                d = _pair_distance(paths[r], k, moved, n_obs, o) - size
+                d = link_obstacle_distance(paths[r], k, moved, n_obs, o) - size
                 low = min(low, d)
                 if d < floor:
                     return False, low

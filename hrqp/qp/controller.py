@@ -490,10 +490,8 @@ class QPController(NullSpaceLaw):
             self.formulation.scale_demand(self._cap)
 
     def _gradient(self, state: ChainState) -> FloatArray:
-        """``grad V`` at ``state``, checked finite (the step control's probe started beside it)."""
-        if self.control is not None:
-            self.control.prepare(state)
-        grad = self.potential.gradient(state)
+        """``grad V`` at ``state`` (:meth:`NullSpaceLaw._gradient`), checked finite."""
+        grad = super()._gradient(state)
         if not all_finite(grad):
             raise NonFiniteError(
                 "the potential's gradient is not finite (K, the charges or an obstacle state "
