@@ -127,6 +127,8 @@ def link_obstacle_distance(
     is the segment from row ``o`` to row ``o + L``.
     """
     segments = rows.shape[0] - n_obs
+    if not (0 <= k < points.shape[0] - 1 and 0 <= o < n_obs and 0 <= segments <= n_obs):
+        raise ShapeError("k must index a link of points, o an obstacle of rows (M + L = n_obs)")
     if o < n_obs - segments:
         return point_segment(points, k, points, k + 1, rows, o)[0]
     return segment_segment(points, k, points, k + 1, rows, o, rows, o + segments)[0]

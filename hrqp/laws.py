@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from hrqp._validation import all_finite, as_vector, integer, positive, real_number
 from hrqp.arm import Arm
-from hrqp.errors import NonFiniteError, ParameterError, ShapeError
+from hrqp.errors import InputTypeError, NonFiniteError, ParameterError, ShapeError
 from hrqp.kinematics import ChainState
 from hrqp.potentials import Potential
 from hrqp.pseudoinverse import (
@@ -293,6 +293,8 @@ class NullStepControl:
         self.singular_eps, self.damping = singular_eps, damping
         self.probe_every = integer(probe_every, "probe_every", 1)
         self.probe_margin = positive(probe_margin, "probe_margin")
+        if parallel is not None and not isinstance(parallel, bool):
+            raise InputTypeError(f"parallel must be True, False or None, got {parallel!r}")
         self.parallel = parallel
         self._cpus = os.cpu_count() or 1
         self.probe_seconds = 0.0

@@ -160,3 +160,16 @@ def test_obstacle_balls_hold_their_obstacles(rng):
     along = np.linalg.norm(starts + t * (ends - starts) - centres[3:], axis=2)
     assert (along <= halves[3:] * (1 + 1e-12)).all()
     np.testing.assert_allclose(along[[0, -1]], np.broadcast_to(halves[3:], (2, 4)), rtol=1e-12)
+
+
+def test_a_link_obstacle_distance_out_of_range_is_a_shape_error():
+    from hrqp.distance import link_obstacle_distance
+    from hrqp.errors import ShapeError
+
+    chain = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
+    rows = np.array([[0.5, 1.0], [2.0, 1.0], [2.5, 1.0]])  # one point, one segment
+    assert link_obstacle_distance(chain, 0, rows, 2, 0) == pytest.approx(1.0)
+    assert link_obstacle_distance(chain, 1, rows, 2, 1) == pytest.approx(1.0)  # the segment
+    for k, o in ((2, 0), (-1, 0), (0, 2), (0, -1)):
+        with pytest.raises(ShapeError, match="index"):
+            link_obstacle_distance(chain, k, rows, 2, o)

@@ -410,3 +410,13 @@ def test_a_law_probing_on_a_second_thread_can_be_pickled_and_forked():
         child.kill()
     assert child.exitcode == 0
     assert ticks.shape == (30, law.arm.nv + 1)
+
+
+@pytest.mark.parametrize("bad", [1, "yes", 0.5])
+def test_parallel_must_be_true_false_or_none(bad):
+    from hrqp.errors import InputTypeError
+    from hrqp.laws import NullStepControl
+
+    arm = Arm.planar(4, 0.5)
+    with pytest.raises(InputTypeError, match="parallel"):
+        NullStepControl(arm, StiffnessPotential(1.0, np.zeros(4), arm), parallel=bad)
