@@ -56,9 +56,11 @@ __all__ = [
     "LIMITS",
     "MAX_JOBS",
     "READONLY_F1",
+    "SUMS",
     "ColdCompile",
     "finish_cold_compile",
     "kernel",
+    "row_dot",
 ]
 
 FLOAT, INT, BOOL = types.float64, types.int64, types.boolean
@@ -73,6 +75,22 @@ C2 = types.complex128[:, ::1]
 I1, I8, B1 = types.int64[::1], types.int8[::1], types.boolean[::1]
 LIMITS = types.UniTuple(types.float64, 3)
 """The clearance kernels' ``(d_s, d_i, rate)``."""
+
+SUMS = {"reassoc", "contract"}
+"""Fast-math flags for long dot products: reassociation lets the compiler sum in vector lanes
+(about twice as fast over 1000 entries), contraction fuses multiply and add. Neither changes
+how NaN and inf propagate; such a sum differs from a sequential one by rounding only, and is
+the same from run to run on one machine (the compiled code is)."""
+
+
+@numba.njit(cache=True, fastmath=SUMS)
+def row_dot(a, r, v, n) -> float:
+    """``a[r, :n] . v[:n]``, summed in vector lanes (:data:`SUMS`)."""
+    s = 0.0
+    for j in range(n):
+        s += a[r, j] * v[j]
+    return s
+
 
 JOBS_ENV = "HRQP_COMPILE_JOBS"
 """Environment variable: processes that share a cold compilation (``1``: this one alone)."""

@@ -78,6 +78,35 @@ def test_warm_starts_take_few_steps_and_stay_exact(rng):
     assert np.median(steps) <= 2 < cold
 
 
+def test_warm_starts_that_drop_rows_are_daqps_solutions(rng):
+    """Rows of the last active set whose multipliers the new data turns negative leave at once
+    in the warm start; with the box wide (no bound freed) the Gram matrix keeps the others'
+    entries instead of being built again. The solutions are daqp's either way."""
+    dropped = 0
+    for _ in range(60):
+        n, m, k = int(rng.integers(20, 40)), 2, 12
+        form = SparseFormulation(n, m, k, 10.0)
+        jac, rows = rng.normal(size=(m, n)), rng.normal(size=(k, n))
+        grad, xdot = rng.normal(size=n), rng.normal(size=m)
+        wide = np.full(n, 1e3)
+        form.fill(jac, xdot, grad, 100.0, -wide, wide, rows, -1.0 - rng.random(k))
+        solver = ActiveSetSolver()
+        assert solver.solve(form) is not None
+        before = solver.rows
+        h = form.u[form.clearance_rows].copy()
+        slack = before[rng.random(before.size) < 0.5]  # among the first active ones, too
+        h[slack] += rng.uniform(1.0, 5.0, slack.size)
+        before = set(before)
+        form.write_rows(rows, h)
+        z = solver.solve(form)
+        ref = _daqp(form)
+        assert z is not None
+        assert ref is not None
+        np.testing.assert_allclose(z[:n], ref[:n], rtol=0, atol=1e-9)
+        dropped += len(before - set(solver.rows)) > 0
+    assert dropped > 20
+
+
 def test_the_step_budget_hands_a_tick_back():
     form = _random_form(np.random.default_rng(3), degenerate=False)
     assert ActiveSetSolver().solve(form) is not None

@@ -547,7 +547,7 @@ def test_far_pairs_bounded_instead_of_measured_change_no_command(kind, monkeypat
             q = scene.arm.integrate(q, 0.01 * qdot)
         return out
 
-    bounded, measured = run(2.0), run(np.inf)
+    bounded, measured = run(module.EXACT_WITHIN), run(np.inf)
     for (qdot, code, clear), (qdot_ref, code_ref, clear_ref) in zip(bounded, measured, strict=True):
         np.testing.assert_array_equal(qdot, qdot_ref)
         assert code == code_ref

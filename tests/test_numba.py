@@ -1,7 +1,8 @@
-"""The kernels' eager compilation and the cold compilation shared with helper processes."""
+"""The kernels' eager compilation, the cold compilation shared with helper processes, the dot."""
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -13,7 +14,7 @@ import pytest
 
 import hrqp
 from hrqp import _numba
-from hrqp._numba import CLAIMS_ENV, F1, JOBS_ENV, ColdCompile, kernel
+from hrqp._numba import CLAIMS_ENV, F1, JOBS_ENV, ColdCompile, kernel, row_dot
 from hrqp.errors import ParameterError
 
 ROOT = Path(hrqp.__file__).resolve().parent.parent
@@ -91,3 +92,19 @@ def test_a_helper_compiles_only_the_kernels_it_claims(tmp_path):
     assert out.stdout.split() == ["2", "0"]
     cached = {p.name.split("-")[0] for p in cache.rglob("*.nbi")}
     assert cached == {"_validation._finite"}
+
+
+def test_row_dot_is_the_exact_dot_to_rounding_and_keeps_nan_and_inf():
+    """The vector-lane dot product (fast-math reassociation) against an exact sum (math.fsum
+    of the products), at lengths around the lane widths, and NaN/inf still propagate."""
+    rng = np.random.default_rng(5)
+    for n in (0, 1, 3, 4, 5, 7, 8, 9, 31, 1000, 1001):
+        a, v = rng.normal(size=(3, n + 2)), rng.normal(size=n + 2)
+        exact = math.fsum(a[1, j] * v[j] for j in range(n))
+        bound = 2 * n * np.finfo(float).eps * float(np.abs(a[1, :n]) @ np.abs(v[:n])) + 1e-300
+        assert abs(row_dot(a, 1, v, n) - exact) <= bound
+    a, v = np.ones((1, 16)), np.ones(16)
+    v[9] = np.nan
+    assert math.isnan(row_dot(a, 0, v, 16))
+    v[9] = np.inf
+    assert row_dot(a, 0, v, 16) == np.inf

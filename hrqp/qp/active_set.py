@@ -39,7 +39,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from hrqp._numba import B1, F1, F2, FLOAT, I8, INT, kernel
+from hrqp._numba import B1, F1, F2, FLOAT, I8, INT, SUMS, kernel, row_dot
 from hrqp.qp.formulation import INFINITY, SparseFormulation
 
 FloatArray = NDArray[np.float64]
@@ -120,43 +120,12 @@ def _normal(normals, n, m, c, j) -> float:
     return 0.0
 
 
-@numba.njit(cache=True, inline="always")
-def _row_dot(normals, c, v, n) -> float:
-    """``normals[c, :n] . v[:n]`` in four interleaved sums.
-
-    One running sum waits on each addition before the next (a chain of latencies, and no
-    vector instructions: the compiler may not reorder a float sum); four independent ones
-    do not. The order is fixed, so the result is deterministic.
-    """
-    s0 = s1 = s2 = s3 = 0.0
-    j = 0
-    while j + 4 <= n:
-        s0 += normals[c, j] * v[j]
-        s1 += normals[c, j + 1] * v[j + 1]
-        s2 += normals[c, j + 2] * v[j + 2]
-        s3 += normals[c, j + 3] * v[j + 3]
-        j += 4
-    while j < n:
-        s0 += normals[c, j] * v[j]
-        j += 1
-    return (s0 + s1) + (s2 + s3)
-
-
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, fastmath=SUMS)
 def _free_dot(normals, n, m, c, d, hf) -> float:
     """``n_c^T H_F^-1 n_d`` over the free variables (``hf``: ``1/H_jj`` where free, else 0)."""
-    s0 = s1 = s2 = s3 = 0.0
-    j = 0
-    while j + 4 <= n:  # four interleaved sums, as in _row_dot
-        s0 += normals[c, j] * hf[j] * normals[d, j]
-        s1 += normals[c, j + 1] * hf[j + 1] * normals[d, j + 1]
-        s2 += normals[c, j + 2] * hf[j + 2] * normals[d, j + 2]
-        s3 += normals[c, j + 3] * hf[j + 3] * normals[d, j + 3]
-        j += 4
-    while j < n:
-        s0 += normals[c, j] * hf[j] * normals[d, j]
-        j += 1
-    s = (s0 + s1) + (s2 + s3)
+    s = 0.0
+    for j in range(n):
+        s += normals[c, j] * hf[j] * normals[d, j]
     if c == d and c < m:  # a task row's own slacks (+1 and -1)
         s += hf[n + c] + hf[n + m + c]
     return s
@@ -165,7 +134,7 @@ def _free_dot(normals, n, m, c, d, hf) -> float:
 @numba.njit(cache=True, inline="always")
 def _dot_normal(normals, n, m, c, v) -> float:
     """``n_c . v`` for a vector ``v`` over all variables."""
-    s = _row_dot(normals, c, v, n)
+    s = row_dot(normals, c, v, n)
     if c < m:
         s += v[n + c] - v[n + m + c]
     return s
@@ -231,7 +200,7 @@ def _direction(normals, n, m, active, bound, hinv, hf, gram, work, normal, singl
         for j in range(n):  # H_F^-1 n_F, in du for now
             du[j] = hf[j] * normal[j]
         for a in range(p):
-            dw[a] = -_row_dot(normals, active[a], du, n)
+            dw[a] = -row_dot(normals, active[a], du, n)
     if p and not _factor_solve(work, gram, dw[:p]):
         return math.nan
     for j in range(nz):  # normal + N^T dw, in dz for now
@@ -294,7 +263,7 @@ def _most_violated(normals, n, m, k, h, lo, up, z, in_rows, bound, normal) -> tu
     for r in range(k):
         if in_rows[r] or h[r] >= INFINITY:
             continue
-        s = _row_dot(normals, m + r, z, n) - h[r]
+        s = row_dot(normals, m + r, z, n) - h[r]
         if s > worst:
             best, worst = r, s
     for j in range(z.shape[0]):
@@ -382,11 +351,16 @@ def _warm_start(
 
     All constraints whose multiplier the new data makes negative leave at once, and the point
     is recomputed, until none is left (a dual-feasible start). Returns the number of active
-    general constraints, or ``-1`` when the task rows alone are singular.
+    general constraints, or ``-1`` when the task rows alone are singular. Where only rows left
+    (no bound freed, so ``H_F`` is the same), the Gram matrix keeps the rows and columns of
+    those that stay, the same entries a fresh one would compute.
     """
+    keep = np.empty(p, dtype=np.int64)  # each kept constraint's place before the drop
+    rebuild = True
     while True:
-        _free_inverse(bound, hinv, hf)
-        _gram(normals, n, m, active[:p], hf, gram)
+        if rebuild:
+            _free_inverse(bound, hinv, hf)
+            _gram(normals, n, m, active[:p], hf, gram)
         if not _equality_point(
             normals, n, m, active[:p], bound, hinv, c, lo, up, rhs_all, gram, work, z, w, u
         ):
@@ -396,22 +370,40 @@ def _warm_start(
             p = m
             in_rows[:] = False
             bound[:] = FREE
+            rebuild = True
             continue
-        kept, dropped = m, False
+        kept, dropped, freed = m, False, False
         for a in range(m, p):
             if w[a] < 0.0:
                 in_rows[active[a] - m] = False
                 dropped = True
             else:
                 active[kept] = active[a]
+                keep[kept] = a
                 kept += 1
         for j in range(hinv.shape[0]):
             if bound[j] != FREE and u[j] < 0.0:
                 bound[j] = FREE
-                dropped = True
-        p = kept
+                dropped = freed = True
         if not dropped:
-            return p
+            return kept
+        if not freed:
+            _gram_keep(gram, keep, m, kept)
+        rebuild = freed
+        p = kept
+
+
+@numba.njit(cache=True)
+def _gram_keep(gram, keep, m, kept) -> None:
+    """Keep the Gram rows and columns ``keep[m:kept]`` (increasing) after the task's ``m``.
+
+    In place: entry ``(i, j)`` comes from ``(keep[i], keep[j])``, never before it in row-major
+    order, so no entry is overwritten before it is read.
+    """
+    for i in range(kept):
+        src_i = i if i < m else keep[i]
+        for j in range(kept):
+            gram[i, j] = gram[src_i, j if j < m else keep[j]]
 
 
 @numba.njit(cache=True)
@@ -513,7 +505,7 @@ def _task_residual_within(z, normals, xdot, n, m, tol) -> bool:
         scale = max(scale, abs(xdot[i]))
     bound = tol * (1.0 + scale)
     for i in range(m):
-        r = _row_dot(normals, i, z, n) + z[n + i] - z[n + m + i] - xdot[i]
+        r = row_dot(normals, i, z, n) + z[n + i] - z[n + m + i] - xdot[i]
         if abs(r) > bound:
             return False
     return True

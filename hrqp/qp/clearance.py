@@ -28,7 +28,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from hrqp._numba import B1, BOOL, F1, F2, F3, FLOAT, I1, INT, LIMITS, kernel
+from hrqp._numba import B1, BOOL, F1, F2, F3, FLOAT, I1, INT, LIMITS, kernel, row_dot
 from hrqp._validation import positive
 from hrqp.arm import Arm
 from hrqp.distance import (
@@ -76,7 +76,7 @@ SLACK = 0.25
 """Fraction of a pair's damper rate (approach allowed, or recovery) by which its true distance
 may miss the damper's promise before its row is corrected."""
 
-EXACT_WITHIN = 2.0
+EXACT_WITHIN = 1.0
 """Multiple of ``d_i`` within which every pair's distance is measured exactly each tick; beyond,
 a pair far from the nearest gets a lower bound (its requirement there does not depend on it)."""
 
@@ -234,15 +234,25 @@ def _select_pairs(dist, d_i, select, memory, out) -> int:
 
 
 @numba.njit(cache=True)
-def _joint_row(axes, revolute, points, k, u, x, normal, planar, row) -> None:
+def _joint_row(axes, revolute, rigid, points, k, u, x, normal, planar, row) -> None:
     """``row = grad_q d`` of a pair: the closest point ``x`` on link ``k`` moving along ``n``.
 
     Joints ``j <= k`` move link ``k`` rigidly (a revolute joint ``k`` turns it about its start,
     a prismatic one slides its own origin with it), so joint ``j`` moves ``x`` by
     ``omega_j x (x - o_j)`` or by its axis. A prismatic joint ``k + 1`` slides the link's end
     alone (the link stretches): ``u`` times its axis, ``u`` the link parameter of ``x``.
+    ``rigid``: every joint is revolute.
     """
     row[:] = 0.0
+    if planar and rigid:  # the common chain, in a loop without branches
+        x0, x1, n0, n1 = x[0], x[1], normal[0], normal[1]
+        for j in range(k + 1):
+            r0 = x0 - points[j, 0]
+            r1 = x1 - points[j, 1]
+            g0 = axes[j, 0] * r0 - axes[j, 1] * r1
+            g1 = axes[j, 0] * r1 + axes[j, 1] * r0
+            row[j] = g0 * n0 + g1 * n1
+        return
     for j in range(min(k + 2, row.shape[0])):
         if not revolute[j]:
             s = 0.0
@@ -279,6 +289,7 @@ def _fill_rows(
     d_s, d_i, rate = limits
     n_obs = dist.shape[1]
     dim = points.shape[1]
+    rigid = np.all(revolute)
     x, c, v, normal = np.empty(dim), np.empty(dim), np.empty(dim), np.empty(dim)
     inward = np.empty(dim)
     for r in range(first, count):
@@ -298,7 +309,7 @@ def _fill_rows(
             inward[i] = -normal[i]
         # -grad_q d along the normal is grad_q d along -normal, to the last bit (negation is
         # exact): the row comes out negated without a pass over it
-        _joint_row(axes, revolute, points, k, u, x, inward, planar, G[r])
+        _joint_row(axes, revolute, rigid, points, k, u, x, inward, planar, G[r])
         d = dist[k, o]
         base[r] = (d - _required(d, d_s, d_i, rate * dt)) / dt + approach
         # The pre-tightening never asks more than the row's own demand or standing still,
@@ -432,9 +443,7 @@ def _check_step(
                 safe = False
             predicted = end
             if r >= 0:
-                grad_dot = 0.0
-                for j in range(G.shape[1]):
-                    grad_dot -= G[r, j] * qdot[j]
+                grad_dot = -row_dot(G, r, qdot, G.shape[1])
                 approach = base[r] - (d - need) / dt
                 predicted = d + dt * (grad_dot + approach)
                 gathered[p] = max(gathered[p], predicted - end)

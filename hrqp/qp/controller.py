@@ -31,7 +31,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hrqp._numba import A1, A2, F1, kernel
+from hrqp._numba import A1, A2, F1, kernel, row_dot
 from hrqp._validation import all_finite, as_vector, positive
 from hrqp.arm import Arm
 from hrqp.errors import NonFiniteError
@@ -875,9 +875,7 @@ def _tight_rows(G, h, qdot) -> int:
     for r in range(G.shape[0]):
         if not math.isfinite(h[r]):
             continue
-        lhs = 0.0
-        for j in range(qdot.shape[0]):
-            lhs += G[r, j] * qdot[j]
+        lhs = row_dot(G, r, qdot, qdot.shape[0])
         if lhs >= h[r] - _BINDING_ABS - _BINDING_REL * abs(h[r]):
             count += 1
     return count

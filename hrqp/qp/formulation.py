@@ -175,6 +175,11 @@ class SparseFormulation:
     active-set steps (:mod:`hrqp.qp.active_set`), whose loops run along a constraint. In a
     large block its rows past the last used one are not written and may hold an earlier
     tick's values: they are unused (``h = +inf``), and the steps never read them.
+
+    :meth:`fill` and :meth:`write_rows` write ``normals`` only; the transposed copy into the
+    column block, strided and most of the writing at large ``nv``, is made when ``A`` is
+    next read (:attr:`A_data`, :attr:`column_block`): the active-set steps answer most ticks
+    without OSQP, which alone reads ``A``.
     """
 
     def __init__(
@@ -197,15 +202,16 @@ class SparseFormulation:
         self.row_slack_rows = slice(m + n + 2 * m + k, self.nc)
         per_col = m + 1 + k
         self.indices, self.indptr = _pattern(n, m, k, e)
-        self.A_data = np.zeros(self.indices.size)
-        self.column_block = self.A_data[: n * per_col].reshape(n, per_col)
-        self.column_block[:, m] = 1.0
-        tail = self.A_data[n * per_col :].reshape(2 * m + e, 2)
+        self._A_data = np.zeros(self.indices.size)
+        self._column_block = self._A_data[: n * per_col].reshape(n, per_col)
+        self._column_block[:, m] = 1.0
+        tail = self._A_data[n * per_col :].reshape(2 * m + e, 2)
         tail[:m] = [1.0, 1.0]
         tail[m : 2 * m] = [-1.0, 1.0]
         tail[2 * m :] = [-1.0, 1.0]
-        self.jac_block = self.column_block[:, :m]  # J.T
-        self.row_block = self.column_block[:, m + 1 :]  # G.T
+        self._jac_block = self._column_block[:, :m]  # J.T
+        self._row_block = self._column_block[:, m + 1 :]  # G.T
+        self._stale = False  # normals hold values the column block does not yet
         # The same normals row by row, for the active-set steps (their loops run along a
         # constraint; the column block is OSQP's, strided that way).
         self.normals = np.zeros((m + k, n))
@@ -234,9 +240,41 @@ class SparseFormulation:
         self._rho: float | None = None  # the rho in _slack_cost (fill is its only writer)
         # Large blocks: fill copies only the rows up to the last one in use (the transposed copy
         # into the strided block is most of fill's cost at large N) and zeroes those it wrote
-        # before; rows from _written on are zero.
+        # before; rows from _written on are zero, rows of normals from _rows_end on unused.
         self._prefix_copy = n * k >= PREFIX_COPY_MIN
         self._written = k
+        self._rows_end = k
+
+    @property
+    def A_data(self) -> FloatArray:  # noqa: N802 (the matrix is A, as in OSQP)
+        """The values of ``A`` in CSC order (the pattern's :attr:`indices`, :attr:`indptr`)."""
+        self._sync_columns()
+        return self._A_data
+
+    @property
+    def column_block(self) -> FloatArray:
+        """``(nv, m + 1 + K)``: column ``j``'s values ``[J[:, j], 1, G[:, j]]``, a view of A."""
+        self._sync_columns()
+        return self._column_block
+
+    @property
+    def row_block(self) -> FloatArray:
+        """``G.T`` as ``A`` stores it, ``(nv, K)`` (zero past the last used row, large blocks)."""
+        self._sync_columns()
+        return self._row_block
+
+    def _sync_columns(self) -> None:
+        """Copy ``normals`` into the column block, transposed, if it changed since."""
+        if not self._stale:
+            return
+        self._stale = False
+        self._jac_block[...] = self.normals[: self.m].T
+        end = self._rows_end
+        if end:
+            self._row_block[:, :end] = self._row_normals[:end].T
+        if self._written > end:
+            self._row_block[:, end : self._written] = 0.0
+        self._written = end
 
     def fill(
         self,
@@ -275,8 +313,8 @@ class SparseFormulation:
         ``fill`` owns the data: it skips writes of values it wrote last time and knows to be
         unchanged (``rho``, the zero rows of a large block).
         """
-        self.jac_block[...] = jacobian.T
         self.normals[: self.m] = jacobian
+        self._stale = True
         self.gradient_term[...] = gradient_term
         if rho != self._rho:  # constant in a controller: written once
             self._slack_cost[...] = rho
@@ -307,18 +345,15 @@ class SparseFormulation:
         h = self._rows_upper
         np.minimum(rows_upper, INFINITY, out=h)
         if self._prefix_copy:
-            # Past the last used row, write zeros only where fill wrote values before.
             used = (h < INFINITY).nonzero()[0]
             end = int(used[-1]) + 1 if used.size else 0
             if end:
-                self.row_block[:, :end] = rows[:end].T
                 self._row_normals[:end] = rows[:end]
-            if self._written > end:
-                self.row_block[:, end : self._written] = 0.0
-            self._written = end
         else:
-            self.row_block[...] = rows.T
+            end = self.k
             self._row_normals[...] = rows
+        self._rows_end = end
+        self._stale = True
 
     def used_rows(self) -> IntArray:
         """Indices (within the ``K`` general rows) of the rows with a finite upper bound.
@@ -336,14 +371,15 @@ class SparseFormulation:
         states the same QP when the rows left out are unused (:meth:`used_rows`).
         """
         m = self.m
-        other.column_block[:, : m + 1] = self.column_block[:, : m + 1]
+        columns = self.column_block
+        other._column_block[:, : m + 1] = columns[:, : m + 1]
         k = other.k
         if k:
             if rows[k - 1] == k - 1:  # the first k rows (sorted, distinct): plain slices
-                other.row_block[...] = self.row_block[:, :k]
+                other._row_block[...] = columns[:, m + 1 : m + 1 + k]
                 other._rows_upper[...] = self._rows_upper[:k]
             else:
-                other.row_block[...] = self.row_block[:, rows]
+                other._row_block[...] = columns[:, m + 1 + rows]
                 other._rows_upper[...] = self._rows_upper[rows]
         other.q[:] = self.q
         base = self._base
