@@ -537,16 +537,18 @@ class QPController(NullSpaceLaw):
         np.copyto(form.box, self._qp_free)
         lower, upper = self._write_box(state, dt, form.box)
         G, h = self.rows(state, dt)
-        # the step control last: a probe on the second thread has had the box and rows' time
-        gradient_term = self._null_gradient(state, jac, grad, dt)
-        form.fill(jac, xdot, gradient_term, self.slack_l1, lower, upper, G, h)
-        self._predict_cap()
+        # The step control last, its term written into the filled QP: a probe on the second
+        # thread has had the box, the rows and the filling's time.
+        form.fill(jac, xdot, grad, self.slack_l1, lower, upper, G, h)
         self._lower, self._upper = lower, upper
         budget = dt if self.time_budget is None else self.time_budget
         if budget != self._budget:
             self._budget = budget
             for backend in self._backends():
                 backend.set_time_limit(budget)
+        gradient_term = self._null_gradient(state, jac, grad, dt)
+        form.gradient_term[...] = gradient_term
+        self._predict_cap()
         tick = _Tick(budget, (jac, xdot, gradient_term))
         outcome, code = self._solve_tick(state, dt, tick)
         qdot = outcome.qdot
