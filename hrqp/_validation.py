@@ -59,6 +59,14 @@ def all_finite(arr: FloatArray) -> bool:
 
 def as_vector(value: ArrayLike, size: int, name: str) -> FloatArray:
     """Return ``value`` as a finite float vector of length ``size`` or raise a typed error."""
+    # the hot path's own arrays: one compiled check (ravel: a contiguous copy of a view)
+    if (
+        type(value) is np.ndarray
+        and value.dtype is _F64
+        and value.shape == (size,)
+        and _finite(value if value.flags.c_contiguous else value.ravel())
+    ):
+        return value
     arr = real_array(value, name)
     if arr.shape != (size,):
         raise ShapeError(f"{name} must have shape ({size},), got {arr.shape}")

@@ -274,11 +274,10 @@ class _FieldKey(NamedTuple):
     """Everything one field evaluation depends on, as bytes (compared, never read back)."""
 
     points: bytes
-    obstacle_points: bytes
-    point_charges: bytes
-    seg_starts: bytes
-    seg_ends: bytes
-    seg_charges: bytes
+    obstacle_positions: bytes
+    """The point obstacles, then the segments' starts and ends (:attr:`ObstacleSet.positions`)."""
+    obstacle_charges: bytes
+    """The point charges, then the segments' (:attr:`ObstacleSet.charges`)."""
     link_charge: bytes
     k: float
 
@@ -367,11 +366,8 @@ class ElectricPotential(Potential):
         obs = self.obstacles
         return _FieldKey(
             state.points.tobytes(),
-            obs.points.tobytes(),
-            obs.point_charges.tobytes(),
-            obs.seg_starts.tobytes(),
-            obs.seg_ends.tobytes(),
-            obs.seg_charges.tobytes(),
+            obs.positions.tobytes(),
+            obs.charges.tobytes(),
             self.link_charge.tobytes(),
             self.k,
         )
@@ -386,7 +382,7 @@ class ElectricPotential(Potential):
         if not self._rigid:
             return None
         plan = self._plan
-        constants = (key.point_charges, key.link_charge, key.k)
+        constants = (key.obstacle_charges, key.link_charge, key.k)
         if plan is None or plan.constants != constants:
             chain = coulomb.RigidChain.build(
                 self._lengths, self.link_charge, self.k, self.obstacles.point_charges

@@ -440,7 +440,7 @@ class NullStepControl:
         if kappa is None:
             kappa = self.estimate(state, split.p)
             settled = abs(kappa - self._last.kappa) <= SETTLED * kappa  # False after a NaN
-            self._last = now._replace(kappa=kappa, settled=settled)
+            self._last = _Probe(kappa, now.distance, now.force, now.sigma2, 0, settled)
         self.curvature = kappa
         step = gain * dt * kappa
         return 1.0 if step <= self.limit else self.limit / step
@@ -468,7 +468,7 @@ class NullStepControl:
         # room / (g dt kappa) times below the margin, the value serves as many times longer
         if not (gain_dt * kappa <= room and gain_dt * kappa * (last.age + 1) <= room * skips):
             return None
-        self._last = last._replace(age=last.age + 1)
+        self._last = _Probe(last.kappa, last.distance, last.force, last.sigma2, last.age + 1, True)
         return kappa
 
 

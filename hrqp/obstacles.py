@@ -355,6 +355,8 @@ class ObstacleSet:
     positions, velocities
         The points, segment starts and segment ends (and their velocities) as one flat
         ``((M + 2 L) d,)`` view each, in that order.
+    charges
+        :attr:`point_charges` then :attr:`seg_charges`, one ``(M + L,)`` view.
     position_rows
         :attr:`positions` as ``(M + 2 L, d)`` rows: point ``o`` is row ``o``, segment ``j``
         runs from row ``M + j`` to row ``M + L + j``.
@@ -397,6 +399,7 @@ class ObstacleSet:
         vel = [p.reshape(-1, d) for p in part[3:6]]
         self.point_velocities, self.seg_start_velocities, self.seg_end_velocities = vel
         self.point_charges, self.seg_charges, self.point_radii, self.seg_radii = part[6:]
+        self.charges = self._buffer[offsets[6] : offsets[8]]
         positions_end = (m + ends) * d
         self.positions = self._buffer[:positions_end]
         self.velocities = self._buffer[positions_end : 2 * positions_end]

@@ -242,14 +242,29 @@ def null_project(jac, v, eps, mu_max):
     return _split(jac, v, eps, mu_max)[0]
 
 
-@kernel((A2, F1, F1, FLOAT, FLOAT))
-def probe_direction(jac, previous, p, eps, mu_max):
+# The public functions below allocate their result arrays and pass them to their kernels: an
+# array a kernel returns costs about a microsecond more to hand back to Python (numba's boxing)
+# than one it fills, and each of these runs once or twice a tick.
+
+_EMPTY = np.empty(0)
+
+
+def probe_direction(
+    jac: FloatArray, previous: FloatArray, p: FloatArray, eps: float, mu_max: float
+) -> FloatArray:
     """The unit null-space direction a curvature probe takes (empty: none).
 
     ``previous`` projected onto the null space if that keeps a squared norm above ``1e-6``
     (it is a unit vector: the last probe's direction), else ``p`` itself; normalised. Empty
     where that direction is zero.
     """
+    u = np.empty(p.shape[0])
+    return u if _probe_direction(jac, previous, p, eps, mu_max, u) else _EMPTY
+
+
+@kernel((A2, F1, F1, FLOAT, FLOAT, F1))
+def _probe_direction(jac, previous, p, eps, mu_max, out) -> bool:
+    """:func:`probe_direction` into ``out``; whether there is a direction."""
     if p.shape[0] != jac.shape[1]:
         raise ShapeError("p must have one value per column of the Jacobian")
     u = p
@@ -259,23 +274,40 @@ def probe_direction(jac, previous, p, eps, mu_max):
             u = kept
     norm = math.sqrt(u @ u)
     if not norm > 0.0:
-        return np.empty(0)
-    return u / norm
+        return False
+    for j in range(u.shape[0]):
+        out[j] = u[j] / norm
+    return True
 
 
-@kernel((A2, A2, F1, F1, FLOAT, FLOAT, FLOAT))
-def probe_response(jac, jac_probe, grad_probe, p, step, eps, mu_max):
+def probe_response(
+    jac: FloatArray,
+    jac_probe: FloatArray,
+    grad_probe: FloatArray,
+    p: FloatArray,
+    step: float,
+    eps: float,
+    mu_max: float,
+) -> tuple[FloatArray, float]:
     """``w = P (P_probe grad_probe - p) / step`` and ``|w|``: a probe's null-space response.
 
     ``P`` and ``P_probe`` are the damped null-space projectors at the state and at the probe
     ``step`` along a unit direction away; ``p`` the projected gradient at the state.
     """
+    w = np.empty(p.shape[0])
+    return w, _probe_response(jac, jac_probe, grad_probe, p, step, eps, mu_max, w)
+
+
+@kernel((A2, A2, F1, F1, FLOAT, FLOAT, FLOAT, F1))
+def _probe_response(jac, jac_probe, grad_probe, p, step, eps, mu_max, out) -> float:
+    """:func:`probe_response`'s ``w`` into ``out``; returns ``|w|``."""
     if jac_probe.shape != jac.shape or p.shape[0] != jac.shape[1]:
         raise ShapeError("jac_probe must have jac's shape, p one value per column")
     p_probe = _split(jac_probe, grad_probe, eps, mu_max)[0]
     diff = (p_probe - p) / step
     w = _split(jac, diff, eps, mu_max)[0]
-    return w, math.sqrt(w @ w)
+    out[:] = w
+    return math.sqrt(w @ w)
 
 
 @numba.njit(cache=True)
@@ -297,19 +329,30 @@ def sigma_min_squared(jac):
     return _gram_min(jac)
 
 
-@kernel((A2, F1, FLOAT, FLOAT))
-def null_split(jac, v, eps, mu_max):
+def null_split(
+    jac: FloatArray, v: FloatArray, eps: float, mu_max: float
+) -> tuple[FloatArray, FloatArray, float]:
     """``(p, y, s)``: ``v = p + J^T y``, ``p = (I - J+ J) v``, ``y = (J J^T + mu^2 I)^-1 J v``.
 
     For a gradient ``v = grad V``, ``y`` is the task-space force ``lambda`` that balances it;
     ``s`` is ``sigma_min(J)^2``, the smallest eigenvalue of ``J J^T``.
     """
+    p, y = np.empty(v.shape[0]), np.empty(jac.shape[0])
+    return p, y, _null_split(jac, v, eps, mu_max, p, y)
+
+
+@kernel((A2, F1, FLOAT, FLOAT, F1, F1))
+def _null_split(jac, v, eps, mu_max, p_out, y_out) -> float:
+    """:func:`null_split` into ``p_out`` and ``y_out``; returns ``s``."""
     p, y, sigma2 = _split(jac, v, eps, mu_max)
-    return p, y[:, 0].copy(), sigma2
+    p_out[:] = p
+    y_out[:] = y[:, 0]
+    return sigma2
 
 
-@kernel((A2, F1, F1, FLOAT, FLOAT, FLOAT))
-def gradient_projection_terms(jac, grad, xdot, gain, eps, mu_max):
+def gradient_projection_terms(
+    jac: FloatArray, grad: FloatArray, xdot: FloatArray, gain: float, eps: float, mu_max: float
+) -> tuple[FloatArray, FloatArray, FloatArray, float, float]:
     """Eq. 11's command and its null-space term, from one solve with two right-hand sides.
 
     Returns ``(qdot, p, y, s, rate)``: ``qdot = J+ xdot - gain (I - J+ J) grad``, computed as
@@ -318,6 +361,15 @@ def gradient_projection_terms(jac, grad, xdot, gain, eps, mu_max):
     damped ``G = J J^T + mu^2 I``; ``s = sigma_min(J)^2``, which the damping found; and
     ``rate = max_j |qdot_j|``.
     """
+    m, n = jac.shape
+    qdot, p, y = np.empty(n), np.empty(n), np.empty((m, 2))
+    sigma2, rate = _gradient_projection_terms(jac, grad, xdot, gain, eps, mu_max, qdot, p, y)
+    return qdot, p, y, sigma2, rate
+
+
+@kernel((A2, F1, F1, FLOAT, FLOAT, FLOAT, F1, F1, F2))
+def _gradient_projection_terms(jac, grad, xdot, gain, eps, mu_max, qdot, p, y_out):
+    """:func:`gradient_projection_terms` into ``qdot``, ``p`` and ``y_out``; ``(s, rate)``."""
     m, n = jac.shape
     if grad.shape[0] != n or xdot.shape[0] != m:
         raise ShapeError("grad must have one value per column of the Jacobian, xdot one per row")
@@ -330,15 +382,14 @@ def gradient_projection_terms(jac, grad, xdot, gain, eps, mu_max):
         rhs[a, 1] = total
     y, sigma2 = _solve_sigma(jac, rhs, eps, mu_max)
     zeros = np.zeros(n)
-    qdot = np.empty(n)
     _minus_jt(zeros, jac, y, 0, -1.0, qdot)
     rate = 0.0
     for j in range(n):
         qdot[j] -= gain * grad[j]
         rate = max(rate, abs(qdot[j]))
-    p = np.empty(n)
     _minus_jt(grad, jac, y, 1, 1.0, p)
-    return qdot, p, y, sigma2, rate
+    y_out[:] = y
+    return sigma2, rate
 
 
 REORTHOGONALIZE = 0.7

@@ -520,9 +520,8 @@ def _dual_active_set(normals, xdot, h, g, lo_q, up_q, rho, w_slack, in_rows, bou
     that fixes or frees a variable is a rank-one change, a row that joins or leaves one row
     and column), so that a step costs ``O(nz p)``, not ``O(nz p^2)``.
 
-    Returns (status, steps, multipliers): ``z`` is the solution when status is
-    :data:`CONVERGED`; the multipliers are the task's, then the active rows' (in ``in_rows``
-    order), then the bounds', for a warm start of another solver.
+    Returns (status, steps): ``z`` is the solution when status is :data:`CONVERGED` (the
+    multipliers stay inside: an array handed back to Python costs a microsecond).
     """
     n, m, k = g.shape[0], xdot.shape[0], h.shape[0]
     nz, cap = n + 2 * m, m + k
@@ -538,7 +537,7 @@ def _dual_active_set(normals, xdot, h, g, lo_q, up_q, rho, w_slack, in_rows, bou
         z, w, u,
     )  # fmt: skip
     if p < 0:
-        return SINGULAR, 0, w
+        return SINGULAR, 0
     steps = 0
     while True:  # additions, each by full or partial steps
         added, violation = _most_violated(normals, n, m, k, h, lo, up, z, in_rows, bound, normal)
@@ -547,25 +546,25 @@ def _dual_active_set(normals, xdot, h, g, lo_q, up_q, rho, w_slack, in_rows, bou
             # The task equality is kept only through the factorisations: an ill-conditioned
             # one gives no exact point.
             if not _task_residual_within(z, normals, xdot, n, m, PRIMAL_TOL):
-                return SINGULAR, steps, w
-            return CONVERGED, steps, w
+                return SINGULAR, steps
+            return CONVERGED, steps
         grown = 0.0  # the new constraint's multiplier
         while True:
             steps += 1
             if steps > max_steps:
-                return OVER_BUDGET, steps, w
+                return OVER_BUDGET, steps
             single = added - k if added >= k else -1
             along = _direction(
                 normals, n, m, active[:p], bound, hinv, hf, gram, work, normal, single, dz, dw, du
             )
             if math.isnan(along):
-                return SINGULAR, steps, w
+                return SINGULAR, steps
             full, partial, drop = _step_lengths(
                 violation, along, normal, hinv, m, p, bound, w, dw, u, du
             )
             step = min(full, partial)
             if step == math.inf:
-                return INFEASIBLE, steps, w
+                return INFEASIBLE, steps
             for j in range(nz):
                 z[j] += step * dz[j]
                 u[j] += step * du[j]
@@ -670,7 +669,7 @@ class ActiveSetSolver:
         n, m = form.nv, form.m
         z = np.zeros(form.nz)
         start = time.perf_counter()
-        self.status, self.iterations, _ = _dual_active_set(
+        self.status, self.iterations = _dual_active_set(
             form.normals, form.u[:m], form.u[form.clearance_rows], form.gradient_term,
             form.box_lower, form.box_upper, float(form.q[n]), float(form.P_diag[n]),
             self._rows, self._bound, self._step_budget(), z,

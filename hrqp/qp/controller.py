@@ -174,6 +174,10 @@ class _Outcome(NamedTuple):
     solver: str
     check: StepCheck
 
+    def checked(self, check: StepCheck) -> _Outcome:
+        """The same answer with ``check`` (``_replace``, at half its cost)."""
+        return _Outcome(self.qdot, self.raw, self.result, self.solver, check)
+
 
 _NO_CHECK = StepCheck(True, False, math.inf, 0)
 
@@ -460,7 +464,7 @@ class QPController(NullSpaceLaw):
         if capped.qdot is None:
             return solved
         tick.stages.append("capped")
-        return capped._replace(check=solved.check)
+        return capped.checked(solved.check)
 
     def _solve_in_box(self, box_scale: float, tick: _Tick) -> _Outcome:
         """Solve with the box shrunk by ``box_scale`` towards its point nearest zero.
@@ -654,7 +658,7 @@ class QPController(NullSpaceLaw):
             if solved.qdot is None:
                 return best or solved
             found = self._capped_solve(state, solved, dt, tick)
-            found = found._replace(check=self._check(state, found.qdot, dt))
+            found = found.checked(self._check(state, found.qdot, dt))
             if best is None or _better(found.check, best.check):
                 best = found
             else:
