@@ -40,6 +40,7 @@ from hrqp.errors import ParameterError, ShapeError
 from hrqp.frames import ChainFrame, FramePose, frame_pose, frame_pose_from_rotations
 
 FloatArray = NDArray[np.float64]
+_F64 = np.dtype(np.float64)
 ComplexArray = NDArray[np.complex128]
 BoolArray = NDArray[np.bool_]
 
@@ -202,7 +203,8 @@ class ChainState:
 
         The largest row norm of :meth:`point_velocities`, in one compiled pass.
         """
-        qdot = np.ascontiguousarray(qdot, dtype=np.float64)
+        if not (type(qdot) is np.ndarray and qdot.dtype is _F64 and qdot.flags.c_contiguous):
+            qdot = np.ascontiguousarray(qdot, dtype=np.float64)
         if qdot.shape != self.theta.shape:
             raise ShapeError(f"qdot must have shape {self.theta.shape}, got {qdot.shape}")
         return self._kernel.max_point_speed(self, qdot)

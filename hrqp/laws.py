@@ -154,8 +154,8 @@ class ResolutionLaw(ABC):
 
     def limit_step(self, state: ChainState, qdot: FloatArray, dt: float) -> FloatArray:
         """Scale ``qdot`` so that no chain point moves farther than allowed in one tick."""
-        scale = self.step_scale(state, qdot, dt)
-        return qdot if scale == 1.0 else qdot * scale
+        room = self.step_room(state, qdot, dt)
+        return qdot if not room < 1.0 else qdot * room  # as min(1, room): NaN keeps qdot
 
     def step_scale(self, state: ChainState, qdot: FloatArray, dt: float) -> float:
         """The factor in ``(0, 1]`` that keeps every chain point's travel in one tick allowed."""
@@ -457,13 +457,13 @@ class NullStepControl:
         if last.age + 1 > MAX_STRETCH * skips or not last.settled:
             return None
         kappa = last.kappa
-        for then, current, power in (
-            (last.distance, now.distance, 3),
-            (now.force, last.force, 1),
-            (last.sigma2, now.sigma2, 1),
-        ):
-            if current < then:  # grown closer, larger or nearer singular: scaled up
-                kappa *= (then / current) ** power if current > 0.0 else math.inf
+        # grown closer, larger or nearer singular: scaled up
+        if now.distance < last.distance:
+            kappa *= _growth(last.distance, now.distance, 3)
+        if last.force < now.force:
+            kappa *= _growth(now.force, last.force, 1)
+        if now.sigma2 < last.sigma2:
+            kappa *= _growth(last.sigma2, now.sigma2, 1)
         room = self.probe_margin * self.limit
         # room / (g dt kappa) times below the margin, the value serves as many times longer
         if not (gain_dt * kappa <= room and gain_dt * kappa * (last.age + 1) <= room * skips):
@@ -525,8 +525,13 @@ MAX_STRETCH = 4
 _NO_DIRECTION = np.empty(0)
 
 
+def _growth(then: float, current: float, power: int) -> float:
+    """``(then / current)^power`` for ``current < then``, infinite at zero."""
+    return (then / current) ** power if current > 0.0 else math.inf
+
+
 def _norm(v: FloatArray) -> float:
-    return math.sqrt(float(v @ v))
+    return math.sqrt(v.dot(v))  # the bits of float(v @ v), at half the cost
 
 
 def make_null_step_control(law: ResolutionLaw, limit: float | str | None) -> NullStepControl | None:
