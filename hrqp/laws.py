@@ -348,9 +348,11 @@ class NullStepControl:
         u, eps = step
         # chosen by time, a probe that the second thread has not started on (the machine's
         # other work took its CPU) would only be waited for: it is evaluated here instead
-        taken = pending is not None and np.array_equal(pending.u, u)
-        if taken and (self.parallel or not pending.probe.cancel()):
-            probe, gradient, self.probe_seconds = pending.probe.result()
+        found = None
+        if pending is not None and (self.parallel or not pending.probe.cancel()):
+            found = pending.probe.result()
+        if found is not None and np.array_equal(found[0], u):
+            _, probe, gradient, self.probe_seconds = found
             self.parallel_probes += 1
         else:
             probe, gradient, self.probe_seconds = self._probe_at(state, eps * u)
@@ -366,22 +368,36 @@ class NullStepControl:
         After a tick that probed (:meth:`in_parallel`), the direction is the last probe's
         projected onto the null space at ``state`` (:func:`probe_direction` takes it whenever
         that keeps a squared norm above ``1e-6``, whatever the gradient): the probe's state is
-        known before the gradient at ``state``. Call before the tick's own gradient.
+        known before the gradient at ``state``. Call before the tick's own gradient, after
+        the state's tip Jacobian (the second thread reads it).
         """
         self._take_pending(None)
         if not (self.probed and self._probe is not None and self.in_parallel()):
             return
-        jac = state.tip_jacobian()
-        unknown = np.zeros(jac.shape[1])  # the gradient's part: only the kept direction starts
-        step = self._probe_step(state, jac, self._probe, unknown)
-        if step is None:
-            return
-        u, eps = step
         if self._worker_pid != os.getpid():  # none yet, or the parent's, gone in a fork
             self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hrqp-probe")
             self._worker_pid = os.getpid()
-        probe = self._worker.submit(self._probe_at, state, eps * u)
-        self._pending = _PendingProbe(state, u, probe)
+        probe = self._worker.submit(self._kept_probe, state, self._probe)
+        self._pending = _PendingProbe(state, probe)
+
+    def _kept_probe(
+        self, state: ChainState, previous: FloatArray
+    ) -> tuple[FloatArray, ChainState, FloatArray, float] | None:
+        """The probe along ``previous`` kept in the null space (on the second thread).
+
+        Its unit direction, then :meth:`_probe_at`'s state, gradient and time; ``None`` where
+        the kept direction is too short to be taken whatever the gradient (the tick then
+        probes along its own).
+        """
+        jac = state.tip_jacobian()
+        unknown = np.zeros(jac.shape[1])  # the gradient's part: only the kept direction starts
+        step = self._probe_step(state, jac, previous, unknown)
+        if step is None:
+            return None
+        u, eps = step
+        probe, gradient, seconds = self._probe_at(state, eps * u)
+        probe.tip_jacobian()  # cached in the probe's state, for the tick's response
+        return u, probe, gradient, seconds
 
     def __getstate__(self) -> dict:
         """Pickled without the second thread (a copy starts its own)."""
@@ -500,12 +516,11 @@ class _Probe(NamedTuple):
 class _PendingProbe(NamedTuple):
     """A probe started by :meth:`NullStepControl.prepare`, being computed on the second thread.
 
-    For ``state``, along the unit ``u`` (its length follows from ``u`` and the state);
-    ``probe`` gives the chain state there, the potential's gradient at it and the time taken.
+    For ``state``; ``probe`` gives :meth:`NullStepControl._kept_probe`'s direction, chain
+    state, gradient and time (or ``None``).
     """
 
     state: ChainState
-    u: FloatArray
     probe: Future
 
 
