@@ -17,6 +17,9 @@ when ``hrqp``'s import ends (:func:`finish_cold_compile`), or compiled here wher
 failed: every kernel is compiled by then, as on one core. ``HRQP_COMPILE_JOBS`` sets ``jobs``
 (default: the CPUs this process may run on, at most :data:`MAX_JOBS`; ``1`` compiles in this
 process alone).
+
+Shared with the kernels: their argument types, and :func:`row_dot`, the long dot product summed
+in vector lanes (:data:`SUMS`).
 """
 
 from __future__ import annotations
