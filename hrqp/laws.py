@@ -157,10 +157,6 @@ class ResolutionLaw(ABC):
         room = self.step_room(state, qdot, dt)
         return qdot if not room < 1.0 else qdot * room  # as min(1, room): NaN keeps qdot
 
-    def step_scale(self, state: ChainState, qdot: FloatArray, dt: float) -> float:
-        """The factor in ``(0, 1]`` that keeps every chain point's travel in one tick allowed."""
-        return min(1.0, self.step_room(state, qdot, dt))
-
     def step_room(self, state: ChainState, qdot: FloatArray, dt: float) -> float:
         """How many times the step ``dt qdot`` fits in the travel allowed (``inf``: no cap).
 

@@ -233,6 +233,19 @@ def _select_pairs(dist, d_i, select, memory, out) -> int:
     return close.size
 
 
+@numba.njit(cache=True, inline="always")
+def _planar_turn(axes, points, j, x0, x1, n0, n1) -> float:
+    """Revolute joint ``j``'s entry in the plane: ``(omega_j x (x - o_j)) . n``.
+
+    ``omega x r = (a_x r_x - a_y r_y, a_x r_y + a_y r_x)`` with the joint's axis ``a``.
+    """
+    r0 = x0 - points[j, 0]
+    r1 = x1 - points[j, 1]
+    g0 = axes[j, 0] * r0 - axes[j, 1] * r1
+    g1 = axes[j, 0] * r1 + axes[j, 1] * r0
+    return g0 * n0 + g1 * n1
+
+
 @numba.njit(cache=True)
 def _joint_row(axes, revolute, rigid, points, k, u, x, normal, planar, row) -> None:
     """``row = grad_q d`` of a pair: the closest point ``x`` on link ``k`` moving along ``n``.
@@ -245,13 +258,8 @@ def _joint_row(axes, revolute, rigid, points, k, u, x, normal, planar, row) -> N
     """
     row[:] = 0.0
     if planar and rigid:  # the common chain, in a loop without branches
-        x0, x1, n0, n1 = x[0], x[1], normal[0], normal[1]
         for j in range(k + 1):
-            r0 = x0 - points[j, 0]
-            r1 = x1 - points[j, 1]
-            g0 = axes[j, 0] * r0 - axes[j, 1] * r1
-            g1 = axes[j, 0] * r1 + axes[j, 1] * r0
-            row[j] = g0 * n0 + g1 * n1
+            row[j] = _planar_turn(axes, points, j, x[0], x[1], normal[0], normal[1])
         return
     for j in range(min(k + 2, row.shape[0])):
         if not revolute[j]:
@@ -259,37 +267,31 @@ def _joint_row(axes, revolute, rigid, points, k, u, x, normal, planar, row) -> N
             for i in range(x.shape[0]):
                 s += axes[j, i] * normal[i]
             row[j] = s if j <= k else u * s
-        elif j <= k:
-            r0 = x[0] - points[j, 0]
-            r1 = x[1] - points[j, 1]
-            if planar:  # the plane: omega x r = (a_x r_x - a_y r_y, a_x r_y + a_y r_x)
-                g0 = axes[j, 0] * r0 - axes[j, 1] * r1
-                g1 = axes[j, 0] * r1 + axes[j, 1] * r0
-                row[j] = g0 * normal[0] + g1 * normal[1]
-            else:
-                r2 = x[2] - points[j, 2]
-                w0, w1, w2 = axes[j, 0], axes[j, 1], axes[j, 2]
-                row[j] = (
-                    (w1 * r2 - w2 * r1) * normal[0]
-                    + (w2 * r0 - w0 * r2) * normal[1]
-                    + (w0 * r1 - w1 * r0) * normal[2]
-                )
+        elif j <= k and planar:
+            row[j] = _planar_turn(axes, points, j, x[0], x[1], normal[0], normal[1])
+        elif j <= k:  # in space
+            r0, r1, r2 = x[0] - points[j, 0], x[1] - points[j, 1], x[2] - points[j, 2]
+            w0, w1, w2 = axes[j, 0], axes[j, 1], axes[j, 2]
+            row[j] = (
+                (w1 * r2 - w2 * r1) * normal[0]
+                + (w2 * r0 - w0 * r2) * normal[1]
+                + (w0 * r1 - w1 * r0) * normal[2]
+            )
 
 
-@kernel((F2, F2, B1, BOOL, F2, F2, F2, LIMITS, FLOAT, F1, I1, INT, INT, F2, F1, F1))
+@kernel((F2, F2, B1, BOOL, BOOL, F2, F2, F2, LIMITS, FLOAT, F1, I1, INT, INT, F2, F1, F1))
 def _fill_rows(
-    points, axes, revolute, planar, obs, vel, dist, limits, dt, memory, pairs, first, count, G, h,
-    base,
+    points, axes, revolute, rigid, planar, obs, vel, dist, limits, dt, memory, pairs, first,
+    count, G, h, base,
 ) -> None:  # fmt: skip
     """Rows ``-grad_q d . qdot <= (d - required) / dt + d_dot_obstacle`` of ``pairs[first:count]``.
 
-    ``limits`` = (d_s, d_i, rate). ``base`` gets each row's bound before the pre-tightening by
-    ``memory`` (the pairs' last shortfalls).
+    ``limits`` = (d_s, d_i, rate); ``rigid``: every joint is revolute. ``base`` gets each row's
+    bound before the pre-tightening by ``memory`` (the pairs' last shortfalls).
     """
     d_s, d_i, rate = limits
     n_obs = dist.shape[1]
     dim = points.shape[1]
-    rigid = np.all(revolute)
     x, c, v, normal = np.empty(dim), np.empty(dim), np.empty(dim), np.empty(dim)
     inward = np.empty(dim)
     for r in range(first, count):
@@ -322,10 +324,10 @@ def _fill_rows(
         h[r] = max(ahead, min(base[r], 0.0))
 
 
-@kernel((F2, F2, B1, BOOL, F2, F2, F2, LIMITS, FLOAT, F1, INT, INT, I1, I1, F2, F1, F1))
+@kernel((F2, F2, B1, BOOL, BOOL, F2, F2, F2, LIMITS, FLOAT, F1, INT, INT, I1, I1, F2, F1, F1))
 def _build_rows(
-    points, axes, revolute, planar, obs, vel, dist, limits, dt, memory, select, used, pairs,
-    row_index, G, h, base,
+    points, axes, revolute, rigid, planar, obs, vel, dist, limits, dt, memory, select, used,
+    pairs, row_index, G, h, base,
 ):  # fmt: skip
     """Select the pairs within ``d_i`` (:func:`_select_pairs`), write their rows; their number.
 
@@ -341,8 +343,8 @@ def _build_rows(
     for r in range(count):
         row_index[pairs[r]] = r
     _fill_rows(
-        points, axes, revolute, planar, obs, vel, dist, limits, dt, memory, pairs, 0, count, G, h,
-        base,
+        points, axes, revolute, rigid, planar, obs, vel, dist, limits, dt, memory, pairs, 0,
+        count, G, h, base,
     )  # fmt: skip
     return count
 
@@ -586,6 +588,7 @@ class ClearanceLimit(RowLimit):
         self.checks_steps = bool(check_steps)
         self.nv = arm.nv
         self._planar = arm.is_planar
+        self._rigid = bool(arm.revolute.all())  # the joint rows' loop without branches
         n_obs = self.obstacles.n_points + self.obstacles.n_segments
         pairs = arm.n_links * n_obs
         if max_rows is not None and (
@@ -671,7 +674,7 @@ class ClearanceLimit(RowLimit):
         )  # fmt: skip
         if self.n_rows:
             self.last_active = _build_rows(
-                state.points, self._axes(state), state.revolute, self._planar,
+                state.points, self._axes(state), state.revolute, self._rigid, self._planar,
                 obs.position_rows, velocities, self._distance, self._limits(), dt, self._memory,
                 self.n_select, self.last_active, self._pairs, self._row_index, self._G, self._h,
                 self._base,
@@ -732,7 +735,7 @@ class ClearanceLimit(RowLimit):
         self._row_index[pair] = r
         state = tick.state
         _fill_rows(
-            state.points, self._axes(state), state.revolute, self._planar,
+            state.points, self._axes(state), state.revolute, self._rigid, self._planar,
             self.obstacles.position_rows, tick.velocities, self._distance, self._limits(),
             tick.dt, self._memory, self._pairs, r, r + 1, self._G, self._h, self._base,
         )  # fmt: skip

@@ -543,7 +543,7 @@ class QPController(NullSpaceLaw):
         G, h = self.rows(state, dt)
         # The step control last, its term written into the filled QP: a probe on the second
         # thread has had the box, the rows and the filling's time.
-        form.fill(jac, xdot, grad, self.slack_l1, lower, upper, G, h)
+        form.fill(jac, xdot, form.gradient_term, self.slack_l1, lower, upper, G, h)
         self._lower, self._upper = lower, upper
         budget = dt if self.time_budget is None else self.time_budget
         if budget != self._budget:

@@ -296,7 +296,8 @@ class SparseFormulation:
         xdot
             ``(m,)`` commanded task velocity (m/s).
         gradient_term
-            ``(nv,)`` ``null_gain * grad V`` (rad/s): the linear cost of ``qdot``.
+            ``(nv,)`` ``null_gain * grad V`` (rad/s): the linear cost of ``qdot``;
+            :attr:`gradient_term` itself when the caller writes it there (before or after).
         rho
             L1 slack weight (rad^2/s^2 per m/s).
         lower, upper
@@ -315,7 +316,8 @@ class SparseFormulation:
         """
         self.normals[: self.m] = jacobian
         self._stale = True
-        self.gradient_term[...] = gradient_term
+        if gradient_term is not self.gradient_term:
+            self.gradient_term[...] = gradient_term
         if rho != self._rho:  # constant in a controller: written once
             self._slack_cost[...] = rho
             self._rho = rho
