@@ -239,13 +239,20 @@ class NullStepControl:
     Those ticks take ``alpha = 1`` (eq. 11 exactly), which a probe would confirm unless the
     curvature grew more than ``1 / probe_margin`` times (twice by default) beyond that scaling
     within ``probe_every`` ticks, and which stays stable unless it grew
-    ``2 / (probe_margin limit)`` times (2.7); wherever the step is near its limit, or being
-    limited, the probe runs every tick. (The probe itself lags a curvature that grows that
-    fast: one power-iteration step per tick.)
+    ``2 / (probe_margin limit)`` times (2.7). Where the step is near its limit
+    (``probe_margin limit < g dt kappa <= limit``: a probe may find ``alpha = 1``) the probe
+    runs every tick. Where the last probe limited the step (``g dt kappa > limit``) its scaled
+    value spares the next ``probe_every - 1`` ticks with the same guarantee: a spared tick
+    takes ``alpha = min(1, probe_margin limit / (g dt kappa))``, so ``g dt alpha kappa`` stays
+    at the skipped ticks' ``probe_margin limit`` (0.75: stable unless the curvature grew 2.7
+    times beyond the scaling; the stiffest mode contracts by about 4 on such a tick, the
+    slowest modes at half the probing ticks' speed). (The probe itself lags a curvature that
+    grows that fast: one power-iteration step per probe.)
 
     Where the probe's field evaluation is long (the last one took :data:`PARALLEL_PROBE_SECONDS`
     or more: long chains among many obstacles; a thread-safe potential, more than one CPU) it
-    runs on a second thread beside the tick's own: after a tick that probed, the next probe's
+    runs on a second thread beside the tick's own, on the ticks that the last one's value will
+    not spare as far as it can tell before the tick's own distances are known: the probe's
     direction is the last one's projected onto the null space, known before the tick's
     gradient (:meth:`prepare`). The probe reads the same state and direction as in turn, so
     the command is the same to the last bit; a probe the tick then spares is left unused.
@@ -302,6 +309,7 @@ class NullStepControl:
         """How many probes took their field evaluation from the second thread."""
         self.curvature = math.nan
         self.probed = False
+        self._probe_next = True  # whether the next tick will likely probe (prepare starts it)
         """Whether the last :meth:`scale` ran the probe (``False``: a recent value served)."""
         self._probe: FloatArray | None = None
         self._last = _Probe(math.nan, math.inf, 0.0, 0.0, probe_every)
@@ -313,6 +321,7 @@ class NullStepControl:
         self._take_pending(None)
         self._probe = None
         self._last = _Probe(math.nan, math.inf, 0.0, 0.0, self.probe_every)
+        self._probe_next = True
         self.curvature = math.nan
 
     def singular_distance(self, state: ChainState) -> float:
@@ -361,14 +370,14 @@ class NullStepControl:
     def prepare(self, state: ChainState) -> None:
         """Start the probe's field evaluation on a second thread, where it will likely run.
 
-        After a tick that probed (:meth:`in_parallel`), the direction is the last probe's
-        projected onto the null space at ``state`` (:func:`probe_direction` takes it whenever
-        that keeps a squared norm above ``1e-6``, whatever the gradient): the probe's state is
-        known before the gradient at ``state``. Call before the tick's own gradient, after
+        Where the tick will likely probe (and :meth:`in_parallel`), the direction is the last
+        probe's projected onto the null space at ``state`` (:func:`probe_direction` takes it
+        whenever that keeps a squared norm above ``1e-6``, whatever the gradient): the probe's
+        state is known before the gradient at ``state``. Call before the tick's own gradient, after
         the state's tip Jacobian (the second thread reads it).
         """
         self._take_pending(None)
-        if not (self.probed and self._probe is not None and self.in_parallel()):
+        if not (self._probe_next and self._probe is not None and self.in_parallel()):
             return
         if self._worker_pid != os.getpid():  # none yet, or the parent's, gone in a fork
             self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hrqp-probe")
@@ -449,13 +458,17 @@ class NullStepControl:
         now = _Probe(math.nan, self.singular_distance(state), _norm(split.force), split.sigma2, 0)
         kappa = self._recent(now, gain * dt)
         self.probed = kappa is None
+        bound = self.probe_margin * self.limit  # a skipped tick's: room for the value's age
         if kappa is None:
             kappa = self.estimate(state, split.p)
             settled = abs(kappa - self._last.kappa) <= SETTLED * kappa  # False after a NaN
             self._last = _Probe(kappa, now.distance, now.force, now.sigma2, 0, settled)
+            bound = self.limit
+        # the next tick's probe, as far as this tick can tell (the next state's distances unknown)
+        self._probe_next = not self._serves(self._last, self._last.kappa, gain * dt)
         self.curvature = kappa
         step = gain * dt * kappa
-        return 1.0 if step <= self.limit else self.limit / step
+        return 1.0 if step <= bound else bound / step
 
     def _recent(self, now: _Probe, gain_dt: float) -> float | None:
         """The last probe's ``kappa`` scaled to ``now``, where it spares a probe (else None).
@@ -465,8 +478,7 @@ class NullStepControl:
         Jacobian nears a singularity (``sigma_probe^2 / sigma^2``).
         """
         last = self._last
-        skips = self.probe_every - 1  # ticks a value near the margin serves
-        if last.age + 1 > MAX_STRETCH * skips or not last.settled:
+        if not self._serves(last, 0.0, 0.0):  # aged, or not settled
             return None
         kappa = last.kappa
         # grown closer, larger or nearer singular: scaled up
@@ -476,12 +488,23 @@ class NullStepControl:
             kappa *= _growth(now.force, last.force, 1)
         if now.sigma2 < last.sigma2:
             kappa *= _growth(last.sigma2, now.sigma2, 1)
-        room = self.probe_margin * self.limit
-        # room / (g dt kappa) times below the margin, the value serves as many times longer
-        if not (gain_dt * kappa <= room and gain_dt * kappa * (last.age + 1) <= room * skips):
+        if not self._serves(last, kappa, gain_dt):
             return None
         self._last = _Probe(last.kappa, last.distance, last.force, last.sigma2, last.age + 1, True)
         return kappa
+
+    def _serves(self, last: _Probe, kappa: float, gain_dt: float) -> bool:
+        """Whether ``last`` (settled, its ``kappa`` scaled to now) spares one more tick's probe."""
+        skips = self.probe_every - 1  # ticks a value near the margin serves
+        if last.age + 1 > MAX_STRETCH * skips or not last.settled:
+            return False
+        room = self.probe_margin * self.limit
+        step = gain_dt * kappa
+        if step <= room:
+            # room / (g dt kappa) times below the margin, the value serves as many times longer
+            return step * (last.age + 1) <= room * skips
+        # limited: a probe would give alpha < 1 as well; near the limit it may confirm alpha = 1
+        return gain_dt * last.kappa > self.limit and last.age < skips
 
 
 class NullSplit(NamedTuple):

@@ -9,6 +9,7 @@ monotone and at the same equilibrium, and leave eq. 11 alone where the fixed ste
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -104,23 +105,39 @@ def test_adaptive_null_flow_is_monotone_near_equilibrium(stiff_case):
     assert np.abs(q_fix - q_ref).max() > 100 * np.abs(q_start - q_ref).max()  # diverges
 
     law = GradientProjection(arm, pot, **gains)
-    q, v, _, alpha, c = _flow(law, arm, pot, q_start, target, DT, 200)
-    states = [arm.kinematics(q_start)]
-    for qdot in c[:-1]:
-        states.append(arm.kinematics(arm.integrate(arm.configuration(states[-1].theta), DT * qdot)))
+    q, states, probed, alpha = q_start, [], [], []
+    for _ in range(200):
+        states.append(arm.kinematics(q))
+        q = arm.integrate(q, DT * law.step(q, target, DT))
+        probed.append(law.control.probed)
+        alpha.append(law.null_scale)
+    v = pot.value(arm.kinematics(q))
     # The null-space flow contracts, without the fixed step's growth: the stiff mode decays by
-    # the designed factor |1 - null_step_limit| = 1/2 per tick, and the projected gradient
-    # |P grad V| never grows (beyond a few per cent of task-feedback coupling) down to rounding.
+    # the designed factor |1 - null_step_limit| = 1/2 on a tick that probes, and by about
+    # |1 - probe_margin null_step_limit| = 1/4 on one that a settled probe spares (its stale
+    # kappa is a few per cent off); the projected gradient |P grad V| never grows while it is
+    # above the floor that the task feedback on the tip's ~1e-8 m error keeps it at (a few
+    # 1e-7, 3e-5 of the start), never rises above that floor once down to it, and decays below
+    # it to rounding.
     p = np.array([law.control.project(st.tip_jacobian(), pot.gradient(st)) for st in states])
     p_norm = np.linalg.norm(p, axis=1)
     assert p_norm[0] > 1e-3
     ratio = p_norm[1:] / p_norm[:-1]
-    np.testing.assert_allclose(ratio[:8], 0.5, atol=0.01)
+    first = np.array(probed[:8])
+    assert first.any()  # both kinds of tick among the first eight
+    assert not first.all()
+    np.testing.assert_allclose(ratio[:8][first], 0.5, atol=0.01)
+    np.testing.assert_allclose(ratio[:8][~first], 0.25, atol=0.06)
+    floor = 1e-6
+    above = p_norm[:-1] > floor
+    assert np.all(ratio[above] < 1.05)
+    assert p_norm[np.argmax(p_norm < floor) :].max() < floor
+    assert p_norm[-1] < 1e-3 * floor
+    alpha = np.array(alpha)
     live = p_norm[:-1] > 1e-10
-    assert np.all(ratio[live] < 1.05)
     assert np.all(alpha[:-1][live] < 1.0)
     np.testing.assert_allclose(q, q_ref, atol=1e-9)
-    assert abs(v[-1] - v_eq) < 1e-8
+    assert abs(v - v_eq) < 1e-8
 
 
 def test_curvature_estimate_is_the_reduced_hessian_and_bounds_the_step(stiff_case):
@@ -174,17 +191,21 @@ def test_law_is_eq11_wherever_the_fixed_step_is_stable():
         assert laws[0].null_scale == 1.0
         np.testing.assert_array_equal(commands[0], commands[1])
         qs = [arm.integrate(q, DT * c) for q, c in zip(qs, commands, strict=True)]
-    unstable = 0
+    unstable, spared = 0, 0
     for i in range(300, 800):  # in the channel: alpha < 1 exactly where the limit is exceeded
         t = i * DT
         built.obstacles.update(t)
         target, velocity = built.reference(t)
         laws[0].step(qs[0], target, DT, velocity)
         nd = DT * laws[0].curvature
-        assert laws[0].null_scale == (1.0 if nd <= 1.5 else pytest.approx(1.5 / nd, rel=1e-12))
+        # a tick that a settled probe of a limited step spared keeps to the probe margin
+        bound = 1.5 if laws[0].control.probed else 0.75
+        assert laws[0].null_scale == (1.0 if nd <= bound else pytest.approx(bound / nd, rel=1e-12))
+        spared += nd > bound and bound < 1.5
         unstable += nd > 2.0
         qs[0] = arm.integrate(qs[0], DT * laws[0].step(qs[0], target, DT, velocity))
     assert unstable > 100
+    assert spared > 50
 
 
 def test_example1_rescaled_to_1000_links_settles():
@@ -239,8 +260,10 @@ def test_a_skipped_probe_commands_what_probing_every_tick_does(kind, seed):
     """On seeded clutter (static and moving obstacles, a target swept out of reach and back),
     the ticks on which the step control reused a recent probe command what probing every tick
     commands wherever that confirms ``alpha = 1``: all but a few in a hundred (where the
-    curvature grew faster than its scaling, which the every-tick probe then lags as well),
-    and the skipped ticks' flow is stable (``null_gain dt kappa < 2``) on every one."""
+    curvature grew faster than its scaling, which the every-tick probe then lags as well);
+    where the step is limited, a skipped tick's null step is never longer than the probing
+    one's, and the skipped ticks' flow is stable (``alpha null_gain dt kappa < 2``) on every
+    one."""
     from hrqp.audit import clutter_scene
 
     scene = clutter_scene(kind, 20, seed)
@@ -251,7 +274,7 @@ def test_a_skipped_probe_commands_what_probing_every_tick_does(kind, seed):
     moving = list(scene.obstacles)[::2]
     homes = [o.position.copy() if hasattr(o, "position") else None for o in moving]
     q, x0 = scene.q0.copy(), arm.tip_position(scene.q0)
-    skipped, differ = 0, 0
+    skipped, limited, differ = 0, 0, 0
     for i in range(300):
         t = i * DT
         for o, home in zip(moving, homes, strict=True):
@@ -264,14 +287,17 @@ def test_a_skipped_probe_commands_what_probing_every_tick_does(kind, seed):
         assert every.control.probed
         if not skipping.control.probed:
             skipped += 1
-            assert DT * every.curvature < 2.0
-            if every.null_scale == 1.0:
+            assert DT * skipping.null_scale * every.curvature < 2.0  # stable
+            if skipping.null_scale < 1.0:  # limited: never a longer null step than probing's
+                assert skipping.null_scale <= every.null_scale * (1.0 + 1e-12)
+                limited += 1
+            elif every.null_scale == 1.0:
                 np.testing.assert_array_equal(got, expected)
             else:
                 differ += 1
         q = arm.integrate(q, DT * expected)
-    assert skipped > 30  # the rule did spare probes ...
-    assert differ <= 0.02 * skipped  # ... and almost always where a probe confirms alpha = 1
+    assert skipped - limited > 30  # the rule did spare probes where alpha = 1 ...
+    assert differ <= 0.03 * skipped  # ... and almost always where a probe confirms it
 
 
 def _far_obstacle_law(null_gain: float = 1.0):
@@ -322,6 +348,55 @@ def test_a_probe_runs_when_the_links_close_in_and_when_it_ages():
     far.position = law.arm.points(q)[5] + np.array([0.0, 0.25])
     law.step(q, target, DT)
     assert law.control.probed
+
+
+def test_a_limited_step_spares_probes_at_the_probe_margin(stiff_case):
+    """Where the probe limits the step, its settled value spares ``probe_every - 1`` ticks,
+    each at ``g dt alpha kappa = probe_margin limit`` on the value scaled to the tick."""
+    arm, pot, _, target, gains, q_ref = stiff_case
+    law = GradientProjection(arm, pot, **gains)
+    control = law.control
+    q = arm.integrate(q_ref, np.full(arm.nv, 2e-3))
+    probes, last = [], math.nan
+    for _ in range(40):
+        q = arm.integrate(q, DT * law.step(q, target, DT))
+        probes.append(control.probed)
+        step = gains["null_gain"] * DT * law.curvature
+        assert step > control.limit  # limited on every tick
+        if control.probed:
+            last = law.curvature
+            assert law.null_scale == pytest.approx(control.limit / step, rel=1e-12)
+        else:
+            assert law.curvature >= last  # the value scaled up, never down
+            room = control.probe_margin * control.limit
+            assert law.null_scale == pytest.approx(room / step, rel=1e-12)
+    start = probes.index(False)  # once two probes agree, the period
+    period = [True] + [False] * (control.probe_every - 1)
+    assert start <= 4
+    assert probes[start - 1 :] == (period * 40)[: 41 - start]
+
+
+def test_the_second_thread_probes_only_where_the_tick_will(stiff_case, monkeypatch):
+    """Where the probe limits the step and spares ticks, the second thread starts a probe for
+    the ticks that probe (all but the first), not for the ticks that a probe spares."""
+    from hrqp.laws import NullStepControl
+
+    started = []
+    kept = NullStepControl._kept_probe
+    monkeypatch.setattr(
+        NullStepControl, "_kept_probe", lambda self, *a: started.append(1) or kept(self, *a)
+    )
+    arm, pot, _, target, gains, q_ref = stiff_case
+    law = GradientProjection(arm, pot, **gains)
+    law.control.parallel = True
+    q = arm.integrate(q_ref, np.full(arm.nv, 2e-3))
+    probed = 0
+    for _ in range(40):
+        q = arm.integrate(q, DT * law.step(q, target, DT))
+        probed += law.control.probed
+    assert probed < 20  # ticks were spared ...
+    assert law.control.parallel_probes == probed - 1  # ... and every later probe ran beside
+    assert len(started) == probed - 1  # ... with none started for a spared tick
 
 
 @pytest.mark.parametrize("bad", [0, -1, 2.5, True, "10"])

@@ -672,6 +672,10 @@ class QPController(NullSpaceLaw):
                 # order, which falls as the square of the step: half and a quarter of the best
                 # step, two checks, cost less than another solve.
                 shrunk = self._shrink(state, best, dt, SHRINK_FACTORS[:2])
+                if shrunk is None and found is not best:
+                    # the corrected step retreats at first order where the best may not: a
+                    # fraction of it can clear a pair that no fraction of the best does
+                    shrunk = self._shrink(state, found, dt, SHRINK_FACTORS[:2])
                 if shrunk is not None:
                     tick.stages.append("shortened")
                     return shrunk
