@@ -478,7 +478,7 @@ class NullStepControl:
         Jacobian nears a singularity (``sigma_probe^2 / sigma^2``).
         """
         last = self._last
-        if not self._serves(last, 0.0, 0.0):  # aged, or not settled
+        if not self._young(last):
             return None
         kappa = last.kappa
         # grown closer, larger or nearer singular: scaled up
@@ -493,11 +493,15 @@ class NullStepControl:
         self._last = _Probe(last.kappa, last.distance, last.force, last.sigma2, last.age + 1, True)
         return kappa
 
+    def _young(self, last: _Probe) -> bool:
+        """Whether ``last`` is settled and young enough to spare one more tick's probe at all."""
+        return last.settled and last.age + 1 <= MAX_STRETCH * (self.probe_every - 1)
+
     def _serves(self, last: _Probe, kappa: float, gain_dt: float) -> bool:
-        """Whether ``last`` (settled, its ``kappa`` scaled to now) spares one more tick's probe."""
-        skips = self.probe_every - 1  # ticks a value near the margin serves
-        if last.age + 1 > MAX_STRETCH * skips or not last.settled:
+        """Whether ``last``, its ``kappa`` scaled to now, spares one more tick's probe."""
+        if not self._young(last):
             return False
+        skips = self.probe_every - 1  # ticks a value near the margin serves
         room = self.probe_margin * self.limit
         step = gain_dt * kappa
         if step <= room:

@@ -588,3 +588,23 @@ def test_binding_diagnostics_match_their_numpy_statement(rng):
         lhs = G[used] @ qdot
         tight = np.count_nonzero(lhs >= h[used] - 1e-9 - 1e-6 * np.abs(h[used]))
         assert _tight_rows(G, h, qdot) == tight
+
+
+@pytest.mark.parametrize("n", [3, 20, 1000])
+def test_the_status_counts_the_rows_held_with_equality(n):
+    """The status's count of tight rows (``binding``) against a NumPy count on random rows: some
+    held with equality to rounding, some with room, some beyond their bound (counted, as the
+    status does), some unused (``h = inf``)."""
+    from hrqp.qp.controller import _tight_rows
+
+    rng = np.random.default_rng(n)
+    G = rng.normal(size=(60, n))
+    qdot = rng.normal(size=n)
+    lhs = G @ qdot
+    kind = rng.integers(0, 4, size=60)
+    h = np.where(kind == 0, lhs, np.where(kind == 1, lhs + 1.0, lhs - 1.0))
+    h[kind == 3] = np.inf
+    used = np.isfinite(h)
+    expected = int(np.sum(lhs[used] >= h[used] - 1e-9 - 1e-6 * np.abs(h[used])))
+    assert expected == np.sum(kind == 0) + np.sum(kind == 2)  # at their bound, or beyond it
+    assert _tight_rows(G, h, qdot) == expected

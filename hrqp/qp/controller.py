@@ -31,7 +31,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hrqp._numba import A1, A2, F1, kernel, row_dot
+from hrqp._numba import A1, F1, F2, kernel, row_dot
 from hrqp._validation import all_finite, as_vector, positive
 from hrqp.arm import Arm
 from hrqp.errors import NonFiniteError
@@ -581,7 +581,7 @@ class QPController(NullSpaceLaw):
         G, h = self._current_rows()
         if G is not None:
             # rows not in use this tick have h = inf
-            tight = _tight_rows(np.asarray(G, float), np.asarray(h, float), qdot)
+            tight = _tight_rows(np.ascontiguousarray(G, float), np.asarray(h, float), qdot)
             if tight:
                 found.append(f"clearance ({tight} row{'s' if tight > 1 else ''})")
         return tuple(found)
@@ -878,7 +878,7 @@ def _joints_at_bounds(qdot, lower, upper) -> IntArray:
     return found[:count].copy()
 
 
-@kernel((A2, A1, F1))
+@kernel((F2, A1, F1))
 def _tight_rows(G, h, qdot) -> int:
     """How many rows in use (finite ``h``) hold ``G qdot <= h`` with equality: the status's."""
     count = 0
