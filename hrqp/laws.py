@@ -241,9 +241,10 @@ class NullStepControl:
     within ``probe_every`` ticks, and which stays stable unless it grew
     ``2 / (probe_margin limit)`` times (2.7). Where the step is near its limit
     (``probe_margin limit < g dt kappa <= limit``: a probe may find ``alpha = 1``) the probe
-    runs every tick. Where the last probe limited the step (``g dt kappa > limit``) its scaled
-    value spares the next ``probe_every - 1`` ticks with the same guarantee: a spared tick
-    takes ``alpha = min(1, probe_margin limit / (g dt kappa))``, so ``g dt alpha kappa`` stays
+    runs every tick. Where the last probe limited the step (``g dt kappa > limit``) and the
+    probe runs in turn (not on the second thread below, where it costs the tick little) its
+    scaled value spares the next ``probe_every - 1`` ticks with the same guarantee: a spared
+    tick takes ``alpha = min(1, probe_margin limit / (g dt kappa))``, so ``g dt alpha kappa`` stays
     at the skipped ticks' ``probe_margin limit`` (0.75: stable unless the curvature grew 2.7
     times beyond the scaling; the stiffest mode contracts by about 4 on such a tick, the
     slowest modes at half the probing ticks' speed). (The probe itself lags a curvature that
@@ -255,7 +256,9 @@ class NullStepControl:
     not spare as far as it can tell before the tick's own distances are known: the probe's
     direction is the last one's projected onto the null space, known before the tick's
     gradient (:meth:`prepare`). The probe reads the same state and direction as in turn, so
-    the command is the same to the last bit; a probe the tick then spares is left unused.
+    its estimate is the same to the last bit, and so is the command but on the limited ticks
+    that a probe in turn spares (above; here they probe); a probe the tick then spares is left
+    unused.
 
     Parameters
     ----------
@@ -507,8 +510,10 @@ class NullStepControl:
         if step <= room:
             # room / (g dt kappa) times below the margin, the value serves as many times longer
             return step * (last.age + 1) <= room * skips
-        # limited: a probe would give alpha < 1 as well; near the limit it may confirm alpha = 1
-        return gain_dt * last.kappa > self.limit and last.age < skips
+        # limited: a probe would give alpha < 1 as well (near the limit it may confirm
+        # alpha = 1); a probe beside the tick costs it little, and keeps the full null step
+        limited = gain_dt * last.kappa > self.limit
+        return limited and last.age < skips and not self.in_parallel()
 
 
 class NullSplit(NamedTuple):

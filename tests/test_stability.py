@@ -105,6 +105,7 @@ def test_adaptive_null_flow_is_monotone_near_equilibrium(stiff_case):
     assert np.abs(q_fix - q_ref).max() > 100 * np.abs(q_start - q_ref).max()  # diverges
 
     law = GradientProjection(arm, pot, **gains)
+    law.control.parallel = False  # in turn, where a limited step spares probes
     q, states, probed, alpha = q_start, [], [], []
     for _ in range(200):
         states.append(arm.kinematics(q))
@@ -181,6 +182,7 @@ def test_law_is_eq11_wherever_the_fixed_step_is_stable():
         GradientProjection(arm, pot, null_gain=1.0, task_gain=10.0),
         GradientProjection(arm, pot, null_gain=1.0, task_gain=10.0, null_step_limit=None),
     ]
+    laws[0].control.parallel = False  # in turn, where a limited step spares probes
     qs = [built.q_init.copy(), built.q_init.copy()]
     for i in range(300):
         t = i * DT
@@ -355,6 +357,7 @@ def test_a_limited_step_spares_probes_at_the_probe_margin(stiff_case):
     each at ``g dt alpha kappa = probe_margin limit`` on the value scaled to the tick."""
     arm, pot, _, target, gains, q_ref = stiff_case
     law = GradientProjection(arm, pot, **gains)
+    law.control.parallel = False  # in turn, where a limited step spares probes
     control = law.control
     q = arm.integrate(q_ref, np.full(arm.nv, 2e-3))
     probes, last = [], math.nan
@@ -376,9 +379,9 @@ def test_a_limited_step_spares_probes_at_the_probe_margin(stiff_case):
     assert probes[start - 1 :] == (period * 40)[: 41 - start]
 
 
-def test_the_second_thread_probes_only_where_the_tick_will(stiff_case, monkeypatch):
-    """Where the probe limits the step and spares ticks, the second thread starts a probe for
-    the ticks that probe (all but the first), not for the ticks that a probe spares."""
+def test_the_second_thread_probes_only_where_the_tick_will(monkeypatch):
+    """Where a probe's value spares the ticks after it (far below the margin), the second
+    thread starts a probe for the ticks that probe (all but the first), none for a spared one."""
     from hrqp.laws import NullStepControl
 
     started = []
@@ -386,17 +389,33 @@ def test_the_second_thread_probes_only_where_the_tick_will(stiff_case, monkeypat
     monkeypatch.setattr(
         NullStepControl, "_kept_probe", lambda self, *a: started.append(1) or kept(self, *a)
     )
-    arm, pot, _, target, gains, q_ref = stiff_case
-    law = GradientProjection(arm, pot, **gains)
+    law, q, _ = _far_obstacle_law()
     law.control.parallel = True
-    q = arm.integrate(q_ref, np.full(arm.nv, 2e-3))
+    target = law.arm.tip_position(q)
     probed = 0
     for _ in range(40):
-        q = arm.integrate(q, DT * law.step(q, target, DT))
+        q = law.arm.integrate(q, DT * law.step(q, target, DT))
         probed += law.control.probed
-    assert probed < 20  # ticks were spared ...
+    assert probed < 10  # ticks were spared ...
     assert law.control.parallel_probes == probed - 1  # ... and every later probe ran beside
     assert len(started) == probed - 1  # ... with none started for a spared tick
+
+
+def test_a_limited_step_beside_the_tick_probes_every_tick(stiff_case):
+    """On the second thread a probe costs the tick little: a limited step keeps probing every
+    tick there (the full null step), and the commands are those probing every tick in turn."""
+    arm, pot, _, target, gains, q_ref = stiff_case
+    beside = GradientProjection(arm, pot, **gains)
+    beside.control.parallel = True
+    every = GradientProjection(arm, pot, **gains)
+    every.control.parallel, every.control.probe_every = False, 1
+    q = arm.integrate(q_ref, np.full(arm.nv, 2e-3))
+    for _ in range(20):
+        expected = every.step(q, target, DT)
+        np.testing.assert_array_equal(beside.step(q, target, DT), expected)
+        assert beside.control.probed
+        q = arm.integrate(q, DT * expected)
+    assert beside.control.parallel_probes == 19
 
 
 @pytest.mark.parametrize("bad", [0, -1, 2.5, True, "10"])
