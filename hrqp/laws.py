@@ -304,7 +304,7 @@ class NullStepControl:
         self.parallel = parallel
         self._cpus = os.cpu_count() or 1
         self.probe_seconds = 0.0
-        """How long the last probe's kinematics and field evaluation took (s)."""
+        """The CPU time the last probe's kinematics and field evaluation took (s)."""
         self._worker: ThreadPoolExecutor | None = None
         self._worker_pid = 0  # the process the worker thread runs in (a forked child has none)
         self._pending: _PendingProbe | None = None
@@ -437,10 +437,15 @@ class NullStepControl:
     def _probe_at(
         self, state: ChainState, step: FloatArray
     ) -> tuple[ChainState, FloatArray, float]:
-        """The probe's chain state ``step`` (rad) from ``state``, the gradient there, the time."""
-        start = time.perf_counter()
+        """The probe's chain state ``step`` (rad) from ``state``, the gradient there, the time.
+
+        The time is the running thread's CPU time: on the second thread the waits for the GIL
+        (and, either way, for a CPU the machine gave to other work) would make a short probe
+        look long, and keep it there.
+        """
+        start = time.thread_time()
         probe = self.arm.advance(state, step)
-        return probe, self.potential.gradient(probe), time.perf_counter() - start
+        return probe, self.potential.gradient(probe), time.thread_time() - start
 
     def _take_pending(self, state: ChainState | None) -> _PendingProbe | None:
         """The probe started for ``state``, if any; any other is waited for and dropped."""
@@ -556,8 +561,8 @@ SETTLED = 0.1
 """Relative change between two probes below which the power iteration counts as converged."""
 
 PARALLEL_PROBE_SECONDS = 3e-4
-"""A probe whose kinematics and field evaluation took this long (s) or longer moves the next
-to a second thread. Measured here: a 1000-link chain among 12 or 50 obstacles gains (a probe
+"""A probe whose kinematics and field evaluation took this much CPU time (s) or more moves the
+next to a second thread. Measured here: a 1000-link chain among 12 or 50 obstacles gains (a probe
 of 0.4 to 1.3 ms mostly hidden), 100 to 300 links among 12 to 18 lose (a probe of 0.05 to
 0.2 ms costs less than the handover between the threads)."""
 

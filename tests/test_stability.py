@@ -477,6 +477,21 @@ def test_the_probe_goes_to_a_second_thread_where_its_evaluation_is_long():
     assert not NullStepControl(arm, unsafe, parallel=True).in_parallel()
 
 
+def test_a_probe_that_waits_is_not_taken_for_a_long_one(monkeypatch):
+    """The probe's time is its thread's CPU time: one that waits (for the GIL beside a busy
+    tick, or for a CPU the machine gave to other work; here a sleep) does not move the next
+    probe to the second thread, which then never measures it short again."""
+    import time
+
+    law, q, _ = _far_obstacle_law()
+    potential = law.control.potential
+    gradient = potential.gradient
+    monkeypatch.setattr(potential, "gradient", lambda state: time.sleep(0.002) or gradient(state))
+    law.null_curvature(law.arm.kinematics(q))
+    assert law.control.probe_seconds < 1e-3  # the 2 ms asleep not counted
+    assert not law.control.in_parallel()
+
+
 def test_a_law_probing_on_a_second_thread_can_be_pickled_and_forked():
     """The second thread does not travel: a pickled copy and a forked child start their own
     (the parent's thread is gone in a fork, and its pending probe never completes)."""
