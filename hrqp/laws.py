@@ -241,11 +241,12 @@ class NullStepControl:
     within ``probe_every`` ticks, and which stays stable unless it grew
     ``2 / (probe_margin limit)`` times (2.7). Where the step is near its limit
     (``probe_margin limit < g dt kappa <= limit``: a probe may find ``alpha = 1``) the probe
-    runs every tick. Where the last probe limited the step (``g dt kappa > limit``) and the
-    probe runs in turn (not on the second thread below, where it costs the tick little) its
-    scaled value spares the next ``probe_every - 1`` ticks with the same guarantee: a spared
-    tick takes ``alpha = min(1, probe_margin limit / (g dt kappa))``, so ``g dt alpha kappa`` stays
-    at the skipped ticks' ``probe_margin limit`` (0.75: stable unless the curvature grew 2.7
+    runs every tick, and by default also where the last probe limited the step
+    (``g dt kappa > limit``). With ``spare_limited``, where the probe runs in turn (not on the
+    second thread below, where it costs the tick little), a limited probe's scaled value
+    spares the next ``probe_every - 1`` ticks with the same guarantee: a spared tick takes
+    ``alpha = min(1, probe_margin limit / (g dt kappa))``, so ``g dt alpha kappa`` stays at
+    the skipped ticks' ``probe_margin limit`` (0.75: stable unless the curvature grew 2.7
     times beyond the scaling; the stiffest mode contracts by about 4 on such a tick, the
     slowest modes at half the probing ticks' speed). (The probe itself lags a curvature that
     grows that fast: one power-iteration step per probe.)
@@ -256,9 +257,9 @@ class NullStepControl:
     not spare as far as it can tell before the tick's own distances are known: the probe's
     direction is the last one's projected onto the null space, known before the tick's
     gradient (:meth:`prepare`). The probe reads the same state and direction as in turn, so
-    its estimate is the same to the last bit, and so is the command but on the limited ticks
-    that a probe in turn spares (above; here they probe); a probe the tick then spares is left
-    unused.
+    its estimate is the same to the last bit, and so is the command (with ``spare_limited``,
+    but on the limited ticks that a probe in turn spares: here they probe); a probe the tick
+    then spares is left unused.
 
     Parameters
     ----------
@@ -279,6 +280,13 @@ class NullStepControl:
         long and there is more than one CPU, as above, and here instead where the second
         thread has not started on it when the tick needs it; ``True``: always, waiting for
         it; never for a potential that is not thread-safe).
+    spare_limited
+        Whether a probe that limited the step spares the next ticks' probes (in turn only, at
+        ``probe_margin limit``, as above). Off by default: in the limited regime it halves the
+        spared ticks' null step, which slows the avoidance exactly near the obstacles (Example
+        1's tracking error 1.19 -> 1.58 mm, its clearance 42.5 -> 41.0 mm); on, a long chain's
+        tick probes on a quarter of its limited ticks (planar N = 100 among 12 obstacles:
+        0.54-0.60 -> 0.42-0.47 of pink's tick, docs/performance.md).
     """
 
     def __init__(
@@ -292,6 +300,7 @@ class NullStepControl:
         probe_every: int = 4,
         probe_margin: float = 0.5,
         parallel: bool | None = None,
+        spare_limited: bool = False,
     ) -> None:
         self.arm = arm
         self.potential = potential
@@ -302,6 +311,9 @@ class NullStepControl:
         if parallel is not None and not isinstance(parallel, bool):
             raise InputTypeError(f"parallel must be True, False or None, got {parallel!r}")
         self.parallel = parallel
+        if not isinstance(spare_limited, bool):
+            raise InputTypeError(f"spare_limited must be True or False, got {spare_limited!r}")
+        self.spare_limited = spare_limited
         self._cpus = os.cpu_count() or 1
         self.probe_seconds = 0.0
         """The CPU time the last probe's kinematics and field evaluation took (s)."""
@@ -518,7 +530,7 @@ class NullStepControl:
         # limited: a probe would give alpha < 1 as well (near the limit it may confirm
         # alpha = 1); a probe beside the tick costs it little, and keeps the full null step
         limited = gain_dt * last.kappa > self.limit
-        return limited and last.age < skips and not self.in_parallel()
+        return self.spare_limited and limited and last.age < skips and not self.in_parallel()
 
 
 class NullSplit(NamedTuple):

@@ -87,21 +87,38 @@ def test_a_crowded_arm_keeps_moving_instead_of_standing_in_safe_stop():
     pair's memory asking a row for an impossible retreat, corrections stopped as soon as one
     moved the shortfall to another pair), each in its own scenes of this set.
     """
-    from hrqp.audit import clutter_scene
-
     stops, longest = 0, 0
     for seed in range(10):
-        scene = clutter_scene("planar", 100, seed)
-        ctrl, q = scene.controller(), scene.q0
-        x0 = scene.arm.tip_position(q)
-        flags = []
-        for i in range(320):
-            t = 0.007 * i
-            target = x0 + 0.8 * np.array([np.cos(t) - 1.0, np.sin(t)])
-            qdot = ctrl.step(q, target, 0.01)
-            q = scene.arm.integrate(q, 0.01 * qdot)
-            flags.append(ctrl.status.code.value == "safe_stop")
+        flags = _safe_stops(seed)
         stops += sum(flags)
         longest = max(longest, _longest_run(flags))
     assert stops <= 32  # at most 1 % of the 3200 ticks
     assert longest <= 5
+
+
+def test_a_pressed_tip_whose_corrected_step_falls_short_keeps_moving():
+    """A fourth defect, on seed 0 of the scenes above with ``spare_limited``: a tip link 1 um
+    inside ``d_s`` beside a point obstacle while the target pulls it along stood 14 ticks in
+    ``SAFE_STOP``: no fraction of the best step passed (it had almost no first-order retreat),
+    and the corrected step, which retreats, was never shortened."""
+    flags = _safe_stops(0, spare_limited=True)
+    assert sum(flags) == 0
+
+
+def _safe_stops(seed: int, spare_limited: bool = False) -> list[bool]:
+    """Per tick, whether a planar N = 100 clutter scene's controller stood in ``SAFE_STOP``."""
+    from hrqp.audit import clutter_scene
+
+    scene = clutter_scene("planar", 100, seed)
+    ctrl, q = scene.controller(), scene.q0
+    if spare_limited:
+        ctrl.control.parallel, ctrl.control.spare_limited = False, True
+    x0 = scene.arm.tip_position(q)
+    flags = []
+    for i in range(320):
+        t = 0.007 * i
+        target = x0 + 0.8 * np.array([np.cos(t) - 1.0, np.sin(t)])
+        qdot = ctrl.step(q, target, 0.01)
+        q = scene.arm.integrate(q, 0.01 * qdot)
+        flags.append(ctrl.status.code.value == "safe_stop")
+    return flags

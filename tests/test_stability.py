@@ -85,9 +85,9 @@ def test_fixed_step_oscillates_where_the_adaptive_step_converges(stiff_case):
     assert abs(v[-1] - pot.value(arm.kinematics(q_ref))) < 1e-9
 
 
-def test_adaptive_null_flow_is_monotone_near_equilibrium(stiff_case):
-    arm, pot, _, target, gains, q_ref = stiff_case
-    # perturb the equilibrium along the stiffest null-space mode (the law's probe direction)
+def _stiff_mode_start(arm, pot, target, gains, q_ref):
+    """The equilibrium perturbed along the stiffest null-space mode (the law's probe
+    direction), back on the task manifold, where the fixed step diverges; and V there."""
     probe = GradientProjection(arm, pot, **gains)
     state = arm.kinematics(q_ref)
     for _ in range(50):
@@ -98,14 +98,43 @@ def test_adaptive_null_flow_is_monotone_near_equilibrium(stiff_case):
         jac = arm.tip_jacobian(q_start)
         step = jac.T @ np.linalg.solve(jac @ jac.T, target - arm.tip_position(q_start))
         q_start = arm.integrate(q_start, step)
-    v_eq = pot.value(arm.kinematics(q_ref))
-
     fixed = GradientProjection(arm, pot, null_step_limit=None, **gains)
     q_fix, *_ = _flow(fixed, arm, pot, q_start, target, DT, 40)
     assert np.abs(q_fix - q_ref).max() > 100 * np.abs(q_start - q_ref).max()  # diverges
+    return q_start, pot.value(arm.kinematics(q_ref))
+
+
+def test_adaptive_null_flow_is_monotone_near_equilibrium(stiff_case):
+    arm, pot, _, target, gains, q_ref = stiff_case
+    q_start, v_eq = _stiff_mode_start(arm, pot, target, gains, q_ref)
 
     law = GradientProjection(arm, pot, **gains)
-    law.control.parallel = False  # in turn, where a limited step spares probes
+    q, v, _, alpha, c = _flow(law, arm, pot, q_start, target, DT, 200)
+    states = [arm.kinematics(q_start)]
+    for qdot in c[:-1]:
+        states.append(arm.kinematics(arm.integrate(arm.configuration(states[-1].theta), DT * qdot)))
+    # The null-space flow contracts, without the fixed step's growth: the stiff mode decays by
+    # the designed factor |1 - null_step_limit| = 1/2 per tick, and the projected gradient
+    # |P grad V| never grows (beyond a few per cent of task-feedback coupling) down to rounding.
+    p = np.array([law.control.project(st.tip_jacobian(), pot.gradient(st)) for st in states])
+    p_norm = np.linalg.norm(p, axis=1)
+    assert p_norm[0] > 1e-3
+    ratio = p_norm[1:] / p_norm[:-1]
+    np.testing.assert_allclose(ratio[:8], 0.5, atol=0.01)
+    live = p_norm[:-1] > 1e-10
+    assert np.all(ratio[live] < 1.05)
+    assert np.all(alpha[:-1][live] < 1.0)
+    np.testing.assert_allclose(q, q_ref, atol=1e-9)
+    assert abs(v[-1] - v_eq) < 1e-8
+
+
+def test_adaptive_null_flow_with_spared_limited_ticks_is_monotone_above_the_floor(stiff_case):
+    """The same flow with ``spare_limited``: spared ticks contract the stiff mode faster."""
+    arm, pot, _, target, gains, q_ref = stiff_case
+    q_start, v_eq = _stiff_mode_start(arm, pot, target, gains, q_ref)
+
+    law = GradientProjection(arm, pot, **gains)
+    law.control.parallel, law.control.spare_limited = False, True  # in turn, sparing
     q, states, probed, alpha = q_start, [], [], []
     for _ in range(200):
         states.append(arm.kinematics(q))
@@ -182,7 +211,6 @@ def test_law_is_eq11_wherever_the_fixed_step_is_stable():
         GradientProjection(arm, pot, null_gain=1.0, task_gain=10.0),
         GradientProjection(arm, pot, null_gain=1.0, task_gain=10.0, null_step_limit=None),
     ]
-    laws[0].control.parallel = False  # in turn, where a limited step spares probes
     qs = [built.q_init.copy(), built.q_init.copy()]
     for i in range(300):
         t = i * DT
@@ -193,21 +221,17 @@ def test_law_is_eq11_wherever_the_fixed_step_is_stable():
         assert laws[0].null_scale == 1.0
         np.testing.assert_array_equal(commands[0], commands[1])
         qs = [arm.integrate(q, DT * c) for q, c in zip(qs, commands, strict=True)]
-    unstable, spared = 0, 0
+    unstable = 0
     for i in range(300, 800):  # in the channel: alpha < 1 exactly where the limit is exceeded
         t = i * DT
         built.obstacles.update(t)
         target, velocity = built.reference(t)
         laws[0].step(qs[0], target, DT, velocity)
         nd = DT * laws[0].curvature
-        # a tick that a settled probe of a limited step spared keeps to the probe margin
-        bound = 1.5 if laws[0].control.probed else 0.75
-        assert laws[0].null_scale == (1.0 if nd <= bound else pytest.approx(bound / nd, rel=1e-12))
-        spared += nd > bound and bound < 1.5
+        assert laws[0].null_scale == (1.0 if nd <= 1.5 else pytest.approx(1.5 / nd, rel=1e-12))
         unstable += nd > 2.0
         qs[0] = arm.integrate(qs[0], DT * laws[0].step(qs[0], target, DT, velocity))
     assert unstable > 100
-    assert spared > 50
 
 
 def test_example1_rescaled_to_1000_links_settles():
@@ -353,12 +377,13 @@ def test_a_probe_runs_when_the_links_close_in_and_when_it_ages():
 
 
 def test_a_limited_step_spares_probes_at_the_probe_margin(stiff_case):
-    """Where the probe limits the step, its settled value spares ``probe_every - 1`` ticks,
-    each at ``g dt alpha kappa = probe_margin limit`` on the value scaled to the tick."""
+    """With ``spare_limited``, where the probe limits the step, its settled value spares
+    ``probe_every - 1`` ticks, each at ``g dt alpha kappa = probe_margin limit`` on the value
+    scaled to the tick; by default every limited tick probes."""
     arm, pot, _, target, gains, q_ref = stiff_case
     law = GradientProjection(arm, pot, **gains)
-    law.control.parallel = False  # in turn, where a limited step spares probes
     control = law.control
+    control.parallel, control.spare_limited = False, True  # in turn, sparing
     q = arm.integrate(q_ref, np.full(arm.nv, 2e-3))
     probes, last = [], math.nan
     for _ in range(40):
@@ -377,6 +402,11 @@ def test_a_limited_step_spares_probes_at_the_probe_margin(stiff_case):
     period = [True] + [False] * (control.probe_every - 1)
     assert start <= 4
     assert probes[start - 1 :] == (period * 40)[: 41 - start]
+    default = GradientProjection(arm, pot, **gains)
+    default.control.parallel = False
+    for _ in range(10):
+        q = arm.integrate(q, DT * default.step(q, target, DT))
+        assert default.control.probed
 
 
 def test_the_second_thread_probes_only_where_the_tick_will(monkeypatch):
@@ -406,7 +436,7 @@ def test_a_limited_step_beside_the_tick_probes_every_tick(stiff_case):
     tick there (the full null step), and the commands are those probing every tick in turn."""
     arm, pot, _, target, gains, q_ref = stiff_case
     beside = GradientProjection(arm, pot, **gains)
-    beside.control.parallel = True
+    beside.control.parallel, beside.control.spare_limited = True, True
     every = GradientProjection(arm, pot, **gains)
     every.control.parallel, every.control.probe_every = False, 1
     q = arm.integrate(q_ref, np.full(arm.nv, 2e-3))
@@ -521,11 +551,13 @@ def test_a_law_probing_on_a_second_thread_can_be_pickled_and_forked():
     assert ticks.shape == (30, law.arm.nv + 1)
 
 
+@pytest.mark.parametrize("name", ["parallel", "spare_limited"])
 @pytest.mark.parametrize("bad", [1, "yes", 0.5])
-def test_parallel_must_be_true_false_or_none(bad):
+def test_the_step_controls_switches_must_be_true_or_false(name, bad):
+    """``parallel`` (also ``None``) and ``spare_limited`` take booleans only."""
     from hrqp.errors import InputTypeError
     from hrqp.laws import NullStepControl
 
     arm = Arm.planar(4, 0.5)
-    with pytest.raises(InputTypeError, match="parallel"):
-        NullStepControl(arm, StiffnessPotential(1.0, np.zeros(4), arm), parallel=bad)
+    with pytest.raises(InputTypeError, match=name):
+        NullStepControl(arm, StiffnessPotential(1.0, np.zeros(4), arm), **{name: bad})
