@@ -252,7 +252,8 @@ class NullStepControl:
     grows that fast: one power-iteration step per probe.)
 
     Where the probe's field evaluation is long (the last one took :data:`PARALLEL_PROBE_SECONDS`
-    or more: long chains among many obstacles; a thread-safe potential, more than one CPU) it
+    of CPU time or more: long chains among many obstacles; a thread-safe potential, more than
+    one CPU) it
     runs on a second thread beside the tick's own, on the ticks that the last one's value will
     not spare as far as it can tell before the tick's own distances are known: the probe's
     direction is the last one's projected onto the null space, known before the tick's
@@ -282,11 +283,10 @@ class NullStepControl:
         it; never for a potential that is not thread-safe).
     spare_limited
         Whether a probe that limited the step spares the next ticks' probes (in turn only, at
-        ``probe_margin limit``, as above). Off by default: in the limited regime it halves the
-        spared ticks' null step, which slows the avoidance exactly near the obstacles (Example
-        1's tracking error 1.19 -> 1.58 mm, its clearance 42.5 -> 41.0 mm); on, a long chain's
-        tick probes on a quarter of its limited ticks (planar N = 100 among 12 obstacles:
-        0.54-0.60 -> 0.42-0.47 of pink's tick, docs/performance.md).
+        ``probe_margin limit``, as above). Off by default: it halves the spared ticks' null
+        step in the limited regime, which is where the obstacles are near, and so slows the
+        avoidance there (Example 1 tracks worse with it); on, a long chain among obstacles
+        probes on a quarter of its limited ticks (the figures: docs/qp.md).
     """
 
     def __init__(
@@ -324,8 +324,8 @@ class NullStepControl:
         """How many probes took their field evaluation from the second thread."""
         self.curvature = math.nan
         self.probed = False
-        self._probe_next = True  # whether the next tick will likely probe (prepare starts it)
         """Whether the last :meth:`scale` ran the probe (``False``: a recent value served)."""
+        self._probe_next = True  # whether the next tick will likely probe (prepare starts it)
         self._probe: FloatArray | None = None
         self._last = _Probe(math.nan, math.inf, 0.0, 0.0, probe_every)
         self._distance_state: ChainState | None = None
@@ -388,8 +388,8 @@ class NullStepControl:
         Where the tick will likely probe (and :meth:`in_parallel`), the direction is the last
         probe's projected onto the null space at ``state`` (:func:`probe_direction` takes it
         whenever that keeps a squared norm above ``1e-6``, whatever the gradient): the probe's
-        state is known before the gradient at ``state``. Call before the tick's own gradient, after
-        the state's tip Jacobian (the second thread reads it).
+        state is known before the gradient at ``state``. Call before the tick's own gradient,
+        after the state's tip Jacobian (the second thread reads it).
         """
         self._take_pending(None)
         if not (self._probe_next and self._probe is not None and self.in_parallel()):
