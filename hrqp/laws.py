@@ -253,10 +253,9 @@ class NullStepControl:
 
     Where the probe's field evaluation is long (the last one took :data:`PARALLEL_PROBE_SECONDS`
     of CPU time or more: long chains among many obstacles; a thread-safe potential, more than
-    one CPU) it
-    runs on a second thread beside the tick's own, on the ticks that the last one's value will
-    not spare as far as it can tell before the tick's own distances are known: the probe's
-    direction is the last one's projected onto the null space, known before the tick's
+    one CPU) it runs on a second thread beside the tick's own, on the ticks that the last one's
+    value will not spare as far as it can tell before the tick's own distances are known: the
+    probe's direction is the last one's projected onto the null space, known before the tick's
     gradient (:meth:`prepare`). The probe reads the same state and direction as in turn, so
     its estimate is the same to the last bit, and so is the command (with ``spare_limited``,
     but on the limited ticks that a probe in turn spares: here they probe); a probe the tick
@@ -325,7 +324,7 @@ class NullStepControl:
         self.curvature = math.nan
         self.probed = False
         """Whether the last :meth:`scale` ran the probe (``False``: a recent value served)."""
-        self._probe_next = True  # whether the next tick will likely probe (prepare starts it)
+        self._gain_dt = math.nan  # the last tick's g dt: whether the next will probe (prepare)
         self._probe: FloatArray | None = None
         self._last = _Probe(math.nan, math.inf, 0.0, 0.0, probe_every)
         self._distance_state: ChainState | None = None
@@ -336,7 +335,7 @@ class NullStepControl:
         self._take_pending(None)
         self._probe = None
         self._last = _Probe(math.nan, math.inf, 0.0, 0.0, self.probe_every)
-        self._probe_next = True
+        self._gain_dt = math.nan
         self.curvature = math.nan
 
     def singular_distance(self, state: ChainState) -> float:
@@ -392,7 +391,10 @@ class NullStepControl:
         after the state's tip Jacobian (the second thread reads it).
         """
         self._take_pending(None)
-        if not (self._probe_next and self._probe is not None and self.in_parallel()):
+        if self._probe is None or not self.in_parallel():
+            return
+        # as far as the tick before can tell (this state's distances are not known yet)
+        if self._serves(self._last, self._last.kappa, self._gain_dt):
             return
         if self._worker_pid != os.getpid():  # none yet, or the parent's, gone in a fork
             self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hrqp-probe")
@@ -484,8 +486,7 @@ class NullStepControl:
             settled = abs(kappa - self._last.kappa) <= SETTLED * kappa  # False after a NaN
             self._last = _Probe(kappa, now.distance, now.force, now.sigma2, 0, settled)
             bound = self.limit
-        # the next tick's probe, as far as this tick can tell (the next state's distances unknown)
-        self._probe_next = not self._serves(self._last, self._last.kappa, gain * dt)
+        self._gain_dt = gain * dt
         self.curvature = kappa
         step = gain * dt * kappa
         return 1.0 if step <= bound else bound / step
@@ -498,8 +499,6 @@ class NullStepControl:
         Jacobian nears a singularity (``sigma_probe^2 / sigma^2``).
         """
         last = self._last
-        if not self._young(last):
-            return None
         kappa = last.kappa
         # grown closer, larger or nearer singular: scaled up
         if now.distance < last.distance:
@@ -513,15 +512,11 @@ class NullStepControl:
         self._last = _Probe(last.kappa, last.distance, last.force, last.sigma2, last.age + 1, True)
         return kappa
 
-    def _young(self, last: _Probe) -> bool:
-        """Whether ``last`` is settled and young enough to spare one more tick's probe at all."""
-        return last.settled and last.age + 1 <= MAX_STRETCH * (self.probe_every - 1)
-
     def _serves(self, last: _Probe, kappa: float, gain_dt: float) -> bool:
         """Whether ``last``, its ``kappa`` scaled to now, spares one more tick's probe."""
-        if not self._young(last):
-            return False
         skips = self.probe_every - 1  # ticks a value near the margin serves
+        if last.age + 1 > MAX_STRETCH * skips or not last.settled:
+            return False
         room = self.probe_margin * self.limit
         step = gain_dt * kappa
         if step <= room:
