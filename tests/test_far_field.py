@@ -8,9 +8,12 @@ import pytest
 
 import hrqp.coulomb as cm
 from hrqp.coulomb.far_field import (
+    BLOCK,
+    MAX_NODES,
     SCREEN,
     TOLERANCE,
     error_bounds,
+    link_rules,
     nodes_needed,
     pair_rule,
     rule_for,
@@ -82,44 +85,120 @@ def _one(a, b, c, d, energy=True):
 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_the_gradient_alone_is_the_same_gradient_and_no_energy(dim, rng):
+    """The gradient with and without the energy, and, where the pair is far, the 60-node
+    rule's."""
     for ratio in (0.3, 3.0, 40.0):
         a, b, c, d = _far_pair(rng, dim, ratio)
-        value, grad, _ = _one(a, b, c, d)
-        alone, grad_alone, _ = _one(a, b, c, d, energy=False)
+        value, grad, near = _one(a, b, c, d)
+        alone, grad_alone, near_alone = _one(a, b, c, d, energy=False)
         assert np.isfinite(value)
         assert np.isnan(alone)
+        assert near_alone == near
         np.testing.assert_array_equal(grad_alone, grad)
+        if ratio > 1.0:
+            field = np.stack(_rule(a, b, c, d, 60)[1:])
+            np.testing.assert_allclose(grad_alone, field, rtol=0, atol=1e-14 * np.abs(field).max())
+
+
+def _long_chain(rng, dim, links=200):
+    """A random chain of ``links`` links of 1 to 10 cm, wandering about one direction, and
+    five obstacles 0.5 to 300 link lengths from random links, with charges of both signs."""
+    heading = _unit(rng, dim)
+    turns = np.array([heading + 0.6 * _unit(rng, dim) for _ in range(links)])
+    turns /= np.linalg.norm(turns, axis=1, keepdims=True)
+    steps = rng.uniform(0.01, 0.1, (links, 1)) * turns
+    points = np.ascontiguousarray(np.cumsum(np.vstack([np.zeros(dim), steps]), axis=0))
+    mid = 0.5 * (points[:-1] + points[1:])[rng.integers(0, links, size=5)]
+    away = 0.05 * np.array([[0.5], [2.0], [10.0], [40.0], [300.0]])
+    at = mid + away * np.array([_unit(rng, dim) for _ in range(5)])
+    starts = np.ascontiguousarray(at)
+    ends = np.ascontiguousarray(at + rng.uniform(0.05, 0.8, (5, 1)) * _unit(rng, dim))
+    return points, starts, ends, rng.uniform(0.2, 2.0, links), rng.uniform(-1.0, 2.0, 5)
+
+
+def _pair_by_pair(points, starts, ends, q1, q2, near):
+    """The chain's far gradient in NumPy, each pair by its own rule (:func:`pair_rule`), k = 0.7."""
+    grad = np.zeros_like(points)
+    for s in np.flatnonzero(~near):
+        for j in range(starts.shape[0]):
+            nodes, parts = pair_rule(points[s], points[s + 1], starts[j], ends[j])
+            rule = _rule_in_parts(points[s], points[s + 1], starts[j], ends[j], nodes, parts)
+            grad[s] += 0.7 * q1[s] * q2[j] * rule[0]
+            grad[s + 1] += 0.7 * q1[s] * q2[j] * rule[1]
+    return grad
+
+
+def _rule_in_parts(a, b, c, d, n, parts):
+    """:func:`_rule`'s two end gradients on ``parts`` equal parts of the link ``a -> b``."""
+    ga, gb = np.zeros_like(a), np.zeros_like(a)
+    for i in range(parts):
+        lo, hi = a + (b - a) * i / parts, a + (b - a) * (i + 1) / parts
+        _, fa, fb = _rule(lo, hi, c, d, n)
+        ga += fa * (parts - i) / parts + fb * (parts - i - 1) / parts
+        gb += fa * i / parts + fb * (i + 1) / parts
+    return ga / parts, gb / parts
 
 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_a_chains_gradient_alone_is_the_same_to_the_last_bit(dim, rng):
-    """The gradient-only pass (nodes in columns, vector terms) against the energy pass's, on
-    chains with far pairs, pairs split into parts, and links with more nodes than the first
-    scratch holds."""
-    split = crowded = False
-    for _ in range(5):
-        steps = 0.1 * np.array([_unit(rng, dim) for _ in range(30)])
-        points = np.ascontiguousarray(np.cumsum(np.vstack([np.zeros(dim), steps]), axis=0))
-        # 0.5 to 30 link lengths from a link's midpoint: parts, many nodes, few nodes
-        mid = 0.5 * (points[:-1] + points[1:])[rng.integers(0, 30, size=4)]
-        at = mid + 0.1 * np.array([[0.5], [1.5], [6.0], [30.0]]) * [_unit(rng, dim) for _ in "abcd"]
-        starts = np.ascontiguousarray(at)
-        ends = np.ascontiguousarray(at + rng.uniform(0.05, 0.5, (4, 1)) * _unit(rng, dim))
-        links, q1, q2 = np.arange(30), rng.uniform(0.2, 2.0, 30), rng.uniform(-1.0, 2.0, 4)
+    """On long chains, where links take their block's rule, their own, or go pair by pair:
+    the gradient with and without the energy, and against each pair by its own rule."""
+    kinds = set()
+    for _ in range(4):
+        points, starts, ends, q1, q2 = _long_chain(rng, dim)
+        links = np.arange(q1.size)
         both, alone = np.zeros_like(points), np.zeros_like(points)
-        near_both, near_alone = np.zeros(30, dtype=bool), np.zeros(30, dtype=bool)
+        near_both, near_alone = np.zeros(q1.size, dtype=bool), np.zeros(q1.size, dtype=bool)
         ss_far_chain(points, links, starts, ends, q1, q2, 0.7, True, both, near_both, True)
         ss_far_chain(points, links, starts, ends, q1, q2, 0.7, True, alone, near_alone, False)
         np.testing.assert_array_equal(near_alone, near_both)
         np.testing.assert_array_equal(alone, both)
-        rules = np.array(
-            [[pair_rule(points[s], points[s + 1], c, d) for c, d in zip(starts, ends, strict=True)]
-             for s in np.flatnonzero(~near_both)]
-        )  # fmt: skip
-        split = split or bool((rules[..., 1] > 1).any())
-        crowded = crowded or (rules[..., 0] * rules[..., 1]).sum(axis=1).max() > 8 * 4
-    assert split  # some pairs on parts of the link
-    assert crowded  # a link beyond the first scratch's 8 nodes per obstacle
+        np.testing.assert_allclose(alone, _pair_by_pair(points, starts, ends, q1, q2, near_both),
+                                   rtol=0, atol=1e-14 * np.abs(both).max())  # fmt: skip
+        rules = link_rules(points, links, starts, ends)
+        blocks = rules[: rules.size // BLOCK * BLOCK].reshape(-1, BLOCK)
+        ruled_together = (blocks > 0).all(axis=1) & (blocks == blocks[:, :1]).all(axis=1)
+        kinds |= {"block"} if ruled_together.any() else set()
+        kinds |= {"pairs"} if (rules == 0).any() else set()
+        kinds |= {"alone"} if (~ruled_together & (blocks > 0).any(axis=1)).any() else set()
+    assert kinds == {"block", "alone", "pairs"}
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_each_links_rule_meets_the_bound_against_every_obstacle(dim, rng):
+    """The rule a link takes for all its pairs (from a ball around its block or itself) meets
+    the tolerance at every pair's true ``R`` and ``Rmax``."""
+    checked = 0
+    for _ in range(6):
+        points, starts, ends, _, _ = _long_chain(rng, dim)
+        rules = link_rules(points, np.arange(points.shape[0] - 1), starts, ends)
+        dist = cm.segment_segment_distances(points[:-1], points[1:], starts, ends).distance
+        for s in np.flatnonzero(rules):
+            length = np.linalg.norm(points[s + 1] - points[s])
+            for j in range(starts.shape[0]):
+                ends_of = (points[s], points[s + 1]), (starts[j], ends[j])
+                r_max = max(np.linalg.norm(p - o) for p in ends_of[0] for o in ends_of[1])
+                bounds = error_bounds(rules[s], dist[s, j], r_max / dist[s, j], length)
+                assert max(bounds) <= TOLERANCE
+                checked += 1
+        assert rules.max() <= MAX_NODES
+    assert checked > 4000
+
+
+def test_link_rules_refuses_bad_arguments():
+    from hrqp.errors import NonFiniteError, ShapeError
+
+    points, starts, ends = np.zeros((3, 2)), np.ones((1, 2)), np.full((1, 2), 2.0)
+    with pytest.raises(ShapeError, match="links"):
+        link_rules(points, np.array([0, 2]), starts, ends)
+    with pytest.raises(ShapeError, match="links"):
+        link_rules(points, np.array([0.0]), starts, ends)
+    with pytest.raises(ShapeError, match="ends"):
+        link_rules(points, np.array([0]), starts, np.ones((1, 3)))
+    with pytest.raises(NonFiniteError, match="starts"):
+        link_rules(points, np.array([0]), np.full((1, 2), np.nan), ends)
+    with pytest.raises(ShapeError, match="points"):
+        link_rules(np.zeros((3, 4)), np.array([0]), starts, ends)
 
 
 @pytest.mark.parametrize("dim", [2, 3])

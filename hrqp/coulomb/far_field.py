@@ -53,7 +53,7 @@ from numba import types
 from numpy.typing import ArrayLike, NDArray
 
 from hrqp._numba import B1, BOOL, F1, F2, FLOAT, I1, kernel
-from hrqp._validation import as_vector
+from hrqp._validation import as_array, as_vector
 from hrqp.distance import segment_balls, segment_segment
 from hrqp.errors import ShapeError
 
@@ -64,6 +64,7 @@ __all__ = [
     "MAX_PIECES",
     "TOLERANCE",
     "error_bounds",
+    "link_rules",
     "nodes_needed",
     "pair_rule",
     "rule_for",
@@ -410,161 +411,262 @@ def _unscreened_rule(points, a, starts, ends, j, length, apart2, half) -> tuple[
     return _rule(distance / length, spread, _CENTRAL, TOLERANCE)
 
 
-@numba.njit(cache=True)
-def _link_gradient(points, a, starts, ends, plan, split, link_scale, q2, grad, scratch):
-    """Add link ``a``'s gradient against every obstacle, by the rules ``plan``/``split``.
+BLOCK = 8
+"""Consecutive links ruled together on one ball around them (:func:`link_rules`)."""
 
-    The same terms as :func:`_pair` without the energy, to the last bit, in three passes over
-    the link's nodes (pair by pair, in order): their offsets from each obstacle's ends, their
-    terms (:func:`_node_forces`, in vector instructions), and the pairs' sums in node order
-    times ``k q1 q2`` (``link_scale`` is ``k q1``). ``scratch`` holds the nodes
-    (``(4 d + 2, nodes)``); a larger one is returned when it is too small.
+BLOCK_NODES = 6
+"""Most nodes a block's rule may give its links; a block that needs more is ruled link by link."""
+
+CHUNK = 256
+"""Nodes evaluated together against every obstacle, whole links at a time."""
+
+MARGIN = 1e-9
+"""Relative shortening of a ball's distance lower bound, against its rounding."""
+
+
+@numba.njit(cache=True)
+def _ball_rule(centre, radius, length, starts, ends) -> int:
+    """Nodes that meet the bound for every link in a ball against every obstacle (0: none).
+
+    Every link of at most ``length`` inside the ball of ``radius`` about ``centre`` is at
+    ``R >= dist(centre, C D) - radius`` from obstacle ``C -> D``, its end points at most
+    ``max(|centre - C|, |centre - D|) + radius`` from the obstacle's: the smallest of those
+    ``R`` and the largest ``Rmax / R`` over the obstacles bound every pair's (both bounds rise
+    as ``R`` falls, as ``Rmax / R`` rises and as the link lengthens). 0 when an obstacle
+    reaches into the ball or no rule of :data:`MAX_NODES` nodes meets the bound.
+    """
+    dim = starts.shape[1]
+    low, spread = math.inf, 1.0
+    for j in range(starts.shape[0]):
+        along = squared = 0.0
+        for c in range(dim):
+            e = ends[j, c] - starts[j, c]
+            along += (centre[c] - starts[j, c]) * e
+            squared += e * e
+        t = min(max(along / squared, 0.0), 1.0) if squared > 0.0 else 0.0
+        near2 = to_start2 = to_end2 = 0.0
+        for c in range(dim):
+            p = centre[c] - starts[j, c]
+            r = p - t * (ends[j, c] - starts[j, c])
+            near2 += r * r
+            to_start2 += p * p
+            to_end2 += (centre[c] - ends[j, c]) ** 2
+        near = (math.sqrt(near2) - radius) * (1.0 - MARGIN)
+        if not near > 0.0:
+            return 0
+        low = min(low, near)
+        spread = max(spread, (math.sqrt(max(to_start2, to_end2)) + radius) / near)
+    return _nodes_for(low / length, spread, _CENTRAL, TOLERANCE)
+
+
+@numba.njit(cache=True, inline="always")
+def _link_length(points, a) -> float:
+    total = 0.0
+    for c in range(points.shape[1]):
+        total += (points[a + 1, c] - points[a, c]) ** 2
+    return math.sqrt(total)
+
+
+@numba.njit(cache=True)
+def _block_rule(points, links, first, last, starts, ends, low, high) -> int:
+    """:func:`_ball_rule` for links ``first:last`` on the box around their end points.
+
+    The ball is the box's circumscribed one (centre the box's, radius half its diagonal), which
+    holds every link of the block; ``low`` and ``high`` are scratch of the chain's dimension.
     """
     dim = points.shape[1]
-    total = 0
-    for j in range(plan.shape[0]):
-        total += plan[j] * split[j]
-    if total > scratch.shape[1]:
-        scratch = np.empty((4 * dim + 2, 2 * total))
-    if dim == 2:
-        _planar_offsets(points, a, starts, ends, plan, split, scratch)
-    else:
-        _spatial_offsets(points, a, starts, ends, plan, split, scratch)
-    _node_forces(scratch, total, dim)
-    if dim == 2:
-        _add_planar_sums(a, plan, split, link_scale, q2, grad, scratch)
-    else:
-        _add_spatial_sums(a, plan, split, link_scale, q2, grad, scratch)
-    return scratch
+    longest = 0.0
+    low[:] = math.inf
+    high[:] = -math.inf
+    for s in range(first, last):
+        a = links[s]
+        longest = max(longest, _link_length(points, a))
+        for c in range(dim):
+            low[c] = min(low[c], points[a, c], points[a + 1, c])
+            high[c] = max(high[c], points[a, c], points[a + 1, c])
+    diagonal = 0.0
+    for c in range(dim):
+        diagonal += (high[c] - low[c]) ** 2
+    return _ball_rule(0.5 * (low + high), 0.5 * math.sqrt(diagonal), longest, starts, ends)
 
 
-@numba.njit(cache=True, inline="always")
-def _add_planar_sums(a, plan, split, link_scale, q2, grad, scratch) -> None:
-    """Add each pair's node terms (rows 6-9), summed in node order, times ``k q1 q2``.
+@numba.njit(cache=True)
+def _link_rules(points, links, starts, ends, rules) -> None:
+    """``rules[s]``: the nodes link ``links[s]`` takes against every obstacle (0: pair by pair).
 
-    The four sums run side by side (each alone is a chain of dependent additions). Written out
-    for the plane and for space (:func:`_add_spatial_sums`): one loop over the coordinates,
-    with the sums in an array, costs the whole pass 1.5 times.
+    Blocks of :data:`BLOCK` links are ruled on one ball (:func:`_block_rule`); a block whose
+    rule needs more than :data:`BLOCK_NODES` nodes, or has none, is ruled link by link on the
+    ball of each link's midpoint and half length.
     """
-    e = 0
-    for j in range(plan.shape[0]):
-        ga0 = ga1 = gb0 = gb1 = 0.0
-        for i in range(e, e + plan[j] * split[j]):
-            ga0 += scratch[6, i]
-            ga1 += scratch[7, i]
-            gb0 += scratch[8, i]
-            gb1 += scratch[9, i]
-        e += plan[j] * split[j]
-        weight = link_scale * q2[j]
-        grad[a, 0] += weight * ga0
-        grad[a, 1] += weight * ga1
-        grad[a + 1, 0] += weight * gb0
-        grad[a + 1, 1] += weight * gb1
+    dim = points.shape[1]
+    low, high = np.empty(dim), np.empty(dim)
+    for first in range(0, links.shape[0], BLOCK):
+        last = min(links.shape[0], first + BLOCK)
+        nodes = _block_rule(points, links, first, last, starts, ends, low, high)
+        if 0 < nodes <= BLOCK_NODES:
+            rules[first:last] = nodes
+            continue
+        for s in range(first, last):
+            a = links[s]
+            length = _link_length(points, a)
+            centre = 0.5 * (points[a] + points[a + 1])
+            rules[s] = _ball_rule(centre, 0.5 * length, length, starts, ends)
 
 
 @numba.njit(cache=True, inline="always")
-def _add_spatial_sums(a, plan, split, link_scale, q2, grad, scratch) -> None:
-    """:func:`_add_planar_sums` in space (rows 8-13)."""
-    e = 0
-    for j in range(plan.shape[0]):
-        ga0 = ga1 = ga2 = gb0 = gb1 = gb2 = 0.0
-        for i in range(e, e + plan[j] * split[j]):
-            ga0 += scratch[8, i]
-            ga1 += scratch[9, i]
-            ga2 += scratch[10, i]
-            gb0 += scratch[11, i]
-            gb1 += scratch[12, i]
-            gb2 += scratch[13, i]
-        e += plan[j] * split[j]
-        weight = link_scale * q2[j]
-        grad[a, 0] += weight * ga0
-        grad[a, 1] += weight * ga1
-        grad[a, 2] += weight * ga2
-        grad[a + 1, 0] += weight * gb0
-        grad[a + 1, 1] += weight * gb1
-        grad[a + 1, 2] += weight * gb2
-
-
-@numba.njit(cache=True, inline="always")
-def _planar_offsets(points, a, starts, ends, plan, split, scratch) -> None:
-    """Rows 0-3 of ``scratch``: each node's offsets from the obstacle's ends; rows 4-5: u, w."""
-    a0, a1 = points[a, 0], points[a, 1]
-    e0, e1 = points[a + 1, 0] - a0, points[a + 1, 1] - a1
-    e = 0
-    for j in range(plan.shape[0]):
-        n, pieces = plan[j], split[j]
-        c0, c1, d0, d1 = starts[j, 0], starts[j, 1], ends[j, 0], ends[j, 1]
-        width = 1.0 / pieces
-        for piece in range(pieces):
-            for node in range(n):
-                u, w = _node_weights(n, piece, node, width)
-                scratch[0, e], scratch[1, e] = c0 - (a0 + u * e0), c1 - (a1 + u * e1)
-                scratch[2, e], scratch[3, e] = d0 - (a0 + u * e0), d1 - (a1 + u * e1)
-                scratch[4, e], scratch[5, e] = u, w
-                e += 1
-
-
-@numba.njit(cache=True, inline="always")
-def _spatial_offsets(points, a, starts, ends, plan, split, scratch) -> None:
-    """:func:`_planar_offsets` in space: rows 0-5 the offsets, rows 6-7 u and w."""
-    a0, a1, a2 = points[a, 0], points[a, 1], points[a, 2]
-    e0, e1, e2 = points[a + 1, 0] - a0, points[a + 1, 1] - a1, points[a + 1, 2] - a2
-    e = 0
-    for j in range(plan.shape[0]):
-        n, pieces = plan[j], split[j]
-        width = 1.0 / pieces
-        for piece in range(pieces):
-            for node in range(n):
-                u, w = _node_weights(n, piece, node, width)
-                x0, x1, x2 = a0 + u * e0, a1 + u * e1, a2 + u * e2
-                scratch[0, e], scratch[1, e] = starts[j, 0] - x0, starts[j, 1] - x1
-                scratch[2, e], scratch[3, e] = starts[j, 2] - x2, ends[j, 0] - x0
-                scratch[4, e], scratch[5, e] = ends[j, 1] - x1, ends[j, 2] - x2
-                scratch[6, e], scratch[7, e] = u, w
-                e += 1
+def _place_nodes(points, a, n, nodes, count) -> int:
+    """Write link ``a``'s ``n`` nodes into columns ``count:count + n`` of ``nodes``."""
+    for i in range(n):
+        u = _NODES[n, i]
+        for c in range(points.shape[1]):
+            nodes[c, count + i] = points[a, c] + u * (points[a + 1, c] - points[a, c])
+    return count + n
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _node_forces(scratch, count, dim) -> None:
-    """Each node's two ends' gradient terms (:func:`_node_terms` without the energy).
+def _planar_field(x0, x1, count, starts_t, ends_t, q2, f0, f1) -> None:
+    """``f[i] = sum_j 2 q2[j] t / |t|^2`` at the nodes ``(x0[i], x1[i])``, ``i < count``.
 
-    Rows ``2 d + 2`` on of ``scratch`` get ``(1 - u) f t`` and ``u f t``. A loop of independent
-    columns with no branch, which the compiler turns into vector instructions (several nodes'
-    roots and divisions at once); the numpy error model leaves out the division's zero test,
-    the only branch (a far pair's ``|t|`` is never zero).
+    ``t = rb (C - x) + ra (D - x) = ra rb (ua + ub)``, so the term is ``q2 (ua + ub) / delta``
+    (module docstring). The obstacles in the outer loop, the nodes in the inner one: a loop of
+    independent columns with no branch, which the compiler turns into vector instructions (the
+    numpy error model leaves out the division's zero test: a far pair's ``|t|`` is never zero).
     """
-    if dim == 2:
-        for e in range(count):
-            p0, p1, q0, q1 = scratch[0, e], scratch[1, e], scratch[2, e], scratch[3, e]
-            u, w = scratch[4, e], scratch[5, e]
+    for i in range(count):
+        f0[i] = 0.0
+        f1[i] = 0.0
+    for j in range(q2.shape[0]):
+        c0, c1, d0, d1 = starts_t[0, j], starts_t[1, j], ends_t[0, j], ends_t[1, j]
+        weight = 2.0 * q2[j]
+        for i in range(count):
+            p0, p1 = c0 - x0[i], c1 - x1[i]
+            r0, r1 = d0 - x0[i], d1 - x1[i]
             ra = math.sqrt(p0 * p0 + p1 * p1)
-            rb = math.sqrt(q0 * q0 + q1 * q1)
-            t0, t1 = p0 * rb + q0 * ra, p1 * rb + q1 * ra
-            f = w * (2.0 / (t0 * t0 + t1 * t1))
-            fa, fb = (1.0 - u) * f, u * f
-            scratch[6, e], scratch[7, e] = fa * t0, fa * t1
-            scratch[8, e], scratch[9, e] = fb * t0, fb * t1
-        return
-    for e in range(count):
-        p0, p1, p2 = scratch[0, e], scratch[1, e], scratch[2, e]
-        q0, q1, q2 = scratch[3, e], scratch[4, e], scratch[5, e]
-        u, w = scratch[6, e], scratch[7, e]
-        ra = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
-        rb = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
-        t0, t1, t2 = p0 * rb + q0 * ra, p1 * rb + q1 * ra, p2 * rb + q2 * ra
-        f = w * (2.0 / (t0 * t0 + t1 * t1 + t2 * t2))
-        fa, fb = (1.0 - u) * f, u * f
-        scratch[8, e], scratch[9, e], scratch[10, e] = fa * t0, fa * t1, fa * t2
-        scratch[11, e], scratch[12, e], scratch[13, e] = fb * t0, fb * t1, fb * t2
+            rb = math.sqrt(r0 * r0 + r1 * r1)
+            t0, t1 = p0 * rb + r0 * ra, p1 * rb + r1 * ra
+            f = weight / (t0 * t0 + t1 * t1)
+            f0[i] += f * t0
+            f1[i] += f * t1
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _spatial_field(x0, x1, x2, count, starts_t, ends_t, q2, f0, f1, f2) -> None:
+    """:func:`_planar_field` in space."""
+    for i in range(count):
+        f0[i] = 0.0
+        f1[i] = 0.0
+        f2[i] = 0.0
+    for j in range(q2.shape[0]):
+        c0, c1, c2 = starts_t[0, j], starts_t[1, j], starts_t[2, j]
+        d0, d1, d2 = ends_t[0, j], ends_t[1, j], ends_t[2, j]
+        weight = 2.0 * q2[j]
+        for i in range(count):
+            p0, p1, p2 = c0 - x0[i], c1 - x1[i], c2 - x2[i]
+            r0, r1, r2 = d0 - x0[i], d1 - x1[i], d2 - x2[i]
+            ra = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+            rb = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+            t0, t1, t2 = p0 * rb + r0 * ra, p1 * rb + r1 * ra, p2 * rb + r2 * ra
+            f = weight / (t0 * t0 + t1 * t1 + t2 * t2)
+            f0[i] += f * t0
+            f1[i] += f * t1
+            f2[i] += f * t2
+
+
+@numba.njit(cache=True, inline="always")
+def _add_link_sums(points, links, rules, first, last, field, k, q1, grad) -> None:
+    """Add links ``first:last``'s end gradients from the field at their nodes.
+
+    ``k q1`` times the nodes' sums of ``(1 - u) w`` and ``u w`` times the field, the nodes in
+    :func:`_place_nodes`'s order.
+    """
+    m = 0
+    for s in range(first, last):
+        n, a = rules[s], links[s]
+        scale = k * q1[s]
+        for c in range(points.shape[1]):
+            ga = gb = 0.0
+            for i in range(n):
+                u, w = _NODES[n, i], _WEIGHTS[n, i]
+                ga += (1.0 - u) * w * field[c, m + i]
+                gb += u * w * field[c, m + i]
+            grad[a, c] += scale * ga
+            grad[a + 1, c] += scale * gb
+        m += n
+
+
+@numba.njit(cache=True)
+def _chain_gradient(points, links, rules, starts, ends, q1, q2, k, grad) -> None:
+    """Add the gradient of every link with ``rules[s] > 0`` against every obstacle.
+
+    Whole links' nodes fill chunks of about :data:`CHUNK`; the field at a chunk's nodes is
+    summed obstacle by obstacle (:func:`_planar_field`, :func:`_spatial_field`), then each link
+    sums its nodes (:func:`_add_link_sums`).
+    """
+    dim = points.shape[1]
+    nodes = np.empty((dim, CHUNK + MAX_NODES))
+    field = np.empty((dim, CHUNK + MAX_NODES))
+    starts_t, ends_t = np.ascontiguousarray(starts.T), np.ascontiguousarray(ends.T)
+    s = 0
+    while s < links.shape[0]:
+        first, count = s, 0
+        while s < links.shape[0] and count < CHUNK:
+            count = _place_nodes(points, links[s], rules[s], nodes, count)
+            s += 1
+        if dim == 2:
+            _planar_field(nodes[0], nodes[1], count, starts_t, ends_t, q2, field[0], field[1])
+        else:
+            _spatial_field(
+                nodes[0], nodes[1], nodes[2], count, starts_t, ends_t, q2,
+                field[0], field[1], field[2],
+            )  # fmt: skip
+        _add_link_sums(points, links, rules, first, s, field, k, q1, grad)
+
+
+@numba.njit(cache=True)
+def _link_pairs(points, a, s, starts, ends, lengths, centres, link_centres, link_halves,
+                plan, split, k, q1, q2, gradient, grad, energy, near):  # fmt: skip
+    """Link ``links[s] = a`` pair by pair: each pair's own rule; ``near[s]`` when one has none.
+
+    Returns the link's energy (0 unless ``energy``); with ``near[s]`` set nothing is added.
+    """
+    n_obs = starts.shape[0]
+    near[s] = False
+    length = 2.0 * link_halves[a]
+    for j in range(n_obs):
+        # _pair_rule from the links' balls found once, written out: a shared inlined helper
+        # (tried returning the rule, and writing it into plan/split) made this loop 1.1 to
+        # 1.3 times slower
+        apart2, half = _apart2(link_centres, a, centres, j), 0.5 * (length + lengths[j])
+        plan[j], split[j] = _screened_nodes(apart2, half, length), 1
+        if plan[j] == 0:
+            plan[j], split[j] = _unscreened_rule(points, a, starts, ends, j, length, apart2, half)
+        if plan[j] == 0:
+            near[s] = True
+            return 0.0
+    value = 0.0
+    for j in range(n_obs):
+        scale = k * q1[s] * q2[j]
+        value += scale * _pair(
+            points, a, starts, ends, j, lengths[j], plan[j], split[j], scale, gradient, grad,
+            energy,
+        )  # fmt: skip
+    return value
 
 
 @kernel((F2, I1, F2, F2, F1, F1, FLOAT, BOOL, F2, B1, BOOL))
 def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near, energy) -> float:
     """Energy of the far pairs of chain links and line obstacles; gradients added to ``grad``.
 
-    The energy is NaN unless ``energy``. The gradient alone (a control tick's) takes each
-    link's nodes against every obstacle in columns (:func:`_link_gradient`, vector
-    instructions): the same gradient to the last bit, at about 35-45 % of both's cost.
+    The energy is NaN unless ``energy``. Each link gets one rule for all its pairs
+    (:func:`link_rules`: the most nodes any of them needs, found on a ball around the link or
+    its block); the gradient sums the field at every such link's nodes obstacle by obstacle,
+    in vector instructions (:func:`_chain_gradient`), and the energy takes the same nodes
+    pair by pair (the logarithm is most of a node's cost, and a control tick needs the
+    gradient only). A rule with more nodes than a pair needs meets a smaller bound, so every
+    pair meets :data:`TOLERANCE`; the gradient is the same to the last bit whether the energy
+    is asked for or not. The links without such a rule (an obstacle within about two link
+    lengths) are taken pair by pair, each pair with its own rule (parts of the link for pairs
+    that close).
 
     Link ``links[s]`` runs from ``points[links[s]]`` to the next point and carries ``q1[s]``;
     obstacle ``j`` from ``starts[j]`` to ``ends[j]`` with ``q2[j]``. ``near[s]`` is set for a
@@ -581,44 +683,61 @@ def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near, e
     for s in range(n_links):
         if not 0 <= links[s] < points.shape[0] - 1:
             raise ShapeError("links must index the links of points (0 <= k < len(points) - 1)")
+    rules = np.zeros(n_links, dtype=np.int64)
+    if n_obs:
+        _link_rules(points, links, starts, ends, rules)
+    if gradient:
+        _chain_gradient(points, links, rules, starts, ends, q1, q2, k, grad)
     centres, halves = segment_balls(starts, ends)
     lengths = 2.0 * halves
     link_centres, link_halves = segment_balls(points[:-1], points[1:])
     plan = np.empty(n_obs, dtype=np.int64)  # one link's rules, all found before any is used
     split = np.empty(n_obs, dtype=np.int64)
-    scratch = np.empty((4 * points.shape[1] + 2, 8 * n_obs))  # the nodes of _link_gradient
     value = 0.0
     for s in range(n_links):
-        a = links[s]
         near[s] = False
-        length = 2.0 * link_halves[a]
-        for j in range(n_obs):
-            # _pair_rule from the links' balls found once, written out: a shared inlined helper
-            # (tried returning the rule, and writing it into plan/split) made this loop 1.1 to
-            # 1.3 times slower
-            apart2, half = _apart2(link_centres, a, centres, j), 0.5 * (length + lengths[j])
-            plan[j], split[j] = _screened_nodes(apart2, half, length), 1
-            if plan[j] == 0:
-                plan[j], split[j] = _unscreened_rule(
-                    points, a, starts, ends, j, length, apart2, half
-                )
-            if plan[j] == 0:
-                near[s] = True
-                break
-        if near[s]:
+        if rules[s] == 0:
+            value += _link_pairs(
+                points, links[s], s, starts, ends, lengths, centres, link_centres, link_halves,
+                plan, split, k, q1, q2, gradient, grad, energy, near,
+            )  # fmt: skip
             continue
-        if gradient and not energy:
-            scratch = _link_gradient(
-                points, a, starts, ends, plan, split, k * q1[s], q2, grad, scratch
-            )
-            continue
-        for j in range(n_obs):
+        for j in range(n_obs if energy else 0):
             scale = k * q1[s] * q2[j]
             value += scale * _pair(
-                points, a, starts, ends, j, lengths[j], plan[j], split[j], scale, gradient, grad,
-                energy,
+                points, links[s], starts, ends, j, lengths[j], rules[s], 1, scale, False, grad,
+                True,
             )  # fmt: skip
     return value if energy else math.nan
+
+
+def link_rules(points: ArrayLike, links: ArrayLike, starts: ArrayLike, ends: ArrayLike) -> NDArray:
+    """The nodes :func:`ss_far_chain`'s gradient alone gives each link against every obstacle.
+
+    0: the link is taken pair by pair (an obstacle near it). ``points`` ``(n + 1, d)``,
+    ``links`` indices of its links, ``starts``/``ends`` ``(m, d)`` the obstacles' ends.
+
+    Raises
+    ------
+    ShapeError, NonFiniteError, InputTypeError
+        The arrays are not finite real points of one dimension, or ``links`` does not index
+        the links of ``points``.
+    """
+    pts = np.ascontiguousarray(as_array(points, (-1, -1), "points"))
+    dim = pts.shape[1]
+    if dim not in (2, 3) or pts.shape[0] < 2:
+        raise ShapeError(f"points must be (n + 1, 2) or (n + 1, 3) with n >= 1, got {pts.shape}")
+    c = np.ascontiguousarray(as_array(starts, (-1, dim), "starts"))
+    d = np.ascontiguousarray(as_array(ends, (c.shape[0], dim), "ends"))
+    index = np.asarray(links)
+    if index.ndim != 1 or index.dtype.kind not in "iu":
+        raise ShapeError(f"links must be a 1-D integer array, got {index.dtype} {index.shape}")
+    if index.size and not (index.min() >= 0 and index.max() < pts.shape[0] - 1):
+        raise ShapeError("links must index the links of points (0 <= k < len(points) - 1)")
+    rules = np.zeros(index.size, dtype=np.int64)
+    if c.shape[0]:
+        _link_rules(pts, np.ascontiguousarray(index, dtype=np.int64), c, d, rules)
+    return rules
 
 
 @kernel((F2, I2, F1, F1, FLOAT, BOOL, F2, F1, B1))
