@@ -27,6 +27,7 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 __all__ = [
+    "block_balls",
     "link_obstacle_distance",
     "min_link_distance",
     "min_surface_distance",
@@ -221,7 +222,7 @@ within it (the pruning then only skips fewer pairs; the minimum stays exact)."""
 
 
 @numba.njit(cache=True)
-def _block_balls(link_centres, link_halves, links, size) -> tuple[FloatArray, FloatArray]:
+def block_balls(link_centres, link_halves, links, size) -> tuple[FloatArray, FloatArray]:
     """Balls that hold ``size`` consecutive links of ``links`` each: centres, radii.
 
     The centre is the middle of the links' centres' bounding box, the radius the farthest
@@ -296,7 +297,7 @@ def _chain_min(points, links, rows, radii, n_obs) -> float:
             low = _block_min(points, links, 0, count, rows, n_obs, o, obstacles, radius,
                              links_balls, low)  # fmt: skip
         return low
-    centres, radii_b = _block_balls(links_balls[0], links_balls[1], links, LINK_BLOCK)
+    centres, radii_b = block_balls(links_balls[0], links_balls[1], links, LINK_BLOCK)
     blocks = radii_b.shape[0]
     gaps = np.empty((blocks, n_obs))
     seed_b, seed_o = 0, 0

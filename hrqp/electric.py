@@ -472,8 +472,7 @@ class ElectricPotential(Potential):
         if result is None:
             value, grad = self._point_nodes(state, gradient)
             return value, None, grad
-        value, joint, _ = result
-        return value, joint, None
+        return result.value, result.joint_gradient, None
 
     def _point_nodes(self, state: ChainState, gradient: bool) -> tuple:
         """The general point-charge kernel on the chain's nodes (any chain, exact contact test)."""

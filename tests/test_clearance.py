@@ -397,6 +397,82 @@ def test_a_pairs_memory_never_asks_more_than_its_own_recovery():
 
 
 # ------------------------------------------------------------------------------- real arms
+@pytest.mark.parametrize("dim", [2, 3])
+def test_long_chains_prune_by_blocks_and_keep_the_nearest_pairs_exact(dim, rng):
+    """On 200-link chains (blocks of links pruned on one ball, then link by link), with
+    obstacles near some links, and with every obstacle beyond ``d_i`` (the nearest then found
+    among the bounds): the smallest distance and the rowed pairs are the NumPy path's."""
+    from hrqp.electric import link_distances
+    from hrqp.obstacles import LineCharge
+
+    arm = Arm.planar(200, 0.05) if dim == 2 else Arm.snake(200, 0.05)
+    seen = set()
+    for away in (0.0, 0.5, 2.0, 4.0) * 2:
+        state = arm.kinematics(arm.random_configuration(rng, margin=0.5) * 0.2)
+        near = state.points[rng.integers(0, 200, 6)]
+        side = np.array([_unit_vector(rng, dim) for _ in range(6)])
+        at = near + (away + rng.uniform(0.02, 0.4, (6, 1))) * side
+        obstacles = ObstacleSet(
+            [PointCharge(c, radius=0.01) for c in at[:3]]
+            + [LineCharge(c, c + 0.3 * _unit_vector(rng, dim), radius=0.02) for c in at[3:]]
+        )
+        limit = ClearanceLimit(arm, obstacles, safety_distance=0.02, influence_distance=0.3,
+                               link_radius=0.005, max_rows=5)  # fmt: skip
+        G, _ = limit.compute_qp_inequalities(state, 0.01)
+        ref = link_distances(state, obstacles, link_radius=0.005)
+        flat = ref.distance.ravel()
+        assert limit.last_min_distance == pytest.approx(flat.min(), abs=1e-12)
+        close = np.flatnonzero(flat < 0.3)
+        chosen = np.sort(close[np.argsort(flat[close], kind="stable")[:5]])
+        assert limit.last_active == chosen.size
+        link, obstacle = np.divmod(chosen, ref.distance.shape[1])
+        np.testing.assert_allclose(
+            G[: chosen.size], -ref.joint_gradient(state, link, obstacle), atol=1e-12
+        )
+        seen.add("near" if flat.min() < 0.3 else "all beyond d_i")
+    assert seen == {"near", "all beyond d_i"}
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_step_check_on_long_chains_sees_every_pair_a_long_step_brings_in(dim, rng):
+    """Obstacles beyond ``d_i`` of some links of a 200-link chain and steps that sweep the
+    chain through them: the check's smallest distance is a lower bound of the true one after
+    the step, and a step that loses a pair's kept distance is never called safe."""
+    from hrqp.electric import link_distances
+    from hrqp.qp.clearance import kept_distance
+
+    arm = Arm.planar(200, 0.05) if dim == 2 else Arm.snake(200, 0.05)
+    caught = 0
+    for _ in range(8):
+        q = arm.random_configuration(rng, margin=0.5) * 0.2
+        state = arm.kinematics(q)
+        qdot = rng.normal(scale=20.0, size=arm.nv) * np.linspace(0.0, 1.0, arm.nv) ** 2
+        after = arm.kinematics(q + 0.01 * qdot)
+        # obstacles beside where links end up, and some beside where they start
+        side = np.array([_unit_vector(rng, dim) for _ in range(24)])
+        ends = after.points[rng.integers(0, 201, 12)] + 0.02 * side[:12]
+        starts = (
+            state.points[rng.integers(0, 201, 12)] + rng.uniform(0.31, 0.35, (12, 1)) * side[12:]
+        )
+        obstacles = ObstacleSet([PointCharge(c) for c in np.vstack([ends, starts])])
+        limit = ClearanceLimit(arm, obstacles, safety_distance=0.05, influence_distance=0.3)
+        limit.compute_qp_inequalities(state, 0.01)
+        check = limit.check_step(state, after.points, qdot, 0.01)
+        before = link_distances(state, obstacles).distance
+        end = link_distances(after, obstacles).distance
+        assert check.min_distance <= end.min() + 1e-12
+        lost = (end < np.vectorize(kept_distance)(before, 0.05)) & (before > 0.3)
+        if lost.any():
+            assert not check.safe
+            caught += 1
+    assert caught >= 4
+
+
+def _unit_vector(rng, dim):
+    v = rng.normal(size=dim)
+    return v / np.linalg.norm(v)
+
+
 def _capsule_box_distance(a: np.ndarray, b: np.ndarray, radius: float, centre, side) -> float:
     """coal's distance from the capsule ``a -> b`` of ``radius`` to a solid cube (m)."""
     import coal

@@ -795,7 +795,6 @@ def test_compiled_rigid_planar_kernel_equals_the_reference(n, rng):
         want = cm.point_segment.ps_rigid_planar_reference(z, axes, p, chain, coefficients, True)
         assert got[0] == pytest.approx(want[0], rel=1e-13)
         np.testing.assert_allclose(got[1], want[1], rtol=1e-11, atol=1e-11 * np.abs(want[1]).max())
-        np.testing.assert_array_equal(got[2], want[2])
         value_only = cm.ps_rigid_planar(z, axes, p, chain, False)
         assert value_only[1] is None
         assert value_only[0] == got[0]
@@ -832,7 +831,6 @@ def test_compiled_rigid_spatial_kernel_equals_the_reference(n, rng):
         want = cm.point_segment.ps_rigid_spatial_reference(*args, coefficients, True)
         assert got[0] == pytest.approx(want[0], rel=1e-13)
         np.testing.assert_allclose(got[1], want[1], rtol=1e-11, atol=1e-11 * np.abs(want[1]).max())
-        np.testing.assert_array_equal(got[2], want[2])
         gradient_only = cm.ps_rigid_spatial(*args, True, energy=False)
         assert np.isnan(gradient_only[0])
         np.testing.assert_array_equal(gradient_only[1], got[1])

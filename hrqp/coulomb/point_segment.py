@@ -9,10 +9,11 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hrqp._numba import BOOL, C1, C2, F1, F2, F3, kernel
+from hrqp._numba import BOOL, C1, F1, F2, kernel
 from hrqp.coulomb.common import (
     CONTACT_TOL,
     TINY,
@@ -261,6 +262,20 @@ PHI_CONTACT = 1.0 / CONTACT_TOL**2
 """Largest ``2 L (S + L) / (2 Delta)`` of a pair not treated as a possible contact."""
 
 
+_TINY = float(np.finfo(float).tiny)
+
+
+class RigidResult(NamedTuple):
+    """What a fused point-charge kernel returns.
+
+    ``value`` is the energy (J; NaN where it was not asked for), ``joint_gradient`` the
+    ``(n,)`` joint gradient (``None`` where it was not asked for).
+    """
+
+    value: float
+    joint_gradient: FloatArray | None
+
+
 @dataclass(frozen=True)
 class RigidChain:
     """What stays constant, tick after tick, for a chain of rigid links and M point charges.
@@ -353,7 +368,7 @@ def ps_rigid_planar_reference(
     chain: RigidChain,
     coefficients: FloatArray,
     gradient: bool,
-) -> tuple[float, FloatArray | None, ComplexArray] | None:
+) -> RigidResult | None:
     """Point-charge energy of a planar chain of rigid links and its joint gradient (NumPy).
 
     The reference of the compiled :func:`ps_rigid_planar` (and its test oracle).
@@ -374,9 +389,9 @@ def ps_rigid_planar_reference(
     sums per link (``sum_m q_m p_m / h`` and ``sum_m q_m / h``, one real matrix product) and one
     suffix sum over links: no per-node gradient, no direction terms, O(n M).
 
-    Returns ``(value, joint_gradient, node_minus_point)`` or ``None`` when some pair may be in
-    contact (the caller then uses :func:`ps_nodes`, which raises the precise
-    :class:`ContactError`); ``joint_gradient`` is ``None`` without ``gradient``.
+    Returns a :class:`RigidResult`, or ``None`` when some pair may be in contact (the caller
+    then uses :func:`ps_nodes`, which raises the precise :class:`ContactError`);
+    ``joint_gradient`` is ``None`` without ``gradient``.
     """
     rv = z[:, None] - p  # (n + 1, M): node - point
     r = np.abs(rv)
@@ -394,7 +409,7 @@ def ps_rigid_planar_reference(
     if value is None:
         return None
     if not gradient:
-        return value, None, rv
+        return RigidResult(value, None)
     sums = np.dot(y.view(np.float64), coefficients)  # (n, 4): [sum q p / h, sum q / h]
     if chain.suffix is not None:
         suffix = np.dot(chain.suffix, sums)
@@ -405,7 +420,7 @@ def ps_rigid_planar_reference(
     lever = z[:-1] * pair[:, 1]
     np.subtract(pair[:, 0], lever, out=lever)
     lever *= axes
-    return value, np.negative(lever.real), rv
+    return RigidResult(value, np.negative(lever.real))
 
 
 def ps_rigid_planar(
@@ -415,7 +430,7 @@ def ps_rigid_planar(
     chain: RigidChain,
     gradient: bool,
     energy: bool = True,
-) -> tuple[float, FloatArray | None, ComplexArray] | None:
+) -> RigidResult | None:
     """:func:`ps_rigid_planar_reference` compiled: the same closed forms in one pass.
 
     One loop over the (link, point) pairs gives the energy and the two complex sums per link;
@@ -424,65 +439,82 @@ def ps_rigid_planar(
     ``energy`` false the energy is NaN (not computed: the gradient alone skips a logarithm
     per pair); the contact test is made either way.
     """
-    n, m = axes.shape[0], p.shape[0]
-    rv = np.empty((n + 1, m), dtype=np.complex128)
-    grad = np.empty(n)
+    grad = np.empty(axes.shape[0])
     ok, value = _rigid_planar_pass(
         z, axes, p, chain.length, chain.energy_weights, chain.force_scale, chain.point_charge,
-        gradient, energy, rv, grad,
+        gradient, energy, grad,
     )  # fmt: skip
     if not ok:
         return None
-    return value, grad if gradient else None, rv
+    return RigidResult(value, grad if gradient else None)
 
 
-@kernel((C1, C1, C1, F2, F2, F1, F1, BOOL, BOOL, C2, F1))
-def _rigid_planar_pass(z, axes, p, length, weights, force, charge, gradient, energy, rv, grad):
-    """The compiled loops of :func:`ps_rigid_planar`: ``(ok, value)``, ``rv`` and ``grad`` filled.
+@numba.njit(cache=True, inline="always")
+def _planar_point_column(zr, zi, point, charge, lengths, column, sums, phi, store) -> int:
+    """Point ``point``'s pairs with every link: its terms added to ``sums``; ``phi`` if ``store``.
+
+    Returns the number of pairs that may be within the contact tolerance. With ``h`` the
+    reference's, ``1 / |h|²`` is taken of ``max(|h|², tiny)``: equal for every pair not in
+    exact contact, and finite for those (flagged by ``|h|² > 0`` failing).
+    """
+    n = lengths.shape[0]
+    pr, pi = point.real, point.imag
+    for k in range(n + 1):
+        column[0, k], column[1, k] = zr[k] - pr, zi[k] - pi
+        column[2, k] = math.sqrt(column[0, k] * column[0, k] + column[1, k] * column[1, k])
+    bad = 0
+    for s in range(n):
+        ra, rb = column[2, s], column[2, s + 1]
+        h_re = column[0, s] * rb + column[0, s + 1] * ra
+        h_im = column[1, s] * rb + column[1, s + 1] * ra
+        h2 = h_re * h_re + h_im * h_im
+        inverse = 1.0 / max(h2, _TINY)
+        value = (ra * rb * inverse) * (2.0 * lengths[s]) * (ra + rb + lengths[s])
+        bad += not ((h2 > 0.0) & (value < PHI_CONTACT))  # also for inf and nan
+        if store:
+            phi[s] = value
+        c = charge * inverse
+        y_re, y_im = c * h_re, -c * h_im  # q_m conj(h) / |h|^2
+        sums[0, s] += pr * y_re - pi * y_im
+        sums[1, s] += pr * y_im + pi * y_re
+        sums[2, s] += y_re
+        sums[3, s] += y_im
+    return bad
+
+
+@kernel((C1, C1, C1, F2, F2, F1, F1, BOOL, BOOL, F1))
+def _rigid_planar_pass(z, axes, p, length, weights, force, charge, gradient, energy, grad):
+    """The compiled loops of :func:`ps_rigid_planar`: ``(ok, value)``, ``grad`` filled.
 
     ``ok`` is false when some pair may be within the contact tolerance (as the reference).
+    The points in the outer loop and the chain in the inner one (:func:`_planar_point_column`):
+    contiguous columns without a branch, which the compiler turns into vector instructions,
+    while each link's sums still add the points in order.
     """
     n, m = axes.shape[0], p.shape[0]
-    # Each node's distances once: a node ends one link and starts the next. In reals: numba's
-    # complex abs and division (hypot, a full complex division) took twice the pass's time.
-    r = np.empty((n + 1, m))
+    zr, zi, lengths = np.empty(n + 1), np.empty(n + 1), np.empty(n)
     for k in range(n + 1):
-        for j in range(m):
-            a = rv[k, j] = z[k] - p[j]
-            r[k, j] = math.sqrt(a.real * a.real + a.imag * a.imag)
-    value = 0.0
-    sum_qp = np.zeros(n, dtype=np.complex128)  # sum_m q_m p_m / h_sm
-    sum_q = np.zeros(n, dtype=np.complex128)  # sum_m q_m / h_sm
+        zr[k], zi[k] = z[k].real, z[k].imag
     for s in range(n):
-        qp_re = qp_im = q_re = q_im = 0.0
+        lengths[s] = length[s, 0]  # one length per link (RigidChain repeats it per point)
+    sums = np.zeros((4, n))  # Re, Im of sum_m q_m p_m / h_sm and of sum_m q_m / h_sm
+    phi = np.empty((m if energy else 1, n))  # each pair's phi, for the energy
+    column = np.empty((3, n + 1))  # one point's offsets from the nodes and their lengths
+    bad = 0
+    for j in range(m):
+        row = phi[j if energy else 0]
+        bad += _planar_point_column(zr, zi, p[j], charge[j], lengths, column, sums, row, energy)
+    if bad:
+        return False, 0.0
+    value = 0.0
+    for s in range(n if energy else 0):
         for j in range(m):
-            a, b = rv[s, j], rv[s + 1, j]
-            ra, rb = r[s, j], r[s + 1, j]
-            h_re, h_im = a.real * rb + b.real * ra, a.imag * rb + b.imag * ra
-            h2 = h_re * h_re + h_im * h_im
-            if not h2 > 0.0:  # exact contact (or nan)
-                return False, 0.0
-            inverse = 1.0 / h2
-            phi = (ra * rb * inverse) * (2.0 * length[s, j]) * (ra + rb + length[s, j])
-            if not phi < PHI_CONTACT:  # also false for inf and nan (h = 0: exact contact)
-                return False, 0.0
-            if energy:
-                value += weights[s, j] * math.log1p(phi)
-            if gradient:
-                c = charge[j] * inverse
-                y_re, y_im = c * h_re, -c * h_im  # q_m conj(h) / |h|^2
-                p_re, p_im = p[j].real, p[j].imag
-                qp_re += p_re * y_re - p_im * y_im
-                qp_im += p_re * y_im + p_im * y_re
-                q_re += y_re
-                q_im += y_im
-        sum_qp[s] = complex(qp_re, qp_im)
-        sum_q[s] = complex(q_re, q_im)
+            value += weights[s, j] * math.log1p(phi[j, s])
     if gradient:
         pair_p, pair_q = 0.0j, 0.0j
         for s in range(n - 1, -1, -1):
-            pair_p += force[s] * sum_qp[s]
-            pair_q += force[s] * sum_q[s]
+            pair_p += force[s] * complex(sums[0, s], sums[1, s])
+            pair_q += force[s] * complex(sums[2, s], sums[3, s])
             grad[s] = -((pair_p - z[s] * pair_q) * axes[s]).real
     return True, value if energy else math.nan
 
@@ -513,7 +545,7 @@ def ps_rigid_spatial_reference(
     chain: RigidChain,
     coefficients: FloatArray,
     gradient: bool,
-) -> tuple[float, FloatArray | None, FloatArray] | None:
+) -> RigidResult | None:
     """:func:`ps_rigid_planar_reference` in space: rigid links, revolute joints, point charges.
 
     The NumPy reference of the compiled :func:`ps_rigid_spatial` (and its test oracle).
@@ -523,8 +555,8 @@ def ps_rigid_spatial_reference(
     force on point ``m`` from link ``s`` is ``-2 k Q_s q_m h / |h|²`` and turning joint ``j``
     changes the energy by ``dE/dθ_j = -ω_j . sum_{s>=j} sum_m (p_m - o_j) x grad_P E`` (the
     rigid-rotation argument of the planar kernel). Component planes ``(3, n + 1, M)`` keep every
-    array operation contiguous. Returns ``(value, joint_gradient, node_minus_point)`` or
-    ``None`` when a pair may be in contact.
+    array operation contiguous. Returns a :class:`RigidResult`, or ``None`` when a pair may be
+    in contact.
     """
     rv = xt[:, :, None] - pt[:, None, :]  # (3, n + 1, M): node - point
     r = np.sqrt(np.einsum("dnm,dnm->nm", rv, rv))
@@ -540,7 +572,7 @@ def ps_rigid_spatial_reference(
     if value is None:
         return None
     if not gradient:
-        return value, None, rv
+        return RigidResult(value, None)
     sums = np.matmul(h, coefficients).sum(axis=0)  # (n, 6): [sum q p x h/|h|², sum q h/|h|²]
     if chain.suffix is not None:
         suffix = np.dot(chain.suffix, sums)
@@ -553,7 +585,7 @@ def ps_rigid_spatial_reference(
     np.subtract(moment[:, 0], o1 * force[:, 2] - o2 * force[:, 1], out=lever[:, 0])
     np.subtract(moment[:, 1], o2 * force[:, 0] - o0 * force[:, 2], out=lever[:, 1])
     np.subtract(moment[:, 2], o0 * force[:, 1] - o1 * force[:, 0], out=lever[:, 2])
-    return value, np.negative(np.einsum("nd,nd->n", axes, lever)), rv
+    return RigidResult(value, np.negative(np.einsum("nd,nd->n", axes, lever)))
 
 
 def ps_rigid_spatial(
@@ -564,74 +596,84 @@ def ps_rigid_spatial(
     chain: RigidChain,
     gradient: bool,
     energy: bool = True,
-) -> tuple[float, FloatArray | None, FloatArray] | None:
+) -> RigidResult | None:
     """:func:`ps_rigid_spatial_reference` compiled: the same closed forms in one pass.
 
     The returns are the reference's (which takes ``coefficients`` as well); with ``energy``
     false the energy is NaN (not computed), as in :func:`ps_rigid_planar`.
     """
-    n, m = axes.shape[0], pt.shape[1]
-    rv = np.empty((3, n + 1, m))
-    grad = np.empty(n)
+    grad = np.empty(axes.shape[0])
     ok, value = _rigid_spatial_pass(
         xt, np.ascontiguousarray(axes), np.ascontiguousarray(origins), pt, chain.length,
-        chain.energy_weights, chain.force_scale, chain.point_charge, gradient, energy, rv, grad,
+        chain.energy_weights, chain.force_scale, chain.point_charge, gradient, energy, grad,
     )  # fmt: skip
     if not ok:
         return None
-    return value, grad if gradient else None, rv
+    return RigidResult(value, grad if gradient else None)
 
 
-@kernel((F2, F2, F2, F2, F2, F2, F1, F1, BOOL, BOOL, F3, F1))
-def _rigid_spatial_pass(
-    xt, axes, origins, pt, length, weights, force, charge, gradient, energy, rv, grad
-):
-    """The compiled loops of :func:`ps_rigid_spatial`: ``(ok, value)``; ``rv``, ``grad`` filled."""
-    n, m = axes.shape[0], pt.shape[1]
-    for d in range(3):
-        for k in range(n + 1):
-            for j in range(m):
-                rv[d, k, j] = xt[d, k] - pt[d, j]
-    r = np.empty((n + 1, m))  # each node's distances once (a node ends one link, starts the next)
+@numba.njit(cache=True, inline="always")
+def _spatial_point_column(xt, pt, j, charge, lengths, column, sums, phi, store) -> int:
+    """:func:`_planar_point_column` in space, for point ``pt[:, j]``."""
+    n = lengths.shape[0]
+    px, py, pz = pt[0, j], pt[1, j], pt[2, j]
     for k in range(n + 1):
-        for j in range(m):
-            x, y, w = rv[0, k, j], rv[1, k, j], rv[2, k, j]
-            r[k, j] = math.sqrt(x * x + y * y + w * w)
-    value = 0.0
-    sums = np.zeros((n, 6))  # [sum_m q_m p_m x h/|h|², sum_m q_m h/|h|²] per link
+        column[0, k], column[1, k], column[2, k] = xt[0, k] - px, xt[1, k] - py, xt[2, k] - pz
+        x, y, w = column[0, k], column[1, k], column[2, k]
+        column[3, k] = math.sqrt(x * x + y * y + w * w)
+    bad = 0
     for s in range(n):
-        m0 = m1 = m2 = f0 = f1 = f2 = 0.0
+        ra, rb = column[3, s], column[3, s + 1]
+        hx = column[0, s] * rb + column[0, s + 1] * ra
+        hy = column[1, s] * rb + column[1, s + 1] * ra
+        hz = column[2, s] * rb + column[2, s + 1] * ra
+        h2 = hx * hx + hy * hy + hz * hz
+        inverse = 1.0 / max(h2, _TINY)
+        value = (ra * rb * inverse) * (2.0 * lengths[s]) * (ra + rb + lengths[s])
+        bad += not ((h2 > 0.0) & (value < PHI_CONTACT))  # also for inf and nan
+        if store:
+            phi[s] = value
+        q = charge * inverse
+        hx, hy, hz = q * hx, q * hy, q * hz
+        sums[0, s] += py * hz - pz * hy
+        sums[1, s] += pz * hx - px * hz
+        sums[2, s] += px * hy - py * hx
+        sums[3, s] += hx
+        sums[4, s] += hy
+        sums[5, s] += hz
+    return bad
+
+
+@kernel((F2, F2, F2, F2, F2, F2, F1, F1, BOOL, BOOL, F1))
+def _rigid_spatial_pass(xt, axes, origins, pt, length, weights, force, charge, gradient, energy,
+                        grad):  # fmt: skip
+    """The compiled loops of :func:`ps_rigid_spatial`: ``(ok, value)``; ``grad`` filled.
+
+    The points in the outer loop and the chain in the inner one, as in the plane
+    (:func:`_spatial_point_column`).
+    """
+    n, m = axes.shape[0], pt.shape[1]
+    lengths = np.empty(n)
+    for s in range(n):
+        lengths[s] = length[s, 0]  # one length per link (RigidChain repeats it per point)
+    sums = np.zeros((6, n))  # [sum_m q_m p_m x h/|h|², sum_m q_m h/|h|²] per link
+    phi = np.empty((m if energy else 1, n))  # each pair's phi, for the energy
+    column = np.empty((4, n + 1))  # one point's offsets from the nodes and their lengths
+    bad = 0
+    for j in range(m):
+        row = phi[j if energy else 0]
+        bad += _spatial_point_column(xt, pt, j, charge[j], lengths, column, sums, row, energy)
+    if bad:
+        return False, 0.0
+    value = 0.0
+    for s in range(n if energy else 0):
         for j in range(m):
-            ax, ay, az = rv[0, s, j], rv[1, s, j], rv[2, s, j]
-            bx, by, bz = rv[0, s + 1, j], rv[1, s + 1, j], rv[2, s + 1, j]
-            ra, rb = r[s, j], r[s + 1, j]
-            hx, hy, hz = ax * rb + bx * ra, ay * rb + by * ra, az * rb + bz * ra
-            h2 = hx * hx + hy * hy + hz * hz
-            if not h2 > 0.0:  # exact contact (or nan)
-                return False, 0.0
-            inverse = 1.0 / h2
-            phi = (ra * rb * inverse) * (2.0 * length[s, j]) * (ra + rb + length[s, j])
-            if not phi < PHI_CONTACT:  # also false for inf and nan
-                return False, 0.0
-            if energy:
-                value += weights[s, j] * math.log1p(phi)
-            if gradient:
-                q = charge[j] * inverse
-                hx, hy, hz = q * hx, q * hy, q * hz
-                px, py, pz = pt[0, j], pt[1, j], pt[2, j]
-                m0 += py * hz - pz * hy
-                m1 += pz * hx - px * hz
-                m2 += px * hy - py * hx
-                f0 += hx
-                f1 += hy
-                f2 += hz
-        sums[s, 0], sums[s, 1], sums[s, 2] = m0, m1, m2
-        sums[s, 3], sums[s, 4], sums[s, 5] = f0, f1, f2
+            value += weights[s, j] * math.log1p(phi[j, s])
     if gradient:
         acc = np.zeros(6)
         for s in range(n - 1, -1, -1):
             for c in range(6):
-                acc[c] += force[s] * sums[s, c]
+                acc[c] += force[s] * sums[c, s]
             ox, oy, oz = origins[s, 0], origins[s, 1], origins[s, 2]
             lx = acc[0] - (oy * acc[5] - oz * acc[4])
             ly = acc[1] - (oz * acc[3] - ox * acc[5])

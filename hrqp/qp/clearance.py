@@ -32,6 +32,7 @@ from hrqp._numba import B1, BOOL, F1, F2, F3, FLOAT, I1, INT, LIMITS, kernel, ro
 from hrqp._validation import positive
 from hrqp.arm import Arm
 from hrqp.distance import (
+    block_balls,
     link_obstacle_distance,
     obstacle_balls,
     point_segment,
@@ -164,31 +165,96 @@ def _ball_bounds(link_centres, half, k, centres, halves, radii, out) -> None:
         out[k, o] = math.sqrt(dx * dx + dy * dy + dz * dz) - half - halves[o] - radii[o]
 
 
-@kernel((F2, F2, F1, FLOAT, FLOAT, F2))
-def _surface_distances(points, obs, radii, link_radius, exact_within, out) -> float:
-    """``(n, M)`` surface distances of the link/obstacle pairs into ``out``; their minimum.
+@numba.njit(cache=True, inline="always")
+def _ball_bound(link_centres, half, k, centres, halves, radii, o) -> float:
+    """Link ``k``'s lower bound from the balls against obstacle ``o`` (:func:`_ball_bounds`)."""
+    apart = 0.0
+    for c in range(centres.shape[1]):
+        apart += (link_centres[k, c] - centres[o, c]) ** 2
+    return math.sqrt(apart) - half - halves[o] - radii[o]
+
+
+@numba.njit(cache=True)
+def _nearest_beyond(points, obs, radii, link_radius, link_centres, link_halves, centres,
+                    halves, low, out) -> float:  # fmt: skip
+    """The smallest distance where every pair's is beyond reach: ``low`` so far, ``out`` bounds.
+
+    Each pair whose bound is below the smallest distance found so far is bounded again on its
+    link's own ball, then measured where that does not clear it, starting from the pair with
+    the smallest bound (so that the others mostly clear it): no pair can then be nearer.
+    """
+    n, n_obs = out.shape
+    seed = np.argmin(out)
+    order = np.arange(-1, n * n_obs)
+    for p in order:
+        k, o = (seed // n_obs, seed % n_obs) if p < 0 else (p // n_obs, p % n_obs)
+        if out[k, o] >= low:
+            continue
+        out[k, o] = _ball_bound(link_centres, link_halves[k] + link_radius, k, centres, halves,
+                                radii, o)  # fmt: skip
+        if out[k, o] >= low:
+            continue
+        out[k, o] = link_obstacle_distance(points, k, obs, n_obs, o) - radii[o] - link_radius
+        low = min(low, out[k, o])
+    return low
+
+
+PRUNE_BLOCK = 8
+"""Consecutive links that one ball holds in the surface distances' first pruning level."""
+
+
+@kernel((F2, F2, F1, FLOAT, FLOAT, FLOAT, F2, I1, F1))
+def _surface_distances(points, obs, radii, link_radius, exact_within, d_i, out, close, nearest):
+    """``(n, M)`` surface distances of the link/obstacle pairs into ``out``; ``(minimum, count)``.
 
     Exact for every pair that may be within ``exact_within`` (at least ``d_i``) and for the
-    nearest one; a pair whose bounding balls (:func:`hrqp.distance.obstacle_balls`) are
-    farther apart than both gets that lower bound instead. Beyond ``d_i`` a pair's
-    requirement is ``d_s`` whatever its distance, so the step check and the rows read a lower
-    bound there as they read the distance, only more cautiously: more pairs measured exactly
-    after the step, a row added for one allowing a slower approach.
+    nearest one; a pair whose bounding balls are farther apart than ``exact_within`` gets that
+    lower bound instead: the ball of its block of :data:`PRUNE_BLOCK` links
+    (:func:`~hrqp.distance.block_balls`), or where that one is within reach, the link's own.
+    Beyond ``d_i`` a pair's requirement is ``d_s`` whatever its distance, so the step check
+    and the rows read a lower bound there as they read the distance, only more cautiously:
+    more pairs measured exactly after the step, a row added for one allowing a slower
+    approach. ``close`` gets the pairs ``k M + o`` measured below ``d_i``, in that order;
+    ``count`` is their number. ``nearest[k]`` is the smallest of ``out[k]``.
     """
-    low = math.inf
-    n_obs = out.shape[1]
+    n, n_obs = out.shape
     centres, halves = obstacle_balls(obs, n_obs)
     link_centres, link_halves = segment_balls(points[:-1], points[1:])
-    for k in range(out.shape[0]):
-        _ball_bounds(link_centres, link_halves[k] + link_radius, k, centres, halves, radii, out)
+    block_centres, block_radii = block_balls(link_centres, link_halves, np.arange(n), PRUNE_BLOCK)
+    block_bounds = np.empty((block_radii.shape[0], n_obs))
+    reached = np.empty(n_obs, dtype=np.int64)  # the obstacles within reach of a block's ball
+    low, count = math.inf, 0
+    for b in range(block_radii.shape[0]):
+        radius = block_radii[b] + link_radius
+        _ball_bounds(block_centres, radius, b, centres, halves, radii, block_bounds)
+        m, far = 0, math.inf
         for o in range(n_obs):
-            lower = out[k, o]
-            if lower > exact_within and lower > low:
-                continue
-            d = link_obstacle_distance(points, k, obs, n_obs, o) - radii[o] - link_radius
-            out[k, o] = d
-            low = min(low, d)
-    return low
+            if not block_bounds[b, o] > exact_within:
+                reached[m] = o
+                m += 1
+            else:
+                far = min(far, block_bounds[b, o])
+        for k in range(b * PRUNE_BLOCK, min(n, (b + 1) * PRUNE_BLOCK)):
+            out[k] = block_bounds[b]
+            nearest[k] = far
+            for o in reached[:m]:
+                out[k, o] = _ball_bound(link_centres, link_halves[k] + link_radius, k, centres,
+                                        halves, radii, o)  # fmt: skip
+                if out[k, o] <= exact_within:
+                    out[k, o] = (
+                        link_obstacle_distance(points, k, obs, n_obs, o) - radii[o] - link_radius
+                    )
+                    low = min(low, out[k, o])
+                    if out[k, o] < d_i:
+                        close[count] = k * n_obs + o
+                        count += 1
+                nearest[k] = min(nearest[k], out[k, o])
+    if low > exact_within:  # no pair within reach: the nearest measured among the bounds
+        low = _nearest_beyond(points, obs, radii, link_radius, link_centres, link_halves,
+                              centres, halves, low, out)  # fmt: skip
+        for k in range(n):
+            nearest[k] = out[k].min()
+    return low, count
 
 
 @numba.njit(cache=True, inline="always")
@@ -216,16 +282,14 @@ def _closest(points, obs, vel, n_obs, k, o, x, c, v) -> float:
 
 
 @numba.njit(cache=True)
-def _select_pairs(dist, d_i, select, memory, out) -> int:
-    """Pairs with ``d < d_i`` into ``out`` (in pair order); their count.
+def _select_pairs(dist, close, select, memory, out) -> int:
+    """The pairs ``close`` (those with ``d < d_i``, in pair order) into ``out``; their count.
 
     The closest ``select`` of them, then those that fell short on the last tick (``memory > 0``),
     closest first, while ``out`` has room: a pair the step check had to give a row keeps one.
     """
-    flat = dist.ravel()
-    close = np.flatnonzero(flat < d_i)
     if close.size > select:
-        order = close[np.argsort(flat[close], kind="mergesort")]
+        order = close[np.argsort(dist.ravel()[close], kind="mergesort")]
         rest = order[select:]
         short = rest[memory[rest] > 0.0][: out.shape[0] - select]
         close = np.sort(np.concatenate((order[:select], short)))
@@ -247,20 +311,16 @@ def _planar_turn(axes, points, j, x0, x1, n0, n1) -> float:
 
 
 @numba.njit(cache=True)
-def _joint_row(axes, revolute, rigid, points, k, u, x, normal, planar, row) -> None:
+def _joint_row(axes, revolute, points, k, u, x, normal, planar, row) -> None:
     """``row = grad_q d`` of a pair: the closest point ``x`` on link ``k`` moving along ``n``.
 
     Joints ``j <= k`` move link ``k`` rigidly (a revolute joint ``k`` turns it about its start,
     a prismatic one slides its own origin with it), so joint ``j`` moves ``x`` by
     ``omega_j x (x - o_j)`` or by its axis. A prismatic joint ``k + 1`` slides the link's end
     alone (the link stretches): ``u`` times its axis, ``u`` the link parameter of ``x``.
-    ``rigid``: every joint is revolute.
+    A planar chain of revolute joints takes :func:`_planar_row` instead.
     """
     row[:] = 0.0
-    if planar and rigid:  # the common chain, in a loop without branches
-        for j in range(k + 1):
-            row[j] = _planar_turn(axes, points, j, x[0], x[1], normal[0], normal[1])
-        return
     for j in range(min(k + 2, row.shape[0])):
         if not revolute[j]:
             s = 0.0
@@ -279,6 +339,35 @@ def _joint_row(axes, revolute, rigid, points, k, u, x, normal, planar, row) -> N
             )
 
 
+@numba.njit(cache=True, inline="always")
+def _planar_columns(points, axes):
+    """``(4, n)``: the joints' origins and axes of a planar chain, coordinate by coordinate.
+
+    :func:`_planar_row` reads them down a row in contiguous columns (vector instructions).
+    """
+    n = axes.shape[0]
+    columns = np.empty((4, n))
+    for j in range(n):
+        columns[0, j], columns[1, j] = points[j, 0], points[j, 1]
+        columns[2, j], columns[3, j] = axes[j, 0], axes[j, 1]
+    return columns
+
+
+@numba.njit(cache=True, inline="always")
+def _planar_row(columns, k, x0, x1, n0, n1, row) -> None:
+    """:func:`_joint_row` of a planar chain of revolute joints: :func:`_planar_turn`'s entries.
+
+    The same expressions in the same order, read from :func:`_planar_columns`.
+    """
+    for j in range(k + 1):
+        r0 = x0 - columns[0, j]
+        r1 = x1 - columns[1, j]
+        g0 = columns[2, j] * r0 - columns[3, j] * r1
+        g1 = columns[2, j] * r1 + columns[3, j] * r0
+        row[j] = g0 * n0 + g1 * n1
+    row[k + 1 :] = 0.0
+
+
 @kernel((F2, F2, B1, BOOL, BOOL, F2, F2, F2, LIMITS, FLOAT, F1, I1, INT, INT, F2, F1, F1))
 def _fill_rows(
     points, axes, revolute, rigid, planar, obs, vel, dist, limits, dt, memory, pairs, first,
@@ -294,6 +383,7 @@ def _fill_rows(
     dim = points.shape[1]
     x, c, v, normal = np.empty(dim), np.empty(dim), np.empty(dim), np.empty(dim)
     inward = np.empty(dim)
+    columns = _planar_columns(points, axes) if planar and rigid else np.empty((4, 0))
     for r in range(first, count):
         p = pairs[r]
         k, o = p // n_obs, p % n_obs
@@ -311,7 +401,10 @@ def _fill_rows(
             inward[i] = -normal[i]
         # -grad_q d along the normal is grad_q d along -normal, to the last bit (negation is
         # exact): the row comes out negated without a pass over it
-        _joint_row(axes, revolute, rigid, points, k, u, x, inward, planar, G[r])
+        if planar and rigid:  # the common chain, in a loop without branches
+            _planar_row(columns, k, x[0], x[1], inward[0], inward[1], G[r])
+        else:
+            _joint_row(axes, revolute, points, k, u, x, inward, planar, G[r])
         d = dist[k, o]
         base[r] = (d - _required(d, d_s, d_i, rate * dt)) / dt + approach
         # The pre-tightening never asks more than the row's own demand or standing still,
@@ -324,19 +417,21 @@ def _fill_rows(
         h[r] = max(ahead, min(base[r], 0.0))
 
 
-@kernel((F2, F2, B1, BOOL, BOOL, F2, F2, F2, LIMITS, FLOAT, F1, INT, INT, I1, I1, F2, F1, F1))
+@kernel((F2, F2, B1, BOOL, BOOL, F2, F2, F2, I1, LIMITS, FLOAT, F1, INT, INT, I1, I1, F2, F1, F1))
 def _build_rows(
-    points, axes, revolute, rigid, planar, obs, vel, dist, limits, dt, memory, select, used,
-    pairs, row_index, G, h, base,
+    points, axes, revolute, rigid, planar, obs, vel, dist, close, limits, dt, memory, select,
+    used, pairs, row_index, G, h, base,
 ):  # fmt: skip
-    """Select the pairs within ``d_i`` (:func:`_select_pairs`), write their rows; their number.
+    """Select among the pairs within ``d_i`` (``close``), write their rows; their number.
+
+    The selection is :func:`_select_pairs`'s.
 
     Rows from the count to ``used`` (the last tick's count) go back to zero with ``h = inf``;
     ``row_index`` maps each pair to its row (``-1`` for none).
     """
     for r in range(used):
         row_index[pairs[r]] = -1
-    count = _select_pairs(dist, limits[1], select, memory, pairs)
+    count = _select_pairs(dist, close, select, memory, pairs)
     for r in range(count, used):
         G[r, :] = 0.0
         h[r] = math.inf
@@ -377,18 +472,20 @@ def _link_bound(dist, k, move_link, move_obs) -> tuple[float, float]:
     return nearest, bound
 
 
-@kernel((F2, F2, F2, F2, F2, F1, FLOAT, LIMITS, FLOAT, F1, F2, F1, F1, I1, I1, INT, F1, F2))
+@kernel((F2, F2, F2, F1, F2, F2, F1, FLOAT, LIMITS, FLOAT, F1, F2, F1, F1, I1, I1, INT, F1, F2))
 def _check_step(
-    before, after, dist, obs, vel, radii, link_radius, limits, dt, qdot, G, h, base, pairs,
-    row_index, count, gathered, out,
+    before, after, dist, nearest, obs, vel, radii, link_radius, limits, dt, qdot, G, h, base,
+    pairs, row_index, count, gathered, out,
 ):  # fmt: skip
     """The step check on every pair; tightens the rows of the pairs that fell short.
 
     A link point moves at most as far as the farther of the link's ends (the segment maps onto
     the moved segment), and an obstacle point at most ``dt`` times its fastest end, so a pair
     whose distance exceeds its requirement by more than both moves together is safe without an
-    exact distance. ``count`` rows of ``G``, ``h``, ``base`` are in use, ``row_index`` maps a
-    pair to its row. A rowed pair is short when it misses its damper's promise by more than
+    exact distance; a link whose nearest pair (``nearest``, :func:`_surface_distances`) is
+    beyond ``d_i`` and clears the requirement less the fastest obstacle's move needs no pair's
+    bound. ``count`` rows of ``G``, ``h``, ``base`` are in use, ``row_index`` maps a pair to
+    its row. A rowed pair is short when it misses its damper's promise by more than
     :data:`SLACK` of the damper's rate, one without a row when it loses clearance (below
     ``min(d, d_s)``); a short pair without a row goes to ``out`` (pair, distance after, the
     damper's requirement) for the caller to give one.
@@ -412,14 +509,20 @@ def _check_step(
     # larger of the two forms below (rowed, and not): a link whose pairs are all beyond d_i
     # and whose smallest bound clears that needs no pair's bookkeeping.
     clear = max(d_s + CORRECTION_TOL, (d_s - CORRECTION_TOL) + 2.0 * CORRECTION_TOL)
+    fastest = move_obs.max() if n_obs else 0.0
     for k in range(n):
         m0 = m1 = 0.0
         for c in range(before.shape[1]):
             m0 += (after[k, c] - before[k, c]) ** 2
             m1 += (after[k + 1, c] - before[k + 1, c]) ** 2
         move_link = math.sqrt(max(m0, m1))
-        nearest, bound = _link_bound(dist, k, move_link, move_obs)
-        if nearest > d_i and bound >= clear:
+        # (with static obstacles, the same bound as the pairs' below, to the last bit)
+        bound = nearest[k] - move_link - fastest
+        if nearest[k] > d_i and bound >= clear:
+            low = min(low, bound)
+            continue
+        closest, bound = _link_bound(dist, k, move_link, move_obs)
+        if closest > d_i and bound >= clear:
             low = min(low, bound)
             continue
         for o in range(n_obs):
@@ -603,6 +706,8 @@ class ClearanceLimit(RowLimit):
         self._pairs = np.zeros(self.n_rows, dtype=np.int64)
         self._row_index = np.full(pairs, -1, dtype=np.int64)
         self._distance = np.empty((arm.n_links, n_obs))
+        self._close = np.empty(pairs, dtype=np.int64)  # the pairs within d_i, each tick
+        self._nearest = np.empty(arm.n_links)  # each link's smallest distance (or bound)
         # A pair's shortfall (true distance below the rows' first-order promise) on the last
         # tick's steps, which pre-tightens its row; and the largest on this tick's candidates,
         # gathered by the checks (a braking candidate's own, smaller one must not erase it).
@@ -668,16 +773,16 @@ class ClearanceLimit(RowLimit):
         if self._distance.size == 0:
             self.last_min_distance = math.inf
             return self._G, self._h
-        self.last_min_distance = _surface_distances(
+        self.last_min_distance, count = _surface_distances(
             state.points, obs.position_rows, obs.radii, self.link_radius, EXACT_WITHIN * d_i,
-            self._distance,
+            d_i, self._distance, self._close, self._nearest,
         )  # fmt: skip
         if self.n_rows:
             self.last_active = _build_rows(
                 state.points, self._axes(state), state.revolute, self._rigid, self._planar,
-                obs.position_rows, velocities, self._distance, self._limits(), dt, self._memory,
-                self.n_select, self.last_active, self._pairs, self._row_index, self._G, self._h,
-                self._base,
+                obs.position_rows, velocities, self._distance, self._close[:count],
+                self._limits(), dt, self._memory, self.n_select, self.last_active, self._pairs,
+                self._row_index, self._G, self._h, self._base,
             )  # fmt: skip
         return self._G, self._h
 
@@ -710,7 +815,7 @@ class ClearanceLimit(RowLimit):
         if tick is None or tick.state is not state or self._distance.size == 0:
             return StepCheck(True, False, math.inf, 0)
         n_out, short, corrected, safe, low = _check_step(
-            state.points, after, self._distance, self.obstacles.position_rows,
+            state.points, after, self._distance, self._nearest, self.obstacles.position_rows,
             tick.velocities, self.obstacles.radii, self.link_radius, self._limits(), dt, qdot,
             self._G, self._h, self._base, self._pairs, self._row_index, self.last_active,
             self._gathered, self._short,
