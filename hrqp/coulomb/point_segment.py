@@ -450,12 +450,22 @@ def ps_rigid_planar(
 
 
 @numba.njit(cache=True, inline="always")
+def _pair_phi(ra, rb, h2, length) -> tuple[float, float, int]:
+    """``1 / |h|²``, ``phi = 2 L (S + L) / (2Δ)`` and 1 where the pair may be in contact.
+
+    ``1 / |h|²`` is taken of ``max(|h|², tiny)``: the same for every pair not in exact contact,
+    and finite for those (flagged by ``|h|² > 0`` failing; inf and nan fail the tests too).
+    """
+    inverse = 1.0 / max(h2, _TINY)
+    value = (ra * rb * inverse) * (2.0 * length) * (ra + rb + length)
+    return inverse, value, int(not ((h2 > 0.0) & (value < PHI_CONTACT)))
+
+
+@numba.njit(cache=True, inline="always")
 def _planar_point_column(zr, zi, point, charge, lengths, column, sums, phi, store) -> int:
     """Point ``point``'s pairs with every link: its terms added to ``sums``; ``phi`` if ``store``.
 
-    Returns the number of pairs that may be within the contact tolerance. With ``h`` the
-    reference's, ``1 / |h|²`` is taken of ``max(|h|², tiny)``: equal for every pair not in
-    exact contact, and finite for those (flagged by ``|h|² > 0`` failing).
+    Returns the number of pairs that may be within the contact tolerance (:func:`_pair_phi`).
     """
     n = lengths.shape[0]
     pr, pi = point.real, point.imag
@@ -468,9 +478,8 @@ def _planar_point_column(zr, zi, point, charge, lengths, column, sums, phi, stor
         h_re = column[0, s] * rb + column[0, s + 1] * ra
         h_im = column[1, s] * rb + column[1, s + 1] * ra
         h2 = h_re * h_re + h_im * h_im
-        inverse = 1.0 / max(h2, _TINY)
-        value = (ra * rb * inverse) * (2.0 * lengths[s]) * (ra + rb + lengths[s])
-        bad += not ((h2 > 0.0) & (value < PHI_CONTACT))  # also for inf and nan
+        inverse, value, contact = _pair_phi(ra, rb, h2, lengths[s])
+        bad += contact
         if store:
             phi[s] = value
         c = charge * inverse
@@ -628,9 +637,8 @@ def _spatial_point_column(xt, pt, j, charge, lengths, column, sums, phi, store) 
         hy = column[1, s] * rb + column[1, s + 1] * ra
         hz = column[2, s] * rb + column[2, s + 1] * ra
         h2 = hx * hx + hy * hy + hz * hz
-        inverse = 1.0 / max(h2, _TINY)
-        value = (ra * rb * inverse) * (2.0 * lengths[s]) * (ra + rb + lengths[s])
-        bad += not ((h2 > 0.0) & (value < PHI_CONTACT))  # also for inf and nan
+        inverse, value, contact = _pair_phi(ra, rb, h2, lengths[s])
+        bad += contact
         if store:
             phi[s] = value
         q = charge * inverse
