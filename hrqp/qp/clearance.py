@@ -165,42 +165,17 @@ def _ball_bounds(link_centres, half, k, centres, halves, radii, out) -> None:
         out[k, o] = math.sqrt(dx * dx + dy * dy + dz * dz) - half - halves[o] - radii[o]
 
 
-@numba.njit(cache=True, inline="always")
-def _ball_bound(link_centres, half, k, centres, halves, radii, o) -> float:
-    """Link ``k``'s lower bound from the balls against obstacle ``o`` (:func:`_ball_bounds`)."""
-    apart = 0.0
-    for c in range(centres.shape[1]):
-        apart += (link_centres[k, c] - centres[o, c]) ** 2
-    return math.sqrt(apart) - half - halves[o] - radii[o]
-
-
-@numba.njit(cache=True)
-def _nearest_beyond(points, obs, radii, link_radius, link_centres, link_halves, centres,
-                    halves, low, out) -> float:  # fmt: skip
-    """The smallest distance where every pair's is beyond reach: ``low`` so far, ``out`` bounds.
-
-    Each pair whose bound is below the smallest distance found so far is bounded again on its
-    link's own ball, then measured where that does not clear it, starting from the pair with
-    the smallest bound (so that the others mostly clear it): no pair can then be nearer.
-    """
-    n, n_obs = out.shape
-    seed = np.argmin(out)
-    order = np.arange(-1, n * n_obs)
-    for p in order:
-        k, o = (seed // n_obs, seed % n_obs) if p < 0 else (p // n_obs, p % n_obs)
-        if out[k, o] >= low:
-            continue
-        out[k, o] = _ball_bound(link_centres, link_halves[k] + link_radius, k, centres, halves,
-                                radii, o)  # fmt: skip
-        if out[k, o] >= low:
-            continue
-        out[k, o] = link_obstacle_distance(points, k, obs, n_obs, o) - radii[o] - link_radius
-        low = min(low, out[k, o])
-    return low
-
-
 PRUNE_BLOCK = 8
 """Consecutive links that one ball holds in the surface distances' first pruning level."""
+
+
+@numba.njit(cache=True, fastmath={"nnan", "ninf", "nsz"})
+def _row_min(out, k) -> float:
+    """``min(out[k])`` of finite entries, in vector lanes (a minimum is exact in any order)."""
+    low = math.inf
+    for o in range(out.shape[1]):
+        low = min(low, out[k, o])
+    return low
 
 
 @kernel((F2, F2, F1, FLOAT, FLOAT, FLOAT, F2, I1, F1))
@@ -208,14 +183,18 @@ def _surface_distances(points, obs, radii, link_radius, exact_within, d_i, out, 
     """``(n, M)`` surface distances of the link/obstacle pairs into ``out``; ``(minimum, count)``.
 
     Exact for every pair that may be within ``exact_within`` (at least ``d_i``) and for the
-    nearest one; a pair whose bounding balls are farther apart than ``exact_within`` gets that
-    lower bound instead: the ball of its block of :data:`PRUNE_BLOCK` links
-    (:func:`~hrqp.distance.block_balls`), or where that one is within reach, the link's own.
-    Beyond ``d_i`` a pair's requirement is ``d_s`` whatever its distance, so the step check
-    and the rows read a lower bound there as they read the distance, only more cautiously:
-    more pairs measured exactly after the step, a row added for one allowing a slower
-    approach. ``close`` gets the pairs ``k M + o`` measured below ``d_i``, in that order;
-    ``count`` is their number. ``nearest[k]`` is the smallest of ``out[k]``.
+    nearest one; a pair whose bounding balls (:func:`hrqp.distance.obstacle_balls`) are
+    farther apart than both gets that lower bound instead. Beyond ``d_i`` a pair's
+    requirement is ``d_s`` whatever its distance, so the step check and the rows read a lower
+    bound there as they read the distance, only more cautiously: more pairs measured exactly
+    after the step, a row added for one allowing a slower approach.
+
+    The pairs are measured in pair order, each where its bound is within ``exact_within`` or
+    below the smallest distance so far. Once that is within ``exact_within``, a block of
+    :data:`PRUNE_BLOCK` links (:func:`~hrqp.distance.block_balls`) looks only at the
+    obstacles its own ball is within reach of (the others' bounds, on each link's ball, are
+    farther still). ``close`` gets the pairs ``k M + o`` measured below ``d_i``, in pair
+    order, ``count`` is their number, and ``nearest[k]`` is the smallest of ``out[k]``.
     """
     n, n_obs = out.shape
     centres, halves = obstacle_balls(obs, n_obs)
@@ -223,37 +202,30 @@ def _surface_distances(points, obs, radii, link_radius, exact_within, d_i, out, 
     block_centres, block_radii = block_balls(link_centres, link_halves, np.arange(n), PRUNE_BLOCK)
     block_bounds = np.empty((block_radii.shape[0], n_obs))
     reached = np.empty(n_obs, dtype=np.int64)  # the obstacles within reach of a block's ball
+    everyone = np.arange(n_obs)
     low, count = math.inf, 0
     for b in range(block_radii.shape[0]):
-        radius = block_radii[b] + link_radius
-        _ball_bounds(block_centres, radius, b, centres, halves, radii, block_bounds)
-        m, far = 0, math.inf
+        _ball_bounds(block_centres, block_radii[b] + link_radius, b, centres, halves, radii,
+                     block_bounds)  # fmt: skip
+        m = 0
         for o in range(n_obs):
             if not block_bounds[b, o] > exact_within:
                 reached[m] = o
                 m += 1
-            else:
-                far = min(far, block_bounds[b, o])
         for k in range(b * PRUNE_BLOCK, min(n, (b + 1) * PRUNE_BLOCK)):
-            out[k] = block_bounds[b]
-            nearest[k] = far
-            for o in reached[:m]:
-                out[k, o] = _ball_bound(link_centres, link_halves[k] + link_radius, k, centres,
-                                        halves, radii, o)  # fmt: skip
-                if out[k, o] <= exact_within:
-                    out[k, o] = (
-                        link_obstacle_distance(points, k, obs, n_obs, o) - radii[o] - link_radius
-                    )
-                    low = min(low, out[k, o])
-                    if out[k, o] < d_i:
-                        close[count] = k * n_obs + o
-                        count += 1
-                nearest[k] = min(nearest[k], out[k, o])
-    if low > exact_within:  # no pair within reach: the nearest measured among the bounds
-        low = _nearest_beyond(points, obs, radii, link_radius, link_centres, link_halves,
-                              centres, halves, low, out)  # fmt: skip
-        for k in range(n):
-            nearest[k] = out[k].min()
+            _ball_bounds(link_centres, link_halves[k] + link_radius, k, centres, halves, radii,
+                         out)  # fmt: skip
+            for o in everyone if low > exact_within else reached[:m]:
+                lower = out[k, o]
+                if lower > exact_within and lower > low:
+                    continue
+                d = link_obstacle_distance(points, k, obs, n_obs, o) - radii[o] - link_radius
+                out[k, o] = d
+                low = min(low, d)
+                if d < d_i:
+                    close[count] = k * n_obs + o
+                    count += 1
+            nearest[k] = _row_min(out, k)
     return low, count
 
 
@@ -482,13 +454,14 @@ def _check_step(
     A link point moves at most as far as the farther of the link's ends (the segment maps onto
     the moved segment), and an obstacle point at most ``dt`` times its fastest end, so a pair
     whose distance exceeds its requirement by more than both moves together is safe without an
-    exact distance; a link whose nearest pair (``nearest``, :func:`_surface_distances`) is
-    beyond ``d_i`` and clears the requirement less the fastest obstacle's move needs no pair's
-    bound. ``count`` rows of ``G``, ``h``, ``base`` are in use, ``row_index`` maps a pair to
-    its row. A rowed pair is short when it misses its damper's promise by more than
-    :data:`SLACK` of the damper's rate, one without a row when it loses clearance (below
-    ``min(d, d_s)``); a short pair without a row goes to ``out`` (pair, distance after, the
-    damper's requirement) for the caller to give one.
+    exact distance. While every obstacle is still, a link whose nearest pair (``nearest``,
+    :func:`_surface_distances`) is beyond ``d_i`` and clears the requirement needs no pair's
+    bound: its smallest is the nearest one's, less the link's move. ``count`` rows of ``G``,
+    ``h``, ``base`` are in use, ``row_index`` maps a pair to its row. A rowed pair is short
+    when it misses its damper's promise by more than :data:`SLACK` of the damper's rate, one
+    without a row when it loses clearance (below ``min(d, d_s)``); a short pair without a row
+    goes to ``out`` (pair, distance after, the damper's requirement) for the caller to give
+    one.
 
     Returns
     -------
@@ -509,16 +482,16 @@ def _check_step(
     # larger of the two forms below (rowed, and not): a link whose pairs are all beyond d_i
     # and whose smallest bound clears that needs no pair's bookkeeping.
     clear = max(d_s + CORRECTION_TOL, (d_s - CORRECTION_TOL) + 2.0 * CORRECTION_TOL)
-    fastest = move_obs.max() if n_obs else 0.0
+    still = not (move_obs > 0.0).any()
     for k in range(n):
         m0 = m1 = 0.0
         for c in range(before.shape[1]):
             m0 += (after[k, c] - before[k, c]) ** 2
             m1 += (after[k + 1, c] - before[k + 1, c]) ** 2
         move_link = math.sqrt(max(m0, m1))
-        # (with static obstacles, the same bound as the pairs' below, to the last bit)
-        bound = nearest[k] - move_link - fastest
-        if nearest[k] > d_i and bound >= clear:
+        # with every obstacle still, the pairs' smallest bound below, to the last bit
+        bound = nearest[k] - move_link
+        if still and nearest[k] > d_i and bound >= clear:
             low = min(low, bound)
             continue
         closest, bound = _link_bound(dist, k, move_link, move_obs)
