@@ -169,6 +169,9 @@ class _Recorder:
     def set_time_limit(self, seconds):
         self.inner.set_time_limit(seconds)
 
+    def set_iteration_limit(self, iterations):
+        self.inner.set_iteration_limit(iterations)
+
 
 def test_osqp_iterations_stay_in_budget_with_the_re_solve_at_n_1000():
     """The N = 1000 worst-tick case: OSQP alone (no active-set steps), no time limit. Every
@@ -188,6 +191,29 @@ def test_osqp_iterations_stay_in_budget_with_the_re_solve_at_n_1000():
         q = arm.integrate(q, 0.01 * qdot)
     assert max(r.iterations for r in backend.results) <= budget
     assert any("re-solved" in r.message for r in backend.results)  # the re-solve ran
+
+
+def test_osqp_iteration_limit_bounds_the_next_solves_and_lifts():
+    """``set_iteration_limit`` caps the next solves (the re-solve after a failed polish in the
+    same budget), ``None`` gives the settings' budget back."""
+    from hrqp.qp import OSQPBackend, QPBackend
+
+    QPBackend.register(_Recorder)
+    arm, q, potential, limits = long_arm_scene(seed=1)
+    inner = OSQPBackend({"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": False}, active_set=False)
+    backend = _Recorder(inner)
+    qp = QPController(arm, potential, backend, limits, fallback=None, time_budget=10.0)
+    x0 = arm.tip_position(q)
+    qp.step(q, circle_target(x0, 0.0), 0.01)
+    free = backend.results[-1].iterations
+    assert free > 6
+    inner.set_iteration_limit(6)
+    form = qp.formulation
+    capped = inner.solve(form)
+    assert capped.iterations <= 6
+    assert capped.status is SolveStatus.BUDGET
+    inner.set_iteration_limit(None)
+    assert inner.solve(form).iterations > 6
 
 
 BACKENDS = sorted({"osqp", "clarabel", *qpsolvers.available_solvers})

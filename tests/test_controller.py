@@ -279,6 +279,9 @@ class _Failing:
     def set_time_limit(self, seconds):
         pass
 
+    def set_iteration_limit(self, iterations):
+        pass
+
 
 def test_failed_solves_end_in_the_safe_stop():
     from hrqp.qp import QPBackend
@@ -492,6 +495,9 @@ class _FailsAfter:
     def set_time_limit(self, seconds):
         self.inner.set_time_limit(seconds)
 
+    def set_iteration_limit(self, iterations):
+        self.inner.set_iteration_limit(iterations)
+
 
 @pytest.mark.parametrize("seed", range(24))  # 15 and 18 fail without the braking check
 def test_braking_after_a_failure_keeps_the_clearance(seed):
@@ -608,3 +614,62 @@ def test_the_status_counts_the_rows_held_with_equality(n):
     expected = int(np.sum(lhs[used] >= h[used] - 1e-9 - 1e-6 * np.abs(h[used])))
     assert expected == np.sum(kind == 0) + np.sum(kind == 2)  # at their bound, or beyond it
     assert _tight_rows(G, h, qdot) == expected
+
+
+class _LimitRecorder:
+    """OSQP, recording the iteration limit each solve ran under."""
+
+    name = "osqp"
+    checks_finite = True
+
+    def __init__(self) -> None:
+        from hrqp.qp import OSQPBackend
+
+        self.inner, self.limit, self.limits = OSQPBackend(), None, []
+
+    def solve(self, form):
+        self.limits.append(self.limit)
+        return self.inner.solve(form)
+
+    def reset(self):
+        self.inner.reset()
+
+    def set_time_limit(self, seconds):
+        self.inner.set_time_limit(seconds)
+
+    def set_iteration_limit(self, iterations):
+        self.limit = iterations
+        self.inner.set_iteration_limit(iterations)
+
+
+def test_solves_after_a_correction_are_bounded_and_never_fall_back():
+    """Clutter scenes whose steps the check corrects: every solve after a correction runs
+    under CORRECTION_ITERATIONS, every other one under the backend's own budget, the next
+    tick starts without the bound, and no corrected attempt calls the fallback."""
+    from conftest import circle_target
+
+    from hrqp.audit import clutter_scene
+    from hrqp.qp import QPBackend
+    from hrqp.qp.controller import CORRECTION_ITERATIONS
+
+    QPBackend.register(_LimitRecorder)
+    corrected = 0
+    for seed in (7, 9):  # seeds whose arm is pressed against obstacles from tick 121 or 151
+        scene = clutter_scene("planar", 20, seed)
+        backend = _LimitRecorder()
+        qp = scene.controller(backend)
+        q, x0 = scene.q0, scene.arm.tip_position(scene.q0)
+        for i in range(200):
+            backend.limits.clear()
+            qdot = qp.step(q, circle_target(x0, 0.01 * i), 0.01)
+            q = scene.arm.integrate(q, 0.01 * qdot)
+            stages = qp.status.stages
+            at = stages.index("corrected") if "corrected" in stages else len(stages)
+            assert not any(st.startswith("clarabel") for st in stages[at:])
+            solves = [st for st in stages if st.startswith("osqp")]
+            before = sum(st.startswith("osqp") for st in stages[:at])
+            assert backend.limits[:before] == [None] * before
+            assert backend.limits[before:] == [CORRECTION_ITERATIONS] * (len(solves) - before)
+            corrected += "corrected" in stages
+        assert backend.limit is None
+    assert corrected >= 40

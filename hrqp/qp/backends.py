@@ -109,6 +109,9 @@ class QPBackend(ABC):
     def set_time_limit(self, seconds: float) -> None:  # noqa: B027 - optional hook
         """Stop any one solve after ``seconds`` of wall time (backends that can)."""
 
+    def set_iteration_limit(self, iterations: int | None) -> None:  # noqa: B027 - optional hook
+        """Stop the next solves after ``iterations`` (``None``: the backend's own budget)."""
+
 
 def _validate_osqp_settings(osqp: Any, settings: Mapping[str, Any]) -> None:
     """Refuse unknown settings and values OSQP rejects, at construction (a one-variable QP)."""
@@ -122,11 +125,12 @@ def _validate_osqp_settings(osqp: Any, settings: Mapping[str, Any]) -> None:
 class _OSQPWorkspace:
     """One OSQP workspace for a QP with ``k`` general rows, and its compact data buffer."""
 
-    __slots__ = ("form", "solver")
+    __slots__ = ("form", "max_iter", "solver")
 
-    def __init__(self, form: SparseFormulation | None, solver: Any) -> None:
+    def __init__(self, form: SparseFormulation | None, solver: Any, max_iter: int) -> None:
         self.form = form  # None: the full formulation itself (all K rows)
         self.solver = solver  # the osqp.OSQP object
+        self.max_iter = max_iter  # its max_iter setting now
 
 
 class OSQPBackend(QPBackend):
@@ -194,6 +198,7 @@ class OSQPBackend(QPBackend):
         self._rho = float(self.settings.get("rho", 0.1))
         self._reset_rho = bool(self.settings.get("adaptive_rho", True)) and reset_rho
         self._max_iter = int(self.settings["max_iter"])
+        self._limit = self._max_iter  # the next solves' budget (set_iteration_limit)
         self._time_limit = float(self.settings.get("time_limit", 1e10))
         codes = osqp.SolverStatus
         self._codes = {
@@ -219,6 +224,13 @@ class OSQPBackend(QPBackend):
         self.settings["time_limit"] = self._time_limit
         for space in self._spaces.values():
             space.solver.update_settings(time_limit=self._time_limit)
+
+    def set_iteration_limit(self, iterations: int | None) -> None:
+        """OSQP's ``max_iter`` for the next solves, at most the settings' (``None``: theirs).
+
+        The re-solve after a failed polish shares it, as it shares ``max_iter``.
+        """
+        self._limit = self._max_iter if iterations is None else min(int(iterations), self._max_iter)
 
     @property
     def duals(self) -> FloatArray | None:
@@ -257,7 +269,7 @@ class OSQPBackend(QPBackend):
             A = sp.csc_matrix((data.A_data, data.indices, data.indptr), shape=(data.nc, data.nz))
             P = sp.diags(data.P_diag, format="csc")
             solver.setup(P, data.q, A, data.l, data.u, **self.settings)
-            space = self._spaces[k] = _OSQPWorkspace(sub, solver)
+            space = self._spaces[k] = _OSQPWorkspace(sub, solver, self._max_iter)
             return space, data, True
         if space.form is None:
             return space, form, False
@@ -287,6 +299,9 @@ class OSQPBackend(QPBackend):
         rows = form.used_rows() if self.compact and not form.elastic else np.arange(form.k)
         space = self._write(form, rows)
         self._warm_start(form, space, rows)
+        if space.max_iter != self._limit:
+            space.solver.update_settings(max_iter=self._limit)
+            space.max_iter = self._limit
         try:
             result = space.solver.solve(raise_error=False)
         except Exception as exc:  # the C library's own error types
@@ -400,11 +415,11 @@ class OSQPBackend(QPBackend):
     ) -> tuple[Any, int, int, int]:
         """Finish a solve whose polish failed by the ADMM at a tight tolerance, in budget.
 
-        The re-solve gets the iterations the first solve left of ``max_iter`` (none left: the
+        The re-solve gets the iterations the first solve left of its budget (none left: the
         unpolished solution stands, reported inaccurate by OSQP's status). Returns the result,
         status and polish codes and the iterations of both solves together.
         """
-        left = self._max_iter - spent
+        left = self._limit - spent
         if left <= 0:
             return result, int(self._osqp.SolverStatus.OSQP_SOLVED_INACCURATE), -1, spent
         solver, eps = space.solver, self._refine_eps
@@ -412,9 +427,7 @@ class OSQPBackend(QPBackend):
         try:
             result = solver.solve(raise_error=False)
         finally:
-            solver.update_settings(
-                eps_abs=self._eps[0], eps_rel=self._eps[1], max_iter=self._max_iter
-            )
+            solver.update_settings(eps_abs=self._eps[0], eps_rel=self._eps[1], max_iter=self._limit)
         info = result.info
         code, polish = int(info.status_val), int(info.status_polish)
         if code == int(self._osqp.SolverStatus.OSQP_MAX_ITER_REACHED):

@@ -58,6 +58,14 @@ __all__ = ["MAX_CORRECTIONS", "SHRINK_FACTORS", "QPController", "QPStatus", "QPS
 MAX_CORRECTIONS = 3
 """Re-solves per tick after the post-step check tightened rows."""
 
+CORRECTION_ITERATIONS = 50
+"""Iterations a solve after a correction may take in the backend (OSQP), without the fallback.
+
+A corrected QP starts warm from the step just solved with a few rows tightened; over the
+worst-tick benchmark's 18 000 ticks its solves took at most 43 iterations but once, where the
+tightened rows left OSQP 1400 iterations (12 ms) short of converging. The tick then has a
+solved step already: it shortens that one (:meth:`QPController._solve_checked`)."""
+
 MAX_BRAKING_TICKS = 1000
 """Longest braking trajectory a step's check follows (ticks)."""
 
@@ -629,7 +637,7 @@ class QPController(NullSpaceLaw):
             res = _finite(res)
         tick.record(res, self.backend.name)
         failed = res.x is None and res.status is not SolveStatus.INFEASIBLE
-        if failed and self.fallback is not None and not tick.late():
+        if failed and self.fallback is not None and not (tick.corrected or tick.late()):
             res = _finite(self.fallback.solve(form))
             tick.record(res, self.fallback.name)
             return res, self.fallback.name
@@ -648,7 +656,19 @@ class QPController(NullSpaceLaw):
         beyond the rows' first order: half and then a quarter of the best step are checked
         before another solve, and the first that passes is returned (stage ``shortened``).
         Otherwise the best step seen is returned (:func:`_better`); shortening an unsafe one
-        is left to :meth:`_shrink`.
+        is left to :meth:`_shrink`. The solves after a correction are bounded by
+        :data:`CORRECTION_ITERATIONS`.
+        """
+        try:
+            return self._corrected_solves(state, dt, tick)
+        finally:
+            self.backend.set_iteration_limit(None)
+
+    def _corrected_solves(self, state: ChainState, dt: float, tick: _Tick) -> _Outcome:
+        """:meth:`_solve_checked`'s loop.
+
+        A corrected attempt's solves get :data:`CORRECTION_ITERATIONS` and no fallback: the
+        tick has a solved step already, which the caller shortens where it is unsafe.
         """
         form = self.formulation
         best: _Outcome | None = None
@@ -681,6 +701,7 @@ class QPController(NullSpaceLaw):
                     return shrunk
             tick.stages.append("corrected")
             tick.corrected = True
+            self.backend.set_iteration_limit(CORRECTION_ITERATIONS)
             # The tightened rows are solved in the full box (a shrunk one can leave them no
             # step: an infeasible QP, which OSQP certifies only after most of its budget); the
             # travel cap then shortens the step itself (:meth:`_capped_solve`).
