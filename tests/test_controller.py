@@ -616,30 +616,22 @@ def test_the_status_counts_the_rows_held_with_equality(n):
     assert _tight_rows(G, h, qdot) == expected
 
 
-class _LimitRecorder:
-    """OSQP, recording the iteration limit each solve ran under."""
+class _LimitRecorder(_FailsAfter):
+    """OSQP (that never fails), recording the iteration limit each solve ran under."""
 
     name = "osqp"
-    checks_finite = True
 
     def __init__(self) -> None:
-        from hrqp.qp import OSQPBackend
-
-        self.inner, self.limit, self.limits = OSQPBackend(), None, []
+        super().__init__(solves=10**9)
+        self.limit, self.limits = None, []
 
     def solve(self, form):
         self.limits.append(self.limit)
-        return self.inner.solve(form)
-
-    def reset(self):
-        self.inner.reset()
-
-    def set_time_limit(self, seconds):
-        self.inner.set_time_limit(seconds)
+        return super().solve(form)
 
     def set_iteration_limit(self, iterations):
         self.limit = iterations
-        self.inner.set_iteration_limit(iterations)
+        super().set_iteration_limit(iterations)
 
 
 def test_solves_after_a_correction_are_bounded_and_never_fall_back():
