@@ -41,6 +41,12 @@ each number of nodes meets both bounds (:data:`SPREADS` classes of ``Rmax / R``,
 upper end: as many nodes as the bound needs, or one more), compared in squares: a far pair's
 rule costs no root and no division. The tests check the bounds
 against a 60-node reference at the smallest distances each rule is taken for.
+
+**One rule per link** (:func:`link_rules`, :func:`ss_far_chain`). A link far enough from
+every obstacle takes one rule for all its pairs, found on a ball that holds it (its block's
+of :data:`BLOCK` links, or its own) by the same monotonicity: the most nodes any of its pairs
+needs, or more, and a rule with more nodes meets a smaller bound. Its nodes are then laid
+out once and the obstacles' fields summed at them in vector instructions.
 """
 
 from __future__ import annotations
