@@ -231,6 +231,21 @@ def _clearance_arm(kind: str) -> Arm:
     }[kind]()
 
 
+def _numpy_selection(limit, state, obstacles, link_radius, d_i, max_rows):
+    """The NumPy distance path's pairs and the rows it would select (the closest ``max_rows``
+    within ``d_i``, in pair order), checked against the limit's smallest distance and row
+    count; ``(LinkDistances, chosen pair indices)``."""
+    from hrqp.electric import link_distances
+
+    ref = link_distances(state, obstacles, link_radius=link_radius)
+    flat = ref.distance.ravel()
+    assert limit.last_min_distance == pytest.approx(flat.min(), abs=1e-12)
+    close = np.flatnonzero(flat < d_i)
+    chosen = np.sort(close[np.argsort(flat[close], kind="stable")[:max_rows]])
+    assert limit.last_active == chosen.size
+    return ref, chosen
+
+
 @pytest.mark.parametrize(
     "kind",
     [
@@ -276,13 +291,9 @@ def test_clearance_rows_match_the_numpy_distance_path(kind, rng):
     for _ in range(15):
         state = arm.kinematics(arm.random_configuration(rng, margin=0.1))
         G, h = limit.compute_qp_inequalities(state, 0.01)
-        ref = link_distances(state, obstacles, link_radius=0.01)
+        ref, chosen = _numpy_selection(limit, state, obstacles, 0.01, 0.8, 4)
         flat = ref.distance.ravel()
-        assert limit.last_min_distance == pytest.approx(flat.min(), abs=1e-12)
-        close = np.flatnonzero(flat < 0.8)
-        chosen = np.sort(close[np.argsort(flat[close], kind="stable")[:4]])
         k = limit.last_active
-        assert k == chosen.size
         link, obstacle = np.divmod(chosen, ref.distance.shape[1])
         contact, normal = ref.pair_contacts(link, obstacle)
         # A link crossing a segment obstacle has no separation direction: a zero row.
@@ -402,7 +413,6 @@ def test_long_chains_prune_by_blocks_and_keep_the_nearest_pairs_exact(dim, rng):
     """On 200-link chains (blocks of links pruned on one ball, then link by link), with
     obstacles near some links, and with every obstacle beyond ``d_i`` (the nearest then found
     among the bounds): the smallest distance and the rowed pairs are the NumPy path's."""
-    from hrqp.electric import link_distances
     from hrqp.obstacles import LineCharge
 
     arm = Arm.planar(200, 0.05) if dim == 2 else Arm.snake(200, 0.05)
@@ -419,12 +429,8 @@ def test_long_chains_prune_by_blocks_and_keep_the_nearest_pairs_exact(dim, rng):
         limit = ClearanceLimit(arm, obstacles, safety_distance=0.02, influence_distance=0.3,
                                link_radius=0.005, max_rows=5)  # fmt: skip
         G, _ = limit.compute_qp_inequalities(state, 0.01)
-        ref = link_distances(state, obstacles, link_radius=0.005)
+        ref, chosen = _numpy_selection(limit, state, obstacles, 0.005, 0.3, 5)
         flat = ref.distance.ravel()
-        assert limit.last_min_distance == pytest.approx(flat.min(), abs=1e-12)
-        close = np.flatnonzero(flat < 0.3)
-        chosen = np.sort(close[np.argsort(flat[close], kind="stable")[:5]])
-        assert limit.last_active == chosen.size
         link, obstacle = np.divmod(chosen, ref.distance.shape[1])
         np.testing.assert_allclose(
             G[: chosen.size], -ref.joint_gradient(state, link, obstacle), atol=1e-12

@@ -465,20 +465,13 @@ def _ball_rule(centre, radius, length, starts, ends) -> int:
     return _nodes_for(low / length, spread, _CENTRAL, TOLERANCE)
 
 
-@numba.njit(cache=True, inline="always")
-def _link_length(points, a) -> float:
-    total = 0.0
-    for c in range(points.shape[1]):
-        total += (points[a + 1, c] - points[a, c]) ** 2
-    return math.sqrt(total)
-
-
 @numba.njit(cache=True)
-def _block_rule(points, links, first, last, starts, ends, low, high) -> int:
+def _block_rule(points, links, first, last, link_halves, starts, ends, low, high) -> int:
     """:func:`_ball_rule` for links ``first:last`` on the box around their end points.
 
     The ball is the box's circumscribed one (centre the box's, radius half its diagonal), which
-    holds every link of the block; ``low`` and ``high`` are scratch of the chain's dimension.
+    holds every link of the block; ``link_halves`` are the links' half lengths, ``low`` and
+    ``high`` scratch of the chain's dimension.
     """
     dim = points.shape[1]
     longest = 0.0
@@ -486,7 +479,7 @@ def _block_rule(points, links, first, last, starts, ends, low, high) -> int:
     high[:] = -math.inf
     for s in range(first, last):
         a = links[s]
-        longest = max(longest, _link_length(points, a))
+        longest = max(longest, 2.0 * link_halves[a])
         for c in range(dim):
             low[c] = min(low[c], points[a, c], points[a + 1, c])
             high[c] = max(high[c], points[a, c], points[a + 1, c])
@@ -497,26 +490,25 @@ def _block_rule(points, links, first, last, starts, ends, low, high) -> int:
 
 
 @numba.njit(cache=True)
-def _link_rules(points, links, starts, ends, rules) -> None:
+def _link_rules(points, links, link_centres, link_halves, starts, ends, rules) -> None:
     """``rules[s]``: the nodes link ``links[s]`` takes against every obstacle (0: pair by pair).
 
     Blocks of :data:`BLOCK` links are ruled on one ball (:func:`_block_rule`); a block whose
-    rule needs more than :data:`BLOCK_NODES` nodes, or has none, is ruled link by link on the
-    ball of each link's midpoint and half length.
+    rule needs more than :data:`BLOCK_NODES` nodes, or has none, is ruled link by link on each
+    link's own ball (``link_centres``, ``link_halves``: :func:`~hrqp.distance.segment_balls`).
     """
     dim = points.shape[1]
     low, high = np.empty(dim), np.empty(dim)
     for first in range(0, links.shape[0], BLOCK):
         last = min(links.shape[0], first + BLOCK)
-        nodes = _block_rule(points, links, first, last, starts, ends, low, high)
+        nodes = _block_rule(points, links, first, last, link_halves, starts, ends, low, high)
         if 0 < nodes <= BLOCK_NODES:
             rules[first:last] = nodes
             continue
         for s in range(first, last):
             a = links[s]
-            length = _link_length(points, a)
-            centre = 0.5 * (points[a] + points[a + 1])
-            rules[s] = _ball_rule(centre, 0.5 * length, length, starts, ends)
+            half = link_halves[a]
+            rules[s] = _ball_rule(link_centres[a], half, 2.0 * half, starts, ends)
 
 
 @numba.njit(cache=True, inline="always")
@@ -689,14 +681,14 @@ def ss_far_chain(points, links, starts, ends, q1, q2, k, gradient, grad, near, e
     for s in range(n_links):
         if not 0 <= links[s] < points.shape[0] - 1:
             raise ShapeError("links must index the links of points (0 <= k < len(points) - 1)")
+    link_centres, link_halves = segment_balls(points[:-1], points[1:])
     rules = np.zeros(n_links, dtype=np.int64)
     if n_obs:
-        _link_rules(points, links, starts, ends, rules)
+        _link_rules(points, links, link_centres, link_halves, starts, ends, rules)
     if gradient:
         _chain_gradient(points, links, rules, starts, ends, q1, q2, k, grad)
     centres, halves = segment_balls(starts, ends)
     lengths = 2.0 * halves
-    link_centres, link_halves = segment_balls(points[:-1], points[1:])
     plan = np.empty(n_obs, dtype=np.int64)  # one link's rules, all found before any is used
     split = np.empty(n_obs, dtype=np.int64)
     value = 0.0
@@ -742,7 +734,8 @@ def link_rules(points: ArrayLike, links: ArrayLike, starts: ArrayLike, ends: Arr
         raise ShapeError("links must index the links of points (0 <= k < len(points) - 1)")
     rules = np.zeros(index.size, dtype=np.int64)
     if c.shape[0]:
-        _link_rules(pts, np.ascontiguousarray(index, dtype=np.int64), c, d, rules)
+        centres, halves = segment_balls(pts[:-1], pts[1:])
+        _link_rules(pts, np.ascontiguousarray(index, dtype=np.int64), centres, halves, c, d, rules)
     return rules
 
 

@@ -270,27 +270,29 @@ def _select_pairs(dist, close, select, memory, out) -> int:
 
 
 @numba.njit(cache=True, inline="always")
-def _planar_turn(axes, points, j, x0, x1, n0, n1) -> float:
+def _planar_turn(columns, j, x0, x1, n0, n1) -> float:
     """Revolute joint ``j``'s entry in the plane: ``(omega_j x (x - o_j)) . n``.
 
-    ``omega x r = (a_x r_x - a_y r_y, a_x r_y + a_y r_x)`` with the joint's axis ``a``.
+    ``omega x r = (a_x r_x - a_y r_y, a_x r_y + a_y r_x)`` with the joint's axis ``a``; the
+    joints' origins and axes are read from :func:`_planar_columns`.
     """
-    r0 = x0 - points[j, 0]
-    r1 = x1 - points[j, 1]
-    g0 = axes[j, 0] * r0 - axes[j, 1] * r1
-    g1 = axes[j, 0] * r1 + axes[j, 1] * r0
+    r0 = x0 - columns[0, j]
+    r1 = x1 - columns[1, j]
+    g0 = columns[2, j] * r0 - columns[3, j] * r1
+    g1 = columns[2, j] * r1 + columns[3, j] * r0
     return g0 * n0 + g1 * n1
 
 
 @numba.njit(cache=True)
-def _joint_row(axes, revolute, points, k, u, x, normal, planar, row) -> None:
+def _joint_row(axes, revolute, points, columns, k, u, x, normal, planar, row) -> None:
     """``row = grad_q d`` of a pair: the closest point ``x`` on link ``k`` moving along ``n``.
 
     Joints ``j <= k`` move link ``k`` rigidly (a revolute joint ``k`` turns it about its start,
     a prismatic one slides its own origin with it), so joint ``j`` moves ``x`` by
     ``omega_j x (x - o_j)`` or by its axis. A prismatic joint ``k + 1`` slides the link's end
     alone (the link stretches): ``u`` times its axis, ``u`` the link parameter of ``x``.
-    A planar chain of revolute joints takes :func:`_planar_row` instead.
+    ``columns`` are the plane's :func:`_planar_columns`; a planar chain of revolute joints
+    takes :func:`_planar_row` instead.
     """
     row[:] = 0.0
     for j in range(min(k + 2, row.shape[0])):
@@ -300,7 +302,7 @@ def _joint_row(axes, revolute, points, k, u, x, normal, planar, row) -> None:
                 s += axes[j, i] * normal[i]
             row[j] = s if j <= k else u * s
         elif j <= k and planar:
-            row[j] = _planar_turn(axes, points, j, x[0], x[1], normal[0], normal[1])
+            row[j] = _planar_turn(columns, j, x[0], x[1], normal[0], normal[1])
         elif j <= k:  # in space
             r0, r1, r2 = x[0] - points[j, 0], x[1] - points[j, 1], x[2] - points[j, 2]
             w0, w1, w2 = axes[j, 0], axes[j, 1], axes[j, 2]
@@ -327,16 +329,9 @@ def _planar_columns(points, axes):
 
 @numba.njit(cache=True, inline="always")
 def _planar_row(columns, k, x0, x1, n0, n1, row) -> None:
-    """:func:`_joint_row` of a planar chain of revolute joints: :func:`_planar_turn`'s entries.
-
-    The same expressions in the same order, read from :func:`_planar_columns`.
-    """
+    """:func:`_joint_row` of a planar chain of revolute joints, in a loop without branches."""
     for j in range(k + 1):
-        r0 = x0 - columns[0, j]
-        r1 = x1 - columns[1, j]
-        g0 = columns[2, j] * r0 - columns[3, j] * r1
-        g1 = columns[2, j] * r1 + columns[3, j] * r0
-        row[j] = g0 * n0 + g1 * n1
+        row[j] = _planar_turn(columns, j, x0, x1, n0, n1)
     row[k + 1 :] = 0.0
 
 
@@ -355,7 +350,7 @@ def _fill_rows(
     dim = points.shape[1]
     x, c, v, normal = np.empty(dim), np.empty(dim), np.empty(dim), np.empty(dim)
     inward = np.empty(dim)
-    columns = _planar_columns(points, axes) if planar and rigid else np.empty((4, 0))
+    columns = _planar_columns(points, axes) if planar else np.empty((4, 0))
     for r in range(first, count):
         p = pairs[r]
         k, o = p // n_obs, p % n_obs
@@ -376,7 +371,7 @@ def _fill_rows(
         if planar and rigid:  # the common chain, in a loop without branches
             _planar_row(columns, k, x[0], x[1], inward[0], inward[1], G[r])
         else:
-            _joint_row(axes, revolute, points, k, u, x, inward, planar, G[r])
+            _joint_row(axes, revolute, points, columns, k, u, x, inward, planar, G[r])
         d = dist[k, o]
         base[r] = (d - _required(d, d_s, d_i, rate * dt)) / dt + approach
         # The pre-tightening never asks more than the row's own demand or standing still,
