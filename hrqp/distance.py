@@ -227,7 +227,18 @@ def block_balls(link_centres, link_halves, links, size) -> tuple[FloatArray, Flo
 
     The centre is the middle of the links' centres' bounding box, the radius the farthest
     link centre's distance from it plus that link's half length.
+
+    Raises
+    ------
+    ShapeError
+        ``link_halves`` does not match ``link_centres``, ``links`` does not index them, or
+        ``size < 1``.
     """
+    if link_halves.shape[0] != link_centres.shape[0] or size < 1:
+        raise ShapeError("link_halves needs one entry per link centre, and size must be >= 1")
+    for i in range(links.shape[0]):
+        if not 0 <= links[i] < link_centres.shape[0]:
+            raise ShapeError("links must index the link centres")
     count = links.shape[0]
     blocks, dim = (count + size - 1) // size, link_centres.shape[1]
     centres, radii = np.empty((blocks, dim)), np.zeros(blocks)

@@ -196,6 +196,7 @@ def test_osqp_iterations_stay_in_budget_with_the_re_solve_at_n_1000():
 def test_osqp_iteration_limit_bounds_the_next_solves_and_lifts():
     """``set_iteration_limit`` caps the next solves (the re-solve after a failed polish in the
     same budget), ``None`` gives the settings' budget back."""
+    from hrqp.errors import ParameterError
     from hrqp.qp import OSQPBackend, QPBackend
 
     QPBackend.register(_Recorder)
@@ -214,6 +215,9 @@ def test_osqp_iteration_limit_bounds_the_next_solves_and_lifts():
     assert capped.status is SolveStatus.BUDGET
     inner.set_iteration_limit(None)
     assert inner.solve(form).iterations > 6
+    for bad in (0, -3, 2.5, "ten", True):
+        with pytest.raises(ParameterError, match="iterations"):
+            inner.set_iteration_limit(bad)
 
 
 BACKENDS = sorted({"osqp", "clarabel", *qpsolvers.available_solvers})

@@ -7,6 +7,7 @@ import pytest
 
 import hrqp.coulomb as cm
 from hrqp.distance import (
+    block_balls,
     min_link_distance,
     min_surface_distance,
     obstacle_balls,
@@ -160,6 +161,39 @@ def test_obstacle_balls_hold_their_obstacles(rng):
     along = np.linalg.norm(starts + t * (ends - starts) - centres[3:], axis=2)
     assert (along <= halves[3:] * (1 + 1e-12)).all()
     np.testing.assert_allclose(along[[0, -1]], np.broadcast_to(halves[3:], (2, 4)), rtol=1e-12)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_block_balls_hold_their_links(dim, rng):
+    """Every sampled point of each block's links lies in the block's ball, centred on the box
+    of the links' midpoints, of radius the farthest midpoint's distance plus its half length;
+    bad arguments are shape errors."""
+    from hrqp.errors import ShapeError
+
+    points = np.cumsum(rng.normal(scale=0.1, size=(42, dim)), axis=0)
+    centres_l, halves_l = segment_balls(points[:-1], points[1:])
+    links = rng.permutation(41)[:37]
+    centres, radii = block_balls(centres_l, halves_l, links, 8)
+    assert centres.shape == (5, dim)
+    t = np.linspace(0.0, 1.0, 11)[:, None]
+    for b in range(5):
+        block = links[8 * b : 8 * b + 8]
+        on = np.concatenate([points[k] + t * (points[k + 1] - points[k]) for k in block])
+        apart = np.linalg.norm(on - centres[b], axis=1)
+        assert (apart <= radii[b] * (1 + 1e-12)).all()
+        mids = 0.5 * (points[block] + points[block + 1])
+        box = 0.5 * (mids.min(axis=0) + mids.max(axis=0))
+        np.testing.assert_allclose(centres[b], box, rtol=0, atol=1e-15)
+        reach = np.linalg.norm(mids - box, axis=1) + 0.5 * np.linalg.norm(
+            points[block + 1] - points[block], axis=1
+        )
+        assert radii[b] == pytest.approx(reach.max(), rel=1e-12)
+    with pytest.raises(ShapeError, match="link_halves"):
+        block_balls(centres_l, halves_l[:-1], links, 8)
+    with pytest.raises(ShapeError, match="index"):
+        block_balls(centres_l, halves_l, np.array([0, 41]), 8)
+    with pytest.raises(ShapeError, match="size"):
+        block_balls(centres_l, halves_l, links, 0)
 
 
 def test_a_link_obstacle_distance_out_of_range_is_a_shape_error():

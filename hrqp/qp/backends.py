@@ -22,6 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from hrqp._validation import integer
 from hrqp.errors import SolverError
 from hrqp.qp.active_set import INFEASIBLE as INFEASIBLE_ROWS
 from hrqp.qp.active_set import OVER_BUDGET, ActiveSetSolver
@@ -229,8 +230,16 @@ class OSQPBackend(QPBackend):
         """OSQP's ``max_iter`` for the next solves, at most the settings' (``None``: theirs).
 
         The re-solve after a failed polish shares it, as it shares ``max_iter``.
+
+        Raises
+        ------
+        ParameterError
+            ``iterations`` is not ``None`` or an integer >= 1.
         """
-        self._limit = self._max_iter if iterations is None else min(int(iterations), self._max_iter)
+        if iterations is None:
+            self._limit = self._max_iter
+            return
+        self._limit = min(integer(iterations, "iterations", 1), self._max_iter)
 
     @property
     def duals(self) -> FloatArray | None:
